@@ -1,0 +1,195 @@
+"""Typed, validated settings: scenarios and their parts. One place for defaults.
+
+A scenario is declarative data (:class:`ScenarioSpec`). Built-in scenarios live in
+:mod:`vgswarm.sim.scenarios`; users write the same fields in a TOML or YAML file. Every field
+has a unit in its name or docstring. Validation errors name the field and the problem.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
+
+NonNegFloat = Annotated[float, Field(ge=0.0)]
+Vec3 = tuple[float, float, float]
+Vec2 = tuple[float, float]
+
+
+class StrictModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleSpec(StrictModel):
+    """Velocity-tracking dynamics of one kind of UAV."""
+
+    max_speed_mps: PositiveFloat = 5.0
+    max_accel_mps2: PositiveFloat = 6.0
+    tau_s: PositiveFloat = 0.15
+    max_yaw_rate_rps: PositiveFloat = 1.5
+    yaw_tau_s: PositiveFloat = 0.2
+    radius_m: PositiveFloat = 0.2
+    size_m: PositiveFloat = 0.35
+
+
+class Waypoint(StrictModel):
+    """Fly to ``position`` at ``speed_mps``, then hold there for ``hold_s``."""
+
+    position: Vec3
+    speed_mps: PositiveFloat = 1.0
+    hold_s: NonNegFloat = 0.0
+
+
+class TargetSpec(StrictModel):
+    """The target and how it moves.
+
+    ``behaviour``: ``static`` hovers; ``waypoints`` flies the legs in order (after
+    ``start_hold_s``); ``constant_velocity`` flies ``velocity_mps``; ``evasive`` flees from
+    captors it sees within ``flee_radius_m`` towards the widest gap between them, avoiding
+    pillars, at up to ``vehicle.max_speed_mps``.
+    """
+
+    behaviour: Literal["static", "waypoints", "constant_velocity", "evasive"] = "static"
+    position: Vec3 = (0.0, 0.0, 2.0)
+    heading_deg: float = 90.0
+    velocity_mps: Vec3 = (0.0, 0.0, 0.0)
+    waypoints: tuple[Waypoint, ...] = ()
+    start_hold_s: NonNegFloat = 0.0
+    flee_radius_m: PositiveFloat = 6.0
+    flee_gain: PositiveFloat = 1.0
+    vehicle: VehicleSpec = VehicleSpec(
+        max_speed_mps=3.0, max_accel_mps2=4.0, radius_m=0.45, size_m=0.9
+    )
+
+    @model_validator(mode="after")
+    def _waypoints_needed(self) -> TargetSpec:
+        if self.behaviour == "waypoints" and not self.waypoints:
+            raise ValueError("target.behaviour 'waypoints' needs at least one entry in waypoints")
+        return self
+
+
+class Pillar(StrictModel):
+    kind: Literal["pillar"] = "pillar"
+    position: Vec2
+    radius_m: PositiveFloat = 0.3
+    height_m: PositiveFloat = 10.0
+
+
+class PillarRow(StrictModel):
+    """Pillars every ``spacing_m`` on the segment from ``start`` to ``end`` (a lane wall)."""
+
+    kind: Literal["row"] = "row"
+    start: Vec2
+    end: Vec2
+    spacing_m: PositiveFloat = 1.5
+    radius_m: PositiveFloat = 0.3
+    height_m: PositiveFloat = 10.0
+
+
+class RandomPillars(StrictModel):
+    """``count`` pillars drawn from the run's seed inside ``area`` (xmin, xmax, ymin, ymax).
+
+    Pillars keep ``min_gap_m`` between surfaces and ``clearance_m`` from the target's and the
+    captors' start positions.
+    """
+
+    kind: Literal["random"] = "random"
+    count: Annotated[int, Field(ge=0, le=500)] = 10
+    area: tuple[float, float, float, float] = (-15.0, 15.0, -15.0, 15.0)
+    radius_range_m: tuple[PositiveFloat, PositiveFloat] = (0.2, 0.6)
+    height_m: PositiveFloat = 10.0
+    min_gap_m: NonNegFloat = 2.0
+    clearance_m: NonNegFloat = 4.0
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RandomPillars:
+        xmin, xmax, ymin, ymax = self.area
+        if xmin >= xmax or ymin >= ymax:
+            raise ValueError("random obstacle area must be (xmin, xmax, ymin, ymax) with min < max")
+        if self.radius_range_m[0] > self.radius_range_m[1]:
+            raise ValueError("radius_range_m must be (low, high) with low <= high")
+        return self
+
+
+ObstacleLayout = Annotated[Pillar | PillarRow | RandomPillars, Field(discriminator="kind")]
+
+
+class Fault(StrictModel):
+    """Captor ``captor`` fails at ``time_s``: it lands (``land``) or hovers in place (``stop``).
+
+    ``visible`` False makes it vanish from every sensor and from collision checks (as if it had
+    been removed); True keeps it as a silent obstacle others still see.
+    """
+
+    captor: Annotated[int, Field(ge=0)]
+    time_s: NonNegFloat
+    mode: Literal["land", "stop"] = "land"
+    visible: bool = True
+
+
+class ScenarioSpec(StrictModel):
+    """Everything that defines an episode except the seed and the controller."""
+
+    name: str
+    description: str = ""
+    duration_s: PositiveFloat = 30.0
+    physics_hz: Annotated[float, Field(gt=0, le=2000)] = 100.0
+    control_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0
+
+    captors: Annotated[int, Field(ge=1, le=1000)] = 4
+    d0: PositiveFloat = 10.0
+    """Average initial captor-to-target distance (m), the x-axis of Table 1."""
+    start_bearing_deg: float = 270.0
+    """World bearing, from the target, of the captors' start area (270 = south = behind)."""
+    start_spread_deg: Annotated[float, Field(ge=0, le=360)] = 60.0
+    start_jitter_m: NonNegFloat = 1.0
+    start_min_separation_m: PositiveFloat = 1.0
+    altitude_m: PositiveFloat = 2.0
+    altitude_jitter_m: NonNegFloat = 0.3
+    captor: VehicleSpec = VehicleSpec()
+    min_speed_mps: NonNegFloat = 0.0
+
+    target: TargetSpec = TargetSpec()
+    obstacles: tuple[ObstacleLayout, ...] = ()
+    faults: tuple[Fault, ...] = ()
+
+    sensing_range_m: PositiveFloat = 20.0
+    latency_s: NonNegFloat = 0.0
+    """Sensing-to-actuation latency: a command computed at t acts from t + latency_s."""
+    start_delay_s: NonNegFloat = 0.0
+    """Captors hover (state INIT) until this time, then start their mission."""
+
+    safe_distance_m: PositiveFloat = 3.0
+    """The safe distance every captor is told: no closer to a target; the encirclement radius."""
+    ring_tolerance_m: PositiveFloat = 1.0
+    stop_speed_mps: PositiveFloat = 0.3
+    sector_offset_deg: float = 0.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ScenarioSpec:
+        if self.physics_hz < self.control_hz:
+            raise ValueError("physics_hz must be at least control_hz")
+        ratio = self.physics_hz / self.control_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("physics_hz must be an integer multiple of control_hz")
+        if self.min_speed_mps > self.captor.max_speed_mps:
+            raise ValueError("min_speed_mps must not exceed captor.max_speed_mps")
+        for fault in self.faults:
+            if fault.captor >= self.captors:
+                raise ValueError(
+                    f"fault names captor {fault.captor} but the scenario has {self.captors} "
+                    f"captors (0..{self.captors - 1})"
+                )
+        return self
+
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def physics_dt(self) -> float:
+        return 1.0 / self.physics_hz
+
+    @property
+    def substeps(self) -> int:
+        return round(self.physics_hz / self.control_hz)

@@ -1,0 +1,46 @@
+"""Frames and rotations.
+
+World frame: ENU (x east, y north, z up). Yaw ``psi`` is the heading of the nose measured
+counter-clockwise from world +x. Body frame (paper Fig. 3): y along the nose, x to the right,
+z up. All functions broadcast over leading axes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def body_to_world(vec_body: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
+    """Rotate body-frame vectors ``(..., 2|3)`` into the world frame for heading ``yaw``."""
+    vec_body = np.asarray(vec_body, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.array(vec_body, copy=True)
+    # right = (sin, -cos), nose = (cos, sin)
+    out[..., 0] = vec_body[..., 0] * s + vec_body[..., 1] * c
+    out[..., 1] = -vec_body[..., 0] * c + vec_body[..., 1] * s
+    return out
+
+
+def world_to_body(vec_world: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
+    """Rotate world-frame vectors ``(..., 2|3)`` into the body frame for heading ``yaw``."""
+    vec_world = np.asarray(vec_world, dtype=float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.array(vec_world, copy=True)
+    out[..., 0] = vec_world[..., 0] * s - vec_world[..., 1] * c
+    out[..., 1] = vec_world[..., 0] * c + vec_world[..., 1] * s
+    return out
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def clip_norm(vec: np.ndarray, max_norm: np.ndarray | float) -> np.ndarray:
+    """Scale vectors along the last axis so that their norm is at most ``max_norm``."""
+    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+    max_norm = np.asarray(max_norm, dtype=float)
+    if max_norm.ndim:
+        max_norm = max_norm[..., None]
+    scale = np.minimum(1.0, max_norm / np.maximum(norm, 1e-12))
+    return vec * scale

@@ -1,0 +1,86 @@
+"""Episode metrics: entrapment success (paper Fig. 8), entrapment error (eq. 11), safety.
+
+Thresholds (documented in docs and in every summary):
+
+* *on the ring*: a captor's horizontal distance to the target is within ``tolerance`` of the
+  encirclement radius (the scenario's safe distance);
+* *stopped*: its speed relative to the target is below ``stop_speed`` (relative, so that a
+  swarm escorting a moving target counts as stopped around it);
+* failed captors never count.
+
+The paper's criterion splits the disc around the target into three fixed 120 deg sectors
+(starting at ``sector_offset``, world frame) and succeeds when each holds at least one captor
+that is stopped on the ring. The rotation-invariant variant succeeds when at least three such
+captors leave no angular gap of 120 deg or more; it implies the paper's criterion.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_SECTOR = 2.0 * np.pi / 3.0
+
+
+def ring_qualified(
+    captor_pos: np.ndarray,
+    captor_vel: np.ndarray,
+    target_pos: np.ndarray,
+    target_vel: np.ndarray,
+    eligible: np.ndarray,
+    radius: float,
+    tolerance: float,
+    stop_speed: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per tick and captor: stopped on the ring (T, n), and the bearing from the target (T, n)."""
+    rel = captor_pos[..., :2] - target_pos[:, None, :2]
+    dist = np.linalg.norm(rel, axis=-1)
+    rel_speed = np.linalg.norm(captor_vel - target_vel[:, None, :], axis=-1)
+    ok = eligible & (np.abs(dist - radius) <= tolerance) & (rel_speed < stop_speed)
+    return ok, np.arctan2(rel[..., 1], rel[..., 0])
+
+
+def sector_success(qualified: np.ndarray, bearing: np.ndarray, offset_rad: float = 0.0):
+    """Paper criterion per tick (T,): every fixed 120 deg sector holds a qualified captor."""
+    sector = np.floor(((bearing - offset_rad) % (2 * np.pi)) / _SECTOR).astype(int)
+    sector = np.minimum(sector, 2)  # guards the floating-point edge at exactly 2*pi
+    hits = np.stack([(qualified & (sector == s)).any(axis=-1) for s in range(3)], axis=-1)
+    return hits.all(axis=-1)
+
+
+def max_gap_success(qualified: np.ndarray, bearing: np.ndarray) -> np.ndarray:
+    """Rotation-invariant criterion per tick (T,): >= 3 qualified captors, every gap < 120 deg."""
+    angles = np.where(qualified, bearing % (2 * np.pi), np.nan)
+    angles = np.sort(angles, axis=-1)  # NaNs sort last
+    count = qualified.sum(axis=-1)
+    gaps = np.diff(angles, axis=-1)  # NaN beyond the valid ones
+    inner = np.nanmax(np.where(np.isnan(gaps), -np.inf, gaps), axis=-1, initial=-np.inf)
+    last = np.take_along_axis(angles, np.maximum(count - 1, 0)[:, None], axis=-1)[:, 0]
+    wrap = angles[:, 0] + 2 * np.pi - last
+    largest = np.maximum(inner, wrap)
+    return (count >= 3) & (largest < _SECTOR)
+
+
+def first_time(times: np.ndarray, mask: np.ndarray) -> float | None:
+    """First time at which ``mask`` holds, or None."""
+    idx = np.flatnonzero(mask)
+    return float(times[idx[0]]) if len(idx) else None
+
+
+def entrapment_error(
+    captor_pos: np.ndarray, target_pos: np.ndarray, eligible: np.ndarray, radius: float
+) -> np.ndarray:
+    """Paper eq. 11 per tick (T,): mean |distance to target - radius| over eligible captors."""
+    dist = np.linalg.norm(captor_pos[..., :2] - target_pos[:, None, :2], axis=-1)
+    err = np.where(eligible, np.abs(dist - radius), 0.0)
+    count = eligible.sum(axis=-1)
+    return np.where(count > 0, err.sum(axis=-1) / np.maximum(count, 1), np.nan)
+
+
+def min_pairwise_distance(captor_pos: np.ndarray, present: np.ndarray) -> float:
+    """Smallest centre distance between two present captors over the episode (inf if < 2)."""
+    delta = captor_pos[:, :, None, :] - captor_pos[:, None, :, :]
+    dist = np.linalg.norm(delta, axis=-1)
+    n = captor_pos.shape[1]
+    both = present[:, :, None] & present[:, None, :] & ~np.eye(n, dtype=bool)[None]
+    dist = np.where(both, dist, np.inf)
+    return float(dist.min()) if dist.size else float("inf")

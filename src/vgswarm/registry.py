@@ -1,0 +1,40 @@
+"""Names a user can pass as ``--controller`` and ``--perception``, and how to build them."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from vgswarm.config import ScenarioSpec
+from vgswarm.errors import ConfigError
+from vgswarm.interface import Controller
+from vgswarm.sim.engine import Sensor
+
+
+def _baseline() -> Controller:
+    from vgswarm.baseline import BaselineController
+
+    return BaselineController()
+
+
+def _oracle(spec: ScenarioSpec) -> Sensor:
+    from vgswarm.perception.oracle import OracleSensor
+
+    return OracleSensor(range_m=spec.sensing_range_m)
+
+
+CONTROLLERS: dict[str, Callable[[], Controller]] = {"baseline": _baseline}
+SENSORS: dict[str, Callable[[ScenarioSpec], Sensor]] = {"oracle": _oracle}
+DEFAULT_CONTROLLER = "baseline"
+DEFAULT_PERCEPTION = "oracle"
+
+
+def make_controller(name: str) -> Controller:
+    if name not in CONTROLLERS:
+        raise ConfigError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
+    return CONTROLLERS[name]()
+
+
+def make_sensor(name: str, spec: ScenarioSpec) -> Sensor:
+    if name not in SENSORS:
+        raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
+    return SENSORS[name](spec)

@@ -1,0 +1,184 @@
+"""An episode's summary, and the files a run writes: trajectory, config, summary, picture."""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from vgswarm import __version__, metrics
+from vgswarm.atomic import write_files_atomically
+from vgswarm.interface import Behaviour
+from vgswarm.sim.engine import Episode
+
+TRAJECTORY = "trajectory.parquet"
+CONFIG = "config.json"
+SUMMARY = "summary.json"
+PICTURE = "trajectory.png"
+
+
+def success_series(ep: Episode) -> dict[str, np.ndarray]:
+    """Per-tick success flags and entrapment error, for the first (only) target."""
+    n = ep.n_captors
+    spec = ep.spec
+    eligible = ~ep.failed
+    qualified, bearing = metrics.ring_qualified(
+        ep.position[:, :n],
+        ep.velocity[:, :n],
+        ep.position[:, n],
+        ep.velocity[:, n],
+        eligible,
+        spec.safe_distance_m,
+        spec.ring_tolerance_m,
+        spec.stop_speed_mps,
+    )
+    return {
+        "sector": metrics.sector_success(qualified, bearing, np.deg2rad(spec.sector_offset_deg)),
+        "max_gap": metrics.max_gap_success(qualified, bearing),
+        "entrapment_error": metrics.entrapment_error(
+            ep.position[:, :n], ep.position[:, n], eligible, spec.safe_distance_m
+        ),
+    }
+
+
+def _round(x: float | None, nd: int = 4) -> float | None:
+    return None if x is None or not np.isfinite(x) else round(float(x), nd)
+
+
+def summarize(ep: Episode) -> dict[str, Any]:
+    """The headline numbers of an episode (``summary.json``)."""
+    n = ep.n_captors
+    series = success_series(ep)
+    success_time = metrics.first_time(ep.time_s, series["sector"])
+    final_dist = np.linalg.norm(ep.position[-1, :n, :2] - ep.position[-1, n, :2], axis=1)
+    present = ~ep.failed
+    seen = np.isin(ep.state, [Behaviour.APPROACHING, Behaviour.DEPARTING, Behaviour.KEEPING])
+    first_seen = metrics.first_time(ep.time_s, seen.any(axis=1))
+    speeds = np.linalg.norm(ep.velocity[:, :n], axis=2)
+    end = success_time if success_time is not None else ep.time_s[-1]
+    window = (ep.time_s >= (first_seen if first_seen is not None else np.inf)) & (ep.time_s <= end)
+    avg_speed = float(speeds[window][present[window]].mean()) if window.any() else None
+    err = series["entrapment_error"]
+    return {
+        "scenario": ep.spec.name,
+        "seed": ep.seed,
+        "controller": ep.controller,
+        "perception": ep.sensor,
+        "duration_s": float(ep.time_s[-1]),
+        "captors": n,
+        "collisions": sum(v for k, v in ep.collision_counts.items() if k.startswith("captor")),
+        "collisions_by_kind": ep.collision_counts,
+        "success_time_s": _round(success_time, 3),
+        "success_time_max_gap_s": _round(metrics.first_time(ep.time_s, series["max_gap"]), 3),
+        "success_at_end": bool(series["sector"][-1]),
+        "first_detection_s": _round(first_seen, 3),
+        "avg_speed_mps": _round(avg_speed),
+        "final_distances_m": [round(float(d), 3) for d in final_dist],
+        "final_entrapment_error_m": _round(err[-1]),
+        "mean_entrapment_error_m": _round(
+            float(np.nanmean(err)) if np.isfinite(err).any() else None
+        ),
+        "min_captor_separation_m": _round(
+            metrics.min_pairwise_distance(ep.position[:, :n], present)
+        ),
+        "criterion": {
+            "ring_radius_m": ep.spec.safe_distance_m,
+            "ring_tolerance_m": ep.spec.ring_tolerance_m,
+            "stop_speed_mps": ep.spec.stop_speed_mps,
+            "sector_offset_deg": ep.spec.sector_offset_deg,
+        },
+        "wall_s": round(ep.wall_s, 3),
+        "realtime_factor": round(float(ep.time_s[-1]) / max(ep.wall_s, 1e-9), 1),
+    }
+
+
+def resolved_config(ep: Episode, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Everything needed to rerun the episode (``config.json``)."""
+    return {
+        "vgswarm_version": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "seed": ep.seed,
+        "controller": ep.controller,
+        "perception": ep.sensor,
+        "scenario": ep.spec.model_dump(mode="json"),
+        "resolved_obstacles": ep.obstacles.round(6).tolist(),
+        **(extra or {}),
+    }
+
+
+def trajectory_table(ep: Episode) -> pa.Table:
+    """Long-format table: one row per control tick and body."""
+    ticks, b = ep.position.shape[:2]
+    n = ep.n_captors
+    state = np.full((ticks, b), -1, dtype=np.int8)
+    state[:, :n] = ep.state
+    failed = np.zeros((ticks, b), dtype=bool)
+    failed[:, :n] = ep.failed
+    columns: dict[str, Any] = {
+        "tick": np.repeat(np.arange(ticks, dtype=np.int32), b),
+        "time_s": np.repeat(ep.time_s, b),
+        "body": np.tile(np.arange(b, dtype=np.int16), ticks),
+        "kind": np.tile(np.where(ep.kind == 0, "captor", "target"), ticks),
+        "x": ep.position[..., 0].ravel(),
+        "y": ep.position[..., 1].ravel(),
+        "z": ep.position[..., 2].ravel(),
+        "vx": ep.velocity[..., 0].ravel(),
+        "vy": ep.velocity[..., 1].ravel(),
+        "vz": ep.velocity[..., 2].ravel(),
+        "yaw": ep.yaw.ravel(),
+        "state": state.ravel(),
+        "state_name": np.array([s.name for s in Behaviour] + ["TARGET"])[state.ravel()],
+        "failed": failed.ravel(),
+    }
+    for name, values in ep.extras.items():
+        full = np.full((ticks, b), np.nan)
+        full[:, :n] = values
+        columns[name] = full.ravel()
+    meta = {"vgswarm.behaviour_codes": json.dumps({s.name: int(s) for s in Behaviour})}
+    return pa.table(columns).replace_schema_metadata(meta)
+
+
+def write_run(
+    ep: Episode, out_dir: Path, picture: bool = True, extra_config: dict | None = None
+) -> dict[str, Any]:
+    """Write the trajectory, resolved config, summary and picture of ``ep`` into ``out_dir``."""
+    summary = summarize(ep)
+
+    def write_json(data: dict[str, Any]):
+        def writer(path: Path) -> None:
+            path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+
+        return writer
+
+    writers = {
+        TRAJECTORY: lambda path: pq.write_table(trajectory_table(ep), path),
+        CONFIG: write_json(resolved_config(ep, extra_config)),
+        SUMMARY: write_json(summary),
+    }
+    if picture:
+        from vgswarm.viz.trajectory import plot_episode
+
+        writers[PICTURE] = lambda path: plot_episode(ep, summary, path)
+    write_files_atomically(Path(out_dir), writers)
+    return summary
+
+
+def load_trajectory(path: str | Path) -> dict[str, np.ndarray]:
+    """Read ``trajectory.parquet`` back into arrays shaped (T, b, ...)."""
+    table = pq.read_table(path)
+    ticks = int(pc.max(table["tick"]).as_py()) + 1
+    b = int(pc.max(table["body"]).as_py()) + 1
+    out = {}
+    for name in table.column_names:
+        col = table[name].to_numpy(zero_copy_only=False)
+        out[name] = col.reshape(ticks, b)
+    out["position"] = np.stack([out["x"], out["y"], out["z"]], axis=-1)
+    out["velocity"] = np.stack([out["vx"], out["vy"], out["vz"]], axis=-1)
+    return out

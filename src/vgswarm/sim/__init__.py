@@ -1,0 +1,1 @@
+"""The built-in multi-UAV simulator: vehicles, targets, obstacles, scenarios and the engine."""

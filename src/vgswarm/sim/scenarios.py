@@ -1,0 +1,366 @@
+"""Scenario registry, user scenario files, ``--set`` overrides, and seeded initial layouts.
+
+Each built-in scenario is a small declarative dict validated into a
+:class:`~vgswarm.config.ScenarioSpec`. A user file (TOML or YAML) holds the same fields, and may
+name a built-in ``base`` whose values it overrides.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from vgswarm.config import Pillar, PillarRow, RandomPillars, ScenarioSpec
+from vgswarm.errors import ScenarioError
+
+# Lanes are 10 m wide: wide enough for a 3 m safe ring to squeeze into an ellipse without
+# pushing captors onto the pillars, narrow enough that the pillars bend the pattern.
+_LANE_HALF_WIDTH_M = 5.0
+
+_BUILTIN: dict[str, dict[str, Any]] = {
+    "open": {
+        "description": "Static target in the open; captors start behind it at average distance "
+        "d0 (paper Table 1).",
+        "duration_s": 20.0,
+    },
+    "dynamic_target": {
+        "description": "Target hovers, then drifts slowly, then escapes fast; captors must "
+        "re-encircle (paper Fig. 10-11).",
+        "duration_s": 50.0,
+        "target": {
+            "behaviour": "waypoints",
+            "start_hold_s": 12.0,
+            "waypoints": [
+                {"position": [0.0, 6.0, 2.0], "speed_mps": 0.5, "hold_s": 4.0},
+                {"position": [0.0, 21.0, 2.0], "speed_mps": 2.5, "hold_s": 0.0},
+            ],
+        },
+    },
+    "parallel_lanes": {
+        "description": "Narrow road between two rows of pillars; the target moves along it and "
+        "the pattern becomes an ellipse (paper Fig. 12A).",
+        "duration_s": 45.0,
+        "d0": 7.0,
+        "start_spread_deg": 40.0,
+        "target": {
+            "behaviour": "waypoints",
+            "position": [0.0, -8.0, 2.0],
+            "start_hold_s": 15.0,
+            "waypoints": [{"position": [0.0, 10.0, 2.0], "speed_mps": 0.6}],
+        },
+        "obstacles": [
+            {
+                "kind": "row",
+                "start": [-_LANE_HALF_WIDTH_M, -30.0],
+                "end": [-_LANE_HALF_WIDTH_M, 30.0],
+            },
+            {
+                "kind": "row",
+                "start": [_LANE_HALF_WIDTH_M, -30.0],
+                "end": [_LANE_HALF_WIDTH_M, 30.0],
+            },
+        ],
+    },
+    "conical_lanes": {
+        "description": "A lane that narrows ahead of the target; the pattern becomes a droplet "
+        "wider on the wide side (paper Fig. 12B).",
+        "duration_s": 45.0,
+        "d0": 7.0,
+        "start_spread_deg": 50.0,
+        "target": {
+            "behaviour": "waypoints",
+            "position": [0.0, -6.0, 2.0],
+            "start_hold_s": 15.0,
+            "waypoints": [{"position": [0.0, 4.0, 2.0], "speed_mps": 0.5}],
+        },
+        "obstacles": [
+            {"kind": "row", "start": [-10.0, -25.0], "end": [-4.5, 15.0]},
+            {"kind": "row", "start": [10.0, -25.0], "end": [4.5, 15.0]},
+        ],
+    },
+    "random_obstacles": {
+        "description": "Pillars scattered at random (drawn from the seed) around a static "
+        "target (paper Fig. 12C-D).",
+        "duration_s": 30.0,
+        "obstacles": [{"kind": "random", "count": 14, "area": [-14, 14, -14, 14]}],
+    },
+    "realworld_replica": {
+        "description": "The paper's outdoor test: 4 captors 15 m behind a target they cannot "
+        "see at first, start at 10 s, 1 m/s, sensing latency.",
+        "duration_s": 90.0,
+        "d0": 15.0,
+        "start_spread_deg": 30.0,
+        "sensing_range_m": 12.0,
+        "latency_s": 0.25,
+        "start_delay_s": 10.0,
+        "captor": {"max_speed_mps": 1.0, "max_accel_mps2": 2.0},
+    },
+    "swarm10": {
+        "description": "Ten captors entrap one static target (paper Fig. 14).",
+        "duration_s": 30.0,
+        "captors": 10,
+        "start_spread_deg": 120.0,
+        "safe_distance_m": 4.0,
+    },
+    "faults": {
+        "description": "Six captors; two fail mid-run (one lands and stays visible, one "
+        "vanishes); the rest still entrap.",
+        "duration_s": 35.0,
+        "captors": 6,
+        "start_spread_deg": 90.0,
+        "faults": [
+            {"captor": 0, "time_s": 6.0, "mode": "land", "visible": True},
+            {"captor": 3, "time_s": 10.0, "mode": "stop", "visible": False},
+        ],
+    },
+    "escape": {
+        "description": "An evasive target flees from the captors it sees towards the widest gap.",
+        "duration_s": 40.0,
+        "captors": 5,
+        "start_spread_deg": 150.0,
+        "target": {
+            "behaviour": "evasive",
+            "flee_radius_m": 7.0,
+            "vehicle": {
+                "max_speed_mps": 1.5,
+                "max_accel_mps2": 3.0,
+                "radius_m": 0.45,
+                "size_m": 0.9,
+            },
+        },
+    },
+}
+
+
+def scenario_names() -> list[str]:
+    """Names of the built-in scenarios, in registry order."""
+    return list(_BUILTIN)
+
+
+def _format_validation_error(err: ValidationError, where: str) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return f"{where}: {loc or 'scenario'}: {first['msg']}{more}"
+
+
+def _validate(data: dict[str, Any], where: str) -> ScenarioSpec:
+    try:
+        return ScenarioSpec.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_validation_error(err, where)) from None
+
+
+def builtin_scenario(name: str) -> ScenarioSpec:
+    """The built-in scenario ``name``; unknown names list the known ones."""
+    if name not in _BUILTIN:
+        raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(_BUILTIN)}")
+    return _validate({"name": name, **_BUILTIN[name]}, f"built-in scenario {name!r}")
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_scenario_file(path: str | Path) -> ScenarioSpec:
+    """Read a user scenario from TOML (``.toml``) or YAML (``.yaml``/``.yml``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {str(path)!r} does not exist or is not a file")
+    text = path.read_text(encoding="utf-8")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".toml":
+            data = tomllib.loads(text)
+        elif suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(text)
+        else:
+            raise ScenarioError(
+                f"scenario file {str(path)!r}: unknown extension {suffix!r}; use .toml, .yaml or "
+                ".yml"
+            )
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
+        detail = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ScenarioError(f"scenario file {str(path)!r} is not valid {suffix[1:]}: {detail}")
+    if not isinstance(data, dict):
+        raise ScenarioError(f"scenario file {str(path)!r} must hold a table of settings")
+    base = data.pop("base", None)
+    if base is not None:
+        if base not in _BUILTIN:
+            raise ScenarioError(
+                f"scenario file {str(path)!r}: unknown base {base!r}; known: {', '.join(_BUILTIN)}"
+            )
+        data = _deep_merge({"name": base, **_BUILTIN[base]}, data)
+    data.setdefault("name", path.stem)
+    return _validate(data, f"scenario file {str(path)!r}")
+
+
+def settable_keys(model: type[BaseModel] = ScenarioSpec, prefix: str = "") -> list[str]:
+    """Every dotted key ``--set`` accepts: scalar fields and nested model fields."""
+    keys: list[str] = []
+    for name, field in model.model_fields.items():
+        annotation = field.annotation
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            keys.extend(settable_keys(annotation, f"{prefix}{name}."))
+        else:
+            keys.append(f"{prefix}{name}")
+    return keys
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def apply_overrides(spec: ScenarioSpec, overrides: list[str] | dict[str, Any]) -> ScenarioSpec:
+    """Apply ``KEY=VALUE`` overrides (values parsed as JSON where possible, else strings)."""
+    if isinstance(overrides, dict):
+        items = list(overrides.items())
+    else:
+        items = []
+        for item in overrides:
+            key, sep, value = item.partition("=")
+            if not sep or not key.strip():
+                raise ScenarioError(f"--set expects KEY=VALUE, got {item!r}")
+            items.append((key.strip(), _parse_value(value.strip())))
+    valid = settable_keys()
+    data = spec.model_dump(mode="json")
+    for key, value in items:
+        if key not in valid:
+            raise ScenarioError(f"unknown scenario key {key!r}; valid keys: {', '.join(valid)}")
+        node = data
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node[part]
+        node[leaf] = value
+    return _validate(data, f"scenario {spec.name!r} with overrides")
+
+
+def resolve_scenario(
+    name: str | None = None, file: str | Path | None = None, overrides: list[str] | None = None
+) -> ScenarioSpec:
+    """The scenario a run uses: built-in ``name`` or a ``file``, then the overrides."""
+    if (name is None) == (file is None):
+        raise ScenarioError("give exactly one of a scenario name or a scenario file")
+    spec = load_scenario_file(file) if file is not None else builtin_scenario(name)
+    return apply_overrides(spec, overrides or []) if overrides else spec
+
+
+# ----------------------------------------------------------------------------- initial layout
+
+
+@dataclass(frozen=True, slots=True)
+class InitialLayout:
+    """Where everything starts, drawn from the seed."""
+
+    captor_position: np.ndarray  # (n, 3)
+    captor_yaw: np.ndarray  # (n,)
+    target_position: np.ndarray  # (1, 3)
+    target_yaw: np.ndarray  # (1,)
+    obstacles: np.ndarray  # (k, 4) [x, y, radius, height]
+
+
+def _row_pillars(row: PillarRow) -> np.ndarray:
+    start, end = np.asarray(row.start), np.asarray(row.end)
+    length = float(np.linalg.norm(end - start))
+    count = int(np.floor(length / row.spacing_m)) + 1
+    frac = np.linspace(0.0, 1.0, count) if count > 1 else np.zeros(1)
+    xy = start + frac[:, None] * (end - start)
+    return np.column_stack([xy, np.full(count, row.radius_m), np.full(count, row.height_m)])
+
+
+def _random_pillars(
+    layout: RandomPillars, keep_clear: np.ndarray, placed: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    xmin, xmax, ymin, ymax = layout.area
+    pillars: list[np.ndarray] = []
+    existing = placed.copy()
+    attempts = 0
+    while len(pillars) < layout.count:
+        attempts += 1
+        if attempts > 200 * max(layout.count, 1):
+            raise ScenarioError(
+                f"could not place {layout.count} random pillars in area {layout.area} with "
+                f"min_gap_m={layout.min_gap_m} and clearance_m={layout.clearance_m}; "
+                "lower count or gaps, or enlarge the area"
+            )
+        xy = np.array([rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)])
+        radius = rng.uniform(*layout.radius_range_m)
+        if len(keep_clear) and np.min(np.linalg.norm(keep_clear - xy, axis=1)) < (
+            layout.clearance_m + radius
+        ):
+            continue
+        if len(existing):
+            gaps = np.linalg.norm(existing[:, :2] - xy, axis=1) - existing[:, 2] - radius
+            if np.min(gaps) < layout.min_gap_m:
+                continue
+        pillar = np.array([xy[0], xy[1], radius, layout.height_m])
+        pillars.append(pillar)
+        existing = np.vstack([existing, pillar])
+    return np.array(pillars).reshape(-1, 4)
+
+
+def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator):
+    n = spec.captors
+    spread = np.deg2rad(spec.start_spread_deg)
+    centre = np.deg2rad(spec.start_bearing_deg)
+    for _ in range(200):
+        if n == 1 or spread == 0.0:
+            bearings = np.full(n, centre)
+        else:
+            slot = spread / n
+            bearings = centre - spread / 2 + slot * (np.arange(n) + 0.5)
+            bearings = bearings + rng.uniform(-0.35, 0.35, n) * slot
+        dist = spec.d0 + rng.uniform(-spec.start_jitter_m, spec.start_jitter_m, n)
+        dist = dist - dist.mean() + spec.d0  # the average initial distance is exactly d0
+        xy = target_xy + dist[:, None] * np.column_stack([np.cos(bearings), np.sin(bearings)])
+        pair = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(n) * 1e9
+        if np.all(dist > spec.safe_distance_m * 0.5) and pair.min() >= spec.start_min_separation_m:
+            z = spec.altitude_m + rng.uniform(-spec.altitude_jitter_m, spec.altitude_jitter_m, n)
+            to_target = target_xy - xy
+            yaw = np.arctan2(to_target[:, 1], to_target[:, 0])
+            return np.column_stack([xy, z]), yaw
+    raise ScenarioError(
+        f"cannot place {n} captors at average distance d0={spec.d0} m within a "
+        f"{spec.start_spread_deg} deg spread keeping {spec.start_min_separation_m} m apart; "
+        "raise d0 or start_spread_deg"
+    )
+
+
+def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
+    """Draw the initial layout of ``spec`` from ``rng`` (deterministic for a given seed)."""
+    target_pos = np.asarray(spec.target.position, dtype=float)[None, :]
+    captor_pos, captor_yaw = _captor_starts(spec, target_pos[0, :2], rng)
+    fixed = [np.empty((0, 4))]
+    for layout in spec.obstacles:
+        if isinstance(layout, Pillar):
+            fixed.append(np.array([[*layout.position, layout.radius_m, layout.height_m]]))
+        elif isinstance(layout, PillarRow):
+            fixed.append(_row_pillars(layout))
+    obstacles = np.vstack(fixed)
+    keep_clear = np.vstack([target_pos[:, :2], captor_pos[:, :2]])
+    for layout in spec.obstacles:
+        if isinstance(layout, RandomPillars):
+            obstacles = np.vstack([obstacles, _random_pillars(layout, keep_clear, obstacles, rng)])
+    return InitialLayout(
+        captor_position=captor_pos,
+        captor_yaw=captor_yaw,
+        target_position=target_pos,
+        target_yaw=np.array([np.deg2rad(spec.target.heading_deg)]),
+        obstacles=obstacles,
+    )
