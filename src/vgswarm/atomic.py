@@ -40,7 +40,9 @@ def ensure_writable_dir(path: Path) -> Path:
         probe = tempfile.NamedTemporaryFile(dir=path, prefix=".probe-", delete=True)
         probe.close()
     except OSError as err:
-        raise ConfigError(f"output directory {str(path)!r} cannot be written: {err.strerror}")
+        raise ConfigError(
+            f"output directory {str(path)!r} cannot be written: {err.strerror}"
+        ) from None
     return path
 
 

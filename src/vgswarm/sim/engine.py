@@ -227,7 +227,7 @@ def run_episode(
 
     rec_pos[ticks], rec_vel[ticks], rec_yaw[ticks] = state.position, state.velocity, state.yaw
     rec_state[ticks], rec_failed[ticks] = states, failed
-    for name, values in rec_extras.items():
+    for values in rec_extras.values():
         values[ticks] = values[ticks - 1]
 
     return Episode(

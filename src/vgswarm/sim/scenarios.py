@@ -194,7 +194,9 @@ def load_scenario_file(path: str | Path) -> ScenarioSpec:
             )
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
         detail = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise ScenarioError(f"scenario file {str(path)!r} is not valid {suffix[1:]}: {detail}")
+        raise ScenarioError(
+            f"scenario file {str(path)!r} is not valid {suffix[1:]}: {detail}"
+        ) from None
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario file {str(path)!r} must hold a table of settings")
     base = data.pop("base", None)
