@@ -11,7 +11,7 @@ Thresholds (documented in docs and in every summary):
 The paper's criterion splits the disc around the target into three fixed 120 deg sectors
 (starting at ``sector_offset``, world frame) and succeeds when each holds at least one captor
 that is stopped on the ring. The rotation-invariant variant succeeds when at least three such
-captors leave no angular gap of 120 deg or more; it implies the paper's criterion.
+captors leave no angular gap over 120 deg; it implies the paper's criterion.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def sector_success(qualified: np.ndarray, bearing: np.ndarray, offset_rad: float
 
 
 def max_gap_success(qualified: np.ndarray, bearing: np.ndarray) -> np.ndarray:
-    """Rotation-invariant criterion per tick (T,): >= 3 qualified captors, every gap < 120 deg."""
+    """Rotation-invariant criterion per tick (T,): >= 3 qualified captors, no gap over 120 deg."""
     angles = np.where(qualified, bearing % (2 * np.pi), np.nan)
     angles = np.sort(angles, axis=-1)  # NaNs sort last
     count = qualified.sum(axis=-1)
@@ -57,7 +57,7 @@ def max_gap_success(qualified: np.ndarray, bearing: np.ndarray) -> np.ndarray:
     last = np.take_along_axis(angles, np.maximum(count - 1, 0)[:, None], axis=-1)[:, 0]
     wrap = angles[:, 0] + 2 * np.pi - last
     largest = np.maximum(inner, wrap)
-    return (count >= 3) & (largest < _SECTOR)
+    return (count >= 3) & (largest <= _SECTOR + 1e-9)
 
 
 def first_time(times: np.ndarray, mask: np.ndarray) -> float | None:

@@ -148,7 +148,8 @@ def _format_validation_error(err: ValidationError, where: str) -> str:
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"])
     more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    return f"{where}: {loc or 'scenario'}: {first['msg']}{more}"
+    msg = first["msg"].removeprefix("Value error, ")
+    return f"{where}: {loc or 'scenario'}: {msg}{more}"
 
 
 def _validate(data: dict[str, Any], where: str) -> ScenarioSpec:

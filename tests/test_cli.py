@@ -1,0 +1,91 @@
+import json
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from vgswarm.cli import app
+from vgswarm.results import load_trajectory
+
+runner = CliRunner()
+
+
+def _invoke(*args):
+    return runner.invoke(app, list(args))
+
+
+def test_run_writes_every_promised_file(tmp_path):
+    out = tmp_path / "run"
+    res = _invoke("run", "--scenario", "open", "--seed", "0", "--duration", "3", "--out",
+                  str(out), "--json", "--controller", "baseline")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    for key in ("scenario", "seed", "duration_s", "collisions", "final_distances_m",
+                "success_time_s"):
+        assert key in summary
+    assert summary["duration_s"] == pytest.approx(3.0)
+    assert {p.name for p in out.iterdir()} == {
+        "trajectory.parquet", "config.json", "summary.json", "trajectory.png"}
+    config = json.loads((out / "config.json").read_text())
+    assert config["seed"] == 0 and config["scenario"]["duration_s"] == 3.0
+    traj = load_trajectory(out / "trajectory.parquet")
+    assert traj["position"].shape == (61, 5, 3)
+    assert set(pq.read_table(out / "trajectory.parquet").column_names) >= {
+        "time_s", "x", "y", "z", "vx", "vy", "vz", "state", "state_name"}
+    assert (out / "trajectory.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_set_overrides_reach_the_config(tmp_path):
+    res = _invoke("run", "--scenario", "open", "--set", "d0=14", "--set", "captors=6",
+                  "--duration", "1", "--out", str(tmp_path), "--json")
+    assert res.exit_code == 0, res.output
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["scenario"]["d0"] == 14 and config["scenario"]["captors"] == 6
+
+
+def test_scenarios_lists_descriptions():
+    res = _invoke("scenarios")
+    assert res.exit_code == 0 and "parallel_lanes" in res.stdout and "Table 1" in res.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scenario", "mars"], "unknown scenario 'mars'"),
+        (["--set", "bogus=1"], "unknown scenario key 'bogus'"),
+        (["--set", "captor.max_speed_mps=-3"], "greater than 0"),
+        (["--duration", "0"], "duration_s"),
+        (["--controller", "magic"], "unknown controller 'magic'"),
+        (["--scenario-file", "/nonexistent.toml"], "does not exist"),
+        (["--out", "/proc/forbidden"], "cannot be written"),
+        (["--seed", "-1"], "non-negative"),
+    ],
+)
+def test_bad_input_is_one_line_error(args, message, tmp_path):
+    if "--out" not in args:
+        args = [*args, "--out", str(tmp_path / "o")]
+    res = _invoke("run", *args)
+    assert res.exit_code != 0
+    assert message in res.output
+    assert "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
+def test_malformed_scenario_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("captors = [")
+    res = _invoke("run", "--scenario-file", str(bad), "--out", str(tmp_path / "o"))
+    assert res.exit_code == 2 and "not valid toml" in res.output
+
+
+def test_interrupted_run_writes_nothing(tmp_path, monkeypatch):
+    import vgswarm.sim.engine as engine
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(engine, "run_episode", boom)
+    out = tmp_path / "o"
+    res = _invoke("run", "--out", str(out))
+    assert res.exit_code == 130 and "no results were written" in res.output
+    assert not any(p for p in out.iterdir() if not p.name.startswith("."))

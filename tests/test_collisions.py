@@ -1,0 +1,35 @@
+import numpy as np
+
+from vgswarm.sim.collisions import CollisionMonitor, body_contacts, obstacle_contacts
+
+
+def test_sphere_contacts_and_presence():
+    pos = np.array([[0.0, 0, 2], [0.35, 0, 2], [5.0, 0, 2]])
+    radius = np.array([0.2, 0.2, 0.45])
+    contacts = body_contacts(pos, radius, np.ones(3, bool))
+    assert contacts[0, 1] and not contacts[0, 2] and not contacts[1, 0]
+    assert not body_contacts(pos, radius, np.array([True, False, True])).any()
+
+
+def test_pillar_contact_respects_height():
+    pillars = np.array([[1.0, 0.0, 0.3, 3.0]])
+    radius = np.full(2, 0.2)
+    low = obstacle_contacts(np.array([[0.55, 0, 2.0], [0.55, 0, 3.5]]), radius, np.ones(2, bool),
+                            pillars)
+    assert low[:, 0].tolist() == [True, False]
+
+
+def test_monitor_counts_onsets_not_contact_steps():
+    mon = CollisionMonitor(n_captors=2, n_bodies=3, n_obstacles=1)
+    pillars = np.array([[10.0, 0, 0.3, 5.0]])
+    radius = np.array([0.2, 0.2, 0.45])
+    touching = np.array([[0.0, 0, 2], [0.3, 0, 2], [5.0, 0, 2]])
+    apart = np.array([[0.0, 0, 2], [3.0, 0, 2], [5.0, 0, 2]])
+    for pos in (apart, touching, touching, touching, apart, touching):
+        mon.update(0.0, pos, radius, np.ones(3, bool), pillars)
+    assert mon.counts()["captor-captor"] == 2
+    mon.update(0.0, np.array([[9.6, 0, 2], [4.3, 0, 2], [4.6, 0, 2]]), radius, np.ones(3, bool),
+               pillars)
+    counts = mon.counts()
+    assert counts["captor-obstacle"] == 1 and counts["captor-target"] == 1
+    assert mon.captor_collisions() == 4

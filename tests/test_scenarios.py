@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+
+from vgswarm.errors import ScenarioError
+from vgswarm.sim.scenarios import (
+    apply_overrides,
+    build_layout,
+    builtin_scenario,
+    load_scenario_file,
+    scenario_names,
+    settable_keys,
+)
+
+REQUIRED = {"open", "dynamic_target", "parallel_lanes", "conical_lanes", "random_obstacles",
+            "realworld_replica", "swarm10", "faults"}
+
+
+def test_registry_has_the_paper_scenarios():
+    assert REQUIRED <= set(scenario_names())
+    for name in scenario_names():
+        assert builtin_scenario(name).description
+
+
+def test_unknown_scenario_lists_known():
+    with pytest.raises(ScenarioError, match="known: open"):
+        builtin_scenario("nope")
+
+
+def test_average_initial_distance_is_d0_and_drawn_from_seed():
+    spec = apply_overrides(builtin_scenario("open"), ["d0=14", "captors=6"])
+    a = build_layout(spec, np.random.default_rng(3))
+    b = build_layout(spec, np.random.default_rng(3))
+    c = build_layout(spec, np.random.default_rng(4))
+    dist = np.linalg.norm(a.captor_position[:, :2] - a.target_position[0, :2], axis=1)
+    assert len(dist) == 6 and dist.mean() == pytest.approx(14.0)
+    assert np.array_equal(a.captor_position, b.captor_position)
+    assert not np.array_equal(a.captor_position, c.captor_position)
+    # behind the target (south), noses towards it
+    assert np.all(a.captor_position[:, 1] < a.target_position[0, 1])
+
+
+def test_random_obstacles_seeded_and_clear_of_starts():
+    spec = builtin_scenario("random_obstacles")
+    a = build_layout(spec, np.random.default_rng(0))
+    b = build_layout(spec, np.random.default_rng(1))
+    assert len(a.obstacles) == 14 and not np.array_equal(a.obstacles, b.obstacles)
+    starts = np.vstack([a.target_position[:, :2], a.captor_position[:, :2]])
+    gap = np.linalg.norm(starts[:, None] - a.obstacles[None, :, :2], axis=2) - a.obstacles[:, 2]
+    assert gap.min() >= 4.0
+
+
+def test_lanes_are_rows_of_pillars():
+    obstacles = build_layout(builtin_scenario("parallel_lanes"), np.random.default_rng(0)).obstacles
+    assert set(np.round(np.abs(obstacles[:, 0]), 6)) == {5.0}
+    assert len(obstacles) == 2 * 41
+
+
+def test_override_errors_are_clear():
+    spec = builtin_scenario("open")
+    with pytest.raises(ScenarioError, match="unknown scenario key 'bogus'; valid keys: name"):
+        apply_overrides(spec, ["bogus=1"])
+    with pytest.raises(ScenarioError, match="captor.max_speed_mps"):
+        apply_overrides(spec, ["captor.max_speed_mps=-1"])
+    with pytest.raises(ScenarioError, match="duration_s"):
+        apply_overrides(spec, ["duration_s=0"])
+    with pytest.raises(ScenarioError, match="KEY=VALUE"):
+        apply_overrides(spec, ["d0"])
+    with pytest.raises(ScenarioError, match="fault names captor 3 but the scenario has 3"):
+        apply_overrides(builtin_scenario("faults"), ["captors=3"])
+    assert "target.vehicle.max_speed_mps" in settable_keys()
+
+
+def test_scenario_files_toml_and_yaml(tmp_path):
+    toml = tmp_path / "mine.toml"
+    toml.write_text(
+        'base = "open"\ncaptors = 5\n[[obstacles]]\nkind = "pillar"\nposition = [3.0, 3.0]\n'
+    )
+    spec = load_scenario_file(toml)
+    assert spec.name == "open" and spec.captors == 5 and len(spec.obstacles) == 1
+    yml = tmp_path / "mine.yaml"
+    yml.write_text("name: custom\ncaptors: 3\ntarget:\n  behaviour: evasive\n")
+    spec = load_scenario_file(yml)
+    assert spec.name == "custom" and spec.target.behaviour == "evasive"
+
+
+@pytest.mark.parametrize(
+    ("text", "suffix", "message"),
+    [
+        ("captors = [", ".toml", "not valid toml"),
+        ("captors: [1", ".yaml", "not valid yaml"),
+        ("captors = -2", ".toml", "captors: Input should be greater than or equal to 1"),
+        ("speed = 3", ".toml", "speed: Extra inputs are not permitted"),
+        ('base = "mars"', ".toml", "unknown base 'mars'"),
+        ("[target]\nbehaviour = 'waypoints'", ".toml", "needs at least one entry"),
+        ("- 1\n- 2", ".yaml", "must hold a table"),
+        ("x", ".json", "unknown extension"),
+    ],
+)
+def test_scenario_file_errors(tmp_path, text, suffix, message):
+    path = tmp_path / f"bad{suffix}"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario_file(path)
+
+
+def test_missing_file():
+    with pytest.raises(ScenarioError, match="does not exist"):
+        load_scenario_file("/nonexistent/x.toml")
