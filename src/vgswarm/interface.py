@@ -34,7 +34,7 @@ class Perception:
     Positions are relative to the drone, in its body frame, in metres. Obstacles are vertical
     pillars: ``obstacles`` holds the point of the pillar axis at the drone's altitude.
     ``own_velocity`` is the drone's odometry (its own motion, body frame); drones know their own
-    motion, never anyone else's.
+    motion (velocity and yaw rate), never anyone else's.
     """
 
     time_s: float
@@ -46,6 +46,7 @@ class Perception:
     obstacle_radius: np.ndarray  # (n, Ko)
     obstacle_mask: np.ndarray  # (n, Ko) bool
     own_velocity: np.ndarray  # (n, 3)
+    own_yaw_rate: np.ndarray | None = None  # (n,) rad/s from the gyro; None: not measured
 
     @property
     def n_drones(self) -> int:
@@ -64,6 +65,7 @@ class Perception:
             self.obstacle_radius[sl],
             self.obstacle_mask[sl],
             self.own_velocity[sl],
+            None if self.own_yaw_rate is None else self.own_yaw_rate[sl],
         )
 
 

@@ -16,15 +16,21 @@ def _baseline() -> Controller:
     return BaselineController()
 
 
+def _vgrn() -> Controller:
+    from vgswarm.agent import VgrnController
+
+    return VgrnController()
+
+
 def _oracle(spec: ScenarioSpec) -> Sensor:
     from vgswarm.perception.oracle import OracleSensor
 
     return OracleSensor(range_m=spec.sensing_range_m)
 
 
-CONTROLLERS: dict[str, Callable[[], Controller]] = {"baseline": _baseline}
+CONTROLLERS: dict[str, Callable[[], Controller]] = {"vgrn": _vgrn, "baseline": _baseline}
 SENSORS: dict[str, Callable[[ScenarioSpec], Sensor]] = {"oracle": _oracle}
-DEFAULT_CONTROLLER = "baseline"
+DEFAULT_CONTROLLER = "vgrn"
 DEFAULT_PERCEPTION = "oracle"
 
 

@@ -60,4 +60,5 @@ class OracleSensor:
             obstacle_radius=np.broadcast_to(obstacles[:, 2], (n, len(obstacles))).copy(),
             obstacle_mask=obs_seen,
             own_velocity=own_velocity_body,
+            own_yaw_rate=yaw_rate,
         )

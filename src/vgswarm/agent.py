@@ -1,0 +1,300 @@
+"""One drone's V-GRN controller (paper Fig. 2 and 6), batched over drones.
+
+Per control tick and drone, from that drone's own perception only:
+
+1. **Memory.** The last seen target position is kept in the body frame and moved by the
+   drone's own motion (odometry), so a target lost for a moment is still tracked.
+2. **Upper layer.** The pattern field M (targets and obstacles, eq. 5-9) gives the pattern
+   level C_P (:mod:`vgswarm.grn.pattern`) and the drone's own concentration C_C = M(0).
+3. **FSM.** The offset ``(C_C - C_P) / |grad M|`` (metres to the contour, positive outside)
+   selects APPROACHING / DEPARTING / KEEPING with hysteresis (:mod:`vgswarm.behavior`).
+4. **Lower layer.** Costs on 180 directions x 5 circles (:mod:`vgswarm.grn.motion`); the
+   lowest summed cost gives the direction, the state gives the step ``s``, eq. 10 the velocity.
+
+Motion costs, all in metres (field differences divided by ``|grad M|`` at the drone, so that the
+terms are comparable however far the target is):
+
+* APPROACHING ``(M - C_C) / g``: descend the pattern field (towards the target);
+* DEPARTING ``-(M - C_C) / g``: climb it (away from the target);
+* KEEPING ``|M - C_P| / g``: stay on the contour;
+* SEARCHING: progress along the search heading (or towards where the target was last seen).
+
+Every state adds ``w_spread * N_spread`` (neighbour concentration with a long diffusion
+length, which spreads drones along the pattern) and ``w_hazard * H`` (short-range concentration
+of neighbours and pillar surfaces, plus a hard penalty inside the clearance), which keeps drones
+apart. Eq. 8's fused M is what sets the pattern and the FSM; the neighbour terms act on motion
+only (DESIGN §3), which is why they are separate terms here rather than inside M.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, is_dataclass, replace
+from dataclasses import field as dc_field
+from typing import Any
+
+import numpy as np
+
+from vgswarm.behavior import FsmParams, next_state
+from vgswarm.errors import ConfigError
+from vgswarm.grn.field import FieldParams, source_sum
+from vgswarm.grn.motion import SamplingParams, best_direction, eq10_velocity, sample_points
+from vgswarm.grn.pattern import PatternParams, entrapping_pattern, pattern_field
+from vgswarm.interface import Behaviour, Command, Mission, Perception
+
+_TRACKING = (Behaviour.APPROACHING, Behaviour.DEPARTING, Behaviour.KEEPING)
+
+
+@dataclass(frozen=True)
+class MotionParams:
+    """Weights and speed rule of the lower layer (see module docstring and docs/vgrn.md)."""
+
+    speed_gain: float = 1.5  # 1/s: step s = gain * distance to the pattern (approach/depart)
+    keep_gain: float = 10.0  # m/s per unit of spreading pressure while keeping
+    keep_max_speed: float = 3.0  # m/s
+    keep_deadband_mps: float = 0.05
+    settle_deadband_m: float = 0.05
+    settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
+    settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
+    brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d
+    spread_length_m: float = 4.0
+    w_spread: float = 3.0
+    hazard_length_m: float = 0.5
+    w_hazard: float = 6.0
+    neighbour_clearance_m: float = 0.8  # centre distance below which a sample is forbidden
+    obstacle_clearance_m: float = 0.45  # surface distance below which a sample is forbidden
+    forbidden_cost: float = 1e3
+    search_speed: float = 2.0
+    search_turn_sigma: float = 0.4  # rad/s/sqrt(s) random walk of the search heading
+    vertical_gain: float = 1.0  # the k of eq. 10 on dh
+    k: float = 1.0  # the scaling factor k of eq. 10
+    gradient_step_m: float = 0.05
+    reached_m: float = 1.0  # close enough to where the target was last seen
+
+
+@dataclass(frozen=True)
+class VgrnParams:
+    """Every V-GRN setting; ``pattern.safe_distance_m`` is replaced by the mission's."""
+
+    field: FieldParams = dc_field(default_factory=FieldParams)
+    pattern: PatternParams = dc_field(default_factory=PatternParams)
+    sampling: SamplingParams = dc_field(default_factory=SamplingParams)
+    fsm: FsmParams = dc_field(default_factory=FsmParams)
+    motion: MotionParams = dc_field(default_factory=MotionParams)
+
+
+def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams:
+    """Return ``params`` with dotted overrides such as ``{"field.theta": 0.4}``."""
+    for key, value in overrides.items():
+        group, _, name = key.partition(".")
+        sub = getattr(params, group, None)
+        if not is_dataclass(sub) or name not in {f.name for f in fields(sub)}:
+            valid = [
+                f"{g.name}.{f.name}"
+                for g in fields(params)
+                for f in fields(getattr(params, g.name))
+            ]
+            raise ConfigError(f"unknown V-GRN parameter {key!r}; valid: {', '.join(valid)}")
+        try:
+            params = replace(
+                params, **{group: replace(sub, **{name: type(getattr(sub, name))(value)})}
+            )
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"V-GRN parameter {key}={value!r}: {err}") from None
+    return params
+
+
+class VgrnController:
+    """The V-GRN controller of every captor; row ``i`` uses drone ``i``'s perception only."""
+
+    name = "vgrn"
+
+    def __init__(self, params: VgrnParams | None = None) -> None:
+        self.params = params or VgrnParams()
+        self._samples = sample_points(self.params.sampling)
+        h = self.params.motion.gradient_step_m
+        self._probe = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
+
+    def reset(self, n_drones: int, mission: Mission, rng: np.random.Generator) -> None:
+        self.mission = mission
+        self.rng = rng
+        self.pattern_params = replace(self.params.pattern, safe_distance_m=mission.safe_distance)
+        self.state = np.full(n_drones, Behaviour.INIT, dtype=np.int8)
+        self.memory = np.zeros((n_drones, 3))
+        self.ever_seen = np.zeros(n_drones, dtype=bool)
+        self.lost_time = np.full(n_drones, np.inf)
+        self.heading = np.zeros(n_drones)  # search heading offset from the nose (rad)
+        self.goto_memory = np.zeros(n_drones, dtype=bool)
+        self.last_pattern = None
+
+    # ------------------------------------------------------------------ memory
+    def _propagate_memory(self, perception: Perception) -> None:
+        dt = self.mission.control_dt
+        moved = self.memory - perception.own_velocity * dt
+        if perception.own_yaw_rate is not None:
+            # The body frame turned by w*dt counter-clockwise: world-fixed points turn back.
+            a = -perception.own_yaw_rate * dt
+            c, s = np.cos(a), np.sin(a)
+            x, y = moved[:, 0].copy(), moved[:, 1].copy()
+            moved[:, 0] = c * x - s * y
+            moved[:, 1] = s * x + c * y
+        self.memory = moved
+
+    def act(self, perception: Perception, active: np.ndarray) -> Command:
+        prm, mp, m = self.params, self.params.motion, self.mission
+        n = perception.n_drones
+        dt = m.control_dt
+        self._propagate_memory(perception)
+
+        targets, tmask = perception.targets, perception.target_mask
+        seen = tmask.any(axis=1)
+        if targets.shape[1]:
+            dist = np.where(tmask, np.linalg.norm(targets[..., :2], axis=-1), np.inf)
+            nearest = targets[np.arange(n), np.argmin(dist, axis=1)]
+            self.memory = np.where(seen[:, None], nearest, self.memory)
+        was_tracking = self.ever_seen & ~seen
+        self.lost_time = np.where(seen, 0.0, self.lost_time + dt)
+        self.ever_seen |= seen
+        tracking = seen | (self.ever_seen & (self.lost_time <= prm.fsm.lost_timeout_s))
+        # Lost too long: first fly to where the target was last seen, then search at random.
+        lost_now = was_tracking & ~tracking & np.isin(self.state, _TRACKING)
+        self.goto_memory = (self.goto_memory | lost_now) & ~seen
+        reached = np.linalg.norm(self.memory[:, :2], axis=1) < mp.reached_m
+        self.goto_memory &= ~reached
+
+        # Map used by the upper layer: what is seen, else the remembered target.
+        remembered = tracking & ~seen
+        map_targets = np.concatenate([targets, self.memory[:, None, :]], axis=1)
+        map_mask = np.concatenate([tmask, remembered[:, None]], axis=1)
+        obstacles, oradius, omask = (
+            perception.obstacles,
+            perception.obstacle_radius,
+            perception.obstacle_mask,
+        )
+        pattern = entrapping_pattern(
+            map_targets, map_mask, obstacles, oradius, omask, prm.field, self.pattern_params
+        )
+        self.last_pattern = pattern
+        probe = pattern_field(
+            self._probe, map_targets, map_mask, obstacles, oradius, omask, prm.field
+        )
+        c_c = probe[:, 0]
+        h = mp.gradient_step_m
+        grad = np.column_stack([probe[:, 1] - probe[:, 2], probe[:, 3] - probe[:, 4]]) / (2 * h)
+        g = np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
+        c_p = np.where(tracking, pattern.level, np.nan)
+        offset = np.where(tracking, (c_c - np.nan_to_num(c_p)) / g, 0.0)
+
+        started = np.asarray(active, dtype=bool)
+        self.state = next_state(self.state, tracking, offset, started, np.zeros(n, bool), prm.fsm)
+        state = self.state
+
+        # ---------------------------------------------------------------- lower layer
+        pts = self._samples
+        m_pat = pattern_field(pts, map_targets, map_mask, obstacles, oradius, omask, prm.field)
+        rel = (m_pat - c_c[:, None]) / g[:, None]
+        cost = np.where(
+            (state == Behaviour.APPROACHING)[:, None],
+            rel,
+            np.where(
+                (state == Behaviour.DEPARTING)[:, None],
+                -rel,
+                np.abs(m_pat - np.nan_to_num(c_p)[:, None]) / g[:, None],
+            ),
+        )
+        search_dir = self._search_direction(seen)
+        search_cost = -(pts @ search_dir.T).T  # (n, P): progress along the search heading
+        searching = state == Behaviour.SEARCHING
+        cost = np.where(searching[:, None], search_cost, cost)
+        hazard, spread, forbidden = self._neighbour_and_obstacle_terms(perception, pts)
+        cost = cost + mp.w_spread * spread + mp.w_hazard * hazard + forbidden
+
+        idx, _ = best_direction(cost, prm.sampling)
+        theta = prm.sampling.angles[idx]
+
+        # Dynamic step s: far from the pattern fast, on it slow, braking so as not to overshoot.
+        distance = np.abs(offset)
+        step = np.minimum(mp.speed_gain * distance, np.sqrt(2.0 * mp.brake_decel * distance))
+        step = np.clip(step, m.min_speed, m.max_speed)
+        # Keeping: step from the spreading pressure, the neighbour-field gradient along the
+        # contour; it vanishes when neighbours are evenly spaced on the pattern.
+        normal = grad / g[:, None]
+        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+        spread_probe = self._spread_field(perception, self._probe)
+        spread_grad = np.column_stack(
+            [spread_probe[:, 1] - spread_probe[:, 2], spread_probe[:, 3] - spread_probe[:, 4]]
+        ) / (2 * h)
+        pressure = mp.w_spread * np.abs(np.einsum("ij,ij->i", spread_grad, tangent))
+        keep_step = np.clip(mp.keep_gain * pressure, 0.0, mp.keep_max_speed)
+        keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
+        keeping = state == Behaviour.KEEPING
+        step = np.where(keeping, keep_step, step)
+        step = np.where(searching, min(mp.search_speed, m.max_speed), step)
+        dh = np.where(tracking, self.memory[:, 2], 0.0)
+        velocity = eq10_velocity(theta, step, mp.vertical_gain * dh, mp.k)
+        # Keeping: the sampled direction moves drones along the contour (the five circles favour
+        # chords of it); the remaining offset is closed along the field gradient, normal to it.
+        settle_error = offset - mp.settle_bias_m
+        settle = np.where(
+            np.abs(settle_error) > mp.settle_deadband_m, -mp.settle_gain * settle_error, 0.0
+        )
+        velocity[:, :2] += np.where(keeping, settle, 0.0)[:, None] * normal
+        speed = np.linalg.norm(velocity, axis=1)
+        velocity *= np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
+        velocity = np.where(started[:, None], velocity, 0.0)
+        return Command(
+            velocity=velocity,
+            yaw_rate=np.zeros(n),
+            state=state.copy(),
+            extras={
+                "c_c": c_c,
+                "c_p": c_p,
+                "pattern_offset_m": np.where(tracking, offset, np.nan),
+            },
+        )
+
+    def _search_direction(self, seen: np.ndarray) -> np.ndarray:
+        """Unit search direction (n, 2) in the body frame: a slowly wandering heading, or the
+        remembered target position after a loss."""
+        mp = self.params.motion
+        dt = self.mission.control_dt
+        self.heading = self.heading + self.rng.normal(0.0, mp.search_turn_sigma, len(seen)) * (
+            np.sqrt(dt)
+        )
+        self.heading = np.clip(self.heading, -np.pi / 2, np.pi / 2)
+        wander = np.column_stack([np.sin(self.heading), np.cos(self.heading)])
+        to_memory = self.memory[:, :2] / np.maximum(
+            np.linalg.norm(self.memory[:, :2], axis=1, keepdims=True), 1e-9
+        )
+        return np.where(self.goto_memory[:, None], to_memory, wander)
+
+    def _spread_field(self, perception: Perception, pts: np.ndarray) -> np.ndarray:
+        return source_sum(
+            pts,
+            perception.neighbours,
+            perception.neighbour_mask,
+            self.params.motion.spread_length_m,
+            self.params.field.neighbour_radius_m,
+        )
+
+    def _neighbour_and_obstacle_terms(self, perception: Perception, pts: np.ndarray):
+        mp, fp = self.params.motion, self.params.field
+        nb, nmask = perception.neighbours, perception.neighbour_mask
+        obs, orad, omask = (
+            perception.obstacles,
+            perception.obstacle_radius,
+            perception.obstacle_mask,
+        )
+        spread = self._spread_field(perception, pts)
+        hazard = source_sum(pts, nb, nmask, mp.hazard_length_m, fp.neighbour_radius_m)
+        forbidden = np.zeros_like(hazard)
+        if nb.shape[1]:
+            d = np.linalg.norm(pts[None, :, None, :] - nb[:, None, :, :2], axis=-1)
+            close = ((d < mp.neighbour_clearance_m) & nmask[:, None, :]).any(axis=-1)
+            forbidden += close * mp.forbidden_cost
+        if obs.shape[1]:
+            hazard = hazard + source_sum(pts, obs, omask, mp.hazard_length_m, orad)
+            d = np.linalg.norm(pts[None, :, None, :] - obs[:, None, :, :2], axis=-1)
+            surface = d - orad[:, None, :]
+            close = ((surface < mp.obstacle_clearance_m) & omask[:, None, :]).any(axis=-1)
+            forbidden += close * mp.forbidden_cost
+        return hazard, spread, forbidden
