@@ -64,11 +64,18 @@ class MotionParams:
     obstacle_clearance_m: float = 0.45  # surface distance below which a sample is forbidden
     forbidden_cost: float = 1e3
     search_speed: float = 2.0
-    search_turn_sigma: float = 0.4  # rad/s/sqrt(s) random walk of the search heading
+    search_turn_sigma: float = 0.15  # rad/sqrt(s): random walk of the search heading
+    search_max_turn_rad: float = 0.5  # the heading wanders at most this far from its leg
+    search_leg_s: float = 20.0  # after this long without a find, sweep back the other way
+    safety_radius_m: float = 1.1  # centre distance to a neighbour where the safety filter acts
+    obstacle_safety_m: float = 0.6  # surface distance to a pillar where it acts
+    safety_gain: float = 2.0  # 1/s push away inside the safety radius
     vertical_gain: float = 1.0  # the k of eq. 10 on dh
     k: float = 1.0  # the scaling factor k of eq. 10
     gradient_step_m: float = 0.05
     reached_m: float = 1.0  # close enough to where the target was last seen
+    obstacle_reach_drone_m: float = 6.0  # pillars farther than this from the drone ...
+    obstacle_reach_target_m: float = 12.0  # ... and from the target are ignored
 
 
 @dataclass(frozen=True)
@@ -122,7 +129,9 @@ class VgrnController:
         self.memory = np.zeros((n_drones, 3))
         self.ever_seen = np.zeros(n_drones, dtype=bool)
         self.lost_time = np.full(n_drones, np.inf)
-        self.heading = np.zeros(n_drones)  # search heading offset from the nose (rad)
+        self.heading = np.zeros(n_drones)  # search heading wander around the leg (rad)
+        self.search_leg = np.zeros(n_drones)  # leg direction from the nose (rad)
+        self.search_time = np.zeros(n_drones)
         self.goto_memory = np.zeros(n_drones, dtype=bool)
         self.last_pattern = None
 
@@ -165,17 +174,18 @@ class VgrnController:
         remembered = tracking & ~seen
         map_targets = np.concatenate([targets, self.memory[:, None, :]], axis=1)
         map_mask = np.concatenate([tmask, remembered[:, None]], axis=1)
-        obstacles, oradius, omask = (
-            perception.obstacles,
-            perception.obstacle_radius,
-            perception.obstacle_mask,
+        obstacles, oradius, omask = self._relevant_obstacles(perception, tracking)
+        perception = replace(
+            perception, obstacles=obstacles, obstacle_radius=oradius, obstacle_mask=omask
         )
         pattern = entrapping_pattern(
             map_targets, map_mask, obstacles, oradius, omask, prm.field, self.pattern_params
         )
         self.last_pattern = pattern
+        # C_C on the same field as C_P: only the target group the pattern is built around.
+        pattern_mask = map_mask & pattern.enclosed
         probe = pattern_field(
-            self._probe, map_targets, map_mask, obstacles, oradius, omask, prm.field
+            self._probe, map_targets, pattern_mask, obstacles, oradius, omask, prm.field
         )
         c_c = probe[:, 0]
         h = mp.gradient_step_m
@@ -190,7 +200,7 @@ class VgrnController:
 
         # ---------------------------------------------------------------- lower layer
         pts = self._samples
-        m_pat = pattern_field(pts, map_targets, map_mask, obstacles, oradius, omask, prm.field)
+        m_pat = pattern_field(pts, map_targets, pattern_mask, obstacles, oradius, omask, prm.field)
         rel = (m_pat - c_c[:, None]) / g[:, None]
         cost = np.where(
             (state == Behaviour.APPROACHING)[:, None],
@@ -201,9 +211,9 @@ class VgrnController:
                 np.abs(m_pat - np.nan_to_num(c_p)[:, None]) / g[:, None],
             ),
         )
-        search_dir = self._search_direction(seen)
-        search_cost = -(pts @ search_dir.T).T  # (n, P): progress along the search heading
         searching = state == Behaviour.SEARCHING
+        search_dir = self._search_direction(searching & started)
+        search_cost = -(pts @ search_dir.T).T  # (n, P): progress along the search heading
         cost = np.where(searching[:, None], search_cost, cost)
         hazard, spread, forbidden = self._neighbour_and_obstacle_terms(perception, pts)
         cost = cost + mp.w_spread * spread + mp.w_hazard * hazard + forbidden
@@ -238,6 +248,7 @@ class VgrnController:
             np.abs(settle_error) > mp.settle_deadband_m, -mp.settle_gain * settle_error, 0.0
         )
         velocity[:, :2] += np.where(keeping, settle, 0.0)[:, None] * normal
+        velocity[:, :2] = self._safety_filter(velocity[:, :2], perception)
         speed = np.linalg.norm(velocity, axis=1)
         velocity *= np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
         velocity = np.where(started[:, None], velocity, 0.0)
@@ -252,20 +263,82 @@ class VgrnController:
             },
         )
 
-    def _search_direction(self, seen: np.ndarray) -> np.ndarray:
-        """Unit search direction (n, 2) in the body frame: a slowly wandering heading, or the
-        remembered target position after a loss."""
+    def _search_direction(self, searching: np.ndarray) -> np.ndarray:
+        """Unit search direction (n, 2) in the body frame: a slowly wandering heading along a
+        leg that reverses every ``search_leg_s``, or the remembered target position after a
+        loss."""
         mp = self.params.motion
         dt = self.mission.control_dt
-        self.heading = self.heading + self.rng.normal(0.0, mp.search_turn_sigma, len(seen)) * (
+        self.search_time = np.where(searching, self.search_time + dt, 0.0)
+        sweep_back = self.search_time > mp.search_leg_s
+        self.search_leg = np.where(sweep_back, self.search_leg + np.pi, self.search_leg)
+        self.search_time = np.where(sweep_back, 0.0, self.search_time)
+        self.heading = self.heading + self.rng.normal(0.0, mp.search_turn_sigma, len(searching)) * (
             np.sqrt(dt)
         )
-        self.heading = np.clip(self.heading, -np.pi / 2, np.pi / 2)
-        wander = np.column_stack([np.sin(self.heading), np.cos(self.heading)])
+        self.heading = np.clip(self.heading, -mp.search_max_turn_rad, mp.search_max_turn_rad)
+        heading = self.heading + self.search_leg
+        wander = np.column_stack([np.sin(heading), np.cos(heading)])
         to_memory = self.memory[:, :2] / np.maximum(
             np.linalg.norm(self.memory[:, :2], axis=1, keepdims=True), 1e-9
         )
         return np.where(self.goto_memory[:, None], to_memory, wander)
+
+    def _relevant_obstacles(self, perception: Perception, tracking: np.ndarray):
+        """Drop pillars too far to matter, from both the drone and the tracked target.
+
+        A pillar acts on motion within a few metres of the drone and on the pattern within a
+        few diffusion lengths of the target; beyond both its contribution is below 1e-3 of the
+        field, and skipping it saves most of the work in long lanes.
+        """
+        mp = self.params.motion
+        obs, rad, mask = perception.obstacles, perception.obstacle_radius, perception.obstacle_mask
+        if obs.shape[1] == 0:
+            return obs, rad, mask
+        surface_me = np.linalg.norm(obs[..., :2], axis=-1) - rad
+        surface_target = np.linalg.norm(obs[..., :2] - self.memory[:, None, :2], axis=-1) - rad
+        keep = mask & (
+            (surface_me < mp.obstacle_reach_drone_m)
+            | (tracking[:, None] & (surface_target < mp.obstacle_reach_target_m))
+        )
+        return _compact(keep, obs, rad)
+
+    def _safety_filter(self, velocity: np.ndarray, perception: Perception) -> np.ndarray:
+        """Remove velocity towards anything inside its safety radius and push away from it.
+
+        The sampled costs already steer clear of neighbours and pillars; this last check also
+        covers the normal settling term and the motion of neighbours during the sensing delay.
+        """
+        mp = self.params.motion
+        rel = [perception.neighbours[..., :2], perception.obstacles[..., :2]]
+        depth = [
+            np.where(
+                perception.neighbour_mask,
+                mp.safety_radius_m - np.linalg.norm(rel[0], axis=-1),
+                -1.0,
+            ),
+            np.where(
+                perception.obstacle_mask,
+                mp.obstacle_safety_m + perception.obstacle_radius - np.linalg.norm(rel[1], axis=-1),
+                -1.0,
+            ),
+        ]
+        out = velocity.copy()
+        for r, d in zip(rel, depth, strict=True):
+            if r.shape[1] == 0:
+                continue
+            inside = d > 0  # (n, K)
+            if not inside.any():
+                continue
+            unit = r / np.maximum(np.linalg.norm(r, axis=-1, keepdims=True), 1e-9)
+            # Strip the component towards each intruder (closest first is unnecessary: the
+            # projections only ever remove approach speed).
+            for k in np.flatnonzero(inside.any(axis=0)):
+                towards = np.einsum("ij,ij->i", out, unit[:, k])
+                cut = inside[:, k] & (towards > 0)
+                out -= np.where(cut, towards, 0.0)[:, None] * unit[:, k]
+            out -= ((mp.safety_gain * np.where(inside, d, 0.0))[..., None] * unit).sum(axis=1)
+        return out
 
     def _spread_field(self, perception: Perception, pts: np.ndarray) -> np.ndarray:
         return source_sum(
@@ -279,22 +352,40 @@ class VgrnController:
     def _neighbour_and_obstacle_terms(self, perception: Perception, pts: np.ndarray):
         mp, fp = self.params.motion, self.params.field
         nb, nmask = perception.neighbours, perception.neighbour_mask
-        obs, orad, omask = (
-            perception.obstacles,
-            perception.obstacle_radius,
-            perception.obstacle_mask,
-        )
+        obs, orad = perception.obstacles, perception.obstacle_radius
+        # Only pillars within reach of the samples can matter for hazard and clearance.
+        reach = self.params.sampling.radii[-1] + 4.0 * mp.hazard_length_m
+        near = perception.obstacle_mask & (np.linalg.norm(obs[..., :2], axis=-1) - orad < reach)
+        obs, orad, omask = _compact(near, obs, orad)
         spread = self._spread_field(perception, pts)
         hazard = source_sum(pts, nb, nmask, mp.hazard_length_m, fp.neighbour_radius_m)
         forbidden = np.zeros_like(hazard)
         if nb.shape[1]:
-            d = np.linalg.norm(pts[None, :, None, :] - nb[:, None, :, :2], axis=-1)
-            close = ((d < mp.neighbour_clearance_m) & nmask[:, None, :]).any(axis=-1)
+            close = _within(pts, nb, np.where(nmask, mp.neighbour_clearance_m, -1.0))
             forbidden += close * mp.forbidden_cost
         if obs.shape[1]:
             hazard = hazard + source_sum(pts, obs, omask, mp.hazard_length_m, orad)
-            d = np.linalg.norm(pts[None, :, None, :] - obs[:, None, :, :2], axis=-1)
-            surface = d - orad[:, None, :]
-            close = ((surface < mp.obstacle_clearance_m) & omask[:, None, :]).any(axis=-1)
+            close = _within(pts, obs, np.where(omask, orad + mp.obstacle_clearance_m, -1.0))
             forbidden += close * mp.forbidden_cost
         return hazard, spread, forbidden
+
+
+def _compact(keep: np.ndarray, positions: np.ndarray, radius: np.ndarray):
+    """Gather the kept objects of every row to the front and drop columns nobody keeps."""
+    width = int(keep.sum(axis=1).max(initial=0))
+    if width == keep.shape[1]:
+        return positions, radius, keep
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    return (
+        np.take_along_axis(positions, order[..., None], axis=1),
+        np.take_along_axis(radius, order, axis=1),
+        np.take_along_axis(keep, order, axis=1),
+    )
+
+
+def _within(points: np.ndarray, centres: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """(B, P) bool: point p lies within ``reach (B, K)`` of some centre ``(B, K, 2|3)``."""
+    dx = points[None, :, None, 0] - centres[:, None, :, 0]
+    dy = points[None, :, None, 1] - centres[:, None, :, 1]
+    r2 = np.where(reach > 0, reach * reach, -1.0)[:, None, :]
+    return (dx * dx + dy * dy < r2).any(axis=-1)

@@ -39,6 +39,39 @@ def ring_qualified(
     return ok, np.arctan2(rel[..., 1], rel[..., 0])
 
 
+def contour_qualified(
+    captor_pos: np.ndarray,
+    captor_vel: np.ndarray,
+    target_pos: np.ndarray,
+    target_vel: np.ndarray,
+    eligible: np.ndarray,
+    ray_angles: np.ndarray,
+    radii: np.ndarray,
+    tolerance: float,
+    stop_speed: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`ring_qualified`, but the ring is a star-shaped contour around the target.
+
+    ``radii (T, R)`` are the contour's distances from the target along ``ray_angles (R,)``
+    (world frame, uniformly spaced from ``ray_angles[0]``); a captor qualifies when it is
+    stopped within ``tolerance`` of the contour along its own bearing.
+    """
+    rel = captor_pos[..., :2] - target_pos[:, None, :2]
+    dist = np.linalg.norm(rel, axis=-1)
+    bearing = np.arctan2(rel[..., 1], rel[..., 0])
+    n_rays = len(ray_angles)
+    pos = ((bearing - ray_angles[0]) % (2 * np.pi)) / (2 * np.pi) * n_rays
+    lo = np.floor(pos).astype(int) % n_rays
+    hi = (lo + 1) % n_rays
+    frac = pos - np.floor(pos)
+    r_lo = np.take_along_axis(radii, lo, axis=1)
+    r_hi = np.take_along_axis(radii, hi, axis=1)
+    contour_r = (1 - frac) * r_lo + frac * r_hi
+    rel_speed = np.linalg.norm(captor_vel - target_vel[:, None, :], axis=-1)
+    ok = eligible & (np.abs(dist - contour_r) <= tolerance) & (rel_speed < stop_speed)
+    return ok, bearing
+
+
 def sector_success(qualified: np.ndarray, bearing: np.ndarray, offset_rad: float = 0.0):
     """Paper criterion per tick (T,): every fixed 120 deg sector holds a qualified captor."""
     sector = np.floor(((bearing - offset_rad) % (2 * np.pi)) / _SECTOR).astype(int)

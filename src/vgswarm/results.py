@@ -38,13 +38,55 @@ def success_series(ep: Episode) -> dict[str, np.ndarray]:
         spec.ring_tolerance_m,
         spec.stop_speed_mps,
     )
+    offset = np.deg2rad(spec.sector_offset_deg)
+    angles, radii = true_pattern_radii(ep)
+    on_pattern, pattern_bearing = metrics.contour_qualified(
+        ep.position[:, :n],
+        ep.velocity[:, :n],
+        ep.position[:, n],
+        ep.velocity[:, n],
+        eligible,
+        angles,
+        radii,
+        spec.ring_tolerance_m,
+        spec.stop_speed_mps,
+    )
     return {
-        "sector": metrics.sector_success(qualified, bearing, np.deg2rad(spec.sector_offset_deg)),
+        "sector": metrics.sector_success(qualified, bearing, offset),
+        "pattern_sector": metrics.sector_success(on_pattern, pattern_bearing, offset),
+        "pattern_radius_mean": radii.mean(axis=1),
         "max_gap": metrics.max_gap_success(qualified, bearing),
         "entrapment_error": metrics.entrapment_error(
             ep.position[:, :n], ep.position[:, n], eligible, spec.safe_distance_m
         ),
     }
+
+
+def true_pattern_radii(ep: Episode, recompute_m: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """The V-GRN pattern around the true target among the true pillars, per tick.
+
+    Ground truth for the pattern-shaped success criterion (ellipse in lanes, droplet in a
+    cone). Recomputed only when the target has moved ``recompute_m`` since the last time.
+    Returns ray angles (R,) and radii (T, R).
+    """
+    from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+
+    n = ep.n_captors
+    params = PatternParams(safe_distance_m=ep.spec.safe_distance_m)
+    target = ep.position[:, n, :2]
+    radii = np.empty((len(target), params.n_rays))
+    angles = None
+    last = None
+    for k, xy in enumerate(target):
+        if last is None or np.linalg.norm(xy - last) > recompute_m:
+            obs = ep.obstacles
+            near = np.linalg.norm(obs[:, :2] - xy, axis=1) - obs[:, 2] < 15.0
+            pat = entrapping_pattern(
+                xy[None], None, obs[near, :2], obs[near, 2], None, pattern_params=params
+            )
+            angles, current, last = pat.ray_angles, pat.radii, xy
+        radii[k] = current
+    return angles, radii
 
 
 def _round(x: float | None, nd: int = 4) -> float | None:
@@ -76,6 +118,10 @@ def summarize(ep: Episode) -> dict[str, Any]:
         "collisions_by_kind": ep.collision_counts,
         "success_time_s": _round(success_time, 3),
         "success_time_max_gap_s": _round(metrics.first_time(ep.time_s, series["max_gap"]), 3),
+        "pattern_success_time_s": _round(
+            metrics.first_time(ep.time_s, series["pattern_sector"]), 3
+        ),
+        "pattern_success_at_end": bool(series["pattern_sector"][-1]),
         "success_at_end": bool(series["sector"][-1]),
         "first_detection_s": _round(first_seen, 3),
         "avg_speed_mps": _round(avg_speed),

@@ -38,7 +38,7 @@ class SamplingParams:
 
 
 def sample_points(params: SamplingParams) -> np.ndarray:
-    """Sample offsets ``(D * C, 2)`` in the body frame, direction-major (D directions, C circles)."""
+    """Sample offsets ``(D * C, 2)`` in the body frame, direction-major (D dirs, C circles)."""
     theta = params.angles[:, None]
     r = params.radii[None, :]
     pts = np.stack([r * np.sin(theta), r * np.cos(theta)], axis=-1)  # (D, C, 2)

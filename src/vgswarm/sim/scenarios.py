@@ -81,8 +81,8 @@ _BUILTIN: dict[str, dict[str, Any]] = {
             "waypoints": [{"position": [0.0, 4.0, 2.0], "speed_mps": 0.5}],
         },
         "obstacles": [
-            {"kind": "row", "start": [-10.0, -25.0], "end": [-4.5, 15.0]},
-            {"kind": "row", "start": [10.0, -25.0], "end": [4.5, 15.0]},
+            {"kind": "row", "start": [-11.0, -20.0], "end": [-4.0, 8.0]},
+            {"kind": "row", "start": [11.0, -20.0], "end": [4.0, 8.0]},
         ],
     },
     "random_obstacles": {

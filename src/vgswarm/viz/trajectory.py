@@ -10,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.patches import Circle
 
 from vgswarm.interface import Behaviour
@@ -27,6 +28,23 @@ STATE_COLOURS = {
 Overlay = Callable[[Any, Any], None]
 
 
+def _draw_true_pattern(ax, ep, target_xy: np.ndarray) -> None:
+    """The V-GRN entrapping pattern around the target's final position (ground truth)."""
+    from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+
+    obs = ep.obstacles
+    pat = entrapping_pattern(
+        target_xy[None],
+        None,
+        obs[:, :2],
+        obs[:, 2],
+        None,
+        pattern_params=PatternParams(safe_distance_m=ep.spec.safe_distance_m),
+    )
+    ring = np.vstack([pat.contour, pat.contour[:1]])
+    ax.plot(ring[:, 0], ring[:, 1], color="#27ae60", lw=1.6, zorder=3, label="V-GRN pattern")
+
+
 def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | None = None) -> None:
     """Draw the top view of ``ep`` into the PNG file ``path``."""
     n = ep.n_captors
@@ -40,6 +58,7 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
             ax.add_patch(Circle((x, y), r, color="#555555", zorder=2))
     if overlay is not None:
         overlay(ax, ep)
+    _draw_true_pattern(ax, ep, target[-1, :2])
     ax.add_patch(
         Circle(
             target[-1, :2],
