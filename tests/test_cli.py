@@ -16,28 +16,71 @@ def _invoke(*args):
 
 def test_run_writes_every_promised_file(tmp_path):
     out = tmp_path / "run"
-    res = _invoke("run", "--scenario", "open", "--seed", "0", "--duration", "3", "--out",
-                  str(out), "--json", "--controller", "baseline")
+    res = _invoke(
+        "run",
+        "--scenario",
+        "open",
+        "--seed",
+        "0",
+        "--duration",
+        "3",
+        "--out",
+        str(out),
+        "--json",
+        "--controller",
+        "baseline",
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
-    for key in ("scenario", "seed", "duration_s", "collisions", "final_distances_m",
-                "success_time_s"):
+    for key in (
+        "scenario",
+        "seed",
+        "duration_s",
+        "collisions",
+        "final_distances_m",
+        "success_time_s",
+    ):
         assert key in summary
     assert summary["duration_s"] == pytest.approx(3.0)
     assert {p.name for p in out.iterdir()} == {
-        "trajectory.parquet", "config.json", "summary.json", "trajectory.png"}
+        "trajectory.parquet",
+        "config.json",
+        "summary.json",
+        "trajectory.png",
+    }
     config = json.loads((out / "config.json").read_text())
     assert config["seed"] == 0 and config["scenario"]["duration_s"] == 3.0
     traj = load_trajectory(out / "trajectory.parquet")
     assert traj["position"].shape == (61, 5, 3)
     assert set(pq.read_table(out / "trajectory.parquet").column_names) >= {
-        "time_s", "x", "y", "z", "vx", "vy", "vz", "state", "state_name"}
+        "time_s",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "state",
+        "state_name",
+    }
     assert (out / "trajectory.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_set_overrides_reach_the_config(tmp_path):
-    res = _invoke("run", "--scenario", "open", "--set", "d0=14", "--set", "captors=6",
-                  "--duration", "1", "--out", str(tmp_path), "--json")
+    res = _invoke(
+        "run",
+        "--scenario",
+        "open",
+        "--set",
+        "d0=14",
+        "--set",
+        "captors=6",
+        "--duration",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--json",
+    )
     assert res.exit_code == 0, res.output
     config = json.loads((tmp_path / "config.json").read_text())
     assert config["scenario"]["d0"] == 14 and config["scenario"]["captors"] == 6

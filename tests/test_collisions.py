@@ -14,8 +14,9 @@ def test_sphere_contacts_and_presence():
 def test_pillar_contact_respects_height():
     pillars = np.array([[1.0, 0.0, 0.3, 3.0]])
     radius = np.full(2, 0.2)
-    low = obstacle_contacts(np.array([[0.55, 0, 2.0], [0.55, 0, 3.5]]), radius, np.ones(2, bool),
-                            pillars)
+    low = obstacle_contacts(
+        np.array([[0.55, 0, 2.0], [0.55, 0, 3.5]]), radius, np.ones(2, bool), pillars
+    )
     assert low[:, 0].tolist() == [True, False]
 
 
@@ -28,8 +29,9 @@ def test_monitor_counts_onsets_not_contact_steps():
     for pos in (apart, touching, touching, touching, apart, touching):
         mon.update(0.0, pos, radius, np.ones(3, bool), pillars)
     assert mon.counts()["captor-captor"] == 2
-    mon.update(0.0, np.array([[9.6, 0, 2], [4.3, 0, 2], [4.6, 0, 2]]), radius, np.ones(3, bool),
-               pillars)
+    mon.update(
+        0.0, np.array([[9.6, 0, 2], [4.3, 0, 2], [4.6, 0, 2]]), radius, np.ones(3, bool), pillars
+    )
     counts = mon.counts()
     assert counts["captor-obstacle"] == 1 and counts["captor-target"] == 1
     assert mon.captor_collisions() == 4

@@ -26,9 +26,11 @@ def test_every_scenario_builds_and_runs(name):
 
 
 def test_same_seed_bit_identical_different_seed_differs():
-    a, b, c = _run("random_obstacles", 5, duration_s=4.0), _run(
-        "random_obstacles", 5, duration_s=4.0
-    ), _run("random_obstacles", 6, duration_s=4.0)
+    a, b, c = (
+        _run("random_obstacles", 5, duration_s=4.0),
+        _run("random_obstacles", 5, duration_s=4.0),
+        _run("random_obstacles", 6, duration_s=4.0),
+    )
     assert np.array_equal(a.position, b.position) and np.array_equal(a.state, b.state)
     assert not np.array_equal(a.position, c.position)
 
@@ -97,8 +99,18 @@ def test_controller_sees_only_its_own_row():
     sensor = OracleSensor()
     from vgswarm.sim.world import WorldView
 
-    world = WorldView(0.0, ep.position[5], ep.velocity[5], ep.yaw[5], ep.kind, ep.radius,
-                      np.ones(len(ep.kind)), np.ones(len(ep.kind), bool), ep.obstacles, 4)
+    world = WorldView(
+        0.0,
+        ep.position[5],
+        ep.velocity[5],
+        ep.yaw[5],
+        ep.kind,
+        ep.radius,
+        np.ones(len(ep.kind)),
+        np.ones(len(ep.kind), bool),
+        ep.obstacles,
+        4,
+    )
     p = sensor.sense(world, np.zeros((4, 3)), np.zeros(4), 0.05)
     for c in (ctrl_a, ctrl_b):
         c.reset(4, mission_for(spec), np.random.default_rng(0))

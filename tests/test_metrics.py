@@ -14,8 +14,9 @@ def _ring(angles_deg, radius=3.0, speed=0.0):
 
 def _qualify(angles, **kw):
     pos, vel = _ring(angles, **kw)
-    return metrics.ring_qualified(pos, vel, np.zeros((1, 3)), np.zeros((1, 3)),
-                                  np.ones(pos.shape[:2], bool), 3.0, 0.5, 0.3)
+    return metrics.ring_qualified(
+        pos, vel, np.zeros((1, 3)), np.zeros((1, 3)), np.ones(pos.shape[:2], bool), 3.0, 0.5, 0.3
+    )
 
 
 @pytest.mark.parametrize(

@@ -19,4 +19,4 @@ def test_ci_runs_the_readme_test_command():
 
 def test_readme_quick_start_has_run_command():
     readme = (ROOT / "README.md").read_text()
-    assert 'python -m pip install . && vgswarm run --scenario open --seed 0' in readme
+    assert "python -m pip install . && vgswarm run --scenario open --seed 0" in readme

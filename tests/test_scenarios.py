@@ -11,8 +11,16 @@ from vgswarm.sim.scenarios import (
     settable_keys,
 )
 
-REQUIRED = {"open", "dynamic_target", "parallel_lanes", "conical_lanes", "random_obstacles",
-            "realworld_replica", "swarm10", "faults"}
+REQUIRED = {
+    "open",
+    "dynamic_target",
+    "parallel_lanes",
+    "conical_lanes",
+    "random_obstacles",
+    "realworld_replica",
+    "swarm10",
+    "faults",
+}
 
 
 def test_registry_has_the_paper_scenarios():

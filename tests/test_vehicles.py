@@ -63,5 +63,7 @@ def test_body_frame_convention():
     rng = np.random.default_rng(1)
     v, yaw = rng.normal(size=(20, 3)), rng.uniform(-np.pi, np.pi, 20)
     assert np.allclose(world_to_body(body_to_world(v, yaw), yaw), v)
-    world = command_to_world(np.array([[0.0, 1, 0], [0.0, 1, 0]]), np.zeros(2), np.array([1, 0], bool))
+    world = command_to_world(
+        np.array([[0.0, 1, 0], [0.0, 1, 0]]), np.zeros(2), np.array([1, 0], bool)
+    )
     assert np.allclose(world, [[1, 0, 0], [0, 1, 0]])

@@ -1,0 +1,171 @@
+"""The V-GRN controller: hand-made motion cases, memory, and closed-loop behaviour."""
+
+import numpy as np
+import pytest
+
+from vgswarm.agent import VgrnController, override_params
+from vgswarm.errors import ConfigError
+from vgswarm.grn.motion import SamplingParams, best_direction, eq10_velocity, sample_points
+from vgswarm.interface import Behaviour, Mission, Perception
+from vgswarm.perception.oracle import OracleSensor
+from vgswarm.results import success_series, summarize
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+MISSION = Mission(
+    control_dt=0.05,
+    max_speed=5.0,
+    min_speed=0.0,
+    safe_distance=3.0,
+    altitude=2.0,
+    sensing_range=20.0,
+)
+
+
+def perception(target=None, neighbours=(), obstacles=(), n=1, velocity=(0.0, 0.0, 0.0)):
+    t = np.zeros((n, 1, 3))
+    tmask = np.zeros((n, 1), bool)
+    if target is not None:
+        t[:, 0] = target
+        tmask[:] = True
+    nb = np.array(neighbours, float).reshape(1, -1, 3).repeat(n, 0)
+    ob = np.array([o[:3] for o in obstacles], float).reshape(1, -1, 3).repeat(n, 0)
+    orad = np.array([o[3] for o in obstacles], float).reshape(1, -1).repeat(n, 0)
+    return Perception(
+        0.0,
+        t,
+        tmask,
+        nb,
+        np.ones(nb.shape[:2], bool),
+        ob,
+        orad,
+        np.ones(ob.shape[:2], bool),
+        np.tile(velocity, (n, 1)),
+        np.zeros(n),
+    )
+
+
+def controller(n=1):
+    c = VgrnController()
+    c.reset(n, MISSION, np.random.default_rng(0))
+    c.act(perception(n=n), np.ones(n, bool))  # leave INIT
+    return c
+
+
+def heading_deg(cmd):
+    v = cmd.velocity[0]
+    return np.degrees(np.arctan2(v[0], v[1])) % 360  # from the nose, towards the right
+
+
+def test_sampling_geometry_follows_the_paper():
+    sp = SamplingParams()
+    pts = sample_points(sp).reshape(180, 5, 2)
+    assert np.allclose(np.linalg.norm(pts, axis=-1)[0], [0.5, 1.1, 1.7, 2.3, 2.9])
+    assert np.allclose(pts[0, 0], [0.0, 0.5]) and np.allclose(pts[45, 0], [0.5, 0.0])
+    cost = np.ones((1, 900))
+    cost[0, 10 * 5 : (10 + 1) * 5] = 0.0
+    idx, _ = best_direction(cost, sp)
+    assert idx[0] == 10
+    v = eq10_velocity(np.array([np.pi / 2]), np.array([2.0]), np.array([0.5]), 1.0)
+    assert np.allclose(v, [[2.0, 0.0, 0.5]])
+
+
+def test_approach_heads_for_a_target_ahead():
+    c = controller()
+    cmd = c.act(perception(target=(0.0, 12.0, 0.0)), np.ones(1, bool))
+    assert cmd.state[0] == Behaviour.APPROACHING
+    assert heading_deg(cmd) == pytest.approx(0.0, abs=2.1)
+    assert np.linalg.norm(cmd.velocity[0]) > 2.0
+
+
+def test_approach_turns_towards_a_target_on_the_right():
+    c = controller()
+    cmd = c.act(perception(target=(10.0, 0.0, 0.0)), np.ones(1, bool))
+    assert heading_deg(cmd) == pytest.approx(90.0, abs=2.1)
+
+
+def test_depart_moves_away_from_a_close_target():
+    c = controller()
+    cmd = c.act(perception(target=(0.0, 1.2, 0.0)), np.ones(1, bool))
+    assert cmd.state[0] == Behaviour.DEPARTING
+    assert heading_deg(cmd) == pytest.approx(180.0, abs=2.1)
+
+
+def test_pillar_in_the_way_deflects_the_approach():
+    c = controller()
+    cmd = c.act(
+        perception(target=(0.0, 12.0, 0.0), obstacles=[(0.0, 1.2, 0.0, 0.4)]), np.ones(1, bool)
+    )
+    assert abs(((heading_deg(cmd) + 180) % 360) - 180) > 15.0
+
+
+def test_keeping_drone_on_the_ring_moves_away_from_a_close_neighbour():
+    c = controller()
+    # On the ring (3 m south of the target), a neighbour 1.5 m to the left along the ring.
+    p = perception(target=(0.0, 3.05, 0.0), neighbours=[(-1.5, 0.4, 0.0)])
+    for _ in range(3):
+        cmd = c.act(p, np.ones(1, bool))
+    assert cmd.state[0] == Behaviour.KEEPING
+    assert cmd.velocity[0, 0] > 0.2  # to the right, away from the neighbour
+
+
+def test_memory_keeps_tracking_then_searches_where_it_was_seen():
+    c = controller()
+    seen = perception(target=(0.0, 8.0, 0.0))
+    c.act(seen, np.ones(1, bool))
+    gone = perception(target=None)
+    states = [Behaviour(int(c.act(gone, np.ones(1, bool)).state[0])) for _ in range(10)]
+    assert states[0] == Behaviour.APPROACHING  # still tracked from memory
+    for _ in range(20):
+        cmd = c.act(gone, np.ones(1, bool))
+    assert cmd.state[0] == Behaviour.SEARCHING
+    assert heading_deg(cmd) == pytest.approx(0.0, abs=3.0)  # towards where it was last seen
+    assert c.goto_memory[0]
+
+
+def test_rows_are_independent():
+    p = perception(target=(2.0, 9.0, 0.0), neighbours=[(1.0, 1.0, 0.0)], n=3)
+    a, b = controller(3), controller(1)
+    full = a.act(p, np.ones(3, bool))
+    alone = b.act(p.row(1), np.ones(1, bool))
+    assert np.allclose(full.velocity[1], alone.velocity[0])
+
+
+def test_parameter_overrides():
+    params = override_params(VgrnController().params, {"field.theta": 0.4, "motion.w_spread": 2})
+    assert params.field.theta == 0.4 and params.motion.w_spread == 2.0
+    with pytest.raises(ConfigError, match="unknown V-GRN parameter 'field.nope'"):
+        override_params(params, {"field.nope": 1})
+    with pytest.raises(ConfigError, match="must be a finite number"):
+        override_params(params, {"field.k": -1})
+
+
+def _episode(name, seed=0, **over):
+    spec = apply_overrides(builtin_scenario(name), over) if over else builtin_scenario(name)
+    return run_episode(spec, seed, VgrnController(), OracleSensor(spec.sensing_range_m))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_open_d0_10_succeeds_within_10_s_without_collisions(seed):
+    summary = summarize(_episode("open", seed, d0=10.0, duration_s=12.0))
+    assert summary["success_time_s"] is not None and summary["success_time_s"] <= 10.0
+    assert summary["collisions"] == 0
+    assert min(summary["final_distances_m"]) >= 3.0 * 0.97
+
+
+def test_dynamic_target_re_encircles_after_the_escape():
+    ep = _episode("dynamic_target", 0)
+    series = success_series(ep)
+    speed = np.linalg.norm(ep.velocity[:, -1], axis=1)
+    escape_end = ep.time_s[np.flatnonzero(speed > 1.5)[-1]]
+    assert series["sector"][ep.time_s < 12.0].any()  # entrapped before the target moves
+    assert not series["sector"][np.searchsorted(ep.time_s, escape_end)]  # broken by the escape
+    assert series["sector"][ep.time_s > escape_end + 1.0].any()  # and formed again
+    assert summarize(ep)["collisions"] == 0
+
+
+@pytest.mark.parametrize("name", ["parallel_lanes", "conical_lanes"])
+def test_lanes_encircle_on_the_pattern_without_collisions(name):
+    summary = summarize(_episode(name, 0, duration_s=25.0))
+    assert summary["collisions"] == 0
+    assert summary["pattern_success_time_s"] is not None
