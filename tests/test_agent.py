@@ -134,7 +134,7 @@ def test_rows_are_independent():
 def test_parameter_overrides():
     params = override_params(VgrnController().params, {"field.theta": 0.4, "motion.w_spread": 2})
     assert params.field.theta == 0.4 and params.motion.w_spread == 2.0
-    with pytest.raises(ConfigError, match="unknown V-GRN parameter 'field.nope'"):
+    with pytest.raises(ConfigError, match=r"unknown V-GRN parameter 'field\.nope'"):
         override_params(params, {"field.nope": 1})
     with pytest.raises(ConfigError, match="must be a finite number"):
         override_params(params, {"field.k": -1})

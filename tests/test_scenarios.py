@@ -67,7 +67,7 @@ def test_override_errors_are_clear():
     spec = builtin_scenario("open")
     with pytest.raises(ScenarioError, match="unknown scenario key 'bogus'; valid keys: name"):
         apply_overrides(spec, ["bogus=1"])
-    with pytest.raises(ScenarioError, match="captor.max_speed_mps"):
+    with pytest.raises(ScenarioError, match=r"captor\.max_speed_mps"):
         apply_overrides(spec, ["captor.max_speed_mps=-1"])
     with pytest.raises(ScenarioError, match="duration_s"):
         apply_overrides(spec, ["duration_s=0"])
