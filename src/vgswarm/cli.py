@@ -97,6 +97,27 @@ def run_cmd(
         )
 
 
+@app.command("figures")
+def figures_cmd(
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("docs/figures"),
+) -> None:
+    """Draw the V-GRN field and pattern gallery (open, pillar, lanes, cone)."""
+    from vgswarm.atomic import ensure_writable_dir
+    from vgswarm.viz.field import field_gallery
+
+    try:
+        ensure_writable_dir(out)
+    except VgswarmError as err:
+        _fail(str(err))
+    info = field_gallery(out / "vgrn_fields.png")
+    for name, item in info.items():
+        typer.echo(
+            f"{name:<20} C_P={item['level']:.4f} feasible={item['feasible']} "
+            f"along/across={item['ratio_y_x']:.2f}"
+        )
+    typer.echo(f"-> {out / 'vgrn_fields.png'}")
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

@@ -278,7 +278,8 @@ class InitialLayout:
     obstacles: np.ndarray  # (k, 4) [x, y, radius, height]
 
 
-def _row_pillars(row: PillarRow) -> np.ndarray:
+def row_pillars(row: PillarRow) -> np.ndarray:
+    """Pillars ``(k, 4)`` [x, y, radius, height] along one row."""
     start, end = np.asarray(row.start), np.asarray(row.end)
     length = float(np.linalg.norm(end - start))
     count = int(np.floor(length / row.spacing_m)) + 1
@@ -354,7 +355,7 @@ def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
         if isinstance(layout, Pillar):
             fixed.append(np.array([[*layout.position, layout.radius_m, layout.height_m]]))
         elif isinstance(layout, PillarRow):
-            fixed.append(_row_pillars(layout))
+            fixed.append(row_pillars(layout))
     obstacles = np.vstack(fixed)
     keep_clear = np.vstack([target_pos[:, :2], captor_pos[:, :2]])
     for layout in spec.obstacles:
