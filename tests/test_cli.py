@@ -132,3 +132,11 @@ def test_interrupted_run_writes_nothing(tmp_path, monkeypatch):
     res = _invoke("run", "--out", str(out))
     assert res.exit_code == 130 and "no results were written" in res.output
     assert not any(p for p in out.iterdir() if not p.name.startswith("."))
+
+
+def test_figures_command_draws_the_gallery(tmp_path):
+    res = _invoke("figures", "--out", str(tmp_path))
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "vgrn_fields.png").read_bytes()[:4] == b"\x89PNG"
+    lanes = next(line for line in res.stdout.splitlines() if line.startswith("parallel lanes"))
+    assert float(lanes.rsplit("=", 1)[1]) >= 1.3
