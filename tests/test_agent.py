@@ -169,3 +169,9 @@ def test_lanes_encircle_on_the_pattern_without_collisions(name):
     summary = summarize(_episode(name, 0, duration_s=25.0))
     assert summary["collisions"] == 0
     assert summary["pattern_success_time_s"] is not None
+
+
+def test_evasive_target_is_surrounded_and_held():
+    summary = summarize(_episode("escape", 0, duration_s=15.0))
+    assert summary["success_time_s"] is not None and summary["success_at_end"]
+    assert summary["collisions"] == 0

@@ -52,6 +52,7 @@ class MotionParams:
     keep_gain: float = 10.0  # m/s per unit of spreading pressure while keeping
     keep_max_speed: float = 3.0  # m/s
     keep_deadband_mps: float = 0.05
+    approach_spread_m: float = 3.0  # approaching drones this close to the pattern spread too
     settle_deadband_m: float = 0.05
     settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
     settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
@@ -233,7 +234,8 @@ class VgrnController:
         spread_grad = np.column_stack(
             [spread_probe[:, 1] - spread_probe[:, 2], spread_probe[:, 3] - spread_probe[:, 4]]
         ) / (2 * h)
-        pressure = mp.w_spread * np.abs(np.einsum("ij,ij->i", spread_grad, tangent))
+        along = mp.w_spread * np.einsum("ij,ij->i", spread_grad, tangent)
+        pressure = np.abs(along)
         keep_step = np.clip(mp.keep_gain * pressure, 0.0, mp.keep_max_speed)
         keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
         keeping = state == Behaviour.KEEPING
@@ -248,6 +250,12 @@ class VgrnController:
             np.abs(settle_error) > mp.settle_deadband_m, -mp.settle_gain * settle_error, 0.0
         )
         velocity[:, :2] += np.where(keeping, settle, 0.0)[:, None] * normal
+        # Approaching near the pattern (a target that runs keeps drones approaching): spread
+        # along the contour already, so the swarm closes around it rather than trailing it.
+        near = (state == Behaviour.APPROACHING) & (offset < mp.approach_spread_m)
+        closeness = np.clip(1.0 - offset / mp.approach_spread_m, 0.0, 1.0)
+        slide = np.clip(-mp.keep_gain * along, -mp.keep_max_speed, mp.keep_max_speed)
+        velocity[:, :2] += np.where(near, slide * closeness, 0.0)[:, None] * tangent
         velocity[:, :2] = self._safety_filter(velocity[:, :2], perception)
         speed = np.linalg.norm(velocity, axis=1)
         velocity *= np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
