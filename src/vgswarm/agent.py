@@ -52,6 +52,7 @@ class MotionParams:
     keep_gain: float = 10.0  # m/s per unit of spreading pressure while keeping
     keep_max_speed: float = 3.0  # m/s
     keep_deadband_mps: float = 0.05
+    pattern_reuse_m: float = 0.02  # reuse C_P while the target-relative scene moved less
     approach_spread_m: float = 3.0  # approaching drones this close to the pattern spread too
     settle_deadband_m: float = 0.05
     settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
@@ -75,8 +76,8 @@ class MotionParams:
     k: float = 1.0  # the scaling factor k of eq. 10
     gradient_step_m: float = 0.05
     reached_m: float = 1.0  # close enough to where the target was last seen
-    obstacle_reach_drone_m: float = 6.0  # pillars farther than this from the drone ...
-    obstacle_reach_target_m: float = 12.0  # ... and from the target are ignored
+    obstacle_reach_target_m: float = 12.0  # pillars farther from the target do not shape it
+    sample_obstacle_reach_m: float = 7.0  # nor, beyond this, the field sampled for motion
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,7 @@ class VgrnController:
         self.search_leg = np.zeros(n_drones)  # leg direction from the nose (rad)
         self.search_time = np.zeros(n_drones)
         self.goto_memory = np.zeros(n_drones, dtype=bool)
-        self.last_pattern = None
+        self._cache: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ memory
     def _propagate_memory(self, perception: Perception) -> None:
@@ -175,16 +176,11 @@ class VgrnController:
         remembered = tracking & ~seen
         map_targets = np.concatenate([targets, self.memory[:, None, :]], axis=1)
         map_mask = np.concatenate([tmask, remembered[:, None]], axis=1)
-        obstacles, oradius, omask = self._relevant_obstacles(perception, tracking)
-        perception = replace(
-            perception, obstacles=obstacles, obstacle_radius=oradius, obstacle_mask=omask
-        )
-        pattern = entrapping_pattern(
-            map_targets, map_mask, obstacles, oradius, omask, prm.field, self.pattern_params
-        )
-        self.last_pattern = pattern
+        # The pattern sees pillars near the target; motion sees pillars near the drone.
+        obstacles, oradius, omask = self._pattern_obstacles(perception, tracking)
+        level, enclosed = self._pattern_level(map_targets, map_mask, obstacles, oradius, omask)
         # C_C on the same field as C_P: only the target group the pattern is built around.
-        pattern_mask = map_mask & pattern.enclosed
+        pattern_mask = map_mask & enclosed
         probe = pattern_field(
             self._probe, map_targets, pattern_mask, obstacles, oradius, omask, prm.field
         )
@@ -192,7 +188,7 @@ class VgrnController:
         h = mp.gradient_step_m
         grad = np.column_stack([probe[:, 1] - probe[:, 2], probe[:, 3] - probe[:, 4]]) / (2 * h)
         g = np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
-        c_p = np.where(tracking, pattern.level, np.nan)
+        c_p = np.where(tracking, level, np.nan)
         offset = np.where(tracking, (c_c - np.nan_to_num(c_p)) / g, 0.0)
 
         started = np.asarray(active, dtype=bool)
@@ -201,7 +197,11 @@ class VgrnController:
 
         # ---------------------------------------------------------------- lower layer
         pts = self._samples
-        m_pat = pattern_field(pts, map_targets, pattern_mask, obstacles, oradius, omask, prm.field)
+        # Pillars far from the drone add a constant below 1e-6 over the few metres sampled.
+        reach = prm.sampling.radii[-1] + mp.sample_obstacle_reach_m
+        near = omask & (np.linalg.norm(obstacles[..., :2], axis=-1) - oradius < reach)
+        s_obs, s_rad, s_mask = _compact(near, obstacles, oradius)
+        m_pat = pattern_field(pts, map_targets, pattern_mask, s_obs, s_rad, s_mask, prm.field)
         rel = (m_pat - c_c[:, None]) / g[:, None]
         cost = np.where(
             (state == Behaviour.APPROACHING)[:, None],
@@ -292,23 +292,85 @@ class VgrnController:
         )
         return np.where(self.goto_memory[:, None], to_memory, wander)
 
-    def _relevant_obstacles(self, perception: Perception, tracking: np.ndarray):
-        """Drop pillars too far to matter, from both the drone and the tracked target.
+    def _pattern_level(self, targets, target_mask, obstacles, radius, obstacle_mask):
+        """C_P and the enclosed targets per drone, recomputed only where the scene changed.
 
-        A pillar acts on motion within a few metres of the drone and on the pattern within a
-        few diffusion lengths of the target; beyond both its contribution is below 1e-3 of the
-        field, and skipping it saves most of the work in long lanes.
+        The pattern field has no neighbours, so C_P depends only on where targets and pillars
+        are relative to each other, not on where the drone is: a drone flying past a static
+        scene keeps its level. Rows whose target-relative geometry moved by more than
+        ``pattern_reuse_m`` (or whose objects changed) are recomputed.
+        """
+        mp = self.params.motion
+        n = targets.shape[0]
+        first = np.argmax(target_mask, axis=1)
+        anchor = targets[np.arange(n), first, :2]
+        key_t = np.where(target_mask[..., None], targets[..., :2] - anchor[:, None], 0.0)
+        key_o = np.where(obstacle_mask[..., None], obstacles[..., :2] - anchor[:, None], 0.0)
+        key_r = np.where(obstacle_mask, radius, 0.0)
+        has_target = target_mask.any(axis=1)
+        cache = self._cache
+        if cache is None or cache["key_t"].shape != key_t.shape or (
+            cache["key_o"].shape != key_o.shape
+        ):
+            stale = np.ones(n, dtype=bool)
+            level = np.full(n, np.nan)
+            enclosed = np.zeros(target_mask.shape, dtype=bool)
+        else:
+            level, enclosed = cache["level"].copy(), cache["enclosed"].copy()
+            moved = np.maximum(
+                np.abs(key_t - cache["key_t"]).max(axis=(1, 2), initial=0.0),
+                np.abs(key_o - cache["key_o"]).max(axis=(1, 2), initial=0.0),
+            )
+            changed = (
+                (target_mask != cache["target_mask"]).any(axis=1)
+                | (obstacle_mask != cache["obstacle_mask"]).any(axis=1)
+                | (np.abs(key_r - cache["key_r"]).max(axis=1, initial=0.0) > 1e-9)
+                | (target_mask.sum(axis=1) > 1)  # target grouping depends on the observer
+            )
+            stale = changed | (moved > mp.pattern_reuse_m)
+        rows = np.flatnonzero(stale & has_target)
+        if rows.size:
+            pat = entrapping_pattern(
+                targets[rows],
+                target_mask[rows],
+                obstacles[rows],
+                radius[rows],
+                obstacle_mask[rows],
+                self.params.field,
+                self.pattern_params,
+            )
+            level[rows], enclosed[rows] = pat.level, pat.enclosed
+            # Only refreshed rows move their key: slow drift cannot creep past the threshold.
+        key_t_new = key_t if cache is None or stale.all() else cache["key_t"].copy()
+        key_o_new = key_o if cache is None or stale.all() else cache["key_o"].copy()
+        if cache is not None and not stale.all():
+            key_t_new[stale], key_o_new[stale] = key_t[stale], key_o[stale]
+        level[~has_target] = np.nan
+        enclosed[~has_target] = False
+        self._cache = {
+            "key_t": key_t_new,
+            "key_o": key_o_new,
+            "key_r": key_r,
+            "target_mask": target_mask.copy(),
+            "obstacle_mask": obstacle_mask.copy(),
+            "level": level,
+            "enclosed": enclosed,
+        }
+        return level, enclosed
+
+    def _pattern_obstacles(self, perception: Perception, tracking: np.ndarray):
+        """Pillars close enough to the tracked target to shape its pattern.
+
+        Beyond ``obstacle_reach_target_m`` a pillar changes the field near the target by less
+        than 1e-3; dropping it saves most of the work in long lanes, and keeps the set (hence
+        the cached C_P) stable while the drone flies.
         """
         mp = self.params.motion
         obs, rad, mask = perception.obstacles, perception.obstacle_radius, perception.obstacle_mask
         if obs.shape[1] == 0:
             return obs, rad, mask
-        surface_me = np.linalg.norm(obs[..., :2], axis=-1) - rad
         surface_target = np.linalg.norm(obs[..., :2] - self.memory[:, None, :2], axis=-1) - rad
-        keep = mask & (
-            (surface_me < mp.obstacle_reach_drone_m)
-            | (tracking[:, None] & (surface_target < mp.obstacle_reach_target_m))
-        )
+        keep = mask & tracking[:, None] & (surface_target < mp.obstacle_reach_target_m)
         return _compact(keep, obs, rad)
 
     def _safety_filter(self, velocity: np.ndarray, perception: Perception) -> np.ndarray:
