@@ -118,6 +118,15 @@ def figures_cmd(
     typer.echo(f"-> {out / 'vgrn_fields.png'}")
 
 
+def _register_plugins() -> None:
+    from vgswarm.experiments.commands import register as register_experiments
+
+    register_experiments(app)
+
+
+_register_plugins()
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

@@ -117,3 +117,48 @@ def min_pairwise_distance(captor_pos: np.ndarray, present: np.ndarray) -> float:
     both = present[:, :, None] & present[:, None, :] & ~np.eye(n, dtype=bool)[None]
     dist = np.where(both, dist, np.inf)
     return float(dist.min()) if dist.size else float("inf")
+
+
+def min_target_distance(
+    captor_pos: np.ndarray, target_pos: np.ndarray, present: np.ndarray
+) -> float:
+    """Smallest horizontal captor-to-target distance over the episode (inf if none present).
+
+    The safety counterpart of the ring: a value below the safe distance means some captor cut
+    inside the encirclement radius.
+    """
+    dist = np.linalg.norm(captor_pos[..., :2] - target_pos[:, None, :2], axis=-1)
+    dist = np.where(present, dist, np.inf)
+    return float(dist.min()) if dist.size else float("inf")
+
+
+def success_within(success_times: np.ndarray, horizon_s: float) -> np.ndarray:
+    """Per trial: succeeded no later than ``horizon_s`` (NaN success time = never).
+
+    A 1e-9 s slack absorbs the float error of tick times such as ``120 * 0.05``.
+    """
+    times = np.asarray(success_times, dtype=float)
+    return np.isfinite(times) & (times <= horizon_s + 1e-9)
+
+
+def wilson_interval(
+    successes: np.ndarray | int, trials: np.ndarray | int, confidence: float = 0.95
+) -> tuple[np.ndarray, np.ndarray]:
+    """Wilson score interval ``(low, high)`` for a binomial proportion, as fractions in [0, 1].
+
+    Preferred over the normal approximation because it stays inside [0, 1] and is not
+    degenerate at 0 or n successes (0/20 gives [0, 0.161], not [0, 0]). ``trials`` of 0 give NaN.
+    """
+    from scipy.special import ndtri
+
+    k = np.asarray(successes, dtype=float)
+    n = np.asarray(trials, dtype=float)
+    z = float(ndtri(0.5 + confidence / 2.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = k / n
+        denom = 1.0 + z * z / n
+        centre = (p + z * z / (2.0 * n)) / denom
+        half = z * np.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n)) / denom
+    low = np.where(n > 0, np.clip(centre - half, 0.0, 1.0), np.nan)
+    high = np.where(n > 0, np.clip(centre + half, 0.0, 1.0), np.nan)
+    return low, high

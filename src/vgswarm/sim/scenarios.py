@@ -152,7 +152,8 @@ def _format_validation_error(err: ValidationError, where: str) -> str:
     return f"{where}: {loc or 'scenario'}: {msg}{more}"
 
 
-def _validate(data: dict[str, Any], where: str) -> ScenarioSpec:
+def validate_scenario(data: dict[str, Any], where: str) -> ScenarioSpec:
+    """Validate a scenario dict; errors name ``where`` and the offending field."""
     try:
         return ScenarioSpec.model_validate(data)
     except ValidationError as err:
@@ -163,7 +164,7 @@ def builtin_scenario(name: str) -> ScenarioSpec:
     """The built-in scenario ``name``; unknown names list the known ones."""
     if name not in _BUILTIN:
         raise ScenarioError(f"unknown scenario {name!r}; known: {', '.join(_BUILTIN)}")
-    return _validate({"name": name, **_BUILTIN[name]}, f"built-in scenario {name!r}")
+    return validate_scenario({"name": name, **_BUILTIN[name]}, f"built-in scenario {name!r}")
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -208,7 +209,7 @@ def load_scenario_file(path: str | Path) -> ScenarioSpec:
             )
         data = _deep_merge({"name": base, **_BUILTIN[base]}, data)
     data.setdefault("name", path.stem)
-    return _validate(data, f"scenario file {str(path)!r}")
+    return validate_scenario(data, f"scenario file {str(path)!r}")
 
 
 def settable_keys(model: type[BaseModel] = ScenarioSpec, prefix: str = "") -> list[str]:
@@ -251,7 +252,7 @@ def apply_overrides(spec: ScenarioSpec, overrides: list[str] | dict[str, Any]) -
         for part in parents:
             node = node[part]
         node[leaf] = value
-    return _validate(data, f"scenario {spec.name!r} with overrides")
+    return validate_scenario(data, f"scenario {spec.name!r} with overrides")
 
 
 def resolve_scenario(

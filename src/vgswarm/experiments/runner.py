@@ -1,0 +1,307 @@
+"""Fan trials out over a backend and keep every finished trial on disk.
+
+Layout of a sweep directory::
+
+    DIR/sweep.json          the resolved sweep: configs, resolved scenarios, seeds, backend
+    DIR/trials/<key>.parquet one row per finished trial (RECORD_SCHEMA), written atomically
+
+Each trial's file is named by :func:`~vgswarm.experiments.trial.trial_key` (a hash of the
+resolved scenario, controller, perception and seed) and appears only once it is complete. A
+rerun lists the directory, skips those keys and runs the rest: an interrupted sweep loses only
+the trials in flight and never duplicates a row. ``pyarrow.dataset.dataset(DIR / "trials")``
+(or :func:`load_results`) reads them all as one table. One directory serves one sweep at a time.
+
+Seeds: :func:`trial_seeds` derives run ``i``'s seed from ``SeedSequence(root_seed).spawn(...)[i]``
+(its first 32-bit word). The child ``i`` does not depend on how many are spawned, so ``--runs 30``
+after ``--runs 20`` reuses the first 20 trials; every config gets the same seed list (common
+random numbers: rows and controllers are compared on the same initial layouts); a trial's seed is
+directly reusable as ``vgswarm run --seed``.
+
+Backends, all through one loop (submit, then consume results as they complete):
+``serial`` (in this process), ``processes`` (``concurrent.futures.ProcessPoolExecutor``,
+``spawn`` start method, default all cores) and ``dask`` (a ``distributed`` client's executor: a
+local cluster, or an existing scheduler given by ``dask_address``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import json
+import logging
+import multiprocessing
+import os
+import platform
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from vgswarm import __version__
+from vgswarm.atomic import ensure_writable_dir, write_json_atomic
+from vgswarm.errors import ConfigError, VgswarmError
+from vgswarm.experiments.trial import RECORD_SCHEMA, TrialConfig, run_trial, trial_key
+
+Backend = Literal["serial", "processes", "dask"]
+BACKENDS: tuple[str, ...] = ("serial", "processes", "dask")
+TRIALS_DIR = "trials"
+SWEEP_FILE = "sweep.json"
+
+Record = dict[str, Any]
+
+
+class TrialError(VgswarmError):
+    """A trial raised; the message names it (scenario, controller, perception, seed)."""
+
+
+def trial_seeds(root_seed: int, runs: int) -> list[int]:
+    """Seeds of runs ``0..runs-1`` derived from ``root_seed`` (see the module docstring)."""
+    if root_seed < 0:
+        raise ConfigError(f"root seed must be a non-negative integer, got {root_seed}")
+    children = np.random.SeedSequence(root_seed).spawn(runs)
+    return [int(c.generate_state(1, np.uint32)[0]) for c in children]
+
+
+@dataclass(frozen=True, slots=True)
+class Trial:
+    """One unit of work: a config, a seed, and the key its record is stored under."""
+
+    config: TrialConfig
+    seed: int
+    key: str
+
+
+def plan_trials(configs: Sequence[TrialConfig], seeds: Sequence[int]) -> list[Trial]:
+    """Every (config, seed) pair in config-major order, validated, duplicates dropped."""
+    trials: list[Trial] = []
+    seen: set[str] = set()
+    for config in configs:
+        spec = config.check()
+        for seed in seeds:
+            key = trial_key(config, seed, spec)
+            if key not in seen:
+                seen.add(key)
+                trials.append(Trial(config, int(seed), key))
+    return trials
+
+
+def finished_keys(out_dir: Path) -> set[str]:
+    """Keys of the trials already stored under ``out_dir``."""
+    folder = Path(out_dir) / TRIALS_DIR
+    if not folder.is_dir():
+        return set()
+    return {p.stem for p in folder.glob("*.parquet") if not p.name.startswith(".")}
+
+
+def load_results(out_dir: Path, keys: Iterable[str] | None = None) -> pa.Table:
+    """Stored records as one table: the given ``keys`` in that order, or all sorted by key."""
+    folder = Path(out_dir) / TRIALS_DIR
+    if not folder.is_dir():
+        return RECORD_SCHEMA.empty_table()
+    table = ds.dataset(folder, schema=RECORD_SCHEMA, format="parquet").to_table()
+    stored = table.column("trial_key").to_pylist()
+    if keys is None:
+        order = sorted(range(len(stored)), key=stored.__getitem__)
+    else:
+        where = {k: i for i, k in enumerate(stored)}
+        order = [where[k] for k in keys if k in where]
+    return table.take(pa.array(order, type=pa.int64()))
+
+
+def _write_record(folder: Path, record: Record) -> None:
+    """One row, written to a hidden temporary file and renamed: complete or absent."""
+    path = folder / f"{record['trial_key']}.parquet"
+    tmp = folder / f".tmp-{record['trial_key']}-{os.getpid()}.parquet"
+    try:
+        pq.write_table(pa.Table.from_pylist([record], schema=RECORD_SCHEMA), tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def _describe(trial: Trial) -> str:
+    c = trial.config
+    scen = c.scenario if isinstance(c.scenario, str) else c.scenario.get("name", "<dict>")
+    over = f" {json.dumps(c.overrides, sort_keys=True)}" if c.overrides else ""
+    return f"{scen}{over} {c.controller}/{c.perception} seed {trial.seed}"
+
+
+def _trial_error(trial: Trial, err: Exception) -> TrialError:
+    detail = str(err) if isinstance(err, VgswarmError) else f"{type(err).__name__}: {err}"
+    return TrialError(f"trial {_describe(trial)} failed: {detail}")
+
+
+def _checked_trial(config: TrialConfig, seed: int, key: str) -> Record:
+    record = run_trial(config, seed)
+    if record["trial_key"] != key:  # would mean the key is not stable across processes
+        raise RuntimeError(f"trial key changed in the worker: {key} -> {record['trial_key']}")
+    return record
+
+
+@contextlib.contextmanager
+def _executor(backend: str, workers: int, dask_address: str | None) -> Iterator[Any]:
+    """The executor of ``backend`` (None for serial)."""
+    if backend == "serial":
+        yield None
+    elif backend == "processes":
+        # spawn: the same on every OS, and no fork of a process that already runs threads
+        pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    elif backend == "dask":
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigError(
+                "backend 'dask' needs dask.distributed; install it with "
+                "`pip install 'vgswarm[cluster]'` (or `pip install 'dask[distributed]'`)"
+            ) from None
+        if dask_address:
+            client = Client(dask_address)
+            cluster = None
+        else:
+            # one single-threaded worker process per core, like the process pool
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
+            client = Client(cluster)
+        try:
+            with client.get_executor(pure=False) as pool:
+                yield pool
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    else:
+        raise ConfigError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+
+
+def _results(
+    backend: str, todo: Sequence[Trial], workers: int, dask_address: str | None
+) -> Iterator[tuple[Trial, Record]]:
+    """Yield (trial, record) as trials complete; worker errors become :class:`TrialError`."""
+    with _executor(backend, workers, dask_address) as pool:
+        if pool is None:
+            for trial in todo:
+                try:
+                    record = _checked_trial(trial.config, trial.seed, trial.key)
+                except Exception as err:
+                    raise _trial_error(trial, err) from err
+                yield trial, record
+            return
+        futures = {pool.submit(_checked_trial, t.config, t.seed, t.key): t for t in todo}
+        try:
+            for future in cf.as_completed(futures):
+                trial = futures[future]
+                try:
+                    record = future.result()
+                except Exception as err:
+                    raise _trial_error(trial, err) from err
+                yield trial, record
+        finally:
+            for future in futures:
+                future.cancel()
+
+
+def resolve_workers(workers: int | None) -> int:
+    """``workers`` or all cores; must be positive."""
+    if workers is None:
+        return max(1, os.cpu_count() or 1)
+    if workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
+    return workers
+
+
+def run_sweep(
+    configs: Sequence[TrialConfig],
+    seeds: Sequence[int],
+    out_dir: Path,
+    *,
+    backend: Backend = "processes",
+    workers: int | None = None,
+    dask_address: str | None = None,
+    progress: bool = True,
+    on_record: Callable[[Record], None] | None = None,
+    meta: dict[str, Any] | None = None,
+) -> pa.Table:
+    """Run every (config, seed) not yet stored in ``out_dir``; return all their records.
+
+    Records are stored as each trial finishes (module docstring), then ``on_record`` is called
+    with it (an exception there stops the sweep; stored trials stay). The returned table has
+    one row per (config, seed), config-major, in ``seeds`` order. ``meta`` is added to
+    ``sweep.json``.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    if not configs or not seeds:
+        raise ConfigError("a sweep needs at least one config and one seed")
+    workers = resolve_workers(workers)
+    out_dir = ensure_writable_dir(Path(out_dir))
+    folder = ensure_writable_dir(out_dir / TRIALS_DIR)
+    trials = plan_trials(configs, seeds)
+    done = finished_keys(out_dir)
+    todo = [t for t in trials if t.key not in done]
+    _write_sweep_file(out_dir, configs, seeds, trials, backend, workers, meta)
+
+    if todo:
+        bar = tqdm(
+            total=len(trials),
+            initial=len(trials) - len(todo),
+            disable=not progress,
+            unit="trial",
+            desc="sweep",
+            dynamic_ncols=True,
+        )
+        stream = _results(backend, todo, min(workers, len(todo)), dask_address)
+        # closing(): an exception below shuts the pool down now, not when the generator is
+        # garbage-collected
+        try:
+            with contextlib.closing(stream):
+                for _trial, record in stream:
+                    _write_record(folder, record)
+                    bar.update(1)
+                    if on_record is not None:
+                        on_record(record)
+        finally:
+            bar.close()
+    return load_results(out_dir, [t.key for t in trials])
+
+
+def _write_sweep_file(
+    out_dir: Path,
+    configs: Sequence[TrialConfig],
+    seeds: Sequence[int],
+    trials: Sequence[Trial],
+    backend: str,
+    workers: int,
+    meta: dict[str, Any] | None,
+) -> None:
+    data = {
+        "vgswarm_version": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        **(meta or {}),
+        "backend": backend,
+        "workers": workers,
+        "seeds": [int(s) for s in seeds],
+        "configs": [
+            {**c.model_dump(mode="json"), "resolved_scenario": c.resolve().model_dump(mode="json")}
+            for c in configs
+        ],
+        "trial_keys": [t.key for t in trials],
+    }
+    write_json_atomic(out_dir / SWEEP_FILE, data)
