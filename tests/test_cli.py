@@ -140,3 +140,44 @@ def test_figures_command_draws_the_gallery(tmp_path):
     assert (tmp_path / "vgrn_fields.png").read_bytes()[:4] == b"\x89PNG"
     lanes = next(line for line in res.stdout.splitlines() if line.startswith("parallel lanes"))
     assert float(lanes.rsplit("=", 1)[1]) >= 1.3
+
+
+def test_default_perception_is_vision_and_vgrn(tmp_path):
+    res = _invoke("run", "--duration", "1", "--out", str(tmp_path), "--json")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["perception"] == "vision" and summary["controller"] == "vgrn"
+
+
+def test_calibrate_then_fly_with_the_file(tmp_path):
+    path = tmp_path / "ranging.json"
+    res = _invoke("calibrate", "--out", str(path))
+    assert res.exit_code == 0, res.output
+    assert json.loads(path.read_text())["camera_model"] == "equidistant"
+    res = _invoke(
+        "run", "--duration", "1", "--ranging", str(path), "--out", str(tmp_path / "r"), "--json"
+    )
+    assert res.exit_code == 0, res.output
+
+
+def test_eval_ranging_json_meets_the_target(tmp_path):
+    res = _invoke("eval-ranging", "--out", str(tmp_path), "--json")
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["mean_rel_error_within_10m_pct"] <= 5.0
+    assert "p95_rel_error_within_10m_pct" in summary
+    assert {p.name for p in tmp_path.iterdir()} >= {"ranging_error.csv", "ranging_error.png"}
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "--ranging", "/nonexistent.json"], "not found"),
+        (["run", "--perception", "oracle", "--ranging", "x.json"], "not to the oracle"),
+        (["calibrate", "--noise", "bogus"], "unknown detector noise preset"),
+        (["calibrate", "--camera-model", "fisheye"], "unknown camera model"),
+    ],
+)
+def test_perception_bad_input(args, message, tmp_path):
+    res = _invoke(*args, "--out", str(tmp_path / "o"))
+    assert res.exit_code != 0 and message in res.output and "Traceback" not in res.output

@@ -117,3 +117,13 @@ def test_controller_sees_only_its_own_row():
     full = ctrl_a.act(p, np.ones(4, bool))
     alone = ctrl_b.act(p.row(2), np.ones(1, bool))
     assert np.allclose(full.velocity[2], alone.velocity[0])
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_every_scenario_runs_on_vision(name):
+    from vgswarm.agent import VgrnController
+    from vgswarm.registry import make_sensor
+
+    spec = apply_overrides(builtin_scenario(name), {"duration_s": 2.0})
+    ep = run_episode(spec, 0, VgrnController(), make_sensor("vision", spec))
+    assert np.isfinite(ep.position).all() and ep.sensor == "vision"

@@ -17,6 +17,7 @@ from vgswarm.experiments.runner import (
     trial_seeds,
 )
 from vgswarm.experiments.trial import RECORD_COLUMNS, TrialConfig, run_trial, trial_key
+from vgswarm.registry import DEFAULT_PERCEPTION
 from vgswarm.sim.scenarios import builtin_scenario
 
 # 1 s episodes: short enough for the test budget, long enough for the captors to see and move.
@@ -37,7 +38,7 @@ def test_run_trial_record():
     record = run_trial(config, 3)
     assert tuple(record) == RECORD_COLUMNS
     assert record["scenario"] == "open" and record["seed"] == 3
-    assert record["controller"] == "vgrn" and record["perception"] == "oracle"
+    assert record["controller"] == "vgrn" and record["perception"] == DEFAULT_PERCEPTION
     assert json.loads(record["overrides"]) == {"d0": 6, "duration_s": 6.0}
     assert record["d0_m"] == 6.0 and record["duration_s"] == pytest.approx(6.0)
     assert record["trial_key"] == trial_key(config, 3)
@@ -168,7 +169,7 @@ def test_a_failing_trial_is_named_and_earlier_ones_are_kept(tmp_path, monkeypatc
         return real(config, seed)
 
     monkeypatch.setattr(runner, "run_trial", flaky)
-    with pytest.raises(TrialError, match=r"open .* vgrn/oracle seed 2 failed: FloatingPointError"):
+    with pytest.raises(TrialError, match=r"open .* vgrn/\w+ seed 2 failed: FloatingPointError"):
         run_sweep(CONFIGS[:1], [1, 2], tmp_path, backend="serial", progress=False)
     assert len(finished_keys(tmp_path)) == 1
 

@@ -57,7 +57,8 @@ class MotionParams:
     settle_deadband_m: float = 0.05
     settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
     settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
-    brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d
+    brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d ...
+    brake_margin_m: float = 0.5  # ... where d stops this short of the pattern
     spread_length_m: float = 4.0
     w_spread: float = 3.0
     hazard_length_m: float = 0.5
@@ -154,6 +155,7 @@ class VgrnController:
         prm, mp, m = self.params, self.params.motion, self.mission
         n = perception.n_drones
         dt = m.control_dt
+        perception = _sanitised(perception)
         self._propagate_memory(perception)
 
         targets, tmask = perception.targets, perception.target_mask
@@ -224,7 +226,12 @@ class VgrnController:
 
         # Dynamic step s: far from the pattern fast, on it slow, braking so as not to overshoot.
         distance = np.abs(offset)
-        step = np.minimum(mp.speed_gain * distance, np.sqrt(2.0 * mp.brake_decel * distance))
+        # Brake for the distance left after the vehicle's response lag, not the raw distance.
+        # Close to the pattern the P-law alone acts (at half gain), so no drone stalls short.
+        braking = np.sqrt(2.0 * mp.brake_decel * np.maximum(distance - mp.brake_margin_m, 0.0))
+        step = np.minimum(
+            mp.speed_gain * distance, np.maximum(braking, 0.5 * mp.speed_gain * distance)
+        )
         step = np.clip(step, m.min_speed, m.max_speed)
         # Keeping: step from the spreading pressure, the neighbour-field gradient along the
         # contour; it vanishes when neighbours are evenly spaced on the pattern.
@@ -309,8 +316,10 @@ class VgrnController:
         key_r = np.where(obstacle_mask, radius, 0.0)
         has_target = target_mask.any(axis=1)
         cache = self._cache
-        if cache is None or cache["key_t"].shape != key_t.shape or (
-            cache["key_o"].shape != key_o.shape
+        if (
+            cache is None
+            or cache["key_t"].shape != key_t.shape
+            or (cache["key_o"].shape != key_o.shape)
         ):
             stale = np.ones(n, dtype=bool)
             level = np.full(n, np.nan)
@@ -459,3 +468,26 @@ def _within(points: np.ndarray, centres: np.ndarray, reach: np.ndarray) -> np.nd
     dy = points[None, :, None, 1] - centres[:, None, :, 1]
     r2 = np.where(reach > 0, reach * reach, -1.0)[:, None, :]
     return (dx * dx + dy * dy < r2).any(axis=-1)
+
+
+_MIN_PILLAR_RADIUS_M = 0.05
+
+
+def _sanitised(p: Perception) -> Perception:
+    """Mask objects with non-finite estimates; give pillars a positive radius.
+
+    Any sensor may hand over a bad estimate now and then (a fresh track whose radius is not
+    known yet); the controller must not fail on it.
+    """
+    tmask = p.target_mask & np.isfinite(p.targets).all(axis=-1)
+    nmask = p.neighbour_mask & np.isfinite(p.neighbours).all(axis=-1)
+    omask = p.obstacle_mask & np.isfinite(p.obstacles).all(axis=-1) & np.isfinite(p.obstacle_radius)
+    return replace(
+        p,
+        target_mask=tmask,
+        neighbour_mask=nmask,
+        obstacle_mask=omask,
+        obstacle_radius=np.where(
+            omask, np.maximum(np.nan_to_num(p.obstacle_radius), _MIN_PILLAR_RADIUS_M), 1.0
+        ),
+    )

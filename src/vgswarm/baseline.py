@@ -73,7 +73,10 @@ class BaselineController:
         gap_ahead = np.where(nb_ok, ccw, np.inf).min(axis=1, initial=np.inf)
         gap_behind = 2 * np.pi - np.where(nb_ok, ccw, -np.inf).max(axis=1, initial=-np.inf)
         has_nb = nb_ok.any(axis=1)
-        gap_diff = np.where(has_nb, (gap_ahead - gap_behind) / 2, 0.0)
+        # Without neighbours both gaps are the whole circle: nothing to equalise.
+        gap_ahead = np.where(has_nb, gap_ahead, 2 * np.pi)
+        gap_behind = np.where(has_nb, gap_behind, 2 * np.pi)
+        gap_diff = (gap_ahead - gap_behind) / 2
         tangent = np.column_stack([-me_rel[:, 1], me_rel[:, 0]]) / d[:, None]
         near_ring = np.clip(1.0 - np.abs(radial_err) / m.safe_distance, 0.0, 1.0)
         v[:, :2] += (p.tangential_gain * m.safe_distance * gap_diff * near_ring)[:, None] * tangent

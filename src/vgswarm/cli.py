@@ -49,6 +49,9 @@ def run_cmd(
     duration: Annotated[float | None, typer.Option(help="Episode length (s).")] = None,
     controller: Annotated[str | None, typer.Option(help="Controller name.")] = None,
     perception: Annotated[str | None, typer.Option(help="Perception name.")] = None,
+    ranging: Annotated[
+        Path | None, typer.Option(help="Ranging calibration file (from `vgswarm calibrate`).")
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
@@ -75,7 +78,9 @@ def run_cmd(
         if duration is not None:
             spec = apply_overrides(spec, {"duration_s": duration})
         ctrl = make_controller(controller or DEFAULT_CONTROLLER)
-        sensor = make_sensor(perception or DEFAULT_PERCEPTION, spec)
+        sensor = make_sensor(
+            perception or DEFAULT_PERCEPTION, spec, None if ranging is None else str(ranging)
+        )
         out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
         from vgswarm.atomic import ensure_writable_dir
 
@@ -116,6 +121,82 @@ def figures_cmd(
             f"along/across={item['ratio_y_x']:.2f}"
         )
     typer.echo(f"-> {out / 'vgrn_fields.png'}")
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    out: Annotated[Path, typer.Option(help="Where to write the coefficients (JSON).")] = Path(
+        "ranging.json"
+    ),
+    camera_model: Annotated[str, typer.Option(help="pinhole, equidistant or sine.")] = (
+        "equidistant"
+    ),
+    noise: Annotated[str, typer.Option(help="Detector noise preset: default or none.")] = (
+        "default"
+    ),
+    seed: Annotated[int, typer.Option(help="Seed of the calibration flights.")] = 0,
+    json_: Annotated[bool, typer.Option("--json", help="Print the fit as JSON.")] = False,
+) -> None:
+    """Fly the ranging calibration in the simulator (eq. 2 labels) and fit D = alpha A^beta."""
+    from vgswarm.perception.ranging import calibrate
+    from vgswarm.perception.synthetic import DetectorNoise
+
+    try:
+        preset = DetectorNoise.preset(noise)
+    except (KeyError, ValueError) as err:
+        _fail(f"--noise: {err}")
+    if out.parent and not out.parent.exists():
+        _fail(f"directory of --out {str(out.parent)!r} does not exist")
+    try:
+        result = calibrate(camera_model, noise=preset, seed=seed)
+        result.model.save(out)
+    except ValueError as err:
+        _fail(str(err))
+    except OSError as err:
+        _fail(f"cannot write {str(out)!r}: {err.strerror}")
+    report = json.loads(out.read_text())
+    if json_:
+        typer.echo(json.dumps(report, indent=2))
+    else:
+        typer.echo(f"calibrated {camera_model} ranging -> {out}")
+
+
+@app.command("eval-ranging")
+def eval_ranging_cmd(
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/eval-ranging"),
+    ranging: Annotated[Path | None, typer.Option(help="Ranging calibration file.")] = None,
+    noise: Annotated[str, typer.Option(help="Detector noise preset: default or none.")] = (
+        "default"
+    ),
+    seed: Annotated[int, typer.Option(help="Seed.")] = 0,
+    json_: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """Position error of the vision chain against ground truth over 0-15 m, all bearings."""
+    from vgswarm.atomic import ensure_writable_dir, write_json_atomic
+    from vgswarm.perception.ranging import RangingModelError
+    from vgswarm.perception.vision import VisionConfig, evaluate_ranging, plot_ranging_errors
+
+    try:
+        ensure_writable_dir(out)
+        config = VisionConfig(ranging_path=None if ranging is None else str(ranging))
+        config = config.with_noise(noise)
+        evaluation = evaluate_ranging(config, seed=seed)
+    except VgswarmError as err:
+        _fail(str(err))
+    except (RangingModelError, KeyError, ValueError, OSError) as err:
+        _fail(str(err))
+    evaluation.to_csv(out / "ranging_error.csv")
+    plot_ranging_errors(evaluation, out / "ranging_error.png")
+    write_json_atomic(out / "summary.json", evaluation.to_dict())
+    summary = evaluation.summary
+    if json_:
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        typer.echo(
+            f"mean relative position error within 10 m: "
+            f"{summary['mean_rel_error_within_10m_pct']:.2f} % "
+            f"(p95 {summary['p95_rel_error_within_10m_pct']:.2f} %) -> {out}"
+        )
 
 
 def _register_plugins() -> None:

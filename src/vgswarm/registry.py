@@ -22,16 +22,28 @@ def _vgrn() -> Controller:
     return VgrnController()
 
 
-def _oracle(spec: ScenarioSpec) -> Sensor:
+def _oracle(spec: ScenarioSpec, ranging: str | None = None) -> Sensor:
     from vgswarm.perception.oracle import OracleSensor
 
     return OracleSensor(range_m=spec.sensing_range_m)
 
 
+def _vision(spec: ScenarioSpec, ranging: str | None = None) -> Sensor:
+    from vgswarm.perception.gate import RangeGatedSensor
+    from vgswarm.perception.ranging import RangingModelError
+    from vgswarm.perception.vision import VisionConfig, VisionSensor
+
+    try:
+        sensor = VisionSensor(VisionConfig(ranging_path=ranging))
+    except (RangingModelError, OSError) as err:
+        raise ConfigError(f"ranging file {ranging!r}: {err}") from None
+    return RangeGatedSensor(sensor, spec.sensing_range_m)
+
+
 CONTROLLERS: dict[str, Callable[[], Controller]] = {"vgrn": _vgrn, "baseline": _baseline}
-SENSORS: dict[str, Callable[[ScenarioSpec], Sensor]] = {"oracle": _oracle}
+SENSORS: dict[str, Callable[..., Sensor]] = {"vision": _vision, "oracle": _oracle}
 DEFAULT_CONTROLLER = "vgrn"
-DEFAULT_PERCEPTION = "oracle"
+DEFAULT_PERCEPTION = "vision"
 
 
 def make_controller(name: str) -> Controller:
@@ -40,7 +52,10 @@ def make_controller(name: str) -> Controller:
     return CONTROLLERS[name]()
 
 
-def make_sensor(name: str, spec: ScenarioSpec) -> Sensor:
+def make_sensor(name: str, spec: ScenarioSpec, ranging: str | None = None) -> Sensor:
+    """The sensor ``name`` for ``spec``; ``ranging`` is a calibration file for vision."""
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
-    return SENSORS[name](spec)
+    if ranging is not None and name == "oracle":
+        raise ConfigError("--ranging applies to camera perception, not to the oracle")
+    return SENSORS[name](spec, ranging)

@@ -1,0 +1,41 @@
+"""A range gate on any sensor: objects estimated beyond ``range_m`` are dropped.
+
+Scenarios set ``sensing_range_m`` for cameras weaker than the defaults (the paper's outdoor
+captors could not see a target 15 m away); the gate applies it to what the perception chain
+estimated, as a detector's confidence cut on small boxes would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from vgswarm.interface import Perception
+from vgswarm.sim.world import WorldView
+
+
+@dataclass
+class RangeGatedSensor:
+    inner: object
+    range_m: float
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    def reset(self, n_captors: int, rng: np.random.Generator) -> None:
+        self.inner.reset(n_captors, rng)
+
+    def sense(
+        self, world: WorldView, own_velocity_body: np.ndarray, yaw_rate: np.ndarray, dt: float
+    ) -> Perception:
+        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt)
+        r = self.range_m
+        return replace(
+            p,
+            target_mask=p.target_mask & (np.linalg.norm(p.targets, axis=-1) < r),
+            neighbour_mask=p.neighbour_mask & (np.linalg.norm(p.neighbours, axis=-1) < r),
+            obstacle_mask=p.obstacle_mask
+            & (np.linalg.norm(p.obstacles[..., :2], axis=-1) - p.obstacle_radius < r),
+        )

@@ -1,0 +1,579 @@
+"""Geometric detector: the boxes a good real detector would report, with its typical errors.
+
+Every body is a solid whose silhouette is sampled and pushed through the camera model of each
+of the four cameras: drones are ellipsoids (width ``size``, height ``size * height_ratio``; an
+ellipsoid's outline does not change with the drone's yaw, as a quadcopter's roughly does not),
+pillars are vertical cylinders from the ground to their top. The box is the bounding box of the
+projected samples, clipped at the image border. All samples are points of the solid, so the box
+never exceeds the exact one; the samples sit on the silhouette's horizontal and vertical
+extremes (ellipsoid: tangent points; pillar: both vertical edges at foot, eye level and top,
+and the nearest points of foot and top rims), which makes boxes exact for objects at eye level.
+Pillar samples outside the vertical field of view slide along their vertical line to its edge,
+so a cut pillar's box bounds the part in view (with a fisheye lens the part beyond the border
+bends further in and would widen the box).
+
+Occlusion rule: a box is dropped when at least ``occlusion_drop_fraction`` (default 0.5) of its
+area is covered by boxes of nearer objects in the same camera. Coverage is the sum of pairwise
+overlaps, capped at 1: exact when the occluders do not overlap each other (the usual case with a
+few objects), conservative otherwise. Boxes kept are not trimmed (a detector trained on full
+objects reports the whole object when most of it is visible).
+
+Noise (see :class:`DetectorNoise` for the defaults and their reasons): each box edge moves by
+Gaussian jitter that grows with the box side; a smooth, view-dependent scale bias (a real
+detector draws a slightly different box from each side of the same drone); misses whose
+probability rises as boxes shrink; a hard minimum box side; rare false positives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from vgswarm.perception.camera import CameraRig
+from vgswarm.sim.world import WorldView
+
+CLASS_CAPTOR = 0
+CLASS_TARGET = 1
+CLASS_OBSTACLE = 2
+CLASS_NAMES: tuple[str, ...] = ("captor", "target", "obstacle")
+N_CLASSES = 3
+
+
+class DetectorNoise(BaseModel):
+    """Detector error model. ``DetectorNoise.none()`` gives exact boxes.
+
+    Defaults describe a detector like the paper's (AP50 97.6 %, AP50-95 80.5 % at native
+    resolution on the stitched frame):
+
+    - ``edge_sigma_px`` 0.25 px + ``edge_sigma_frac`` 3 % of the box side per edge: sub-pixel
+      edge localisation plus an error proportional to size. With the bias below, boxes of
+      drones at 2-10 m have a mean IoU of 0.86 with the truth (5th percentile 0.74), about
+      what an AP50-95 of 80 % implies.
+    - ``aspect_bias_frac`` 2 %: box scale varies as ``1 + b sin(2 aspect + phase)`` with the
+      side the drone is seen from (paper IV-A: "a slightly different bounding box at different
+      perspectives"); unlike jitter, filtering over time does not remove it.
+    - ``min_box_px`` 2 px: nothing narrower or lower is ever detected (a stride-4 head cannot).
+    - misses: ``miss_floor`` 1 % everywhere, rising as a logistic of the geometric-mean side
+      ``sqrt(w h)``, 50 % at ``miss_half_px`` 3.5 px with width ``miss_width_px`` 0.75 px: a
+      captor is missed ~3 % of frames at 10 m and ~30 % at 15 m, the paper's "effective range
+      of 10 m".
+    - ``false_positive_rate`` 0.001 per camera frame (one every ~12 s per drone at 4 x 20 Hz;
+      a confidence threshold of 0.6 makes them rare), side log-uniform in
+      [``fp_min_px``, ``fp_max_px``], class uniform.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    edge_sigma_px: float = Field(0.25, ge=0.0)
+    edge_sigma_frac: float = Field(0.03, ge=0.0, le=0.5)
+    aspect_bias_frac: float = Field(0.02, ge=0.0, lt=0.5)
+    min_box_px: float = Field(2.0, gt=0.0)
+    miss_floor: float = Field(0.01, ge=0.0, le=1.0)
+    miss_half_px: float = Field(3.5, ge=0.0)
+    miss_width_px: float = Field(0.75, gt=0.0)
+    false_positive_rate: float = Field(0.001, ge=0.0)
+    fp_min_px: float = Field(4.0, gt=0.0)
+    fp_max_px: float = Field(40.0, gt=0.0)
+
+    @classmethod
+    def none(cls) -> DetectorNoise:
+        """Exact boxes: no jitter, bias, misses or false positives; boxes under 1 px dropped."""
+        return cls(
+            edge_sigma_px=0.0,
+            edge_sigma_frac=0.0,
+            aspect_bias_frac=0.0,
+            min_box_px=1.0,
+            miss_floor=0.0,
+            miss_half_px=0.0,
+            false_positive_rate=0.0,
+        )
+
+    @classmethod
+    def preset(cls, name: str) -> DetectorNoise:
+        """``"default"`` or ``"none"`` (alias ``"exact"``)."""
+        if name == "default":
+            return cls()
+        if name in ("none", "exact"):
+            return cls.none()
+        raise ValueError(f"unknown detector noise preset {name!r}; use 'default' or 'none'")
+
+    @property
+    def is_exact(self) -> bool:
+        return (
+            self.edge_sigma_px == 0.0
+            and self.edge_sigma_frac == 0.0
+            and self.aspect_bias_frac == 0.0
+            and self.miss_floor == 0.0
+            and self.miss_half_px == 0.0
+            and self.false_positive_rate == 0.0
+        )
+
+
+class BodyShapes(BaseModel):
+    """Heights of the drone ellipsoids as a fraction of their width (``WorldView.size``):
+    captor 0.12 m / 0.35 m, target 0.30 m / 0.90 m."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    captor_height_ratio: float = Field(0.12 / 0.35, gt=0.0)
+    target_height_ratio: float = Field(0.30 / 0.90, gt=0.0)
+
+
+class DetectorConfig(BaseModel):
+    """Everything the synthetic detector needs besides the camera rig."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    noise: DetectorNoise = Field(default_factory=DetectorNoise)
+    shapes: BodyShapes = Field(default_factory=BodyShapes)
+    occlusion_drop_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    silhouette_samples: int = Field(8, ge=8, multiple_of=4)
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    """What each observer's cameras face, relative to the observer, in its body frame.
+
+    Row ``i`` holds observer ``i``'s view; bodies and pillars may differ per row (calibration
+    and evaluation put one object in front of each of many observers). Pillars are
+    ``[x, y, radius, z_bottom, z_top]`` with heights relative to the cameras.
+    """
+
+    rel_pos: np.ndarray  # (n, B, 3) body centres
+    size: np.ndarray  # (n, B) width (m)
+    height: np.ndarray  # (n, B) height (m)
+    cls: np.ndarray  # (n, B) class id
+    mask: np.ndarray  # (n, B) bool: body exists and is not the observer itself
+    gt: np.ndarray  # (n, B) ground-truth body index
+    aspect: np.ndarray  # (n, B) direction of the observer seen from the body, in its own frame
+    pillars: np.ndarray  # (n, P, 5)
+    pillar_mask: np.ndarray  # (n, P) bool
+    pillar_gt: np.ndarray  # (n, P) obstacle index
+    altitude: np.ndarray  # (n,) observer height above the ground
+
+    @property
+    def n_observers(self) -> int:
+        return int(self.altitude.shape[0])
+
+
+def scene_from_world(
+    world: WorldView, observers: np.ndarray | None = None, shapes: BodyShapes | None = None
+) -> Scene:
+    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``."""
+    shapes = shapes or BodyShapes()
+    obs = np.arange(world.n_captors) if observers is None else np.asarray(observers, dtype=int)
+    pos = np.asarray(world.position, dtype=float)
+    yaw = np.asarray(world.yaw, dtype=float)
+    n, b = obs.shape[0], pos.shape[0]
+    po = pos[obs]
+    cy, sy = np.cos(yaw[obs])[:, None], np.sin(yaw[obs])[:, None]
+    rel_w = pos[None, :, :] - po[:, None, :]
+    # World to body (geometry.world_to_body, inlined): x right = (sin, -cos), y nose = (cos, sin).
+    rel = np.empty((n, b, 3))
+    rel[..., 0] = rel_w[..., 0] * sy - rel_w[..., 1] * cy
+    rel[..., 1] = rel_w[..., 0] * cy + rel_w[..., 1] * sy
+    rel[..., 2] = rel_w[..., 2]
+    kind = np.asarray(world.kind, dtype=np.int64)
+    ratio = np.where(kind == CLASS_TARGET, shapes.target_height_ratio, shapes.captor_height_ratio)
+    size = np.asarray(world.size, dtype=float)
+    mask = np.repeat(np.asarray(world.visible, dtype=bool)[None, :], n, axis=0)
+    mask[np.arange(n), obs] = False
+    # Aspect: bearing of the observer in the body's own heading frame.
+    aspect = np.arctan2(-rel_w[..., 1], -rel_w[..., 0]) - yaw[None, :]
+    ob = np.asarray(world.obstacles, dtype=float).reshape(-1, 4)
+    p = ob.shape[0]
+    pil = np.empty((n, p, 5))
+    if p:
+        dx = ob[None, :, 0] - po[:, None, 0]
+        dy = ob[None, :, 1] - po[:, None, 1]
+        pil[..., 0] = dx * sy - dy * cy
+        pil[..., 1] = dx * cy + dy * sy
+        pil[..., 2] = ob[None, :, 2]
+        pil[..., 3] = -po[:, None, 2]
+        pil[..., 4] = ob[None, :, 3] - po[:, None, 2]
+    return Scene(
+        rel_pos=rel,
+        size=np.repeat(size[None, :], n, axis=0),
+        height=np.repeat((size * ratio)[None, :], n, axis=0),
+        cls=np.repeat(kind[None, :], n, axis=0),
+        mask=mask,
+        gt=np.repeat(np.arange(b)[None, :], n, axis=0),
+        aspect=aspect,
+        pillars=pil,
+        pillar_mask=np.ones((n, p), dtype=bool),
+        pillar_gt=np.repeat(np.arange(p)[None, :], n, axis=0),
+        altitude=po[:, 2].copy(),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class DetectionTable:
+    """A flat table of detections, one row each, sorted by drone.
+
+    ``box`` is ``[cx, cy, w, h]`` in the pixels of camera ``camera``; ``gt`` is the true body
+    index (obstacle index for class 2), -1 for false positives: for evaluation only.
+    """
+
+    drone: np.ndarray  # (m,) int
+    camera: np.ndarray  # (m,) int
+    cls: np.ndarray  # (m,) int
+    box: np.ndarray  # (m, 4) float
+    gt: np.ndarray  # (m,) int
+
+    @property
+    def n(self) -> int:
+        return int(self.drone.shape[0])
+
+    @classmethod
+    def empty(cls) -> DetectionTable:
+        z = np.zeros(0, dtype=np.int64)
+        return cls(z, z.copy(), z.copy(), np.zeros((0, 4)), z.copy())
+
+    @classmethod
+    def from_arrays(
+        cls,
+        drone: np.ndarray,
+        camera: np.ndarray,
+        class_id: np.ndarray,
+        box: np.ndarray,
+        gt: np.ndarray | None = None,
+    ) -> DetectionTable:
+        """Build a table from columns (e.g. the output of a real detector), sorted by drone."""
+        drone = np.asarray(drone, dtype=np.int64).reshape(-1)
+        gt_arr = np.full(drone.shape, -1, dtype=np.int64) if gt is None else np.asarray(gt)
+        table = cls(
+            drone,
+            np.asarray(camera, dtype=np.int64).reshape(-1),
+            np.asarray(class_id, dtype=np.int64).reshape(-1),
+            np.asarray(box, dtype=float).reshape(-1, 4),
+            gt_arr.astype(np.int64).reshape(-1),
+        )
+        if table.n and np.any(np.diff(drone) < 0):
+            table = table.select(np.argsort(drone, kind="stable"))
+        return table
+
+    def select(self, index: np.ndarray) -> DetectionTable:
+        return DetectionTable(
+            self.drone[index], self.camera[index], self.cls[index], self.box[index], self.gt[index]
+        )
+
+    def to_records(self) -> np.ndarray:
+        """The table as a NumPy structured array (fields drone, camera, cls, cx, cy, w, h, gt)."""
+        dtype = [
+            ("drone", "i4"), ("camera", "i1"), ("cls", "i1"),
+            ("cx", "f4"), ("cy", "f4"), ("w", "f4"), ("h", "f4"), ("gt", "i4"),
+        ]  # fmt: skip
+        rec = np.empty(self.n, dtype=dtype)
+        for name in ("drone", "camera", "cls", "gt"):
+            rec[name] = getattr(self, name)
+        for k, name in enumerate(("cx", "cy", "w", "h")):
+            rec[name] = self.box[:, k]
+        return rec
+
+
+def _normalise(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+
+
+class SyntheticDetector:
+    """Projects the shapes of a :class:`Scene` through a :class:`CameraRig` into detections."""
+
+    def __init__(self, rig: CameraRig | None = None, config: DetectorConfig | None = None) -> None:
+        self.rig = rig or CameraRig()
+        self.config = config or DetectorConfig()
+        model = self.rig.model
+        k = self.config.silhouette_samples
+        phi = np.arange(k) * (2 * np.pi / k)
+        self._cos_phi, self._sin_phi = np.cos(phi), np.sin(phi)
+        # Pillar samples, as coefficients on (across, up, towards the camera): both vertical
+        # edges at the foot, at eye level (where a fisheye lens bends an edge furthest out)
+        # and at the top, then the nearest points of foot and top rims (lowest / highest in
+        # the image), repeated to the ellipsoid's sample count.
+        base_a = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 0.0, 0.0])
+        base_z = np.array([0, 1, 2, 0, 1, 2, 0, 2])
+        base_c = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+        rep = np.arange(k) % base_a.size
+        self._pil_a, self._pil_z, self._pil_c = base_a[rep], base_z[rep], base_c[rep]
+        self._hi = np.array([model.width, model.height, model.width, model.height], dtype=float)
+        self._cam_to_cam = np.ascontiguousarray(np.swapaxes(self.rig.body_to_cam, -1, -2))
+        self._mount = np.deg2rad(np.asarray(self.rig.mount_deg, dtype=float))
+        # Widest azimuth off a camera's axis that still lands in its image (the top and bottom
+        # corners of a fisheye image reach further round than its edge centres).
+        border = np.concatenate([
+            np.stack([np.linspace(0, model.width, 65), np.zeros(65)], -1),
+            np.stack([np.linspace(0, model.width, 65), np.full(65, model.height)], -1),
+            np.stack([np.zeros(49), np.linspace(0, model.height, 49)], -1),
+            np.stack([np.full(49, model.width), np.linspace(0, model.height, 49)], -1),
+        ])  # fmt: skip
+        rays = model.unproject(border, clip=True)
+        self._max_azimuth = float(np.nanmax(np.abs(np.arctan2(rays[:, 0], rays[:, 2]))))
+        # Top border as tan(elevation) against azimuth, where the side borders do not reach
+        # (within the half field of view at eye level): clips vertical pillar lines to the
+        # part in view, so that boxes bound what is visible, not what lies beyond the border.
+        half_h = np.arctan2(*model.unproject(np.array([model.width, model.cy]))[[0, 2]])
+        top = model.unproject(np.stack([np.linspace(model.cx, model.width, 129),
+                                        np.zeros(129)], -1), clip=True)  # fmt: skip
+        top_az = np.arctan2(top[:, 0], top[:, 2])
+        top_tan = -top[:, 1] / np.hypot(top[:, 0], top[:, 2])
+        keep = top_az <= half_h + 1e-9
+        self._top_az, self._top_tan = top_az[keep], top_tan[keep]
+        self._half_h = float(half_h)
+
+    # -- geometry -------------------------------------------------------------------------
+    def _ellipsoid_basis(self, scene: Scene) -> tuple[np.ndarray, ...]:
+        """Silhouette of each ellipsoid as ``o + cos(phi) e1 + sin(phi) e2``."""
+        c = scene.rel_pos
+        cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
+        a = np.maximum(scene.size * 0.5, 1e-6)
+        b = np.maximum(scene.height * 0.5, 1e-6)
+        # In coordinates where the ellipsoid is the unit sphere, the silhouette seen from the
+        # camera q0 is the circle of tangent points t with |t| = 1 and t . q0 = 1.
+        qx, qy, qz = -cx / a, -cy / a, -cz / b
+        l2 = qx * qx + qy * qy + qz * qz
+        outside = l2 > 1.0 + 1e-9
+        l2 = np.maximum(l2, 1.0 + 1e-9)
+        inv_l2 = 1.0 / l2
+        rho = np.sqrt(1.0 - inv_l2)
+        # u1 horizontal and u2 = n x u1: samples 0, K/4, K/2, 3K/4 sit on the box extremes
+        # when the body is seen at eye level.
+        hxy = np.sqrt(qx * qx + qy * qy)
+        flat = hxy < 1e-9
+        inv_h = 1.0 / np.where(flat, 1.0, hxy)
+        u1x = np.where(flat, 1.0, -qy * inv_h)
+        u1y = np.where(flat, 0.0, qx * inv_h)
+        inv_l = np.sqrt(inv_l2)
+        nx, ny, nz = qx * inv_l, qy * inv_l, qz * inv_l
+        o = np.empty(c.shape)
+        e1 = np.empty(c.shape)
+        e2 = np.empty(c.shape)
+        o[..., 0] = cx + a * qx * inv_l2
+        o[..., 1] = cy + a * qy * inv_l2
+        o[..., 2] = cz + b * qz * inv_l2
+        ra, rb = rho * a, rho * b
+        e1[..., 0], e1[..., 1], e1[..., 2] = ra * u1x, ra * u1y, 0.0
+        e2[..., 0] = -ra * nz * u1y
+        e2[..., 1] = ra * nz * u1x
+        e2[..., 2] = rb * (nx * u1y - ny * u1x)
+        return o, e1, e2, outside
+
+    def _samples(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Body-frame samples ``(n, M, K, 3)`` of all bodies then pillars, whether the camera
+        is outside each solid, and the horizontal angle each solid spans from its centre."""
+        o, e1, e2, outside = self._ellipsoid_basis(scene)
+        pts = (o[..., None, :] + self._cos_phi[:, None] * e1[..., None, :]
+               + self._sin_phi[:, None] * e2[..., None, :])  # fmt: skip
+        dist_b = np.sqrt(np.einsum("nbk,nbk->nb", scene.rel_pos, scene.rel_pos))
+        half_b = np.arcsin(np.minimum(scene.size * 0.5 / np.maximum(dist_b, 1e-9), 1.0))
+        if not scene.pillars.shape[1]:
+            return pts, outside, half_b
+        pil = scene.pillars
+        px, py, r, z0, z1 = (pil[..., k] for k in range(5))
+        d = np.maximum(np.sqrt(px * px + py * py), 1e-9)
+        p_out = (d > r * (1 + 1e-9)) & (z1 > z0)
+        cos_g = np.minimum(r / d, 1.0)
+        sin_g = np.sqrt(1.0 - cos_g * cos_g)
+        tx, ty = -px / d, -py / d  # towards the camera
+        base = np.zeros((*px.shape, 3, 3))  # o, across, towards
+        base[..., 0, 0], base[..., 0, 1] = px + r * cos_g * tx, py + r * cos_g * ty
+        base[..., 1, 0], base[..., 1, 1] = r * sin_g * ty, -r * sin_g * tx
+        base[..., 2, 0], base[..., 2, 1] = r * (1 - cos_g) * tx, r * (1 - cos_g) * ty
+        ppts = (base[..., None, 0, :] + self._pil_a[:, None] * base[..., None, 1, :]
+                + self._pil_c[:, None] * base[..., None, 2, :])  # fmt: skip
+        zz = ppts[..., 2]
+        zz[..., self._pil_z == 0] = z0[..., None]
+        zz[..., self._pil_z == 1] = np.minimum(np.maximum(0.0, z0), z1)[..., None]
+        zz[..., self._pil_z == 2] = z1[..., None]
+        pts = np.concatenate([pts, ppts], axis=1)
+        outside = np.concatenate([outside, p_out], axis=1)
+        half = np.concatenate([half_b, np.arcsin(cos_g)], axis=1)
+        return pts, outside, half
+
+    def exact_boxes(self, scene: Scene) -> dict[str, np.ndarray]:
+        """Noise-free geometry: unclipped and clipped edge boxes ``[u0, v0, u1, v1]`` ``(n,
+        cams, M, 4)`` of all bodies then pillars, their class and ground truth ``(n, M)``,
+        depth ``(n, M)`` and whether each is in each camera's view ``(n, cams, M)``."""
+        pts, outside, half = self._samples(scene)
+        n, m = pts.shape[:2]
+        nc = self.rig.n_cameras
+        depth = np.sqrt(np.einsum("nbk,nbk->nb", scene.rel_pos, scene.rel_pos))
+        cls, gt, exists = scene.cls, scene.gt, scene.mask
+        centre_x, centre_y = scene.rel_pos[..., 0], scene.rel_pos[..., 1]
+        if scene.pillars.shape[1]:
+            pil = scene.pillars
+            pd = np.hypot(pil[..., 0], pil[..., 1]) - pil[..., 2]
+            depth = np.concatenate([depth, pd], axis=1)
+            cls = np.concatenate([cls, np.full(pd.shape, CLASS_OBSTACLE)], axis=1)
+            gt = np.concatenate([gt, scene.pillar_gt], axis=1)
+            exists = np.concatenate([exists, scene.pillar_mask], axis=1)
+            centre_x = np.concatenate([centre_x, pil[..., 0]], axis=1)
+            centre_y = np.concatenate([centre_y, pil[..., 1]], axis=1)
+        exists = exists & outside
+        # Only the cameras an object can appear in are projected.
+        off = np.arctan2(centre_x, centre_y)[:, None, :] - self._mount[None, :, None]
+        off = np.abs((off + np.pi) % (2 * np.pi) - np.pi)
+        cand = exists[:, None, :] & (off <= self._max_azimuth + half[:, None, :] + 0.02)
+        ii, cc, mm = np.nonzero(cand)
+        cam = np.matmul(pts[ii, mm], self._cam_to_cam[cc])  # (P, K, 3)
+        nb = scene.rel_pos.shape[1]
+        if m > nb:
+            pc = np.nonzero(mm >= nb)[0]
+            if pc.size:
+                # Every pillar sample sits on a vertical line of its surface: slide it along
+                # that line into the camera's vertical field.
+                cp = cam[pc]
+                hor = np.hypot(cp[..., 0], cp[..., 2])
+                az = np.abs(np.arctan2(cp[..., 0], cp[..., 2]))
+                lim = hor * np.interp(az, self._top_az, self._top_tan)
+                y = cp[..., 1]
+                cp[..., 1] = np.where(az <= self._half_h, np.minimum(np.maximum(y, -lim), lim), y)
+                cam[pc] = cp
+        model = self.rig.model
+        pix = model.project_extended(cam)
+        lin = (ii * nc + cc) * m + mm
+        raw = np.zeros((n * nc * m, 4))
+        raw[lin, :2] = pix.min(axis=1)
+        raw[lin, 2:] = pix.max(axis=1)
+        raw = raw.reshape(n, nc, m, 4)
+        # A body wholly outside the image can still have a bounding box that overlaps it (one
+        # right behind the camera surrounds the anti-axis); it needs a sample inside the image.
+        u, v = pix[..., 0], pix[..., 1]
+        inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=1)
+        seen = np.zeros(n * nc * m, dtype=bool)
+        seen[lin] = inside
+        seen = seen.reshape(n, nc, m)
+        clipped = np.minimum(np.maximum(raw, 0.0), self._hi)
+        return {
+            "raw": raw,
+            "clipped": clipped,
+            "depth": depth,
+            "cls": np.asarray(cls),
+            "gt": np.asarray(gt),
+            "exists": seen,
+        }
+
+    # -- detection ------------------------------------------------------------------------
+    def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
+        """Detections of every observer's four cameras; ``rng`` may be None only without noise."""
+        noise = self.config.noise
+        exact = noise.is_exact
+        if rng is None and not exact:
+            raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
+        geo = self.exact_boxes(scene)
+        box = geo["clipped"]
+        n, nc, m = box.shape[:3]
+        w = box[..., 2] - box[..., 0]
+        h = box[..., 3] - box[..., 1]
+        present = geo["exists"] & (w > 0) & (h > 0)
+        keep = present & (w >= noise.min_box_px) & (h >= noise.min_box_px)
+        if m > 1:
+            keep &= self._occlusion_free(box, w * h, present, geo["depth"])
+        ii, cc, mm = np.nonzero(keep)
+        eb = box[ii, cc, mm]
+        if not exact and ii.size:
+            raw = geo["raw"][ii, cc, mm]
+            bw, bh = w[ii, cc, mm], h[ii, cc, mm]
+            u = rng.random(ii.size)
+            eps = rng.standard_normal((ii.size, 4))
+            if noise.miss_half_px > 0:
+                z = (noise.miss_half_px - np.sqrt(bw * bh)) / noise.miss_width_px
+                p_miss = noise.miss_floor + (1 - noise.miss_floor) / (
+                    1 + np.exp(-np.minimum(np.maximum(z, -50.0), 50.0)))  # fmt: skip
+            else:
+                p_miss = noise.miss_floor
+            nb = scene.rel_pos.shape[1]
+            if noise.aspect_bias_frac > 0 and nb:
+                body = mm < nb
+                mb = np.minimum(mm, nb - 1)
+                # Golden-angle phases: unrelated view-dependent errors for different bodies.
+                bias = noise.aspect_bias_frac * np.sin(2 * scene.aspect[ii, mb] + 2.399963 * mb)
+                scale = np.where(body, 1.0 + bias, 1.0)[:, None]
+                mid = 0.5 * (raw[:, :2] + raw[:, 2:])
+                half = 0.5 * (raw[:, 2:] - raw[:, :2]) * scale
+                raw = np.concatenate([mid - half, mid + half], axis=-1)
+            sig = noise.edge_sigma_px + noise.edge_sigma_frac * (eb[:, 2:] - eb[:, :2])
+            sig = np.concatenate([sig, sig], axis=-1)
+            # A detector's box edge on the image border stays on it: only free edges move.
+            free = (raw > 0.0) & (raw < self._hi)
+            eb = np.minimum(np.maximum(raw + np.where(free, eps * sig, 0.0), 0.0), self._hi)
+            ok = (u >= p_miss) & (eb[:, 2] - eb[:, 0] > 0.5) & (eb[:, 3] - eb[:, 1] > 0.5)
+            ii, cc, mm, eb = ii[ok], cc[ok], mm[ok], eb[ok]
+        out_box = np.empty((ii.size, 4))
+        out_box[:, 0] = 0.5 * (eb[:, 0] + eb[:, 2])
+        out_box[:, 1] = 0.5 * (eb[:, 1] + eb[:, 3])
+        out_box[:, 2] = eb[:, 2] - eb[:, 0]
+        out_box[:, 3] = eb[:, 3] - eb[:, 1]
+        table = DetectionTable(
+            ii.astype(np.int64), cc.astype(np.int64), geo["cls"][ii, mm].astype(np.int64),
+            out_box, geo["gt"][ii, mm].astype(np.int64),
+        )  # fmt: skip
+        if not exact and noise.false_positive_rate > 0:
+            table = self._add_false_positives(table, n, nc, rng)
+        return table
+
+    def _occlusion_free(
+        self, box: np.ndarray, area: np.ndarray, present: np.ndarray, depth: np.ndarray
+    ) -> np.ndarray:
+        """False where nearer boxes of the same camera cover ``occlusion_drop_fraction`` of a
+        box. Works on the present boxes only, grouped by (observer, camera)."""
+        n, nc = present.shape[:2]
+        free = np.ones(present.shape, dtype=bool)
+        ii, cc, mm = np.nonzero(present)
+        p = ii.size
+        if p < 2:
+            return free
+        grp = ii * nc + cc
+        counts = np.bincount(grp, minlength=n * nc)
+        k = int(counts.max())
+        if k < 2:
+            return free
+        rank = np.arange(p) - (np.cumsum(counts) - counts)[grp]
+        slot = np.full((n * nc, k), p, dtype=np.int64)
+        slot[grp, rank] = np.arange(p)
+        pb = np.zeros((p + 1, 4))
+        pb[:p] = box[ii, cc, mm]
+        pd = np.full(p + 1, np.inf)
+        pd[:p] = depth[ii, mm]
+        b, d = pb[slot], pd[slot]  # (groups, k, 4), (groups, k)
+        iw = np.minimum(b[:, :, None, 2], b[:, None, :, 2]) - np.maximum(
+            b[:, :, None, 0], b[:, None, :, 0])  # fmt: skip
+        ih = np.minimum(b[:, :, None, 3], b[:, None, :, 3]) - np.maximum(
+            b[:, :, None, 1], b[:, None, :, 1])  # fmt: skip
+        inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
+        covered = np.sum(np.where(d[:, None, :] < d[:, :, None], inter, 0.0), axis=2)
+        ok = covered < self.config.occlusion_drop_fraction * np.maximum(
+            (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1]), 1e-300)  # fmt: skip
+        free[ii, cc, mm] = ok[grp, rank]
+        return free
+
+    def _add_false_positives(
+        self, table: DetectionTable, n: int, nc: int, rng: np.random.Generator
+    ) -> DetectionTable:
+        noise = self.config.noise
+        counts = rng.poisson(noise.false_positive_rate, size=(n, nc))
+        k = int(counts.sum())
+        if k == 0:
+            return table
+        ii, cc = np.nonzero(counts)
+        rep = counts[ii, cc]
+        drone, cam = np.repeat(ii, rep), np.repeat(cc, rep)
+        cls = rng.integers(0, N_CLASSES, size=k)
+        side = np.exp(rng.uniform(np.log(noise.fp_min_px), np.log(noise.fp_max_px), size=k))
+        aspect = np.where(cls == CLASS_OBSTACLE, 0.3, 3.0)  # width / height
+        w, h = side * np.sqrt(aspect), side / np.sqrt(aspect)
+        model = self.rig.model
+        w, h = np.minimum(w, model.width), np.minimum(h, model.height)
+        cx = rng.uniform(w / 2, model.width - w / 2)
+        cy = rng.uniform(h / 2, model.height - h / 2)
+        fp = DetectionTable(
+            drone, cam, cls.astype(np.int64), np.stack([cx, cy, w, h], -1), np.full(k, -1)
+        )
+        merged = DetectionTable(
+            np.concatenate([table.drone, fp.drone]),
+            np.concatenate([table.camera, fp.camera]),
+            np.concatenate([table.cls, fp.cls]),
+            np.concatenate([table.box, fp.box]),
+            np.concatenate([table.gt, fp.gt]),
+        )
+        return merged.select(np.argsort(merged.drone, kind="stable"))
