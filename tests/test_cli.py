@@ -173,7 +173,7 @@ def test_eval_ranging_json_meets_the_target(tmp_path):
     ("args", "message"),
     [
         (["run", "--ranging", "/nonexistent.json"], "not found"),
-        (["run", "--perception", "oracle", "--ranging", "x.json"], "not to the oracle"),
+        (["run", "--perception", "oracle", "--ranging", "x.json"], "not the oracle"),
         (["calibrate", "--noise", "bogus"], "unknown detector noise preset"),
         (["calibrate", "--camera-model", "fisheye"], "unknown camera model"),
     ],

@@ -22,19 +22,30 @@ def _vgrn() -> Controller:
     return VgrnController()
 
 
-def _oracle(spec: ScenarioSpec, ranging: str | None = None) -> Sensor:
+def _oracle(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None) -> Sensor:
     from vgswarm.perception.oracle import OracleSensor
 
     return OracleSensor(range_m=spec.sensing_range_m)
 
 
-def _vision(spec: ScenarioSpec, ranging: str | None = None) -> Sensor:
+def _vision(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None) -> Sensor:
+    from pydantic import ValidationError
+
     from vgswarm.perception.gate import RangeGatedSensor
     from vgswarm.perception.ranging import RangingModelError
+    from vgswarm.perception.synthetic import DetectorNoise
     from vgswarm.perception.vision import VisionConfig, VisionSensor
 
+    config = VisionConfig(ranging_path=ranging)
+    if noise:
+        try:
+            config = config.with_noise(DetectorNoise(**{**DetectorNoise().model_dump(), **noise}))
+        except ValidationError as err:
+            first = err.errors()[0]
+            where = ".".join(str(p) for p in first["loc"])
+            raise ConfigError(f"detector noise {where}: {first['msg']}") from None
     try:
-        sensor = VisionSensor(VisionConfig(ranging_path=ranging))
+        sensor = VisionSensor(config)
     except (RangingModelError, OSError) as err:
         raise ConfigError(f"ranging file {ranging!r}: {err}") from None
     return RangeGatedSensor(sensor, spec.sensing_range_m)
@@ -52,10 +63,16 @@ def make_controller(name: str) -> Controller:
     return CONTROLLERS[name]()
 
 
-def make_sensor(name: str, spec: ScenarioSpec, ranging: str | None = None) -> Sensor:
-    """The sensor ``name`` for ``spec``; ``ranging`` is a calibration file for vision."""
+def make_sensor(
+    name: str, spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None
+) -> Sensor:
+    """The sensor ``name`` for ``spec``.
+
+    ``ranging`` is a calibration file and ``noise`` overrides fields of
+    :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only).
+    """
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
-    if ranging is not None and name == "oracle":
-        raise ConfigError("--ranging applies to camera perception, not to the oracle")
-    return SENSORS[name](spec, ranging)
+    if (ranging is not None or noise) and name == "oracle":
+        raise ConfigError("--ranging and detector noise apply to camera perception, not the oracle")
+    return SENSORS[name](spec, ranging, noise)
