@@ -474,7 +474,8 @@ _MIN_PILLAR_RADIUS_M = 0.05
 
 
 def _sanitised(p: Perception) -> Perception:
-    """Mask objects with non-finite estimates; give pillars a positive radius.
+    """Mask objects with non-finite estimates, give pillars a positive radius, and drop the
+    padding columns no drone uses (sensors pad to fixed sizes; the field need not pay for it).
 
     Any sensor may hand over a bad estimate now and then (a fresh track whose radius is not
     known yet); the controller must not fail on it.
@@ -482,12 +483,21 @@ def _sanitised(p: Perception) -> Perception:
     tmask = p.target_mask & np.isfinite(p.targets).all(axis=-1)
     nmask = p.neighbour_mask & np.isfinite(p.neighbours).all(axis=-1)
     omask = p.obstacle_mask & np.isfinite(p.obstacles).all(axis=-1) & np.isfinite(p.obstacle_radius)
+    radius = np.where(
+        omask, np.maximum(np.nan_to_num(p.obstacle_radius), _MIN_PILLAR_RADIUS_M), 1.0
+    )
+    targets, _, tmask = _compact(tmask, p.targets, tmask.astype(float))
+    neighbours, _, nmask = _compact(nmask, p.neighbours, nmask.astype(float))
+    obstacles, radius, omask = _compact(omask, p.obstacles, radius)
+    if targets.shape[1] == 0:  # keep one (masked) target column: memory is stored beside it
+        targets, tmask = np.zeros((p.n_drones, 1, 3)), np.zeros((p.n_drones, 1), dtype=bool)
     return replace(
         p,
+        targets=targets,
         target_mask=tmask,
+        neighbours=neighbours,
         neighbour_mask=nmask,
+        obstacles=obstacles,
+        obstacle_radius=radius,
         obstacle_mask=omask,
-        obstacle_radius=np.where(
-            omask, np.maximum(np.nan_to_num(p.obstacle_radius), _MIN_PILLAR_RADIUS_M), 1.0
-        ),
     )
