@@ -1,0 +1,67 @@
+"""Small operations on :class:`~vgswarm.interface.Perception` batches and object arrays."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from vgswarm.interface import Perception
+
+MIN_PILLAR_RADIUS_M = 0.05
+
+
+def compact(keep: np.ndarray, positions: np.ndarray, radius: np.ndarray):
+    """Gather the kept objects of every row to the front and drop columns nobody keeps.
+
+    ``keep (B, K)``, ``positions (B, K, D)``, ``radius (B, K)``; returns the three arrays with
+    ``K`` reduced to the largest number of kept objects in any row (order preserved).
+    """
+    width = int(keep.sum(axis=1).max(initial=0))
+    if width == keep.shape[1]:
+        return positions, radius, keep
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    return (
+        np.take_along_axis(positions, order[..., None], axis=1),
+        np.take_along_axis(radius, order, axis=1),
+        np.take_along_axis(keep, order, axis=1),
+    )
+
+
+def within(points: np.ndarray, centres: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """(B, P) bool: point p lies within ``reach (B, K)`` of some centre ``(B, K, 2|3)``.
+
+    Centres with a non-positive reach never count.
+    """
+    dx = points[None, :, None, 0] - centres[:, None, :, 0]
+    dy = points[None, :, None, 1] - centres[:, None, :, 1]
+    r2 = np.where(reach > 0, reach * reach, -1.0)[:, None, :]
+    return (dx * dx + dy * dy < r2).any(axis=-1)
+
+
+def sanitised(p: Perception) -> Perception:
+    """Mask objects with non-finite estimates, give pillars a positive radius, and drop the
+    padding columns no drone uses (sensors pad to fixed sizes; the field need not pay for it).
+
+    Any sensor may hand over a bad estimate now and then (a fresh track whose radius is not
+    known yet); a controller must not fail on it. At least one (masked) target column is kept.
+    """
+    tmask = p.target_mask & np.isfinite(p.targets).all(axis=-1)
+    nmask = p.neighbour_mask & np.isfinite(p.neighbours).all(axis=-1)
+    omask = p.obstacle_mask & np.isfinite(p.obstacles).all(axis=-1) & np.isfinite(p.obstacle_radius)
+    radius = np.where(omask, np.maximum(np.nan_to_num(p.obstacle_radius), MIN_PILLAR_RADIUS_M), 1.0)
+    targets, _, tmask = compact(tmask, p.targets, tmask.astype(float))
+    neighbours, _, nmask = compact(nmask, p.neighbours, nmask.astype(float))
+    obstacles, radius, omask = compact(omask, p.obstacles, radius)
+    if targets.shape[1] == 0:
+        targets, tmask = np.zeros((p.n_drones, 1, 3)), np.zeros((p.n_drones, 1), dtype=bool)
+    return replace(
+        p,
+        targets=targets,
+        target_mask=tmask,
+        neighbours=neighbours,
+        neighbour_mask=nmask,
+        obstacles=obstacles,
+        obstacle_radius=radius,
+        obstacle_mask=omask,
+    )
