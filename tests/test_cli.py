@@ -181,3 +181,26 @@ def test_eval_ranging_json_meets_the_target(tmp_path):
 def test_perception_bad_input(args, message, tmp_path):
     res = _invoke(*args, "--out", str(tmp_path / "o"))
     assert res.exit_code != 0 and message in res.output and "Traceback" not in res.output
+
+
+def test_run_records_a_rerun_file(tmp_path):
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "episode.rrd"
+    res = _invoke(
+        "run",
+        "--duration",
+        "1",
+        "--perception",
+        "oracle",
+        "--out",
+        str(tmp_path),
+        "--record",
+        str(rrd),
+        "--json",
+    )
+    assert res.exit_code == 0, res.output
+    assert rrd.stat().st_size > 0
+    replay = json.loads((tmp_path / "config.json").read_text())["replay"]
+    assert replay["rerun_sdk"].startswith("0.41")
+    bad = _invoke("run", "--duration", "1", "--out", str(tmp_path), "--record", "x.txt")
+    assert bad.exit_code != 0 and ".rrd" in bad.output

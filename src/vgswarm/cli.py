@@ -53,6 +53,9 @@ def run_cmd(
         Path | None, typer.Option(help="Ranging calibration file (from `vgswarm calibrate`).")
     ] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
+    record: Annotated[
+        Path | None, typer.Option(help="Also write a Rerun recording (.rrd) of the episode.")
+    ] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
@@ -85,8 +88,17 @@ def run_cmd(
         from vgswarm.atomic import ensure_writable_dir
 
         ensure_writable_dir(out_dir)
+        if record is not None and record.suffix != ".rrd":
+            _fail(f"--record expects a .rrd file name, got {str(record)!r}")
         episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
-        summary = write_run(episode, out_dir)
+        extra = None
+        if record is not None:
+            try:
+                from vgswarm.viz.rerun_replay import record_episode
+            except ImportError:
+                _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
+            extra = {"replay": record_episode(episode, record)}
+        summary = write_run(episode, out_dir, extra_config=extra)
     except VgswarmError as err:
         _fail(str(err))
     except KeyboardInterrupt:

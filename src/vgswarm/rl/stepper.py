@@ -1,0 +1,294 @@
+"""One scenario stepped one control tick at a time from outside: the engine loop inside out.
+
+:func:`vgswarm.sim.engine.run_episode` owns its loop and calls a controller; an environment for
+learning needs the opposite, a world that waits for commands. :class:`SwarmStepper` is that
+world. It is built from the engine's own parts (layout, vehicle dynamics, target behaviours,
+collision monitor, the sensor) and keeps the engine's order of events within a tick:
+
+1. faults due at ``t`` take effect (failed captors ignore commands; ``land`` descends at 1 m/s);
+2. every captor senses (:meth:`perception`; once per tick, the sensor is stateful);
+3. the caller's body-frame commands are queued ``latency_s`` ahead (rows of inactive captors are
+   zeroed, as the engine does);
+4. the target picks its set-point, then ``substeps`` physics steps run, the collision monitor
+   watching each of them.
+
+It draws from the same seed streams as the engine, so a controller driven through the stepper
+gives bit for bit the episode ``run_episode`` gives (a test checks this), and :meth:`episode`
+returns the same :class:`~vgswarm.sim.engine.Episode` record for the metrics and replay tools.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from vgswarm.config import ScenarioSpec
+from vgswarm.geometry import world_to_body
+from vgswarm.interface import Behaviour, Mission, Perception
+from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
+from vgswarm.sim.engine import _LAND_SPEED_MPS, Episode, Sensor, _params, mission_for
+from vgswarm.sim.scenarios import build_layout
+from vgswarm.sim.targets import TargetBehaviour
+from vgswarm.sim.vehicles import VehicleParams, VehicleState, command_to_world, step_vehicles
+from vgswarm.sim.world import BodyKind, WorldView
+
+__all__ = ["SwarmStepper"]
+
+
+class SwarmStepper:
+    """The world of ``spec`` seen by ``sensor``, advanced by :meth:`step`, one control tick a call.
+
+    Bodies are the ``n`` captors, then the target (index ``n``). Call :meth:`reset` first.
+    """
+
+    def __init__(self, spec: ScenarioSpec, sensor: Sensor, controller_name: str = "external"):
+        self.spec = spec
+        self.sensor = sensor
+        self.controller_name = controller_name
+        self.n = spec.captors
+        self.ticks = max(1, round(spec.duration_s * spec.control_hz))
+        self.mission: Mission = mission_for(spec)
+        self._ready = False
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self, seed: int) -> None:
+        """Start the episode of ``seed``: the layout and streams ``run_episode(spec, seed)`` uses.
+
+        ``controller_rng`` is the stream the engine hands its controller; give it to a
+        stateful policy to reproduce an engine run exactly.
+        """
+        spec, n = self.spec, self.n
+        self._wall0 = time.perf_counter()
+        self.seed = int(seed)
+        layout_rng, sensor_rng, controller_rng, _spare = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(4)
+        )
+        self.controller_rng = controller_rng
+        layout = build_layout(spec, layout_rng)
+        b = n + 1
+        self.kind = np.array([BodyKind.CAPTOR] * n + [BodyKind.TARGET], dtype=np.int8)
+        self.radius = np.array([spec.captor.radius_m] * n + [spec.target.vehicle.radius_m])
+        self.size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+        self.params = VehicleParams.stack(
+            [_params(spec.captor, n), _params(spec.target.vehicle, 1)]
+        )
+        self.state = VehicleState(
+            position=np.vstack([layout.captor_position, layout.target_position]),
+            velocity=np.zeros((b, 3)),
+            yaw=np.concatenate([layout.captor_yaw, layout.target_yaw]),
+            yaw_rate=np.zeros(b),
+        )
+        self.obstacles = layout.obstacles
+        self.target = TargetBehaviour(spec.target)
+        self.sensor.reset(n, sensor_rng)
+        self.monitor = CollisionMonitor(n, b, len(self.obstacles))
+        self._latency_steps = round(spec.latency_s / spec.physics_dt)
+        self._faults = sorted(spec.faults, key=lambda f: f.time_s)
+        self._next_fault = 0
+        self.failed = np.zeros(n, dtype=bool)
+        self.landing = np.zeros(n, dtype=bool)
+        self.visible = np.ones(b, dtype=bool)
+        self._pending: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
+        self._applied_vel = np.zeros((n, 3))
+        self._applied_yaw_rate = np.zeros(n)
+        self._setpoint = np.zeros((b, 3))
+        self._yaw_setpoint = np.zeros(b)
+        self._body_frame = np.array([True] * n + [False])
+        self._states = np.full(n, Behaviour.INIT, dtype=np.int8)
+        T = self.ticks + 1
+        self._rec_pos = np.empty((T, b, 3))
+        self._rec_vel = np.empty((T, b, 3))
+        self._rec_yaw = np.empty((T, b))
+        self._rec_state = np.empty((T, n), dtype=np.int8)
+        self._rec_failed = np.empty((T, n), dtype=bool)
+        self._rec_extras: dict[str, np.ndarray] = {}
+        self._note_state: np.ndarray | None = None
+        self._note_extras: dict[str, np.ndarray] = {}
+        self.tick = 0
+        self._perception: Perception | None = None
+        self._ready = True
+        self._apply_faults()
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def time_s(self) -> float:
+        return self.tick * self.spec.control_dt
+
+    @property
+    def done(self) -> bool:
+        """The scenario's duration has elapsed."""
+        return self.tick >= self.ticks
+
+    @property
+    def started(self) -> bool:
+        return self.time_s >= self.spec.start_delay_s - 1e-9
+
+    @property
+    def active(self) -> np.ndarray:
+        """(n,) captors whose commands are applied at this tick (started and not failed)."""
+        return ~self.failed & self.started
+
+    def world(self) -> WorldView:
+        s = self.state
+        return WorldView(
+            time_s=self.time_s,
+            position=s.position,
+            velocity=s.velocity,
+            yaw=s.yaw,
+            kind=self.kind,
+            radius=self.radius,
+            size=self.size,
+            visible=self.visible,
+            obstacles=self.obstacles,
+            n_captors=self.n,
+        )
+
+    def perception(self) -> Perception:
+        """What every captor's own sensors report at this tick (sensed once, then cached)."""
+        self._check_ready()
+        if self._perception is None:
+            s, n = self.state, self.n
+            own_vel = world_to_body(s.velocity[:n], s.yaw[:n])
+            self._perception = self.sensor.sense(
+                self.world(), own_vel, s.yaw_rate[:n], self.spec.control_dt
+            )
+        return self._perception
+
+    # ------------------------------------------------------------------ stepping
+    def annotate(
+        self, state: np.ndarray | None = None, extras: dict[str, np.ndarray] | None = None
+    ) -> None:
+        """What to record for this tick besides the physics: behaviour codes (n,) and extras.
+
+        Without a call, a captor's recorded state is SEARCHING while it sees no target and
+        APPROACHING while it does (INIT before the start, FAILED after a fault, as always).
+        """
+        if state is not None:
+            self._note_state = np.asarray(state, dtype=np.int8).reshape(self.n)
+        for name, values in (extras or {}).items():
+            self._note_extras[name] = np.asarray(values, dtype=float).reshape(self.n)
+
+    def step(
+        self, velocity_body: np.ndarray, yaw_rate: np.ndarray | None = None
+    ) -> list[CollisionEvent]:
+        """Apply body-frame velocity commands ``(n, 3)`` (and yaw rates ``(n,)``) for one tick.
+
+        Returns the collision events (onsets) of this tick.
+        """
+        self._check_ready()
+        if self.done:
+            raise RuntimeError("the episode is over: call reset()")
+        spec, n, k = self.spec, self.n, self.tick
+        velocity = np.asarray(velocity_body, dtype=float).reshape(n, 3)
+        yaw_rate = np.zeros(n) if yaw_rate is None else np.asarray(yaw_rate, float).reshape(n)
+        if not (np.isfinite(velocity).all() and np.isfinite(yaw_rate).all()):
+            raise ValueError(f"non-finite command at t={self.time_s:.2f} s")
+        perception = self.perception()  # the sensor must advance every tick
+        started = self.started
+        active = self.active
+        if self._note_state is None:
+            code = np.where(
+                perception.target_mask.any(axis=1), Behaviour.APPROACHING, Behaviour.SEARCHING
+            )
+        else:
+            code = self._note_state
+        self._states = np.where(
+            self.failed, Behaviour.FAILED, np.where(started, code, Behaviour.INIT)
+        ).astype(np.int8)
+
+        s = self.state
+        self._rec_pos[k], self._rec_vel[k], self._rec_yaw[k] = s.position, s.velocity, s.yaw
+        self._rec_state[k], self._rec_failed[k] = self._states, self.failed
+        for name, values in self._note_extras.items():
+            if name not in self._rec_extras:
+                self._rec_extras[name] = np.full((self.ticks + 1, n), np.nan)
+            self._rec_extras[name][k] = values
+        self._note_state, self._note_extras = None, {}
+
+        substeps, dt_phys = spec.substeps, spec.physics_dt
+        self._pending.append(
+            (
+                k * substeps + self._latency_steps,
+                np.where(active[:, None], velocity, 0.0),
+                np.where(active, yaw_rate, 0.0),
+            )
+        )
+        captor_positions = s.position[:n][self.visible[:n]]
+        self._setpoint[n] = self.target.setpoint(
+            self.time_s, s.position[n], captor_positions, self.obstacles
+        )
+        first_event = len(self.monitor.events)
+        setpoint, yaw_setpoint = self._setpoint, self._yaw_setpoint
+        for sub in range(substeps):
+            step = k * substeps + sub
+            while self._pending and self._pending[0][0] <= step:
+                _, self._applied_vel, self._applied_yaw_rate = self._pending.popleft()
+            setpoint[:n] = self._applied_vel
+            yaw_setpoint[:n] = self._applied_yaw_rate
+            # Failure overrides whatever command is still in flight.
+            setpoint[:n][self.failed] = 0.0
+            yaw_setpoint[:n][self.failed] = 0.0
+            setpoint[:n][self.landing, 2] = -_LAND_SPEED_MPS
+            world_sp = command_to_world(setpoint, s.yaw, self._body_frame)
+            step_vehicles(s, world_sp, yaw_setpoint, self.params, dt_phys)
+            self.monitor.update(
+                (step + 1) * dt_phys, s.position, self.radius, self.visible, self.obstacles
+            )
+        self.tick += 1
+        self._perception = None
+        if not self.done:
+            self._apply_faults()
+        return self.monitor.events[first_event:]
+
+    def episode(self) -> Episode:
+        """The record so far (complete once :attr:`done`), as ``run_episode`` returns it."""
+        self._check_ready()
+        k = self.tick
+        s = self.state
+        pos, vel = self._rec_pos[: k + 1].copy(), self._rec_vel[: k + 1].copy()
+        yaw = self._rec_yaw[: k + 1].copy()
+        state, failed = self._rec_state[: k + 1].copy(), self._rec_failed[: k + 1].copy()
+        pos[k], vel[k], yaw[k] = s.position, s.velocity, s.yaw
+        state[k], failed[k] = self._states, self.failed
+        extras = {}
+        for name, values in self._rec_extras.items():
+            extras[name] = values[: k + 1].copy()
+            if k > 0:
+                extras[name][k] = extras[name][k - 1]
+        return Episode(
+            spec=self.spec,
+            seed=self.seed,
+            controller=self.controller_name,
+            sensor=self.sensor.name,
+            time_s=np.arange(k + 1) * self.spec.control_dt,
+            position=pos,
+            velocity=vel,
+            yaw=yaw,
+            state=state,
+            failed=failed,
+            kind=self.kind,
+            radius=self.radius,
+            obstacles=self.obstacles,
+            collisions=list(self.monitor.events),
+            collision_counts=self.monitor.counts(),
+            extras=extras,
+            wall_s=time.perf_counter() - self._wall0,
+        )
+
+    # ------------------------------------------------------------------ internals
+    def _apply_faults(self) -> None:
+        t = self.time_s
+        while self._next_fault < len(self._faults) and self._faults[self._next_fault].time_s <= (
+            t + 1e-9
+        ):
+            fault = self._faults[self._next_fault]
+            self.failed[fault.captor] = True
+            self.landing[fault.captor] = fault.mode == "land"
+            self.visible[fault.captor] = fault.visible
+            self._next_fault += 1
+
+    def _check_ready(self) -> None:
+        if not self._ready:
+            raise RuntimeError("call reset(seed) before using the stepper")
