@@ -7,9 +7,9 @@ from vgswarm.agent import VgrnController
 from vgswarm.baseline import BaselineController
 from vgswarm.interface import Behaviour
 from vgswarm.registry import make_sensor
-from vgswarm.rl.stepper import SwarmStepper
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+from vgswarm.sim.stepper import SwarmStepper
 
 FAULTS = [
     {"captor": 0, "time_s": 1.0, "mode": "land", "visible": True},

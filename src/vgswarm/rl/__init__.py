@@ -7,7 +7,7 @@
 * :class:`~vgswarm.rl.policies.VgrnPolicy`, :class:`~vgswarm.rl.policies.RandomPolicy` and
   :func:`~vgswarm.rl.policies.rollout`: hand-designed and learned controllers in one harness;
 * :class:`~vgswarm.rl.observation.ObservationLayout`, :class:`~vgswarm.rl.reward.RewardConfig`
-  and :class:`~vgswarm.rl.stepper.SwarmStepper` (these three need no extra).
+  and :class:`~vgswarm.sim.stepper.SwarmStepper` (these three need no extra).
 
 See docs/rl.md.
 """
@@ -19,7 +19,7 @@ from typing import Any
 
 from vgswarm.rl.observation import ObservationLayout
 from vgswarm.rl.reward import RewardConfig
-from vgswarm.rl.stepper import SwarmStepper
+from vgswarm.sim.stepper import SwarmStepper
 
 _LAZY = {
     "VgSwarmParallelEnv": "vgswarm.rl.env",

@@ -39,9 +39,9 @@ from vgswarm.interface import Behaviour, Mission
 from vgswarm.registry import make_sensor
 from vgswarm.rl.observation import ObservationLayout
 from vgswarm.rl.reward import RewardConfig, collisions_per_captor, reward_terms, ring_status
-from vgswarm.rl.stepper import SwarmStepper
 from vgswarm.sim.engine import Episode, Sensor
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+from vgswarm.sim.stepper import SwarmStepper
 
 __all__ = ["VgSwarmParallelEnv", "parallel_env", "resolve_spec"]
 

@@ -1,9 +1,8 @@
 """One scenario stepped one control tick at a time from outside: the engine loop inside out.
 
-:func:`vgswarm.sim.engine.run_episode` owns its loop and calls a controller; an environment for
-learning needs the opposite, a world that waits for commands. :class:`SwarmStepper` is that
-world. It is built from the engine's own parts (layout, vehicle dynamics, target behaviours,
-collision monitor, the sensor) and keeps the engine's order of events within a tick:
+A world that waits for commands: :func:`vgswarm.sim.engine.run_episode` drives it with a
+controller, the learning environments (:mod:`vgswarm.rl`) with a policy. Order of events
+within a tick:
 
 1. faults due at ``t`` take effect (failed captors ignore commands; ``land`` descends at 1 m/s);
 2. every captor senses (:meth:`perception`; once per tick, the sensor is stateful);
@@ -12,9 +11,9 @@ collision monitor, the sensor) and keeps the engine's order of events within a t
 4. the target picks its set-point, then ``substeps`` physics steps run, the collision monitor
    watching each of them.
 
-It draws from the same seed streams as the engine, so a controller driven through the stepper
-gives bit for bit the episode ``run_episode`` gives (a test checks this), and :meth:`episode`
-returns the same :class:`~vgswarm.sim.engine.Episode` record for the metrics and replay tools.
+Its streams are spawned from the seed (layout, sensor, controller, spare), so a seed fixes the
+episode bit for bit, and :meth:`episode` returns the :class:`~vgswarm.sim.episode.Episode`
+record the metrics and replay tools read.
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ from vgswarm.config import ScenarioSpec
 from vgswarm.geometry import world_to_body
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
-from vgswarm.sim.engine import _LAND_SPEED_MPS, Episode, Sensor, _params, mission_for
+from vgswarm.sim.episode import LAND_SPEED_MPS, Episode, Sensor, mission_for, vehicle_params
 from vgswarm.sim.scenarios import build_layout
 from vgswarm.sim.targets import TargetBehaviour
 from vgswarm.sim.vehicles import VehicleParams, VehicleState, command_to_world, step_vehicles
@@ -72,7 +71,7 @@ class SwarmStepper:
         self.radius = np.array([spec.captor.radius_m] * n + [spec.target.vehicle.radius_m])
         self.size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
         self.params = VehicleParams.stack(
-            [_params(spec.captor, n), _params(spec.target.vehicle, 1)]
+            [vehicle_params(spec.captor, n), vehicle_params(spec.target.vehicle, 1)]
         )
         self.state = VehicleState(
             position=np.vstack([layout.captor_position, layout.target_position]),
@@ -230,7 +229,7 @@ class SwarmStepper:
             # Failure overrides whatever command is still in flight.
             setpoint[:n][self.failed] = 0.0
             yaw_setpoint[:n][self.failed] = 0.0
-            setpoint[:n][self.landing, 2] = -_LAND_SPEED_MPS
+            setpoint[:n][self.landing, 2] = -LAND_SPEED_MPS
             world_sp = command_to_world(setpoint, s.yaw, self._body_frame)
             step_vehicles(s, world_sp, yaw_setpoint, self.params, dt_phys)
             self.monitor.update(

@@ -1,0 +1,78 @@
+"""What an episode is made of: the sensor interface, the mission, and the recorded episode."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from vgswarm.config import ScenarioSpec, VehicleSpec
+from vgswarm.interface import Mission, Perception
+from vgswarm.sim.collisions import CollisionEvent
+from vgswarm.sim.vehicles import VehicleParams
+from vgswarm.sim.world import WorldView
+
+LAND_SPEED_MPS = 1.0
+"""Descent speed of a captor that fails in ``land`` mode."""
+
+
+class Sensor(Protocol):
+    name: str
+
+    def reset(self, n_captors: int, rng: np.random.Generator) -> None: ...
+
+    def sense(
+        self, world: WorldView, own_velocity_body: np.ndarray, yaw_rate: np.ndarray, dt: float
+    ) -> Perception: ...
+
+
+@dataclass
+class Episode:
+    """Everything recorded in one run, sampled at every control tick (and the final state)."""
+
+    spec: ScenarioSpec
+    seed: int
+    controller: str
+    sensor: str
+    time_s: np.ndarray  # (T,)
+    position: np.ndarray  # (T, b, 3)
+    velocity: np.ndarray  # (T, b, 3)
+    yaw: np.ndarray  # (T, b)
+    state: np.ndarray  # (T, n) Behaviour codes of captors
+    failed: np.ndarray  # (T, n) bool
+    kind: np.ndarray  # (b,)
+    radius: np.ndarray  # (b,)
+    obstacles: np.ndarray  # (k, 4)
+    collisions: list[CollisionEvent]
+    collision_counts: dict[str, int]
+    extras: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (T, n)
+    wall_s: float = 0.0
+
+    @property
+    def n_captors(self) -> int:
+        return self.state.shape[1]
+
+
+def mission_for(spec: ScenarioSpec) -> Mission:
+    """What every captor is told before take-off."""
+    return Mission(
+        control_dt=spec.control_dt,
+        max_speed=spec.captor.max_speed_mps,
+        min_speed=spec.min_speed_mps,
+        safe_distance=spec.safe_distance_m,
+        altitude=spec.altitude_m,
+        sensing_range=spec.sensing_range_m,
+    )
+
+
+def vehicle_params(vehicle: VehicleSpec, count: int) -> VehicleParams:
+    """Limits of ``count`` bodies of one vehicle kind, as arrays."""
+    full = np.full
+    return VehicleParams(
+        tau=full(count, vehicle.tau_s),
+        max_accel=full(count, vehicle.max_accel_mps2),
+        max_speed=full(count, vehicle.max_speed_mps),
+        yaw_tau=full(count, vehicle.yaw_tau_s),
+        max_yaw_rate=full(count, vehicle.max_yaw_rate_rps),
+    )
