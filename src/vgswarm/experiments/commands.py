@@ -1,4 +1,4 @@
-"""``vgswarm table1`` and ``vgswarm animate``; ``register(app)`` adds them to the CLI.
+"""``vgswarm table1``, ``suite``, ``robustness`` and ``animate``; ``register(app)`` adds them.
 
 Kept out of ``cli.py`` so that the experiments layer owns its commands; errors are one line on
 stderr and a non-zero exit, as everywhere in the CLI.
@@ -140,7 +140,176 @@ def animate_cmd(
     typer.echo(f"-> {path}")
 
 
+def parse_names(text: str, option: str) -> list[str]:
+    """``"open, faults"`` -> ``["open", "faults"]``; raises ValueError on empty items."""
+    parts = [p.strip() for p in text.split(",")]
+    if not parts or any(not p for p in parts):
+        raise ValueError(f"{option} expects comma-separated names, got {text!r}")
+    return parts
+
+
+def _check_sweep_options(seeds: int, root_seed: int, workers: int | None, backend: str) -> None:
+    from vgswarm.experiments.runner import BACKENDS
+
+    if seeds < 1:
+        _fail(f"--seeds must be at least 1, got {seeds}")
+    if root_seed < 0:
+        _fail(f"--root-seed must be a non-negative integer, got {root_seed}")
+    if workers is not None and workers < 1:
+        _fail(f"--workers must be at least 1, got {workers}")
+    if backend not in BACKENDS:
+        _fail(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+
+
+def _command_line(name: str, options: dict[str, object]) -> str:
+    """The command as a user would type it, for the report's "how this was made"."""
+    parts = ["vgswarm", name]
+    for key, value in options.items():
+        if value is None:
+            continue
+        parts += [f"--{key}", str(value)]
+    return " ".join(parts)
+
+
+def suite_cmd(
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/suite"),
+    seeds: Annotated[int, typer.Option(help="Seeds (runs) per scenario and method.")] = 3,
+    root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
+    scenarios: Annotated[
+        str | None, typer.Option(help="Comma-separated scenarios (default: every registered).")
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Override every episode's length (s).")
+    ] = None,
+    backend: Annotated[str, typer.Option(help="serial, processes or dask.")] = "processes",
+    workers: Annotated[
+        int | None, typer.Option(help="Parallel workers (default: all cores).")
+    ] = None,
+    dask_address: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Every scenario x {V-GRN+vision, V-GRN+oracle, baseline+vision}: report with figures.
+
+    Writes DIR/report.md (figures first, then the per-scenario and comparison tables),
+    DIR/figures/, DIR/suite.csv, DIR/results.parquet and sweep.json. Rerun to resume.
+    """
+    from vgswarm.experiments.suite import run_suite
+
+    _check_sweep_options(seeds, root_seed, workers, backend)
+    names = None
+    if scenarios is not None:
+        try:
+            names = parse_names(scenarios, "--scenarios")
+        except ValueError as err:
+            _fail(str(err))
+    if duration is not None and not duration > 0:
+        _fail(f"--duration must be positive, got {duration}")
+    command = _command_line(
+        "suite",
+        {"out": out, "seeds": seeds, "root-seed": root_seed or None, "scenarios": scenarios,
+         "duration": duration},
+    )  # fmt: skip
+    try:
+        result = run_suite(
+            out,
+            seeds=seeds,
+            root_seed=root_seed,
+            scenarios=names,
+            duration_s=duration,
+            backend=backend,  # type: ignore[arg-type]
+            workers=workers,
+            dask_address=dask_address,
+            progress=progress,
+            command=command,
+        )
+    except VgswarmError as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _fail(
+            f"interrupted; finished trials are kept in {out / 'trials'}: rerun the same "
+            "command to resume",
+            code=130,
+        )
+    s = result.settings
+    typer.echo(
+        f"{s['trials']} trials ({s['trials_run']} run now) in {s['sweep_wall_s']:.0f} s, "
+        f"figures in {s['episodes_wall_s'] + s['figures_wall_s']:.0f} s"
+    )
+    typer.echo(f"-> {result.report}")
+
+
+def robustness_cmd(
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/robustness"),
+    seeds: Annotated[int, typer.Option(help="Seeds (runs) per level.")] = 5,
+    root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
+    factors: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated factors: miss_floor, edge_sigma_frac, latency_s, "
+            "failed_captors (default: all)."
+        ),
+    ] = None,
+    duration: Annotated[float, typer.Option(help="Episode length (s).")] = 20.0,
+    backend: Annotated[str, typer.Option(help="serial, processes or dask.")] = "processes",
+    workers: Annotated[
+        int | None, typer.Option(help="Parallel workers (default: all cores).")
+    ] = None,
+    dask_address: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Success and time to success in scenario open (d0 = 10 m) as perception degrades.
+
+    Factors: detection miss probability, box noise, sensing latency, failed captors. Writes
+    DIR/robustness.csv (long format), robustness.md, robustness.png, results.parquet.
+    """
+    from vgswarm.experiments.robustness import robustness_csv, run_robustness
+
+    _check_sweep_options(seeds, root_seed, workers, backend)
+    names = None
+    if factors is not None:
+        try:
+            names = parse_names(factors, "--factors")
+        except ValueError as err:
+            _fail(str(err))
+    if not duration > 0:
+        _fail(f"--duration must be positive, got {duration}")
+    command = _command_line(
+        "robustness",
+        {"out": out, "seeds": seeds, "root-seed": root_seed or None, "factors": factors,
+         "duration": duration if duration != 20.0 else None},
+    )  # fmt: skip
+    try:
+        result = run_robustness(
+            out,
+            seeds=seeds,
+            root_seed=root_seed,
+            factors=names,
+            duration_s=duration,
+            backend=backend,  # type: ignore[arg-type]
+            workers=workers,
+            dask_address=dask_address,
+            progress=progress,
+            command=command,
+        )
+    except VgswarmError as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _fail(
+            f"interrupted; finished trials are kept in {out / 'trials'}: rerun the same "
+            "command to resume",
+            code=130,
+        )
+    typer.echo(robustness_csv(result.rows), nl=False)
+    typer.echo(f"-> {out}/robustness.csv, robustness.md, robustness.png")
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``table1`` and ``animate`` to ``app``."""
+    """Add ``table1``, ``suite``, ``robustness`` and ``animate`` to ``app``."""
     app.command("table1")(table1_cmd)
+    app.command("suite")(suite_cmd)
+    app.command("robustness")(robustness_cmd)
     app.command("animate")(animate_cmd)

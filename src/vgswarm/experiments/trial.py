@@ -27,7 +27,9 @@ class TrialConfig(BaseModel):
 
     ``scenario`` is a built-in name or a full scenario dict (the fields of
     :class:`~vgswarm.config.ScenarioSpec`); ``overrides`` are dotted ``--set`` keys applied on
-    top (``{"d0": 14, "captor.max_speed_mps": 3}``).
+    top (``{"d0": 14, "captor.max_speed_mps": 3}``). ``perception_noise`` overrides fields of
+    :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only:
+    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``); empty means the default detector.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -36,6 +38,7 @@ class TrialConfig(BaseModel):
     overrides: dict[str, Any] = Field(default_factory=dict)
     controller: str = DEFAULT_CONTROLLER
     perception: str = DEFAULT_PERCEPTION
+    perception_noise: dict[str, float] = Field(default_factory=dict)
 
     def resolve(self) -> ScenarioSpec:
         """The validated scenario this trial simulates (raises ScenarioError if invalid)."""
@@ -54,7 +57,7 @@ class TrialConfig(BaseModel):
 
         spec = self.resolve()
         make_controller(self.controller)
-        make_sensor(self.perception, spec)
+        make_sensor(self.perception, spec, noise=self.perception_noise or None)
         return spec
 
 
@@ -64,6 +67,8 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
     Hashing the *resolved* scenario means two spellings of the same scenario share results, and
     a changed built-in default does not silently reuse stale ones. It does not include the
     package version: a rerun after a code change resumes; delete the results to recompute.
+    ``perception_noise`` enters the hash only when it is not empty, so keys of trials without
+    it are the same as before the field existed.
     """
     spec = config.resolve() if spec is None else spec
     payload = {
@@ -72,6 +77,8 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
         "perception": config.perception,
         "seed": int(seed),
     }
+    if config.perception_noise:
+        payload["perception_noise"] = {k: float(v) for k, v in config.perception_noise.items()}
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -105,6 +112,7 @@ RECORD_SCHEMA = pa.schema(
         ("min_target_distance_m", pa.float64()),
         ("wall_s", pa.float64()),
         ("vgswarm_version", pa.string()),
+        ("perception_noise", pa.string()),
     ]
 )
 RECORD_COLUMNS: tuple[str, ...] = tuple(RECORD_SCHEMA.names)
@@ -130,7 +138,10 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
     wall0 = time.perf_counter()
     spec = config.resolve()
     episode = run_episode(
-        spec, int(seed), make_controller(config.controller), make_sensor(config.perception, spec)
+        spec,
+        int(seed),
+        make_controller(config.controller),
+        make_sensor(config.perception, spec, noise=config.perception_noise or None),
     )
     summary = summarize(episode)
     n = episode.n_captors
@@ -175,4 +186,5 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         ),
         "wall_s": round(time.perf_counter() - wall0, 3),
         "vgswarm_version": __version__,
+        "perception_noise": json.dumps(config.perception_noise, sort_keys=True),
     }

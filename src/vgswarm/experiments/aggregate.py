@@ -1,0 +1,102 @@
+"""Small helpers shared by the suite and the robustness sweep: columns, rates, medians, cells.
+
+Definitions (the same everywhere in the reports):
+
+* a run *succeeds by* ``h`` seconds when its first success time (paper criterion unless stated)
+  is at most ``h``; with ``h = None`` it succeeds when it succeeds at all within its episode;
+* rates are percentages of runs with a 95 % Wilson score interval
+  (:func:`vgswarm.metrics.wilson_interval`);
+* the median time to success is over the runs that succeed (None if none does).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from vgswarm import metrics
+
+
+def column(records: pa.Table, name: str) -> np.ndarray:
+    """A numeric column as float, nulls as NaN."""
+    return np.array(
+        [np.nan if v is None else v for v in records.column(name).to_pylist()], dtype=float
+    )
+
+
+def select(records: pa.Table, keys: Sequence[str]) -> pa.Table:
+    """The rows of ``records`` whose ``trial_key`` is in ``keys`` (in the table's order)."""
+    wanted = set(keys)
+    mask = [k in wanted for k in records.column("trial_key").to_pylist()]
+    return records.filter(pa.array(mask, type=pa.bool_()))
+
+
+def rate(times: np.ndarray, horizon_s: float | None = None) -> dict[str, float | None]:
+    """Success percentage by ``horizon_s`` (None: at all) with its Wilson bounds."""
+    times = np.asarray(times, dtype=float)
+    n = len(times)
+    horizon = np.inf if horizon_s is None else horizon_s
+    ok = np.isfinite(times) & (times <= horizon + 1e-9)
+    k = int(ok.sum())
+    if n == 0:
+        return {"pct": None, "lo_pct": None, "hi_pct": None, "k": 0, "n": 0}
+    lo, hi = metrics.wilson_interval(k, n)
+    return {"pct": 100.0 * k / n, "lo_pct": 100.0 * float(lo), "hi_pct": 100.0 * float(hi),
+            "k": k, "n": n}  # fmt: skip
+
+
+def median_finite(values: np.ndarray) -> float | None:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.median(values)) if len(values) else None
+
+
+def mean_finite(values: np.ndarray) -> float | None:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if len(values) else None
+
+
+def min_finite(values: np.ndarray) -> float | None:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(values.min()) if len(values) else None
+
+
+def fmt(value: Any, decimals: int = 1, empty: str = "-") -> str:
+    """A table cell: ``empty`` for None, integers as integers, floats with ``decimals``."""
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return empty
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return str(int(value))
+    return f"{float(value):.{decimals}f}"
+
+
+def parallel_map(
+    fn: Callable[..., Any], calls: Sequence[tuple], workers: int, progress: Callable | None = None
+) -> list[Any]:
+    """``[fn(*args) for args in calls]``, in local processes (spawn) when ``workers > 1``.
+
+    For the few full episodes a report draws; sweeps go through :func:`run_sweep`.
+    ``progress`` is called once per finished call.
+    """
+    if workers <= 1 or len(calls) <= 1:
+        out = []
+        for args in calls:
+            out.append(fn(*args))
+            if progress is not None:
+                progress()
+        return out
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(min(workers, len(calls)), mp_context=ctx) as pool:
+        futures = [pool.submit(fn, *args) for args in calls]
+        for future in cf.as_completed(futures):
+            future.result()  # raise early
+            if progress is not None:
+                progress()
+        return [f.result() for f in futures]

@@ -1,0 +1,354 @@
+"""Robustness: success and time to success as perception degrades and captors fail.
+
+Scenario ``open`` at ``d0 = 10 m``, V-GRN with vision, the same seeds at every level (common
+random numbers, see :mod:`vgswarm.experiments.runner`). One factor varies at a time, the others
+stay at their defaults:
+
+* ``miss_floor``: the detector's per-box miss probability floor
+  (:class:`~vgswarm.perception.synthetic.DetectorNoise`; default 0.01; misses still rise for
+  small boxes on top of it);
+* ``edge_sigma_frac``: box edge noise as a fraction of the box side (default 0.03);
+* ``latency_s``: sensing-to-actuation latency (scenario field; default 0);
+* ``failed_captors``: how many captors fail (land, stay visible) at ``FAULT_TIME_S``. This
+  factor flies **6 captors** (spread 90 deg, like scenario ``faults``) at every level, so that
+  three can still fill the paper's three sectors when three have failed.
+
+The level equal to a default is run with that default itself (empty noise override), so the
+three perception factors share their nominal trials. Writes::
+
+    DIR/robustness.csv      long format, one row per (factor, level): CSV_COLUMNS
+    DIR/robustness.md       the same as tables, with settings and definitions
+    DIR/robustness.png      2 x 2 panel, one per factor
+    DIR/results.parquet     every trial record;  DIR/sweep.json, DIR/trials/ (resume)
+
+Success: the paper's criterion (Fig. 8) by 10 s (``success_10s_*``) and within the episode
+(``success_*``), 95 % Wilson bounds; the median time to success is over successful runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from vgswarm.atomic import ensure_writable_dir, write_files_atomically
+from vgswarm.errors import ConfigError
+from vgswarm.experiments import aggregate as agg
+from vgswarm.experiments.runner import Backend, resolve_workers, run_sweep, trial_seeds
+from vgswarm.experiments.trial import TrialConfig, trial_key
+
+SCENARIO = "open"
+D0_M = 10.0
+HORIZON_S = 10.0
+DEFAULT_DURATION_S = 20.0
+DEFAULT_SEEDS = 5
+FAULT_TIME_S = 3.0
+FAULT_CAPTORS = 6
+FAULT_SPREAD_DEG = 90.0
+
+
+@dataclass(frozen=True)
+class Factor:
+    name: str
+    label: str
+    kind: str  # "noise" | "scenario" | "faults"
+    levels: tuple[float, ...]
+
+
+FACTORS: dict[str, Factor] = {
+    f.name: f
+    for f in (
+        Factor("miss_floor", "detection miss probability (miss_floor)", "noise",
+               (0.01, 0.1, 0.2, 0.4, 0.6, 0.8)),
+        Factor("edge_sigma_frac", "box edge noise (fraction of side)", "noise",
+               (0.03, 0.06, 0.1, 0.2, 0.3)),
+        Factor("latency_s", "sensing latency (s)", "scenario", (0.0, 0.1, 0.25, 0.5, 1.0)),
+        Factor("failed_captors", f"failed captors (of {FAULT_CAPTORS})", "faults",
+               (0, 1, 2, 3)),
+    )
+}  # fmt: skip
+
+CSV_COLUMNS: tuple[str, ...] = (
+    "factor",
+    "level",
+    "runs",
+    "success_10s_pct",
+    "success_10s_lo_pct",
+    "success_10s_hi_pct",
+    "median_success_time_s",
+    "success_pct",
+    "success_lo_pct",
+    "success_hi_pct",
+    "collisions",
+    "entrapment_error_m",
+    "captors",
+)
+CSV_FILE = "robustness.csv"
+MD_FILE = "robustness.md"
+PLOT_FILE = "robustness.png"
+RESULTS_FILE = "results.parquet"
+
+
+@dataclass(frozen=True)
+class Robustness:
+    rows: list[dict[str, Any]]
+    records: pa.Table
+    settings: dict[str, Any]
+
+
+def level_config(
+    factor: Factor, level: float, duration_s: float = DEFAULT_DURATION_S
+) -> TrialConfig:
+    """The trial config of ``factor`` at ``level`` (module docstring)."""
+    from vgswarm.perception.synthetic import DetectorNoise
+
+    overrides: dict[str, Any] = {"d0": D0_M, "duration_s": float(duration_s)}
+    noise: dict[str, float] = {}
+    if factor.kind == "noise":
+        if not np.isclose(level, getattr(DetectorNoise(), factor.name)):
+            noise = {factor.name: float(level)}
+    elif factor.kind == "scenario":
+        overrides[factor.name] = float(level)
+    elif factor.kind == "faults":
+        k = int(level)
+        if k != level or not 0 <= k < FAULT_CAPTORS:
+            raise ConfigError(
+                f"failed_captors levels must be whole numbers in [0, {FAULT_CAPTORS - 1}], "
+                f"got {level}"
+            )
+        overrides["captors"] = FAULT_CAPTORS
+        overrides["start_spread_deg"] = FAULT_SPREAD_DEG
+        overrides["faults"] = [
+            {"captor": i, "time_s": FAULT_TIME_S, "mode": "land", "visible": True} for i in range(k)
+        ]
+    else:  # pragma: no cover - FACTORS is fixed
+        raise ConfigError(f"unknown factor kind {factor.kind!r}")
+    return TrialConfig(
+        scenario=SCENARIO,
+        overrides=overrides,
+        controller="vgrn",
+        perception="vision",
+        perception_noise=noise,
+    )
+
+
+def plan(
+    factors: Sequence[str], levels: dict[str, Sequence[float]] | None, duration_s: float
+) -> list[tuple[Factor, float, TrialConfig]]:
+    """Every (factor, level, config), factors in the given order."""
+    out = []
+    for name in factors:
+        if name not in FACTORS:
+            raise ConfigError(f"unknown factor {name!r}; known: {', '.join(FACTORS)}")
+        factor = FACTORS[name]
+        chosen = tuple((levels or {}).get(name, factor.levels))
+        if not chosen:
+            raise ConfigError(f"factor {name!r} needs at least one level")
+        for level in chosen:
+            out.append((factor, float(level), level_config(factor, float(level), duration_s)))
+    return out
+
+
+def summarize_level(records: pa.Table) -> dict[str, Any]:
+    succ = agg.column(records, "success_time_s")
+    by10 = agg.rate(succ, HORIZON_S)
+    anytime = agg.rate(succ)
+    return {
+        "runs": records.num_rows,
+        "success_10s_pct": by10["pct"],
+        "success_10s_lo_pct": by10["lo_pct"],
+        "success_10s_hi_pct": by10["hi_pct"],
+        "median_success_time_s": agg.median_finite(succ),
+        "success_pct": anytime["pct"],
+        "success_lo_pct": anytime["lo_pct"],
+        "success_hi_pct": anytime["hi_pct"],
+        "collisions": int(np.nansum(agg.column(records, "collisions"))),
+        "entrapment_error_m": agg.mean_finite(agg.column(records, "final_entrapment_error_m")),
+    }
+
+
+def robustness_csv(rows: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for row in rows:
+        cells = []
+        for c in CSV_COLUMNS:
+            v = row[c]
+            if v is None:
+                cells.append("")
+            elif c == "level":
+                cells.append(f"{v:g}")
+            elif isinstance(v, float):
+                cells.append(f"{v:.{3 if c.endswith('_m') else 1}f}")
+            else:
+                cells.append(str(v))
+        writer.writerow(cells)
+    return buf.getvalue()
+
+
+def robustness_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
+    lines = [
+        "# Robustness: scenario `open`, d0 = 10 m, V-GRN + vision",
+        "",
+        f"![success and time to success against each factor]({PLOT_FILE})",
+        "",
+        f"{settings['seeds_count']} seeds per level (root seed {settings['root_seed']}, the same "
+        f"seeds at every level), episodes of {settings['duration_s']:g} s. Success: the paper "
+        "criterion; by 10 s and within the episode, 95 % Wilson interval; median time over "
+        f"successful runs. `failed_captors` flies {FAULT_CAPTORS} captors (spread "
+        f"{FAULT_SPREAD_DEG:g}°); the first k land, still visible, at {FAULT_TIME_S:g} s.",
+        "",
+        "| factor | level | runs | success <= 10 s % (95 % CI) | within episode % | "
+        "median time (s) | collisions | eq. 11 error at end (m) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        ci = (
+            f"{r['success_10s_pct']:.0f} ({r['success_10s_lo_pct']:.0f}-"
+            f"{r['success_10s_hi_pct']:.0f})"
+        )
+        lines.append(
+            f"| `{r['factor']}` | {r['level']:g} | {r['runs']} | {ci} | "
+            f"{agg.fmt(r['success_pct'], 0)} | {agg.fmt(r['median_success_time_s'], 2)} | "
+            f"{r['collisions']} | {agg.fmt(r['entrapment_error_m'], 3)} |"
+        )
+    lines += [
+        "",
+        f"Command: `{settings['command']}`; wall time {settings['sweep_wall_s']:.0f} s "
+        f"({settings['trials']} distinct trials, {settings['trials_run']} run now; backend "
+        f"{settings['backend']}, {settings['workers']} workers).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_robustness(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """One panel per factor: success by 10 s (Wilson bars), within the episode, median time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(r["factor"] for r in rows))
+    cols = 2 if len(names) > 1 else 1
+    nrows = int(np.ceil(len(names) / cols))
+    fig, axes = plt.subplots(nrows, cols, figsize=(5.2 * cols, 3.5 * nrows), squeeze=False)
+    for ax in axes.ravel()[len(names) :]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        sel = [r for r in rows if r["factor"] == name]
+        x = np.array([r["level"] for r in sel])
+        p = np.array([r["success_10s_pct"] for r in sel], float)
+        lo = np.array([r["success_10s_lo_pct"] for r in sel], float)
+        hi = np.array([r["success_10s_hi_pct"] for r in sel], float)
+        ax.errorbar(x, p, yerr=[p - lo, hi - p], fmt="o-", color="#2e86de", capsize=3,
+                    label="success <= 10 s")  # fmt: skip
+        anytime = np.array([r["success_pct"] for r in sel], float)
+        ax.plot(x, anytime, "s--", color="#27ae60", ms=6, mfc="none", zorder=3,
+                label="within episode")  # fmt: skip
+        ax.set_ylim(-5, 105)
+        ax.set_xlabel(FACTORS[name].label if name in FACTORS else name)
+        ax.set_ylabel("runs entrapped (%)")
+        ax.grid(alpha=0.3)
+        tx = ax.twinx()
+        med = np.array(
+            [np.nan if r["median_success_time_s"] is None else r["median_success_time_s"]
+             for r in sel], float,
+        )  # fmt: skip
+        tx.plot(x, med, "^:", color="#e67e22", label="median time")
+        tx.set_ylabel("median time to success (s)", color="#e67e22")
+        finite = med[np.isfinite(med)]
+        tx.set_ylim(0, max(12.0, float(finite.max()) * 1.15 if len(finite) else 12.0))
+        handles = ax.get_legend_handles_labels()
+        extra = tx.get_legend_handles_labels()
+        ax.legend(handles[0] + extra[0], handles[1] + extra[1], fontsize=7, loc="best")
+    fig.suptitle("Robustness, scenario open (d0 = 10 m), V-GRN + vision", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, format="png", dpi=90)
+    plt.close(fig)
+
+
+def run_robustness(
+    out_dir: Path,
+    *,
+    seeds: int = DEFAULT_SEEDS,
+    root_seed: int = 0,
+    factors: Sequence[str] | None = None,
+    levels: dict[str, Sequence[float]] | None = None,
+    duration_s: float = DEFAULT_DURATION_S,
+    backend: Backend = "processes",
+    workers: int | None = None,
+    dask_address: str | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> Robustness:
+    """Run (or resume) the robustness sweep into ``out_dir``; write CSV, Markdown and plot."""
+    if seeds < 1:
+        raise ConfigError(f"seeds must be at least 1, got {seeds}")
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"duration must be positive, got {duration_s}")
+    names = list(factors) if factors else list(FACTORS)
+    if len(set(names)) != len(names):
+        raise ConfigError(f"factors must be distinct, got {names}")
+    planned = plan(names, levels, duration_s)
+    workers = resolve_workers(workers)
+    out_dir = ensure_writable_dir(Path(out_dir))
+    seed_list = trial_seeds(root_seed, seeds)
+    settings: dict[str, Any] = {
+        "experiment": "robustness",
+        "scenario": SCENARIO,
+        "d0_m": D0_M,
+        "root_seed": root_seed,
+        "seeds_count": seeds,
+        "duration_s": float(duration_s),
+        "factors": {n: [lv for f, lv, _ in planned if f.name == n] for n in names},
+        "command": command or f"vgswarm robustness --out {out_dir} --seeds {seeds}",
+    }
+    configs = [c for _, _, c in planned]
+    from vgswarm.experiments.runner import finished_keys
+
+    before = len(finished_keys(out_dir))
+    t0 = time.perf_counter()
+    records = run_sweep(
+        configs,
+        seed_list,
+        out_dir,
+        backend=backend,
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        meta={k: v for k, v in settings.items() if k != "command"},
+    )
+    settings.update(
+        sweep_wall_s=time.perf_counter() - t0,
+        trials=records.num_rows,
+        trials_run=len(finished_keys(out_dir)) - before,
+        backend=backend,
+        workers=workers,
+    )
+    rows = []
+    for factor, level, config in planned:
+        spec = config.resolve()
+        group = agg.select(records, [trial_key(config, s, spec) for s in seed_list])
+        row = {"factor": factor.name, "level": level, **summarize_level(group),
+               "captors": spec.captors}  # fmt: skip
+        rows.append({c: row[c] for c in CSV_COLUMNS})
+    write_files_atomically(
+        out_dir,
+        {
+            CSV_FILE: lambda p: p.write_text(robustness_csv(rows), encoding="utf-8"),
+            MD_FILE: lambda p: p.write_text(robustness_markdown(rows, settings), encoding="utf-8"),
+            PLOT_FILE: lambda p: plot_robustness(rows, p),
+            RESULTS_FILE: lambda p: pq.write_table(records, p),
+        },
+    )
+    return Robustness(rows=rows, records=records, settings=settings)

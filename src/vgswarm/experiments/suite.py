@@ -1,0 +1,522 @@
+"""The scenario suite: every registered scenario, three methods, a report that opens with figures.
+
+``run_suite(out_dir)`` runs, for every scenario of :func:`vgswarm.sim.scenarios.scenario_names`
+and every method of :data:`METHODS` (V-GRN with vision, V-GRN with the oracle sensor, the
+classical baseline with vision), the same seeds (from one root seed, see
+:mod:`vgswarm.experiments.runner`) through :func:`run_sweep`, so it resumes like ``table1``.
+It then simulates one *representative* episode per figure (V-GRN + vision, the sweep's first
+seed: the figure shows one of the runs that the tables count) and writes::
+
+    DIR/report.md                 figures first, then the per-scenario and comparison tables
+    DIR/figures/*.png             Fig. 10, 11, 12 analogues, FSM timelines, swarm10, faults
+    DIR/suite.csv                 one row per (scenario, method), every column of the tables
+    DIR/results.parquet           every trial record (RECORD_SCHEMA), one file
+    DIR/sweep.json, DIR/trials/   the resolved sweep and its per-trial records (resume)
+    DIR/episodes/<scenario>/      the figure episodes: trajectory.parquet, config.json, summary
+
+Definitions: *success* is the paper's criterion (each fixed 120 deg sector holds a captor
+stopped within 1 m of the safe ring) at any time within the episode; *pattern success* replaces
+the ring by the true V-GRN pattern (an ellipse in lanes, a droplet in a cone); *entrapped at the
+end* is the paper criterion at the last tick (for moving targets: re-encircled); median times are
+over successful runs; collisions are captor collisions summed over runs; min separation is the
+smallest centre distance between two working captors over all runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from vgswarm.atomic import ensure_writable_dir, write_files_atomically
+from vgswarm.errors import ConfigError
+from vgswarm.experiments import aggregate as agg
+from vgswarm.experiments.runner import Backend, resolve_workers, run_sweep, trial_seeds
+from vgswarm.experiments.trial import TrialConfig, trial_key
+
+
+@dataclass(frozen=True)
+class Method:
+    """A controller and a perception, compared on the same scenarios and seeds."""
+
+    name: str
+    controller: str
+    perception: str
+    label: str
+
+
+METHODS: tuple[Method, ...] = (
+    Method("vgrn-vision", "vgrn", "vision", "V-GRN + vision"),
+    Method("vgrn-oracle", "vgrn", "oracle", "V-GRN + oracle"),
+    Method("baseline-vision", "baseline", "vision", "baseline + vision"),
+)
+PRIMARY = METHODS[0]
+DEFAULT_SEEDS = 3
+
+# Scenarios that get a figure episode; obstacle scenarios get a field panel (Fig. 12).
+DYNAMIC = "dynamic_target"
+OBSTACLE_SCENARIOS: tuple[str, ...] = ("parallel_lanes", "conical_lanes", "random_obstacles")
+SWARM = "swarm10"
+FAULTS = "faults"
+FIGURE_SCENARIOS: tuple[str, ...] = (DYNAMIC, *OBSTACLE_SCENARIOS, SWARM, FAULTS)
+TIMELINE_SCENARIOS: tuple[str, ...] = (DYNAMIC, "parallel_lanes", FAULTS)
+
+REPORT_FILE = "report.md"
+CSV_FILE = "suite.csv"
+RESULTS_FILE = "results.parquet"
+FIGURES_DIR = "figures"
+EPISODES_DIR = "episodes"
+
+CSV_COLUMNS: tuple[str, ...] = (
+    "scenario",
+    "method",
+    "controller",
+    "perception",
+    "runs",
+    "duration_s",
+    "success_pct",
+    "success_lo_pct",
+    "success_hi_pct",
+    "median_success_time_s",
+    "pattern_success_pct",
+    "median_pattern_success_time_s",
+    "success_at_end_pct",
+    "collisions",
+    "min_captor_separation_m",
+    "mean_entrapment_error_m",
+    "final_entrapment_error_m",
+)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Aggregated rows (one per scenario and method), the records and where the files are."""
+
+    rows: list[dict[str, Any]]
+    records: pa.Table
+    settings: dict[str, Any]
+    figures: dict[str, Path]
+    report: Path
+
+
+def _overrides(duration_s: float | None) -> dict[str, Any]:
+    return {} if duration_s is None else {"duration_s": float(duration_s)}
+
+
+def suite_configs(
+    scenarios: Sequence[str], methods: Sequence[Method], duration_s: float | None = None
+) -> list[TrialConfig]:
+    """One config per (scenario, method), scenario-major."""
+    return [
+        TrialConfig(
+            scenario=s,
+            overrides=_overrides(duration_s),
+            controller=m.controller,
+            perception=m.perception,
+        )
+        for s in scenarios
+        for m in methods
+    ]
+
+
+def summarize_group(records: pa.Table) -> dict[str, Any]:
+    """The table columns for the records of one (scenario, method) (module docstring)."""
+    succ = agg.column(records, "success_time_s")
+    pattern = agg.column(records, "pattern_success_time_s")
+    r = agg.rate(succ)
+    end = np.array([bool(v) for v in records.column("success_at_end").to_pylist()])
+    return {
+        "runs": records.num_rows,
+        "duration_s": agg.mean_finite(agg.column(records, "duration_s")),
+        "success_pct": r["pct"],
+        "success_lo_pct": r["lo_pct"],
+        "success_hi_pct": r["hi_pct"],
+        "median_success_time_s": agg.median_finite(succ),
+        "pattern_success_pct": agg.rate(pattern)["pct"],
+        "median_pattern_success_time_s": agg.median_finite(pattern),
+        "success_at_end_pct": 100.0 * float(end.mean()) if len(end) else None,
+        "collisions": int(np.nansum(agg.column(records, "collisions"))),
+        "min_captor_separation_m": agg.min_finite(agg.column(records, "min_captor_separation_m")),
+        "mean_entrapment_error_m": agg.mean_finite(agg.column(records, "mean_entrapment_error_m")),
+        "final_entrapment_error_m": agg.mean_finite(
+            agg.column(records, "final_entrapment_error_m")
+        ),
+    }
+
+
+def summarize_suite(
+    records: pa.Table,
+    scenarios: Sequence[str],
+    methods: Sequence[Method],
+    seeds: Sequence[int],
+    duration_s: float | None = None,
+) -> list[dict[str, Any]]:
+    """One row per (scenario, method) with :data:`CSV_COLUMNS`; rows picked by trial key."""
+    rows = []
+    for s in scenarios:
+        for m in methods:
+            config = TrialConfig(
+                scenario=s,
+                overrides=_overrides(duration_s),
+                controller=m.controller,
+                perception=m.perception,
+            )
+            spec = config.resolve()
+            keys = [trial_key(config, seed, spec) for seed in seeds]
+            group = agg.select(records, keys)
+            rows.append(
+                {
+                    "scenario": s,
+                    "method": m.name,
+                    "controller": m.controller,
+                    "perception": m.perception,
+                    **summarize_group(group),
+                }
+            )
+    return [{c: row[c] for c in CSV_COLUMNS} for row in rows]
+
+
+def suite_csv(rows: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for row in rows:
+        writer.writerow(
+            [
+                "" if row[c] is None else (f"{row[c]:.4g}" if isinstance(row[c], float) else row[c])
+                for c in CSV_COLUMNS
+            ]
+        )
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------ figure episodes
+
+
+def run_figure_episode(
+    scenario: str,
+    overrides: dict[str, Any],
+    seed: int,
+    controller: str,
+    perception: str,
+    out_dir: str,
+) -> dict[str, Any]:
+    """Simulate one full episode and write it as a run directory (no picture); its summary."""
+    from vgswarm.registry import make_controller, make_sensor
+    from vgswarm.results import write_run
+    from vgswarm.sim.engine import run_episode
+
+    spec = TrialConfig(scenario=scenario, overrides=overrides).resolve()
+    episode = run_episode(
+        spec, int(seed), make_controller(controller), make_sensor(perception, spec)
+    )
+    return write_run(
+        episode,
+        Path(out_dir),
+        picture=False,
+        extra_config={"suite_overrides": overrides},
+    )
+
+
+def _episode_is_current(run_dir: Path, spec_json: str, seed: int, method: Method) -> bool:
+    """True when ``run_dir`` already holds this exact episode (so a rerun skips it)."""
+    from vgswarm.results import CONFIG, SUMMARY, TRAJECTORY
+
+    if not all((run_dir / f).is_file() for f in (CONFIG, SUMMARY, TRAJECTORY)):
+        return False
+    try:
+        config = json.loads((run_dir / CONFIG).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return (
+        config.get("seed") == seed
+        and config.get("controller") == method.controller
+        and json.dumps(config.get("scenario"), sort_keys=True) == spec_json
+    )
+
+
+def run_figure_episodes(
+    out_dir: Path,
+    scenarios: Sequence[str],
+    seed: int,
+    duration_s: float | None,
+    workers: int,
+    progress: bool,
+    method: Method = PRIMARY,
+) -> dict[str, Path]:
+    """The figure episodes (those of :data:`FIGURE_SCENARIOS` in ``scenarios``), resumable.
+
+    They run in local processes (or serially with one worker) whatever the sweep's backend:
+    there are at most six of them.
+    """
+    base = ensure_writable_dir(Path(out_dir) / EPISODES_DIR)
+    wanted = [s for s in FIGURE_SCENARIOS if s in scenarios] or list(scenarios[:1])
+    dirs = {s: base / s for s in wanted}
+    calls = []
+    for s in wanted:
+        overrides = _overrides(duration_s)
+        spec = TrialConfig(scenario=s, overrides=overrides).resolve()
+        spec_json = json.dumps(spec.model_dump(mode="json"), sort_keys=True)
+        if not _episode_is_current(dirs[s], spec_json, seed, method):
+            calls.append(
+                (s, overrides, int(seed), method.controller, method.perception, str(dirs[s]))
+            )
+    if calls:
+        bar = tqdm(total=len(calls), disable=not progress, unit="episode", desc="figures")
+        try:
+            agg.parallel_map(run_figure_episode, calls, workers, progress=lambda: bar.update(1))
+        finally:
+            bar.close()
+    return dirs
+
+
+# -------------------------------------------------------------------------------------- report
+
+
+def _pct_cell(row: dict[str, Any]) -> str:
+    if row["success_pct"] is None:
+        return "-"
+    return f"{row['success_pct']:.0f} ({row['success_lo_pct']:.0f}-{row['success_hi_pct']:.0f})"
+
+
+def scenario_table(rows: Sequence[dict[str, Any]], method: Method = PRIMARY) -> list[str]:
+    head = [
+        "scenario",
+        "runs",
+        "success % (95 % CI)",
+        "median time (s)",
+        "pattern success %",
+        "median pattern time (s)",
+        "entrapped at end %",
+        "collisions",
+        "min separation (m)",
+        "eq. 11 error at end (m)",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        if row["method"] != method.name:
+            continue
+        cells = [
+            f"`{row['scenario']}`",
+            str(row["runs"]),
+            _pct_cell(row),
+            agg.fmt(row["median_success_time_s"], 2),
+            agg.fmt(row["pattern_success_pct"], 0),
+            agg.fmt(row["median_pattern_success_time_s"], 2),
+            agg.fmt(row["success_at_end_pct"], 0),
+            str(row["collisions"]),
+            agg.fmt(row["min_captor_separation_m"], 2),
+            agg.fmt(row["final_entrapment_error_m"], 2),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def comparison_table(rows: Sequence[dict[str, Any]], methods: Sequence[Method]) -> list[str]:
+    head = ["scenario"]
+    for m in methods:
+        head += [f"{m.label}: success %", "median (s)", "coll."]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    by_key = {(r["scenario"], r["method"]): r for r in rows}
+    for s in dict.fromkeys(r["scenario"] for r in rows):
+        cells = [f"`{s}`"]
+        for m in methods:
+            r = by_key.get((s, m.name))
+            if r is None:
+                cells += ["-", "-", "-"]
+                continue
+            cells += [
+                agg.fmt(r["success_pct"], 0),
+                agg.fmt(r["median_success_time_s"], 2),
+                str(r["collisions"]),
+            ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+_CAPTIONS = {
+    "fig10": (
+        "Fig. 10 analogue: trajectories and encirclement of a target that hovers, drifts, then "
+        "escapes (`dynamic_target`); snapshots of the formation with the safe ring, and each "
+        "captor's distance to the target against time."
+    ),
+    "fig11": (
+        "Fig. 11 analogue: average entrapment distance error (paper eq. 11, every control tick); "
+        "green where the paper criterion holds; target speed dotted. Right: eq. 11 in every "
+        "figure episode."
+    ),
+    "fig12": (
+        "Fig. 12 analogue: field M (eq. 8) around the target's final position with the true "
+        "V-GRN pattern (red) and the captors' last seconds (white trails; dots coloured by FSM "
+        "state) in each obstacle scenario."
+    ),
+    "fsm": "FSM state of every captor against time (colours: behaviour).",
+    "swarm10": "Ten captors entrap one static target (`swarm10`, safe distance 4 m).",
+    "faults": (
+        "Fault tolerance (`faults`): two of six captors fail (x: where they stopped); the rest "
+        "re-spread and still entrap. Right: distance to the target; dashed: fault times."
+    ),
+}
+
+
+def report_markdown(
+    rows: Sequence[dict[str, Any]],
+    methods: Sequence[Method],
+    settings: dict[str, Any],
+    figures: dict[str, Path],
+    out_dir: Path,
+) -> str:
+    """The report: a title, then every figure, then the tables and how they were made."""
+    lines = ["# VG-Swarm scenario suite", ""]
+    for key, path in figures.items():
+        rel = path.relative_to(out_dir).as_posix()
+        caption = _CAPTIONS.get(key, f"Top view of `{key.removeprefix('overview_')}`.")
+        lines += [f"![{key}]({rel})", "", f"*{caption}*", ""]
+    seeds = settings["seeds"]
+    lines += [
+        f"## Per scenario ({PRIMARY.label}, {len(seeds)} seeds)",
+        "",
+        *scenario_table(rows),
+        "",
+        f"## Comparison (same scenarios and seeds; {len(seeds)} runs per cell)",
+        "",
+        *comparison_table(rows, methods),
+        "",
+        "## Definitions",
+        "",
+        "Success: the paper's criterion (Fig. 8): each fixed 120° sector around the target holds "
+        "a working captor stopped (speed relative to the target < 0.3 m/s) within 1 m of the safe "
+        "ring, at any time in the episode; 95 % Wilson interval. Pattern success: the same on the "
+        "true V-GRN pattern instead of the ring (ellipse in lanes, droplet in a cone). Entrapped "
+        "at end: the paper criterion at the last tick. Median times: over successful runs. "
+        "Collisions: captor collisions summed over runs. Min separation: smallest distance "
+        "between two working captors' centres over all runs. Eq. 11 error at end: mean over runs "
+        "of the average |distance to target - safe distance| at the last tick. Figures: one "
+        f"episode per scenario ({PRIMARY.label}, seed {settings['figure_seed']}, the sweep's "
+        "first run).",
+        "",
+        "## How this was made",
+        "",
+        f"`{settings['command']}`",
+        "",
+        f"Root seed {settings['root_seed']}; seeds {', '.join(str(s) for s in seeds)}; "
+        f"scenarios {', '.join(settings['scenarios'])}; episode length "
+        + (
+            "each scenario's own"
+            if settings["duration_s"] is None
+            else f"{settings['duration_s']:g} s (override)"
+        )
+        + f". Backend {settings['backend']} with {settings['workers']} workers. Wall time of "
+        f"this invocation: sweep {settings['sweep_wall_s']:.0f} s ({settings['trials']} trials, "
+        f"{settings['trials_run']} run now), figure episodes {settings['episodes_wall_s']:.0f} s, "
+        f"figures {settings['figures_wall_s']:.0f} s; the trials took "
+        f"{settings['trial_compute_s']:.0f} s of worker time in all. Trial records: "
+        f"`{RESULTS_FILE}` and `trials/`; resolved configs: `sweep.json` and "
+        f"`{EPISODES_DIR}/*/config.json`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def run_suite(
+    out_dir: Path,
+    *,
+    seeds: int = DEFAULT_SEEDS,
+    root_seed: int = 0,
+    scenarios: Sequence[str] | None = None,
+    methods: Sequence[Method] = METHODS,
+    duration_s: float | None = None,
+    backend: Backend = "processes",
+    workers: int | None = None,
+    dask_address: str | None = None,
+    progress: bool = True,
+    command: str | None = None,
+) -> Suite:
+    """Run (or resume) the suite into ``out_dir`` and write the report (module docstring)."""
+    from vgswarm.sim.scenarios import builtin_scenario, scenario_names
+
+    if seeds < 1:
+        raise ConfigError(f"seeds must be at least 1, got {seeds}")
+    if duration_s is not None and not (np.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"duration must be positive, got {duration_s}")
+    names = list(scenarios) if scenarios else scenario_names()
+    for name in names:
+        builtin_scenario(name)  # unknown names fail here, listing the known ones
+    if len(set(names)) != len(names):
+        raise ConfigError(f"scenarios must be distinct, got {names}")
+    if not methods:
+        raise ConfigError("give at least one method")
+    workers = resolve_workers(workers)
+    out_dir = ensure_writable_dir(Path(out_dir))
+    seed_list = trial_seeds(root_seed, seeds)
+    settings: dict[str, Any] = {
+        "experiment": "suite",
+        "seeds": seed_list,
+        "root_seed": root_seed,
+        "scenarios": names,
+        "methods": [m.name for m in methods],
+        "duration_s": None if duration_s is None else float(duration_s),
+        "figure_seed": seed_list[0],
+        "command": command or f"vgswarm suite --out {out_dir} --seeds {seeds}",
+    }
+    configs = suite_configs(names, methods, duration_s)
+    before = _count_trials(out_dir)
+    t0 = time.perf_counter()
+    records = run_sweep(
+        configs,
+        seed_list,
+        out_dir,
+        backend=backend,
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        meta={k: v for k, v in settings.items() if k != "command"},
+    )
+    settings["sweep_wall_s"] = time.perf_counter() - t0
+    settings["trials"] = records.num_rows
+    settings["trials_run"] = _count_trials(out_dir) - before
+    settings["trial_compute_s"] = float(np.nansum(agg.column(records, "wall_s")))
+    settings["backend"] = backend
+    settings["workers"] = workers
+
+    t0 = time.perf_counter()
+    episode_dirs = run_figure_episodes(
+        out_dir, names, seed_list[0], duration_s, workers if backend != "serial" else 1, progress
+    )
+    settings["episodes_wall_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    from vgswarm.experiments.suite_figures import draw_suite_figures
+
+    figures = draw_suite_figures(episode_dirs, out_dir / FIGURES_DIR)
+    settings["figures_wall_s"] = time.perf_counter() - t0
+
+    rows = summarize_suite(records, names, methods, seed_list, duration_s)
+    report = out_dir / REPORT_FILE
+    write_files_atomically(
+        out_dir,
+        {
+            CSV_FILE: lambda p: p.write_text(suite_csv(rows), encoding="utf-8"),
+            RESULTS_FILE: lambda p: pq.write_table(records, p),
+            REPORT_FILE: lambda p: p.write_text(
+                report_markdown(rows, methods, settings, figures, out_dir), encoding="utf-8"
+            ),
+        },
+    )
+    return Suite(rows=rows, records=records, settings=settings, figures=figures, report=report)
+
+
+def _count_trials(out_dir: Path) -> int:
+    from vgswarm.experiments.runner import finished_keys
+
+    return len(finished_keys(out_dir))
