@@ -175,3 +175,10 @@ def test_evasive_target_is_surrounded_and_held():
     summary = summarize(_episode("escape", 0, duration_s=15.0))
     assert summary["success_time_s"] is not None and summary["success_at_end"]
     assert summary["collisions"] == 0
+
+
+def test_landed_captors_do_not_block_the_ring():
+    faults = [{"captor": i, "time_s": 3.0, "mode": "land", "visible": True} for i in range(3)]
+    ep = _episode("open", 1, captors=6, start_spread_deg=90.0, duration_s=12.0, faults=faults)
+    summary = summarize(ep)
+    assert summary["success_time_s"] is not None and summary["collisions"] == 0

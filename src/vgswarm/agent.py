@@ -63,6 +63,7 @@ class MotionParams:
     brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d ...
     brake_margin_m: float = 0.5  # ... where d stops this short of the pattern
     spread_length_m: float = 4.0
+    neighbour_max_dz_m: float = 1.0  # neighbours farther above/below are ignored for motion
     w_spread: float = 3.0
     hazard_length_m: float = 0.5
     w_hazard: float = 6.0
@@ -160,6 +161,11 @@ class VgrnController:
     def act(self, perception: Perception, active: np.ndarray) -> Command:
         n = perception.n_drones
         perception = sanitised(perception)
+        # Neighbours far above or below (one that has landed) neither hold a place on the
+        # pattern nor block this drone's way at its own height: spacing around them would
+        # leave a sector empty. Collisions are checked in 3D by the simulator regardless.
+        level = np.abs(perception.neighbours[..., 2]) < self.params.motion.neighbour_max_dz_m
+        perception = replace(perception, neighbour_mask=perception.neighbour_mask & level)
         tracking, seen = self._track(perception)
         up = self._upper_layer(perception, tracking, seen)
         started = np.asarray(active, dtype=bool)
@@ -353,6 +359,7 @@ class VgrnController:
         return np.where(self.goto_memory[:, None], to_memory, wander)
 
     def _spread_field(self, perception: Perception, pts: np.ndarray) -> np.ndarray:
+        """Neighbour concentration that spreads drones along the pattern."""
         return source_sum(
             pts,
             perception.neighbours,
