@@ -10,6 +10,28 @@ gate (0.5 m + 25 % of the range) for objects moving from one camera to another o
 after misses -> Kalman-update the matched objects' depth, start tentative objects from the rest
 -> count misses and forget objects missed for more than ``lost_frames`` frames.
 
+Pillars need more care than drones, and a drone flying along a wall of them shows why:
+
+- *Their place is sharp across the line of sight, loose along it.* The tangent edges of a
+  pillar's box give its azimuth to a fraction of a degree; its range comes from the foot, the
+  box's most jittered edge (several per cent per frame). Pillars are gated separately across
+  (0.3 m + 5 %) and along (0.5 m + 40 %) the line of sight, also for IoU matches: the boxes of
+  a wall seen at a grazing angle overlap heavily, and IoU alone swaps neighbours.
+- *A box cut by the image border shows only part of the pillar.* Its edge on the border is not
+  a tangent, so its width and centre say nothing. Such a box only turns a stored pillar (by its
+  uncut edge, with the radius and range the map knows) and never starts one; a pillar cut by
+  the facing borders of two neighbouring cameras (close, in their overlap) is put together from
+  the edge each camera sees.
+- *The same pillar in two cameras* has the same edge azimuths in both (the cameras share one
+  centre), while neighbouring pillars of a wall do not; positions would not tell them apart.
+- *Walls hold more pillars than a map.* When a map is full, a new object takes the slot of the
+  farthest one not seen this frame, if clearly farther (``evict_margin_m``); targets are never
+  pushed out by other classes. Otherwise a map full of far pillars keeps a near one out.
+- *A range jump can fail the gate* and start a second record; a stale pillar record within
+  the gate of, and not nearer than, one seen this frame is forgotten.
+- Pillars stand still: their depth filter starts with almost no rate (``initial_rate_sigma``),
+  so that coasting through misses does not extrapolate range noise.
+
 Defaults (:class:`LocalMapConfig`): ``lost_frames`` N = 20 frames = 1 s at 20 Hz. The paper
 keeps objects "obtained during the last few seconds"; 1 s bridges a neighbour passing in front
 of the target (a 0.35 m drone crossing at 1-2 m/s hides it for 0.2-0.5 s) and streaks of
@@ -25,12 +47,12 @@ import logging
 from dataclasses import dataclass, fields
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.optimize import linear_sum_assignment
 
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.ranging import Measurements, Ranger, kalman_predict, kalman_update
-from vgswarm.perception.synthetic import CLASS_OBSTACLE, N_CLASSES, DetectionTable
+from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, N_CLASSES, DetectionTable
 
 log = logging.getLogger(__name__)
 
@@ -50,15 +72,40 @@ class LocalMapConfig(BaseModel):
     gate_rel: float = Field(0.25, ge=0.0)
     # Single-frame relative depth error per class (captor, target, obstacle) assumed by the
     # Kalman filter: about what the default detector noise gives at 10 m (captor boxes there
-    # are 11 x 4 px).
-    range_rel_sigma: tuple[float, float, float] = (0.08, 0.05, 0.04)
+    # are 11 x 4 px); pillars, ranged from their foot, err by 8-14 % per frame at 3-9 m.
+    range_rel_sigma: tuple[float, float, float] = (0.08, 0.05, 0.10)
     unreliable_sigma_factor: float = Field(5.0, ge=1.0)
     # Unknown motion of the object along the line of sight: drones manoeuvre, pillars do not.
     accel_sigma: tuple[float, float, float] = (3.0, 3.0, 0.2)
-    initial_rate_sigma: float = Field(2.0, gt=0.0)
+    # Prior on that motion when an object is first seen; pillars stand still, and a loose
+    # prior would let range noise over the first frames set them drifting while coasting.
+    initial_rate_sigma: tuple[float, float, float] = (2.0, 2.0, 0.05)
     radius_gain: float = Field(0.3, gt=0.0, le=1.0)
     filter_depth: bool = True
     border_tol_px: float = Field(2.0, ge=0.0)
+    # Pillars: gates across the line of sight and along it (range), metres + fraction of
+    # the range (see LocalMap._pillar_gap).
+    pillar_gate_across_m: float = Field(0.3, ge=0.0)
+    pillar_gate_across_rel: float = Field(0.05, ge=0.0)
+    pillar_gate_range_m: float = Field(0.5, ge=0.0)
+    pillar_gate_range_rel: float = Field(0.4, ge=0.0)
+    evict_margin_m: float = Field(0.5, ge=0.0)
+    min_radius_m: float = Field(0.05, gt=0.0)
+
+    @field_validator("initial_rate_sigma", mode="before")
+    @classmethod
+    def _per_class(cls, value: object) -> object:
+        """One number applies to every class."""
+        if isinstance(value, int | float):
+            return (float(value),) * N_CLASSES
+        return value
+
+    @field_validator("initial_rate_sigma")
+    @classmethod
+    def _positive(cls, value: tuple[float, float, float]) -> tuple[float, float, float]:
+        if min(value) <= 0:
+            raise ValueError("initial_rate_sigma must be positive")
+        return value
 
 
 @dataclass
@@ -197,7 +244,13 @@ _NCOL = 20
 # Columns of the per-detection feature table gathered into ``(n, k, _NF)``.
 _FBOX, _FPOS, _FBEAR = slice(0, 4), slice(4, 7), slice(7, 10)
 _FDIST, _FCLS, _FCAM, _FREL, _FRAD, _FGT, _FGROUND, _FSIN = 10, 11, 12, 13, 14, 15, 16, 17
-_NF = 18
+_FAZ, _FCUT = slice(18, 20), slice(20, 22)
+_NF = 22
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 class LocalMap:
@@ -211,6 +264,8 @@ class LocalMap:
         c = self.config
         self._sigma = np.asarray(c.range_rel_sigma, dtype=float)
         self._accel = np.asarray(c.accel_sigma, dtype=float)
+        self._rate0 = np.broadcast_to(np.asarray(c.initial_rate_sigma, dtype=float) ** 2,
+                                      (N_CLASSES,)).copy()  # fmt: skip
         model = rig.model
         # Boxes reaching this far from the image centre column may also be in the neighbouring
         # camera (the cameras overlap; fisheye corners reach further round).
@@ -219,6 +274,8 @@ class LocalMap:
         edge_dir = np.array([np.sin(neighbour_gap - 0.05), 0.0, np.cos(neighbour_gap - 0.05)])
         self._u_overlap = float(abs(model.project(edge_dir)[0] - model.cx))
         self.rejections = BoxRejections()
+        self._class_ids = np.arange(N_CLASSES, dtype=float)
+        self._read_cols: dict[tuple[tuple[int, int], ...], tuple[np.ndarray, ...]] = {}
         self.reset(0)
 
     def reset(self, n_drones: int) -> None:
@@ -302,6 +359,7 @@ class LocalMap:
             st[..., _LOST] += act
         if det.n:
             self._associate(det, self.ranger.measure(det, altitude))
+            self._drop_duplicate_pillars()
         lost = st[..., _LOST]
         forget = (st[..., _ACT] > 0) & (
             (lost > c.lost_frames) | ((st[..., _HITS] < c.confirm_hits) & (lost > 0))
@@ -337,6 +395,36 @@ class LocalMap:
         rec[:, _POS] = new * (np.maximum(rec[:, _D], 0.05) / d_new)[:, None]
         self.state[ii, tt] = rec
 
+    def _drop_duplicate_pillars(self) -> None:
+        """Forget a pillar not seen this frame that lies within the gate of one that was: a
+        second record of it, left behind when a range jump failed the association gate."""
+        st = self.state
+        obs = (st[..., _ACT] > 0) & (st[..., _CLS] == CLASS_OBSTACLE)
+        seen = obs & (st[..., _LOST] == 0)
+        stale = obs & (st[..., _LOST] > 0)
+        if not (seen.any() and stale.any()):
+            return
+        c = self.config
+        pos = st[..., _POS]
+        az = np.arctan2(pos[..., 0], pos[..., 1])
+        d = st[..., _D]
+        # Gates of the pillar seen (rows) against the stale ones (columns). A pillar hidden
+        # right behind the one seen can go too (a wall's next pillar, 1.5 m further, from
+        # 2.5 m away): it is found again, in two frames, as soon as it shows.
+        across = d[:, :, None] * np.abs(_wrap(az[:, None, :] - az[:, :, None]))
+        along = np.abs(d[:, None, :] - d[:, :, None])
+        dd = d[:, :, None]
+        within = (across <= c.pillar_gate_across_m + c.pillar_gate_across_rel * dd) & (
+            along <= c.pillar_gate_range_m + c.pillar_gate_range_rel * dd
+        )
+        # Never one nearer than the pillar seen: a farther pillar cannot hide it, it was only
+        # missed this frame (a stale duplicate nearer than its new record just coasts out).
+        behind = d[:, None, :] >= d[:, :, None]
+        drop = np.any(within & behind & seen[:, :, None] & stale[:, None, :], axis=1)
+        if drop.any():
+            st[drop, _ACT] = 0.0
+            st[drop, _ID] = -1.0
+
     def _associate(self, det: DetectionTable, meas: Measurements) -> None:
         c = self.config
         n, t_max = self.n, c.max_tracks
@@ -356,40 +444,14 @@ class LocalMap:
         f[:m, _FGT] = det.gt
         f[:m, _FGROUND] = meas.grounded
         f[:m, _FSIN] = meas.sin_half
+        f[:m, _FAZ] = 0.0 if meas.edge_azimuth is None else meas.edge_azimuth
+        f[:m, _FCUT] = 0.0 if meas.edge_cut is None else meas.edge_cut
         f[m] = 0.0
         f[m, _FCLS] = -1.0
         side = np.abs(b[:, 0] - model.cx) + b[:, 2] / 2
         margin = np.minimum(model.width / 2 - side, model.cy - np.abs(b[:, 1] - model.cy) - b[
             :, 3] / 2) + np.where(meas.reliable, 1e4, 0.0)  # fmt: skip
-
-        # The same object seen by two cameras at once: only boxes reaching into a camera
-        # overlap can be; keep the one farther from the image border.
-        keep = np.ones(m + 1, dtype=bool)
-        ci = np.nonzero(side >= self._u_overlap)[0]
-        if ci.size > 1:
-            cd = det.drone[ci]
-            cnt = np.bincount(cd, minlength=n)
-            kc = int(cnt.max())
-            if kc > 1:
-                cslot = np.full((n, kc), m, dtype=np.int64)
-                cslot[cd, np.arange(ci.size) - (np.cumsum(cnt) - cnt)[cd]] = ci
-                fc = f[cslot]  # (n, kc, _NF)
-                cls_c = fc[..., _FCLS]
-                pair = ((cls_c[:, :, None] == cls_c[:, None, :]) & (cls_c[:, :, None] >= 0)
-                        & (fc[:, :, None, _FCAM] != fc[:, None, :, _FCAM]))  # fmt: skip
-                if pair.any():
-                    diff = fc[:, :, None, _FPOS] - fc[:, None, :, _FPOS]
-                    dist = fc[..., _FDIST]
-                    near = np.minimum(dist[:, :, None], dist[:, None, :])
-                    gate = c.gate_abs_m + c.gate_rel * near
-                    dup = pair & (np.einsum("nabk,nabk->nab", diff, diff) <= gate * gate)
-                    mc = np.append(margin, -np.inf)[cslot]
-                    tie = (mc[:, None, :] == mc[:, :, None]) & (
-                        cslot[:, None, :] < cslot[:, :, None]
-                    )
-                    better = (mc[:, None, :] > mc[:, :, None]) | tie
-                    keep[cslot[np.any(dup & better, axis=2)]] = False
-        keep = keep[:m]
+        keep = self._deduplicate(f, det.drone, side, margin)
         kept = np.nonzero(keep)[0]
         drone = det.drone[kept]
         counts = np.bincount(drone, minlength=n)
@@ -397,6 +459,10 @@ class LocalMap:
         slot = np.full((n, kd), m, dtype=np.int64)
         slot[drone, np.arange(kept.size) - (np.cumsum(counts) - counts)[drone]] = kept
         g = f[slot]  # (n, kd, _NF)
+        g_obs = g[..., _FCLS] == CLASS_OBSTACLE
+        # A pillar box cut by the image border bounds only the part in view: it tells where
+        # its uncut edge is, not where the pillar is or how wide.
+        g_cut = g_obs & (g[..., _FREL] <= 0)
 
         # Live objects, padded per drone the same way.
         st = self.state
@@ -410,63 +476,284 @@ class LocalMap:
             same = g[:, :, None, _FCLS] == tr[:, None, :, _CLS]
             same_cam = same & (g[:, :, None, _FCAM] == tr[:, None, :, _CAM])
             iou = np.where(same_cam, box_iou(g[:, :, None, _FBOX], tr[:, None, :, _BOX]), 0.0)
-            col, taken = _assign(iou >= c.iou_min, 1.0 - iou)
-            # Then position gating between what is left: a move to another camera, or a
-            # reappearance after misses.
             diff = g[:, :, None, _FPOS] - tr[:, None, :, _POS]
             gap = np.sqrt(np.einsum("nktj,nktj->nkt", diff, diff))
-            gate = c.gate_abs_m + c.gate_rel * tr[:, None, :, _D]
-            by_pos = same & (gap <= gate) & (col < 0)[:, :, None] & ~taken[:, None, :]
+            gap = gap / (c.gate_abs_m + c.gate_rel * tr[:, None, :, _D])  # 1 at the gate
+            if g_obs.any():
+                gap = np.where(g_obs[:, :, None], self._pillar_gap(g, tr, g_cut), gap)
+            # Pillars of a wall overlap heavily in the image at a grazing angle: a box must
+            # also be where the pillar is expected, or IoU would swap neighbours.
+            near = gap <= 1.0
+            allowed = (iou >= c.iou_min) & (near | ~g_obs[:, :, None])
+            col, taken = _assign(allowed, 1.0 - iou)
+            # Then position gating between what is left: a move to another camera, or a
+            # reappearance after misses.
+            by_pos = same & near & (col < 0)[:, :, None] & ~taken[:, None, :]
             if by_pos.any():
-                col2, _ = _assign(by_pos, gap / gate)
+                col2, _ = _assign(by_pos, gap)
                 col = np.where(col < 0, col2, col)
             hit = col >= 0
             match[hit] = tslot[np.nonzero(hit)[0], col[hit]]
 
-        # Matched objects, then tentative new ones in free slots, updated in one scatter.
+        # Matched objects, then tentative new ones, updated in one scatter.
         mi, mk = np.nonzero(match >= 0)
         mt = match[mi, mk]
         n_old = mi.size
-        ui, uk = np.nonzero((g[..., _FCLS] >= 0) & (match < 0))
+        ui, uk = np.nonzero((g[..., _FCLS] >= 0) & (match < 0) & ~g_cut)
         if ui.size:
-            free = st[..., _ACT] <= 0
-            nfree = free.sum(axis=1)
-            per = np.bincount(ui, minlength=n)
-            urank = np.arange(ui.size) - (np.cumsum(per) - per)[ui]
-            room = urank < nfree[ui]
-            ui, uk, urank = ui[room], uk[room], urank[room]
-            ut = np.nonzero(free)[1][(np.cumsum(nfree) - nfree)[ui] + urank]
+            ui, uk, ut = self._allot(g, ui, uk, mi, mt)
             mi, mk, mt = (np.concatenate(x) for x in ((mi, ui), (mk, uk), (mt, ut)))
         if mi.size:
             self._write(mi, mt, g[mi, mk], np.arange(mi.size) >= n_old)
+
+    def _deduplicate(
+        self, f: np.ndarray, drone: np.ndarray, side: np.ndarray, margin: np.ndarray
+    ) -> np.ndarray:
+        """Which detections to keep ``(m,)`` when an object is seen by two cameras at once:
+        only boxes reaching into a camera overlap can be; of two boxes of one object the one
+        farther from the image border is kept. Drones are the same object when their
+        positions agree; pillars when their edges do (:meth:`_same_pillar`): ranges of
+        neighbouring pillars of a wall differ by less than the position gate, their edge
+        azimuths do not. A pillar cut by the border of both cameras takes each tangent edge
+        from the camera that sees it (``f`` updated)."""
+        c = self.config
+        m = f.shape[0] - 1
+        keep = np.ones(m, dtype=bool)
+        ci = np.nonzero(side >= self._u_overlap)[0]
+        if ci.size < 2:
+            return keep
+        cd = drone[ci]
+        cnt = np.bincount(cd, minlength=self.n)
+        kc = int(cnt.max())
+        if kc < 2:
+            return keep
+        cslot = np.full((self.n, kc), m, dtype=np.int64)
+        cslot[cd, np.arange(ci.size) - (np.cumsum(cnt) - cnt)[cd]] = ci
+        cls_c, cam_c = f[cslot, _FCLS], f[cslot, _FCAM]
+        # Each pair once, a before b (in detection order).
+        order = np.arange(kc)
+        pair = ((cls_c[:, :, None] == cls_c[:, None, :]) & (cls_c[:, :, None] >= 0)
+                & (cam_c[:, :, None] != cam_c[:, None, :]) & (order[:, None] < order))  # fmt: skip
+        pi, pa, pb = np.nonzero(pair)
+        if not pi.size:
+            return keep
+        sa, sb = cslot[pi, pa], cslot[pi, pb]
+        fa, fb = f[sa], f[sb]
+        near = np.minimum(fa[:, _FDIST], fb[:, _FDIST])
+        obs = fa[:, _FCLS] == CLASS_OBSTACLE
+        if obs.all():
+            dup = self._same_pillar(fa, fb, near)
+        else:
+            diff = fa[:, _FPOS] - fb[:, _FPOS]
+            gate = c.gate_abs_m + c.gate_rel * near
+            dup = np.einsum("pk,pk->p", diff, diff) <= gate * gate
+            if obs.any():
+                dup[obs] = self._same_pillar(fa[obs], fb[obs], near[obs])
+        if not dup.any():
+            return keep
+        sa, sb, obs = sa[dup], sb[dup], obs[dup]
+        # The worse of each pair goes (on a tie the later one).
+        a_worse = margin[sb] > margin[sa]
+        keep[np.where(a_worse, sa, sb)] = False
+        if obs.any():
+            self._merge_edges(f, sa[obs], sb[obs], keep)
+        return keep
+
+    def _same_pillar(self, fa: np.ndarray, fb: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """``(p,)``: whether pillar boxes ``fa``, ``fb`` ``(p, _NF)`` of two cameras show the
+        same pillar.
+
+        The cameras share one centre, so both see a pillar's tangent edges at the same body
+        azimuths: each edge both boxes see uncut must agree (within 1 deg + a quarter of the
+        narrower box), and a left edge must not lie right of a right edge. An edge on the
+        image border only bounds the part in view (and a fisheye's corner shows a pillar
+        beyond the side border's azimuth), so it is left out. Ranges from the foot differ a
+        lot between cameras (the foot is a box's most jittered edge): when both boxes are
+        uncut they must only agree loosely. Neighbouring pillars of a wall differ in their
+        edges unless one hides the other. The cameras must be neighbours."""
+        c = self.config
+        az_a, az_b = fa[:, _FAZ], fb[:, _FAZ]
+        ok_a, ok_b = fa[:, _FCUT] <= 0, fb[:, _FCUT] <= 0  # (p, 2) edge seen
+        ref = 0.5 * (az_a[:, 0] + az_a[:, 1])
+        w_a = np.where(ok_a.all(axis=1), np.maximum(az_a[:, 1] - az_a[:, 0], 0.0), np.inf)
+        w_b = np.where(ok_b.all(axis=1), np.maximum(az_b[:, 1] - az_b[:, 0], 0.0), np.inf)
+        tol = np.deg2rad(1.0) + 0.25 * np.minimum(w_a, w_b)
+        # b's edges seen from a's centre, so that angles do not wrap.
+        rel_b = ref[:, None] + _wrap(az_b - ref[:, None])
+        both = ok_a & ok_b
+        edges_agree = np.all(~both | (np.abs(az_a - rel_b) <= tol[:, None]), axis=1)
+        # a's left edge vs b's right edge and b's left vs a's right.
+        cross = (~ok_a[:, 0] | ~ok_b[:, 1] | (az_a[:, 0] <= rel_b[:, 1] + tol)) & (
+            ~ok_b[:, 0] | ~ok_a[:, 1] | (rel_b[:, 0] <= az_a[:, 1] + tol)
+        )
+        # Without an edge in common, only a pillar cut by the borders that face each other
+        # across the overlap of neighbouring cameras (b clockwise of a: a's right border,
+        # b's left one) is matched, by a's left edge and b's right one.
+        nc = self.rig.n_cameras
+        step = (fb[:, _FCAM].astype(np.int64) - fa[:, _FCAM].astype(np.int64)) % nc
+        facing = ((step == 1) & ~ok_a[:, 1] & ~ok_b[:, 0] & ok_a[:, 0] & ok_b[:, 1]) | (
+            (step == nc - 1) & ~ok_a[:, 0] & ~ok_b[:, 1] & ok_a[:, 1] & ok_b[:, 0]
+        )
+        uncut = (fa[:, _FREL] > 0) & (fb[:, _FREL] > 0)
+        agree = np.abs(fa[:, _FDIST] - fb[:, _FDIST]) <= c.gate_abs_m + 2 * c.gate_rel * near
+        return (edges_agree & cross & (both.any(axis=1) | facing) & (agree | ~uncut)
+                & ((step == 1) | (step == nc - 1)))  # fmt: skip
+
+    def _merge_edges(self, f: np.ndarray, sa: np.ndarray, sb: np.ndarray, keep: np.ndarray) -> None:
+        """Give kept pillar boxes cut on one side the edge that a dropped duplicate (pairs
+        ``sa``, ``sb`` of detection rows) sees uncut (the first such duplicate)."""
+        kept = np.concatenate([sa, sb])
+        other = np.concatenate([sb, sa])
+        sel = keep[kept] & ~keep[other]
+        kept, other = kept[sel], other[sel]
+        cut_k, cut_o = f[kept, _FCUT] > 0, f[other, _FCUT] > 0
+        need = cut_k & ~cut_o  # (q, 2): an edge the kept box lacks and the other sees
+        if not need.any():
+            return
+        rows = np.unique(kept[need.any(axis=1)])
+        az = f[rows, _FAZ].copy()
+        got = np.zeros((rows.size, 2), dtype=bool)
+        for e in (0, 1):
+            k_e, o_e = kept[need[:, e]], other[need[:, e]]
+            if not k_e.size:
+                continue
+            first = np.lexsort((o_e, k_e))
+            k_e, o_e = k_e[first], o_e[first]
+            lead = np.r_[True, k_e[1:] != k_e[:-1]]
+            k_e, o_e = k_e[lead], o_e[lead]
+            at = np.searchsorted(rows, k_e)
+            mid = 0.5 * (az[at, 0] + az[at, 1])
+            az[at, e] = mid + _wrap(f[o_e, _FAZ.start + e] - mid)
+            got[at, e] = True
+        left, right = az[:, 0], az[:, 1]
+        still_cut = (f[rows, _FCUT] > 0) & ~got
+        ok = (right > left) & ~still_cut.any(axis=1)
+        s = np.minimum(np.maximum(np.sin(0.5 * (right - left)), 1e-3), 0.999)
+        d = self.ranger.pillar_width_distance(s)
+        axis = 0.5 * (left + right)
+        bearing = np.stack([np.sin(axis), np.cos(axis), np.zeros(axis.shape)], axis=-1)
+        f[rows, _FAZ.start] = left
+        f[rows, _FAZ.start + 1] = right
+        f[rows, _FCUT] = still_cut
+        rows, d, s, bearing = rows[ok], d[ok], s[ok], bearing[ok]
+        f[rows, _FREL] = 1.0
+        f[rows, _FGROUND] = 0.0
+        f[rows, _FSIN] = s
+        f[rows, _FDIST] = d
+        f[rows, _FRAD] = s * d
+        f[rows, _FBEAR] = bearing
+        f[rows, _FPOS] = bearing * d[:, None]
+
+    def _pillar_gap(self, g: np.ndarray, tr: np.ndarray, g_cut: np.ndarray) -> np.ndarray:
+        """``(n, k, t)`` mismatch between pillar boxes ``g`` and stored objects ``tr``, 1 at
+        the gate. Across the line of sight a pillar's place is sharp (its tangent edges),
+        along it loose (its range, from the most jittered box edge): the gates differ. A box
+        ranged from its width alone is put where each candidate's stored radius puts it; a
+        box cut by the border is only compared by its uncut edge, a tangent of the pillar."""
+        c = self.config
+        pos = tr[..., _POS]
+        az_t = np.arctan2(pos[..., 0], pos[..., 1])[:, None, :]
+        d_t = np.maximum(tr[..., _D], 1e-6)[:, None, :]
+        r_t = tr[..., _RAD][:, None, :]
+        across_gate = c.pillar_gate_across_m + c.pillar_gate_across_rel * d_t
+        along_gate = c.pillar_gate_range_m + c.pillar_gate_range_rel * d_t
+        bear = g[..., _FBEAR]
+        az = np.arctan2(bear[..., 0], bear[..., 1])[:, :, None]
+        by_width = (g[..., _FGROUND] <= 0)[:, :, None] & (r_t > 0)
+        d = np.where(by_width, r_t / np.maximum(g[..., _FSIN], 1e-3)[:, :, None],
+                     g[..., _FDIST][:, :, None])  # fmt: skip
+        across = d_t * np.abs(_wrap(az - az_t))
+        gap = np.maximum(across / across_gate, np.abs(d - d_t) / along_gate)
+        if g_cut.any():
+            gam = np.arcsin(np.minimum(r_t / d_t, 0.999))
+            cut = g[..., _FCUT] > 0
+            # The right edge when only the left one is cut, else the left edge.
+            use_r = (cut[..., 0] & ~cut[..., 1])[:, :, None]
+            edge = np.where(use_r, g[..., _FAZ.start + 1][:, :, None], g[..., _FAZ.start][
+                :, :, None])  # fmt: skip
+            pred = az_t + np.where(use_r, gam, -gam)
+            edge_gap = d_t * np.abs(_wrap(edge - pred)) / across_gate
+            gap = np.where(g_cut[:, :, None], edge_gap, gap)
+        return gap
+
+    def _allot(
+        self, g: np.ndarray, ui: np.ndarray, uk: np.ndarray, mi: np.ndarray, mt: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Slots for new objects ``(ui, uk)``: free ones, else those of the farthest objects
+        not seen this frame, nearest new objects first. When a map is full, a new object
+        takes the slot of one clearly farther (``evict_margin``): what is near matters most
+        to a drone, so a full map of far pillars must not keep a near one out. Targets are
+        never pushed out by other classes. Returns the new objects that got a slot, and it."""
+        c = self.config
+        st = self.state
+        n, t_max = self.n, c.max_tracks
+        key_u = g[ui, uk, _FDIST] - np.where(g[ui, uk, _FCLS] == CLASS_TARGET, 1e4, 0.0)
+        free = st[..., _ACT] <= 0
+        nfree = free.sum(axis=1)
+        per = np.bincount(ui, minlength=n)
+        if np.all(per <= nfree):
+            # Room for all: free slots in order (no sort needed).
+            urank = np.arange(ui.size) - (np.cumsum(per) - per)[ui]
+            ut = np.nonzero(free)[1][(np.cumsum(nfree) - nfree)[ui] + urank]
+            return ui, uk, ut
+        order = np.lexsort((key_u, ui))
+        ui, uk, key_u = ui[order], uk[order], key_u[order]
+        urank = np.arange(ui.size) - (np.cumsum(per) - per)[ui]
+        seen = np.zeros((n, t_max), dtype=bool)
+        seen[mi, mt] = True
+        key_t = st[..., _D] - np.where(st[..., _CLS] == CLASS_TARGET, 1e4, 0.0)
+        skey = np.where(free, np.inf, np.where(seen, -np.inf, key_t))
+        sorder = np.argsort(-skey, axis=1, kind="stable")
+        fits = urank < t_max
+        ui, uk, key_u, urank = ui[fits], uk[fits], key_u[fits], urank[fits]
+        ut = sorder[ui, urank]
+        room = key_u + c.evict_margin_m < skey[ui, ut]
+        return ui[room], uk[room], ut[room]
 
     def _write(self, i: np.ndarray, t: np.ndarray, g: np.ndarray, is_new: np.ndarray) -> None:
         c = self.config
         old = self.state[i, t]
         cls = g[:, _FCLS].astype(np.int64)
         is_obs = cls == CLASS_OBSTACLE
-        grounded = g[:, _FGROUND] > 0
-        # A pillar whose foot is out of view (too close) is ranged from its width with the
-        # radius the map learnt while the foot was in view, not the calibration's radius.
-        known = is_obs & ~grounded & ~is_new & (old[:, _RAD] > 0)
-        z = np.where(known, old[:, _RAD] / np.maximum(g[:, _FSIN], 1e-3), g[:, _FDIST])
-        infl = np.where(g[:, _FREL] > 0, 1.0, c.unreliable_sigma_factor)
+        any_obs = bool(is_obs.any())
+        rel = g[:, _FREL] > 0
+        z = g[:, _FDIST]
+        if any_obs:
+            grounded = g[:, _FGROUND] > 0
+            # A pillar seen through a cut box only moves its bearing: the uncut edge is a
+            # tangent of the pillar, which the map knows the radius and depth of (never new).
+            edge_only = is_obs & ~rel & ~is_new
+            # A pillar whose foot is out of view (too close) is ranged from its width with the
+            # radius the map learnt while the foot was in view, not the calibration's radius.
+            known = is_obs & rel & ~grounded & ~is_new & (old[:, _RAD] > 0)
+            z = np.where(known, old[:, _RAD] / np.maximum(g[:, _FSIN], 1e-3), z)
+        infl = np.where(rel, 1.0, c.unreliable_sigma_factor)
         r = (self._sigma[cls] * infl * z) ** 2
         start = np.zeros((i.size, 5))
-        start[:, 0], start[:, 2], start[:, 4] = z, r, c.initial_rate_sigma**2
+        start[:, 0], start[:, 2], start[:, 4] = z, r, self._rate0[cls]
         if c.filter_depth:
             kf = np.where(is_new[:, None], start, kalman_update(old[:, _KF], z, r))
         else:
             kf = start
-        # The radius follows the reliable measurements; one from a width (foot out of view)
-        # only echoes the radius assumed, so it is kept out once the map knows better.
-        gain = np.where(is_new | ~np.bool_(c.filter_depth), 1.0,
-                        np.where((g[:, _FREL] > 0) & ~known, c.radius_gain, 0.0))  # fmt: skip
+        bearing = g[:, _FBEAR]
         row = np.empty((i.size, _NCOL))
-        row[:, _POS] = g[:, _FBEAR] * np.maximum(kf[:, 0], 0.05)[:, None]
+        if any_obs:
+            kf = np.where(edge_only[:, None], old[:, _KF], kf)
+            # The radius follows the reliable measurements; one from a width (foot out of
+            # view) only echoes the radius assumed, so it is kept out once the map knows
+            # better.
+            gain = np.where(is_new | ~np.bool_(c.filter_depth), 1.0,
+                            np.where(rel & ~known, c.radius_gain, 0.0))  # fmt: skip
+            if edge_only.any():
+                bearing = bearing.copy()
+                bearing[edge_only] = self._edge_bearing(old[edge_only], g[edge_only])
+            radius = np.maximum((1 - gain) * old[:, _RAD] + gain * g[:, _FRAD], c.min_radius_m)
+            row[:, _RAD] = np.where(is_obs, radius, 0.0)
+        else:
+            row[:, _RAD] = 0.0
+        row[:, _POS] = bearing * np.maximum(kf[:, 0], 0.05)[:, None]
         row[:, _BOX] = g[:, _FBOX]
         row[:, _KF] = kf
-        row[:, _RAD] = np.where(is_obs, (1 - gain) * old[:, _RAD] + gain * g[:, _FRAD], 0.0)
         row[:, _CLS] = cls
         row[:, _CAM] = g[:, _FCAM]
         row[:, _LOST] = 0.0
@@ -477,6 +764,19 @@ class LocalMap:
         row[:, _GT] = g[:, _FGT]
         row[:, _ACT] = 1.0
         self.state[i, t] = row
+
+    @staticmethod
+    def _edge_bearing(old: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Horizontal bearing of stored pillars ``old`` from the uncut edge of cut boxes ``g``
+        (the stored bearing where both edges are cut)."""
+        pos = old[:, _POS]
+        az_t = np.arctan2(pos[:, 0], pos[:, 1])
+        gam = np.arcsin(np.minimum(old[:, _RAD] / np.maximum(old[:, _D], 1e-6), 0.999))
+        cut = g[:, _FCUT] > 0
+        left, right = g[:, _FAZ.start], g[:, _FAZ.start + 1]
+        az = np.where(cut[:, 1] & ~cut[:, 0], left + gam,
+                      np.where(cut[:, 0] & ~cut[:, 1], right - gam, az_t))  # fmt: skip
+        return np.stack([np.sin(az), np.cos(az), np.zeros(az.shape)], axis=-1)
 
     # -- read-out -------------------------------------------------------------------------
     def nearest(self, cls: int, k_max: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -489,21 +789,30 @@ class LocalMap:
     ) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """:meth:`nearest` for several classes ``{class: k_max}`` with a single sort."""
         st = self.state
-        n, t = st.shape[:2]
+        t = st.shape[1]
         sel = (st[..., _ACT] > 0) & (st[..., _HITS] >= self.config.confirm_hits)
         cls = st[..., _CLS]
         # One sort by (class, depth): each class's objects then sit together, nearest first.
         order = np.argsort(np.where(sel, cls * 1e6 + st[..., _D], np.inf), axis=1, kind="stable")
-        picked = st[self._rows, order]
+        counts = np.count_nonzero(sel[..., None] & (cls[..., None] == self._class_ids), axis=1)
+        firsts = np.cumsum(counts, axis=1) - counts  # (n, classes)
+        # Every class's k nearest in one gather: columns [class c: k_max of them], ...
+        key = tuple(maxima.items())
+        cols = self._read_cols.get(key)
+        if cols is None:
+            c_of = np.concatenate([np.full(k, c, dtype=np.int64) for c, k in key])
+            j = np.concatenate([np.arange(k) for _, k in key])
+            bounds = np.cumsum([0] + [k for _, k in key])
+            cols = self._read_cols[key] = (c_of, j, bounds)
+        c_of, j, bounds = cols
+        mask = j < counts[:, c_of]
+        at = np.take_along_axis(order, np.minimum(firsts[:, c_of] + j, t - 1), axis=1)
+        rec = st[self._rows, at]  # (n, sum k_max, _NCOL)
+        pos = np.where(mask[..., None], rec[..., _POS], 0.0)
+        rad = np.where(mask, rec[..., _RAD], 0.0)
         out = {}
-        counts = [(sel & (cls == c)).sum(axis=1) for c in range(N_CLASSES)]
-        firsts = np.cumsum([np.zeros(n, dtype=np.int64), *counts[:-1]], axis=0)
-        for c, k_max in maxima.items():
-            j = np.arange(k_max)
-            mask = j[None, :] < counts[c][:, None]
-            rec = picked[self._rows, np.minimum(firsts[c][:, None] + j[None, :], t - 1)]
-            pos = np.where(mask[..., None], rec[..., _POS], 0.0)
-            out[c] = (pos, mask, np.where(mask, rec[..., _RAD], 0.0))
+        for (c, _), lo, hi in zip(key, bounds[:-1], bounds[1:], strict=True):
+            out[c] = (pos[:, lo:hi].copy(), mask[:, lo:hi].copy(), rad[:, lo:hi].copy())
         return out
 
     def records(self, drone: int) -> np.ndarray:

@@ -25,13 +25,18 @@ Pillars are usually cut at the top: by default their distance comes from where t
 meets the ground (the bottom edge of the box, seen from the drone's own altitude above flat
 ground: altimeter), falling back on the width law when the foot is out of view, where the local
 map then uses the radius it learnt while the foot was in view; the radius follows from the
-box's angular width. ``obstacle_ranging="width"`` uses the width law only.
+box's angular width. ``obstacle_ranging="width"`` uses the width law only. A pillar box cut
+by the left or right image border is flagged unreliable: its edge on the border is not a
+tangent of the pillar, so width, centre and radius are meaningless; the body-frame azimuths of
+both edges and which is cut are reported (``Measurements.edge_azimuth``, ``edge_cut``) for the
+local map, which uses the uncut edge.
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 from typing import Literal
@@ -272,6 +277,7 @@ def box_rays(
         az_r = np.arctan2(rays[:, 2, 0], rays[:, 2, 2])
         out["chord_w"] = np.where(obs, 2 * np.sin(np.maximum(az_r - az_l, 0.0) / 2), chord_w)
         out["axis_azimuth"] = 0.5 * (az_l + az_r)
+        out["edge_azimuth"] = np.stack([az_l, az_r], axis=-1)
     out["w_eq"] = model.fx * out["chord_w"]
     out["h_eq"] = model.fy * chord_h
     return out
@@ -324,6 +330,11 @@ class Measurements:
     radius: np.ndarray  # (m,) obstacle radius, 0 for drones
     grounded: np.ndarray  # (m,) bool: pillar ranged from its foot (else from its width)
     sin_half: np.ndarray  # (m,) pillar: sin of half its angular width (radius / distance)
+    # Pillars: body-frame azimuths (rad, clockwise from the nose) of the box's left and right
+    # edges, and whether each edge is the image border (then it bounds only the part in view,
+    # not the pillar). Zero / False for drones.
+    edge_azimuth: np.ndarray | None = None  # (m, 2)
+    edge_cut: np.ndarray | None = None  # (m, 2) bool
 
 
 class Ranger:
@@ -353,6 +364,15 @@ class Ranger:
                         f"{name}; recalibrate or pick another measure"
                     )
         self._log_alpha = np.log(self._alpha)
+        self._mount = np.deg2rad(np.asarray(rig.mount_deg, dtype=float))
+
+    def pillar_width_distance(self, sin_half: np.ndarray) -> np.ndarray:
+        """Axis distance of pillars from the sine of half their angular width by the pillar
+        width law (what :meth:`measure` does for a pillar whose foot is out of view)."""
+        k = self._primary[CLASS_OBSTACLE]
+        w_eq = self.rig.model.fx * 2.0 * np.asarray(sin_half, dtype=float)
+        la, beta = self._log_alpha[CLASS_OBSTACLE, k], self._beta[CLASS_OBSTACLE, k]
+        return np.exp(la + beta * np.log(np.maximum(w_eq, 1e-9)))
 
     def measure(self, det: DetectionTable, altitude: np.ndarray | None = None) -> Measurements:
         """Range every detection; ``altitude`` (per drone, from its altimeter) enables ground
@@ -401,13 +421,22 @@ class Ranger:
         radius = np.zeros(m)
         grounded = np.zeros(m, dtype=bool)
         s = np.zeros(m)
+        edge_az = np.zeros((m, 2))
+        edge_cut = np.zeros((m, 2), dtype=bool)
         if any_obs:
+            mount = self._mount[det.camera][:, None]
+            edge_az = np.where(is_obs[:, None], g["edge_azimuth"] + mount, 0.0)
+            edge_cut[:, 0] = is_obs & (x0 <= BORDER_TOL_PX)
+            edge_cut[:, 1] = is_obs & (x1 >= cam_model.width - BORDER_TOL_PX)
+            # Edges in the wrong order (a noisy sliver): no width, so no range or radius.
+            reliable &= ~is_obs | (edge_az[:, 1] > edge_az[:, 0])
             # The axis point at eye level: along the axis azimuth, level with the camera.
             az = g["axis_azimuth"]
             flat_cam = np.zeros((m, 3))
             flat_cam[:, 0], flat_cam[:, 2] = np.sin(az), np.cos(az)
             flat = np.einsum("mij,mj->mi", rot, flat_cam)
-            s = np.minimum(g["chord_w"] / 2, 0.999)  # sin of the half angle = radius / distance
+            # sin of the half angle = radius / distance
+            s = np.minimum(np.maximum(g["chord_w"] / 2, 1e-3), 0.999)
             d_axis = dist
             if self.obstacle_ranging == "ground" and altitude is not None:
                 alt = np.asarray(altitude, dtype=float)[det.drone]
@@ -423,22 +452,31 @@ class Ranger:
             radius = np.where(is_obs, s * d_axis, 0.0)
             bearing = np.where(is_obs[:, None], flat, bearing)
             dist = np.where(is_obs, d_axis, dist)
-        return Measurements(bearing * dist[:, None], dist, bearing, reliable, radius, grounded, s)
+        return Measurements(bearing * dist[:, None], dist, bearing, reliable, radius, grounded, s,
+                            edge_az, edge_cut)  # fmt: skip
 
 
 _TAN_2DEG = float(np.tan(np.deg2rad(2.0)))
 
 
 # -- depth Kalman filter ---------------------------------------------------------------------
-def kalman_predict(state: np.ndarray, dt: float, accel_sigma: np.ndarray | float) -> np.ndarray:
-    """Constant-velocity prediction of depth filters ``state[..., 0:5] = [d, v, p00, p01,
-    p11]`` over ``dt`` with white-acceleration noise ``accel_sigma`` (m/s^2); returns a copy."""
-    # The prediction is linear in the packed state: x' = x A + q^2 [0, 0, dt^4/4, dt^3/2, dt^2].
+@lru_cache(maxsize=16)
+def _prediction_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
     a = np.eye(5)
     a[1, 0] = dt
     a[3, 2], a[4, 2] = 2 * dt, dt * dt
     a[4, 3] = dt
     qv = np.array([0.0, 0.0, dt**4 / 4, dt**3 / 2, dt * dt])
+    a.setflags(write=False)
+    qv.setflags(write=False)
+    return a, qv
+
+
+def kalman_predict(state: np.ndarray, dt: float, accel_sigma: np.ndarray | float) -> np.ndarray:
+    """Constant-velocity prediction of depth filters ``state[..., 0:5] = [d, v, p00, p01,
+    p11]`` over ``dt`` with white-acceleration noise ``accel_sigma`` (m/s^2); returns a copy."""
+    # The prediction is linear in the packed state: x' = x A + q^2 [0, 0, dt^4/4, dt^3/2, dt^2].
+    a, qv = _prediction_matrices(float(dt))
     q = np.asarray(accel_sigma, dtype=float) ** 2
     return state @ a + q[..., None] * qv
 

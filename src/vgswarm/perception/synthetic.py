@@ -8,9 +8,11 @@ projected samples, clipped at the image border. All samples are points of the so
 never exceeds the exact one; the samples sit on the silhouette's horizontal and vertical
 extremes (ellipsoid: tangent points; pillar: both vertical edges at foot, eye level and top,
 and the nearest points of foot and top rims), which makes boxes exact for objects at eye level.
-Pillar samples outside the vertical field of view slide along their vertical line to its edge,
-so a cut pillar's box bounds the part in view (with a fisheye lens the part beyond the border
-bends further in and would widen the box).
+Pillar samples outside the vertical field of view slide along their vertical line to its edge
+(and lie exactly on the border, so that a cut edge stays cut under noise), so a cut pillar's box
+bounds the part in view (with a fisheye lens the part beyond the border bends further in and
+would widen the box; a line beyond the image corner's azimuth bounds it only at the side
+border).
 
 Occlusion rule: a box is dropped when at least ``occlusion_drop_fraction`` (default 0.5) of its
 area is covered by boxes of nearer objects in the same camera. Coverage is the sum of pairwise
@@ -283,6 +285,8 @@ class SyntheticDetector:
     def __init__(self, rig: CameraRig | None = None, config: DetectorConfig | None = None) -> None:
         self.rig = rig or CameraRig()
         self.config = config or DetectorConfig()
+        self._noise_seen: DetectorNoise | None = None
+        self._exact = False
         model = self.rig.model
         k = self.config.silhouette_samples
         phi = np.arange(k) * (2 * np.pi / k)
@@ -309,65 +313,71 @@ class SyntheticDetector:
         ])  # fmt: skip
         rays = model.unproject(border, clip=True)
         self._max_azimuth = float(np.nanmax(np.abs(np.arctan2(rays[:, 0], rays[:, 2]))))
-        # Top border as tan(elevation) against azimuth, where the side borders do not reach
-        # (within the half field of view at eye level): clips vertical pillar lines to the
+        # Top border as tan(elevation) against azimuth: clips vertical pillar lines to the
         # part in view, so that boxes bound what is visible, not what lies beyond the border.
+        # Where the image corner has a ray (fisheye: equidistant), the corners reach further
+        # round than the side borders at eye level (71.5 deg against 60 deg for the default
+        # lens), and a line beyond the side border is still seen near the corners, between
+        # the side and top borders: the table runs out to the corner. Otherwise (pinhole:
+        # the same 60 deg; sine: dead corners) it stops at the half field of view.
         half_h = np.arctan2(*model.unproject(np.array([model.width, model.cy]))[[0, 2]])
         top = model.unproject(np.stack([np.linspace(model.cx, model.width, 129),
                                         np.zeros(129)], -1), clip=True)  # fmt: skip
         top_az = np.arctan2(top[:, 0], top[:, 2])
         top_tan = -top[:, 1] / np.hypot(top[:, 0], top[:, 2])
-        keep = top_az <= half_h + 1e-9
+        self._corner_ray = bool(np.isfinite(model.unproject(np.array([model.width, 0.0]))).all())
+        if self._corner_ray:
+            keep = np.cumprod(np.r_[True, np.diff(top_az) > 1e-12]).astype(bool)
+        else:
+            keep = top_az <= half_h + 1e-9
         self._top_az, self._top_tan = top_az[keep], top_tan[keep]
-        self._half_h = float(half_h)
 
     # -- geometry -------------------------------------------------------------------------
     def _ellipsoid_basis(self, scene: Scene) -> tuple[np.ndarray, ...]:
         """Silhouette of each ellipsoid as ``o + cos(phi) e1 + sin(phi) e2``."""
         c = scene.rel_pos
-        cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
-        a = np.maximum(scene.size * 0.5, 1e-6)
-        b = np.maximum(scene.height * 0.5, 1e-6)
+        semi = np.empty(c.shape)  # semi-axes (a, a, b)
+        semi[..., 0] = semi[..., 1] = np.maximum(scene.size * 0.5, 1e-6)
+        semi[..., 2] = np.maximum(scene.height * 0.5, 1e-6)
         # In coordinates where the ellipsoid is the unit sphere, the silhouette seen from the
         # camera q0 is the circle of tangent points t with |t| = 1 and t . q0 = 1.
-        qx, qy, qz = -cx / a, -cy / a, -cz / b
-        l2 = qx * qx + qy * qy + qz * qz
+        q = -c / semi
+        qq = q * q
+        l2 = qq[..., 0] + qq[..., 1] + qq[..., 2]
         outside = l2 > 1.0 + 1e-9
-        l2 = np.maximum(l2, 1.0 + 1e-9)
-        inv_l2 = 1.0 / l2
+        inv_l2 = 1.0 / np.maximum(l2, 1.0 + 1e-9)
         rho = np.sqrt(1.0 - inv_l2)
         # u1 horizontal and u2 = n x u1: samples 0, K/4, K/2, 3K/4 sit on the box extremes
         # when the body is seen at eye level.
-        hxy = np.sqrt(qx * qx + qy * qy)
+        hxy = np.sqrt(qq[..., 0] + qq[..., 1])
         flat = hxy < 1e-9
         inv_h = 1.0 / np.where(flat, 1.0, hxy)
+        qx, qy = q[..., 0], q[..., 1]
         u1x = np.where(flat, 1.0, -qy * inv_h)
         u1y = np.where(flat, 0.0, qx * inv_h)
-        inv_l = np.sqrt(inv_l2)
-        nx, ny, nz = qx * inv_l, qy * inv_l, qz * inv_l
-        o = np.empty(c.shape)
+        nrm = q * np.sqrt(inv_l2)[..., None]
+        o = c + semi * q * inv_l2[..., None]
+        ra = rho * semi[..., 0]
         e1 = np.empty(c.shape)
         e2 = np.empty(c.shape)
-        o[..., 0] = cx + a * qx * inv_l2
-        o[..., 1] = cy + a * qy * inv_l2
-        o[..., 2] = cz + b * qz * inv_l2
-        ra, rb = rho * a, rho * b
         e1[..., 0], e1[..., 1], e1[..., 2] = ra * u1x, ra * u1y, 0.0
-        e2[..., 0] = -ra * nz * u1y
-        e2[..., 1] = ra * nz * u1x
-        e2[..., 2] = rb * (nx * u1y - ny * u1x)
+        ra_nz = ra * nrm[..., 2]
+        e2[..., 0] = -ra_nz * u1y
+        e2[..., 1] = ra_nz * u1x
+        e2[..., 2] = (rho * semi[..., 2]) * (nrm[..., 0] * u1y - nrm[..., 1] * u1x)
         return o, e1, e2, outside
 
-    def _samples(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _samples(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Body-frame samples ``(n, M, K, 3)`` of all bodies then pillars, whether the camera
-        is outside each solid, and the horizontal angle each solid spans from its centre."""
+        is outside each solid, the horizontal angle each solid spans from its centre, and the
+        distance of each body's centre ``(n, B)``."""
         o, e1, e2, outside = self._ellipsoid_basis(scene)
         pts = (o[..., None, :] + self._cos_phi[:, None] * e1[..., None, :]
                + self._sin_phi[:, None] * e2[..., None, :])  # fmt: skip
         dist_b = np.sqrt(np.einsum("nbk,nbk->nb", scene.rel_pos, scene.rel_pos))
         half_b = np.arcsin(np.minimum(scene.size * 0.5 / np.maximum(dist_b, 1e-9), 1.0))
         if not scene.pillars.shape[1]:
-            return pts, outside, half_b
+            return pts, outside, half_b, dist_b
         pil = scene.pillars
         px, py, r, z0, z1 = (pil[..., k] for k in range(5))
         d = np.maximum(np.sqrt(px * px + py * py), 1e-9)
@@ -388,16 +398,15 @@ class SyntheticDetector:
         pts = np.concatenate([pts, ppts], axis=1)
         outside = np.concatenate([outside, p_out], axis=1)
         half = np.concatenate([half_b, np.arcsin(cos_g)], axis=1)
-        return pts, outside, half
+        return pts, outside, half, dist_b
 
     def exact_boxes(self, scene: Scene) -> dict[str, np.ndarray]:
         """Noise-free geometry: unclipped and clipped edge boxes ``[u0, v0, u1, v1]`` ``(n,
         cams, M, 4)`` of all bodies then pillars, their class and ground truth ``(n, M)``,
         depth ``(n, M)`` and whether each is in each camera's view ``(n, cams, M)``."""
-        pts, outside, half = self._samples(scene)
+        pts, outside, half, depth = self._samples(scene)
         n, m = pts.shape[:2]
         nc = self.rig.n_cameras
-        depth = np.sqrt(np.einsum("nbk,nbk->nb", scene.rel_pos, scene.rel_pos))
         cls, gt, exists = scene.cls, scene.gt, scene.mask
         centre_x, centre_y = scene.rel_pos[..., 0], scene.rel_pos[..., 1]
         if scene.pillars.shape[1]:
@@ -417,6 +426,8 @@ class SyntheticDetector:
         ii, cc, mm = np.nonzero(cand)
         cam = np.matmul(pts[ii, mm], self._cam_to_cam[cc])  # (P, K, 3)
         nb = scene.rel_pos.shape[1]
+        model = self.rig.model
+        slid = None
         if m > nb:
             pc = np.nonzero(mm >= nb)[0]
             if pc.size:
@@ -427,10 +438,28 @@ class SyntheticDetector:
                 az = np.abs(np.arctan2(cp[..., 0], cp[..., 2]))
                 lim = hor * np.interp(az, self._top_az, self._top_tan)
                 y = cp[..., 1]
-                cp[..., 1] = np.where(az <= self._half_h, np.minimum(np.maximum(y, -lim), lim), y)
+                side = az <= self._top_az[-1]
+                up, down = side & (y < -lim), side & (y > lim)
+                cp[..., 1] = np.where(side, np.minimum(np.maximum(y, -lim), lim), y)
                 cam[pc] = cp
-        model = self.rig.model
+                beyond = ~side & self._corner_ray
+                slid = (pc, up, down, beyond & (cp[..., 0] > 0), beyond & (cp[..., 0] < 0))
         pix = model.project_extended(cam)
+        if slid is not None:
+            # A sample slid to the border lies on it: snap it there exactly, so that the box
+            # edge counts as cut (the interpolated border leaves it a hair inside, and the
+            # noise would then move a cut edge as if it were the pillar's foot or top).
+            pc, up, down, right, left = slid
+            u, v = pix[pc, :, 0], pix[pc, :, 1]
+            v[up] = 0.0
+            v[down] = float(model.height)
+            # A line beyond the corner's azimuth that a fisheye bends back over the image
+            # above or below it is out of view there: it bounds the box only as far as that
+            # side border (its top would otherwise stretch the box far inwards).
+            out = (v < 0.0) | (v > model.height)
+            u = np.where(right & out, np.maximum(u, model.width),
+                         np.where(left & out, np.minimum(u, 0.0), u))  # fmt: skip
+            pix[pc, :, 0], pix[pc, :, 1] = u, v
         lin = (ii * nc + cc) * m + mm
         raw = np.zeros((n * nc * m, 4))
         raw[lin, :2] = pix.min(axis=1)
@@ -457,7 +486,9 @@ class SyntheticDetector:
     def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
         """Detections of every observer's four cameras; ``rng`` may be None only without noise."""
         noise = self.config.noise
-        exact = noise.is_exact
+        if noise is not self._noise_seen:
+            self._noise_seen, self._exact = noise, noise.is_exact
+        exact = self._exact
         if rng is None and not exact:
             raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
         geo = self.exact_boxes(scene)
