@@ -215,6 +215,9 @@ def _register_plugins() -> None:
     from vgswarm.experiments.commands import register as register_experiments
 
     register_experiments(app)
+    from vgswarm.detector.commands import register as register_detector
+
+    register_detector(app)
 
 
 _register_plugins()

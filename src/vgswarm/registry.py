@@ -51,8 +51,24 @@ def _vision(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None =
     return RangeGatedSensor(sensor, spec.sensing_range_m)
 
 
+def _rendered(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None) -> Sensor:
+    try:
+        from vgswarm.perception.rendered import make_rendered_sensor
+    except ImportError as err:
+        raise ConfigError(
+            f"--perception rendered needs the vision extra (pip install 'vgswarm[vision]'): {err}"
+        ) from None
+    if ranging is not None or noise:
+        raise ConfigError("--ranging and detector noise apply to --perception vision")
+    return make_rendered_sensor(spec)
+
+
 CONTROLLERS: dict[str, Callable[[], Controller]] = {"vgrn": _vgrn, "baseline": _baseline}
-SENSORS: dict[str, Callable[..., Sensor]] = {"vision": _vision, "oracle": _oracle}
+SENSORS: dict[str, Callable[..., Sensor]] = {
+    "vision": _vision,
+    "oracle": _oracle,
+    "rendered": _rendered,
+}
 DEFAULT_CONTROLLER = "vgrn"
 DEFAULT_PERCEPTION = "vision"
 

@@ -1,0 +1,174 @@
+"""``vgswarm render``, ``dataset``, ``train-detector`` and ``eval-detector``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+
+def _fail(message: str, code: int = 2) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def world_at(scenario: str, time_s: float, seed: int, overrides: list[str] | None = None):
+    """The simulated world of ``scenario`` at ``time_s`` (oracle perception, V-GRN)."""
+    from vgswarm.registry import make_controller, make_sensor
+    from vgswarm.sim.engine import run_episode
+    from vgswarm.sim.scenarios import apply_overrides, resolve_scenario
+    from vgswarm.sim.world import WorldView
+
+    spec = resolve_scenario(scenario, None, overrides or [])
+    dt = spec.control_dt
+    spec = apply_overrides(spec, {"duration_s": max(time_s, dt)})
+    ep = run_episode(spec, seed, make_controller("vgrn"), make_sensor("oracle", spec))
+    k = int(np.clip(round(time_s / dt), 0, ep.time_s.size - 1))
+    n = spec.captors
+    size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+    return WorldView(
+        time_s=float(ep.time_s[k]), position=ep.position[k], velocity=ep.velocity[k],
+        yaw=ep.yaw[k], kind=ep.kind, radius=ep.radius, size=size,
+        visible=np.ones(ep.kind.shape[0], bool), obstacles=ep.obstacles, n_captors=n,
+    )  # fmt: skip
+
+
+def register(app: typer.Typer) -> None:
+    """Add the detector commands to ``app``."""
+
+    @app.command("render")
+    def render_cmd(
+        scenario: Annotated[str, typer.Option(help="Built-in scenario name.")] = "open",
+        time: Annotated[float, typer.Option("--time", help="Scenario time (s).")] = 0.0,
+        seed: Annotated[int, typer.Option(help="Episode seed.")] = 0,
+        out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/render"),
+        set_: Annotated[list[str] | None, typer.Option("--set", help="KEY=VALUE override.")] = None,
+        drones: Annotated[str, typer.Option(help="Captor indices, e.g. 0,2 (default: all).")] = "",
+    ) -> None:
+        """Render what each captor's cameras see at a moment of a scenario (needs `vision`)."""
+        from vgswarm.perception.camera import CAMERA_NAMES
+        from vgswarm.perception.render import Renderer, RenderScene, save_png, split_stitched
+
+        if time < 0:
+            _fail("--time must be >= 0")
+        try:
+            world = world_at(scenario, time, seed, set_)
+        except Exception as exc:
+            _fail(str(exc))
+        obs = [int(x) for x in drones.split(",") if x.strip()] or list(range(world.n_captors))
+        renderer = Renderer()
+        scene = RenderScene.from_world(world)
+        frames = renderer.render(scene, obs)
+        out.mkdir(parents=True, exist_ok=True)
+        boxes = {}
+        for o, f in zip(obs, frames, strict=True):
+            save_png(str(out / f"drone{o}_stitched.png"), f)
+            for c, tile in enumerate(split_stitched(f, renderer.rig)):
+                save_png(str(out / f"drone{o}_{CAMERA_NAMES[c]}.png"), tile)
+            b = renderer.boxes(scene, o)
+            boxes[f"drone{o}"] = [
+                {"camera": CAMERA_NAMES[int(c)], "cls": int(k), "body": int(g),
+                 "box_xyxy": [round(float(v), 2) for v in bx]}
+                for c, k, g, bx in zip(b["camera"], b["cls"], b["gt"], b["box"], strict=True)
+            ]  # fmt: skip
+        (out / "boxes.json").write_text(json.dumps(
+            {"scenario": scenario, "time_s": world.time_s, "seed": seed, "boxes": boxes},
+            indent=1) + "\n")  # fmt: skip
+        typer.echo(f"wrote {len(obs)} stitched frames and {4 * len(obs)} camera frames to {out}")
+
+    @app.command("dataset")
+    def dataset_cmd(
+        out: Annotated[Path, typer.Option(help="Dataset directory.")] = Path("data/vgdet"),
+        seed: Annotated[int, typer.Option(help="Dataset seed (splits derive from it).")] = 0,
+        train: Annotated[int, typer.Option(help="Training frames (x crops each).")] = 500,
+        val: Annotated[int, typer.Option(help="Validation frames (x crops each).")] = 50,
+        test: Annotated[int, typer.Option(help="Held-out full frames.")] = 100,
+        crop: Annotated[int, typer.Option(help="Crop side (native pixel scale).")] = 320,
+        resume: Annotated[bool, typer.Option(help="Keep frames already written.")] = False,
+    ) -> None:
+        """Render a YOLO-format dataset with exact boxes (needs the `vision` extra)."""
+        from vgswarm.detector.dataset import DatasetConfig, generate
+
+        if min(train, val, test) < 0 or crop < 32 or crop > 960:
+            _fail("frame counts must be >= 0 and --crop within [32, 960]")
+        cfg = DatasetConfig(seed=seed, train_frames=train, val_frames=val, test_frames=test,
+                            crop=crop)  # fmt: skip
+        path = generate(out, cfg, resume=resume)
+        typer.echo(json.dumps(json.loads((path / "meta.json").read_text())["counts"]))
+
+    @app.command("train-detector")
+    def train_cmd(
+        data: Annotated[Path, typer.Option(help="Dataset directory (from `dataset`).")] = Path(
+            "data/vgdet"
+        ),
+        run: Annotated[Path, typer.Option(help="Training run directory.")] = Path("runs/vgdet"),
+        epochs: Annotated[int, typer.Option(help="Epochs.")] = 60,
+        batch: Annotated[int, typer.Option(help="Batch size.")] = 16,
+        imgsz: Annotated[int, typer.Option(help="Training size (the dataset's crop).")] = 320,
+        threads: Annotated[int, typer.Option(help="Torch CPU threads.")] = 1,
+        resume: Annotated[bool, typer.Option(help="Resume the run's last.pt.")] = False,
+        init: Annotated[
+            Path | None, typer.Option(help="Continue from these weights (.pt).")
+        ] = None,
+        export: Annotated[Path | None, typer.Option(help="Write the ONNX model here.")] = None,
+    ) -> None:
+        """Train the detector from scratch, offline, and export ONNX (needs the `train` extra)."""
+        try:
+            from vgswarm.detector.train import TrainConfig, train
+        except ImportError as exc:
+            _fail(f"training needs the train extra (pip install 'vgswarm[train]'): {exc}")
+        if not (data / "data.yaml").exists():
+            _fail(f"{data / 'data.yaml'} not found; run `vgswarm dataset --out {data}` first")
+        cfg = TrainConfig(epochs=epochs, imgsz=imgsz, batch=batch, threads=threads)
+        best = train(data / "data.yaml", run, cfg, resume=resume, init=init)
+        onnx_path = export or run / "vgdet_p2.onnx"
+        ship(best, onnx_path, data, run)
+        typer.echo(f"exported {onnx_path}")
+
+    @app.command("eval-detector")
+    def eval_cmd(
+        data: Annotated[Path, typer.Option(help="Dataset directory.")] = Path("data/vgdet"),
+        model: Annotated[Path | None, typer.Option(help="ONNX model (default: shipped).")] = None,
+        split: Annotated[str, typer.Option(help="Split of full frames.")] = "test",
+        limit: Annotated[int | None, typer.Option(help="Evaluate the first N images.")] = None,
+        threads: Annotated[int, typer.Option(help="onnxruntime threads.")] = 1,
+        json_: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    ) -> None:
+        """AP50 / AP50-95 on held-out rendered frames with the run-time path (onnxruntime)."""
+        from vgswarm.detector.evaluate import evaluate
+
+        try:
+            res = evaluate(model, data, split, limit, threads)
+        except FileNotFoundError as exc:
+            _fail(str(exc))
+        if json_:
+            typer.echo(json.dumps(res, indent=2))
+            return
+        typer.echo(f"AP50 {res['ap50']:.4f}  AP50-95 {res['ap50_95']:.4f}  params {res['params']}"
+                   f"  {res['ms_per_frame']:.0f} ms/frame  ({res['images']} images)")  # fmt: skip
+        for name, c in res["per_class"].items():
+            typer.echo(f"  {name:<9} AP50 {c['ap50']:.4f}  AP50-95 {c['ap50_95']:.4f}"
+                       f"  ({c['n_gt']} boxes)")  # fmt: skip
+
+
+def ship(best: Path, onnx_path: Path, data: Path, run: Path) -> dict:
+    """Export ``best`` to ``onnx_path`` and write its metadata JSON beside it (parameters,
+    training config, dataset seed and config)."""
+    from vgswarm.detector.train import count_parameters, export_onnx
+
+    export_onnx(best, onnx_path)
+    meta_path = data / "meta.json"
+    dataset_meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    cfg_path = run / "train_config.json"
+    info = {
+        "model": onnx_path.name,
+        "params": count_parameters(best),
+        "size_bytes": onnx_path.stat().st_size,
+        "train_config": json.loads(cfg_path.read_text()) if cfg_path.exists() else {},
+        "dataset": dataset_meta,
+    }
+    onnx_path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    return info

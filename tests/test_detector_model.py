@@ -1,0 +1,60 @@
+"""The shipped ONNX detector on rendered frames, and a short closed-loop episode on pixels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("moderngl")
+pytest.importorskip("onnxruntime")
+
+from vgswarm.perception.detector import DEFAULT_MODEL, OnnxDetector, box_iou_matrix
+from vgswarm.perception.render import Renderer, RenderScene, yaw_rotation
+
+pytestmark = pytest.mark.skipif(not DEFAULT_MODEL.exists(), reason="no shipped detector model")
+
+
+@pytest.fixture(scope="module")
+def renderer() -> Renderer:
+    try:
+        return Renderer()
+    except Exception as exc:
+        pytest.skip(f"no headless OpenGL context: {exc}")
+
+
+def test_finds_a_large_and_a_small_drone(renderer: Renderer) -> None:
+    # Observer faces east at 2 m; a target 4 m ahead (large), a captor 9 m to the right (small:
+    # about 12 px wide in the stitched frame).
+    pos = np.array([[0, 0, 2.0], [4.0, 0.4, 2.2], [0.5, -9.0, 2.1]])
+    scene = RenderScene(pos, yaw_rotation(np.array([0.0, 0.6, 1.3])), np.array([0, 1, 0]),
+                        np.array([0.35, 0.9, 0.35]), np.ones(3, bool))  # fmt: skip
+    frame = renderer.render(scene, [0])[0]
+    b = renderer.boxes(scene, 0)
+    rig = renderer.rig
+    truth = np.hstack([rig.to_stitched(b["camera"], b["box"][:, :2]),
+                       rig.to_stitched(b["camera"], b["box"][:, 2:])])  # fmt: skip
+    det = OnnxDetector().detect(frame)
+    assert det.n >= 2
+    for body, cls in ((1, 1), (2, 0)):
+        t = truth[(b["gt"] == body) & (b["cls"] == cls)]
+        iou = box_iou_matrix(t, det.boxes)
+        hit = (iou > 0.5) & (det.cls[None, :] == cls)
+        assert hit.any(), f"body {body} (class {cls}) not found: {det}"
+    # The small one really is small.
+    small = truth[(b["gt"] == 2)][0]
+    assert small[2] - small[0] < 20
+
+
+def test_closed_loop_episode_runs() -> None:
+    from vgswarm.agent import VgrnController
+    from vgswarm.perception.rendered import RenderedSensor
+    from vgswarm.sim.engine import run_episode
+    from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+    spec = apply_overrides(builtin_scenario("open"), {"duration_s": 0.1, "captors": 3})
+    sensor = RenderedSensor()
+    ep = run_episode(spec, 0, VgrnController(), sensor)
+    assert ep.position.shape[0] == 3 and np.isfinite(ep.position).all()
+    t = sensor.timing_summary()
+    assert t["ticks"] == 2 and t["render_ms"] > 0 and t["detect_ms"] > 0
+    assert sensor.last_detections.n >= 0
