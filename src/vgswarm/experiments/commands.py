@@ -39,6 +39,20 @@ def parse_distances(text: str) -> list[float]:
     return values
 
 
+def _resumable(out_dir: Path, run):
+    """Run a sweep: bad input or Ctrl-C end with one line; finished trials stay for a rerun."""
+    try:
+        return run()
+    except VgswarmError as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _fail(
+            f"interrupted; finished trials are kept in {out_dir / 'trials'}: rerun the same "
+            "command to resume",
+            code=130,
+        )
+
+
 def table1_cmd(
     runs: Annotated[int, typer.Option(help="Runs (seeds) per initial distance.")] = 20,
     distances: Annotated[
@@ -92,8 +106,9 @@ def table1_cmd(
     controller = controller or DEFAULT_CONTROLLER
     perception = perception or DEFAULT_PERCEPTION
     out_dir = out or Path("runs") / f"table1-{controller}-{perception}"
-    try:
-        result = run_table1(
+    result = _resumable(
+        out_dir,
+        lambda: run_table1(
             out_dir,
             runs=runs,
             distances=d0,
@@ -105,15 +120,8 @@ def table1_cmd(
             workers=workers,
             dask_address=dask_address,
             progress=progress,
-        )
-    except VgswarmError as err:
-        _fail(str(err))
-    except KeyboardInterrupt:
-        _fail(
-            f"interrupted; finished trials are kept in {out_dir / 'trials'}: rerun the same "
-            "command to resume",
-            code=130,
-        )
+        ),
+    )
     typer.echo(table1_csv(result.rows), nl=False)
     typer.echo(f"-> {out_dir}/table1.csv, table1.md, table1_success.png")
 
@@ -211,8 +219,9 @@ def suite_cmd(
         {"out": out, "seeds": seeds, "root-seed": root_seed or None, "scenarios": scenarios,
          "duration": duration},
     )  # fmt: skip
-    try:
-        result = run_suite(
+    result = _resumable(
+        out,
+        lambda: run_suite(
             out,
             seeds=seeds,
             root_seed=root_seed,
@@ -223,15 +232,8 @@ def suite_cmd(
             dask_address=dask_address,
             progress=progress,
             command=command,
-        )
-    except VgswarmError as err:
-        _fail(str(err))
-    except KeyboardInterrupt:
-        _fail(
-            f"interrupted; finished trials are kept in {out / 'trials'}: rerun the same "
-            "command to resume",
-            code=130,
-        )
+        ),
+    )
     s = result.settings
     typer.echo(
         f"{s['trials']} trials ({s['trials_run']} run now) in {s['sweep_wall_s']:.0f} s, "
@@ -282,8 +284,9 @@ def robustness_cmd(
         {"out": out, "seeds": seeds, "root-seed": root_seed or None, "factors": factors,
          "duration": duration if duration != 20.0 else None},
     )  # fmt: skip
-    try:
-        result = run_robustness(
+    result = _resumable(
+        out,
+        lambda: run_robustness(
             out,
             seeds=seeds,
             root_seed=root_seed,
@@ -294,15 +297,8 @@ def robustness_cmd(
             dask_address=dask_address,
             progress=progress,
             command=command,
-        )
-    except VgswarmError as err:
-        _fail(str(err))
-    except KeyboardInterrupt:
-        _fail(
-            f"interrupted; finished trials are kept in {out / 'trials'}: rerun the same "
-            "command to resume",
-            code=130,
-        )
+        ),
+    )
     typer.echo(robustness_csv(result.rows), nl=False)
     typer.echo(f"-> {out}/robustness.csv, robustness.md, robustness.png")
 
