@@ -42,7 +42,13 @@ import pyarrow.parquet as pq
 from vgswarm.atomic import ensure_writable_dir, write_files_atomically
 from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
-from vgswarm.experiments.runner import Backend, resolve_workers, run_sweep, trial_seeds
+from vgswarm.experiments.runner import (
+    Backend,
+    finished_keys,
+    resolve_workers,
+    run_sweep,
+    trial_seeds,
+)
 from vgswarm.experiments.trial import TrialConfig, trial_key
 
 SCENARIO = "open"
@@ -314,8 +320,6 @@ def run_robustness(
         "command": command or f"vgswarm robustness --out {out_dir} --seeds {seeds}",
     }
     configs = [c for _, _, c in planned]
-    from vgswarm.experiments.runner import finished_keys
-
     before = len(finished_keys(out_dir))
     t0 = time.perf_counter()
     records = run_sweep(

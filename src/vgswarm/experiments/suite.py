@@ -41,7 +41,13 @@ from tqdm import tqdm
 from vgswarm.atomic import ensure_writable_dir, write_files_atomically
 from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
-from vgswarm.experiments.runner import Backend, resolve_workers, run_sweep, trial_seeds
+from vgswarm.experiments.runner import (
+    Backend,
+    finished_keys,
+    resolve_workers,
+    run_sweep,
+    trial_seeds,
+)
 from vgswarm.experiments.trial import TrialConfig, trial_key
 
 
@@ -470,7 +476,7 @@ def run_suite(
         "command": command or f"vgswarm suite --out {out_dir} --seeds {seeds}",
     }
     configs = suite_configs(names, methods, duration_s)
-    before = _count_trials(out_dir)
+    before = len(finished_keys(out_dir))
     t0 = time.perf_counter()
     records = run_sweep(
         configs,
@@ -484,7 +490,7 @@ def run_suite(
     )
     settings["sweep_wall_s"] = time.perf_counter() - t0
     settings["trials"] = records.num_rows
-    settings["trials_run"] = _count_trials(out_dir) - before
+    settings["trials_run"] = len(finished_keys(out_dir)) - before
     settings["trial_compute_s"] = float(np.nansum(agg.column(records, "wall_s")))
     settings["backend"] = backend
     settings["workers"] = workers
@@ -514,9 +520,3 @@ def run_suite(
         },
     )
     return Suite(rows=rows, records=records, settings=settings, figures=figures, report=report)
-
-
-def _count_trials(out_dir: Path) -> int:
-    from vgswarm.experiments.runner import finished_keys
-
-    return len(finished_keys(out_dir))

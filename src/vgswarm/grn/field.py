@@ -53,6 +53,16 @@ __all__ = [
 ]
 
 
+def require_positive(params: object, *names: str) -> None:
+    """Raise ValueError naming the first of ``names`` on ``params`` that is not finite and > 0."""
+    for name in names:
+        value = getattr(params, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(
+                f"{type(params).__name__}.{name} must be a finite number > 0, got {value!r}"
+            )
+
+
 @dataclass(frozen=True)
 class FieldParams:
     """Parameters of the concentration fields (lengths in metres).
@@ -71,17 +81,15 @@ class FieldParams:
     k: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in (
+        require_positive(
+            self,
             "target_length_m",
             "obstacle_length_m",
             "neighbour_length_m",
             "target_radius_m",
             "neighbour_radius_m",
             "k",
-        ):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"FieldParams.{name} must be a finite number > 0, got {value!r}")
+        )
         if not np.isfinite(self.theta):
             raise ValueError(f"FieldParams.theta must be finite, got {self.theta!r}")
 

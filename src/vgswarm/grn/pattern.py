@@ -59,7 +59,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgswarm.grn.field import FieldParams, fuse, prepare_sources, sig, source_sum, sum_prepared
+from vgswarm.grn.field import (
+    FieldParams,
+    fuse,
+    prepare_sources,
+    require_positive,
+    sig,
+    source_sum,
+    sum_prepared,
+)
 
 __all__ = [
     "Pattern",
@@ -95,16 +103,9 @@ class PatternParams:
     merge_factor: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in (
-            "safe_distance_m",
-            "max_radius_m",
-            "radial_step_m",
-            "far_step_m",
-            "merge_factor",
-        ):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"PatternParams.{name} must be a finite number > 0, got {value!r}")
+        require_positive(
+            self, "safe_distance_m", "max_radius_m", "radial_step_m", "far_step_m", "merge_factor"
+        )
         if self.max_radius_m <= self.safe_distance_m:
             raise ValueError("PatternParams.max_radius_m must exceed safe_distance_m")
         if self.n_rays < 8 or self.n_safe_samples < 8:
