@@ -18,6 +18,9 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
@@ -69,7 +72,7 @@ def realtime(quick: bool) -> list[dict]:
             "perception": perception,
         }
     )
-    for n in (10, 30) if quick else (10, 30, 100):
+    for n in (10, 30, 100):
         # The ring must fit the swarm: about 1.5 m of arc per captor.
         safe = max(4.0, 1.5 * n / (2 * np.pi))
         spec = apply_overrides(
@@ -79,7 +82,7 @@ def realtime(quick: bool) -> list[dict]:
                 "safe_distance_m": safe,
                 "d0": safe + 8.0,
                 "start_spread_deg": 180.0,
-                "duration_s": 5.0 if quick else 10.0,
+                "duration_s": (2.0 if n >= 100 else 5.0) if quick else 10.0,
             },
         )
         rtf, tick = _rtf(spec, perception, 1)
@@ -136,6 +139,85 @@ def field(quick: bool) -> list[dict]:
             "grid_rel_error_pct": round(100 * err, 2),
         },
     ]
+
+
+@benchmark
+def table1(quick: bool) -> list[dict]:
+    """Wall time of the default ``vgswarm table1`` (3 distances x 20 runs) on all cores."""
+    runs = 4 if quick else 20
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS",)}
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "vgswarm.cli", "table1", "--runs", str(runs)]
+        t0 = time.perf_counter()
+        subprocess.run([*cmd, "--out", out, "--no-progress"], check=True, env=env,
+                       stdout=subprocess.DEVNULL)  # fmt: skip
+        wall = time.perf_counter() - t0
+    return [
+        {
+            "name": "table1_wall_s",
+            "value": round(wall, 1),
+            "unit": "s wall (whole command, incl. start-up)",
+            "runs_per_distance": runs,
+            "workers": os.cpu_count(),
+        }
+    ]
+
+
+def _stitched_frame() -> tuple[np.ndarray, str]:
+    """A rendered 1280x960 stitched frame of ``open`` (noise where no GL context exists)."""
+    try:
+        from vgswarm.detector.commands import world_at
+        from vgswarm.perception.render import Renderer, RenderScene
+
+        world = world_at("open", 2.0, 0)
+        renderer = Renderer()
+        frame = renderer.render(RenderScene.from_world(world), [0])[0]
+        renderer.release()
+        return frame, "rendered open t=2 s"
+    except Exception as err:  # no EGL here: timing barely depends on the content
+        rng = np.random.default_rng(0)
+        return rng.integers(0, 256, (960, 1280, 3), dtype=np.uint8), f"noise ({err})"
+
+
+@benchmark
+def detector(quick: bool) -> list[dict]:
+    """ONNX detector time per stitched 1280x960 frame: CPU (1 thread, all cores), GPU if any."""
+    try:
+        import onnxruntime as ort
+
+        from vgswarm.perception.detector import OnnxDetector
+    except ImportError:
+        return [{"name": "detector_ms_1280", "value": None, "unit": "ms",
+                 "skipped": "onnxruntime not installed (vision extra)"}]  # fmt: skip
+    frame, source = _stitched_frame()
+    repeats = 5 if quick else 20
+    setups = [("cpu_1_thread", 1, ["CPUExecutionProvider"]),
+              ("cpu_all_cores", os.cpu_count() or 1, ["CPUExecutionProvider"])]  # fmt: skip
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        setups.append(("cuda", 1, ["CUDAExecutionProvider", "CPUExecutionProvider"]))
+    out = []
+    for label, threads, providers in setups:
+        det = OnnxDetector(threads=threads, providers=providers)
+        det.detect(frame)  # warm-up: first run allocates
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            found = det.detect(frame)
+            times.append(time.perf_counter() - t0)
+        out.append(
+            {
+                "name": "detector_ms_1280"
+                if label == "cpu_1_thread"
+                else f"detector_ms_1280_{label}",
+                "value": round(1000 * statistics.median(times), 1),
+                "unit": "ms per stitched frame (letterbox + network + decode/NMS)",
+                "device": label,
+                "threads": threads,
+                "frame": source,
+                "detections": len(found.scores),
+            }
+        )
+    return out
 
 
 def main() -> None:

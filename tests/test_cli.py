@@ -204,3 +204,18 @@ def test_run_records_a_rerun_file(tmp_path):
     assert replay["rerun_sdk"].startswith("0.41")
     bad = _invoke("run", "--duration", "1", "--out", str(tmp_path), "--record", "x.txt")
     assert bad.exit_code != 0 and ".rrd" in bad.output
+
+
+def test_stage_timing_is_found_through_sensor_wrappers():
+    # rendered perception keeps per-stage timing; `vgswarm run` must find it under the range gate
+    from vgswarm.cli import _stage_timing
+    from vgswarm.perception.gate import RangeGatedSensor
+
+    class Timed:
+        name = "timed"
+
+        def timing_summary(self):
+            return {"render_ms": 1.5, "ticks": 2.0}
+
+    assert _stage_timing(RangeGatedSensor(Timed(), 10.0)) == {"render_ms": 1.5, "ticks": 2.0}
+    assert _stage_timing(RangeGatedSensor(object(), 10.0)) is None

@@ -10,10 +10,13 @@ from vgswarm.grn.field import (
     evaluate_field,
     fuse,
     k0_fast,
+    prepare_lengths,
     prepare_sources,
     sig,
     solve_grid_steady_state,
     source_sum,
+    sum_prepared,
+    sum_prepared_many,
 )
 
 RNG = np.random.default_rng(7)
@@ -121,6 +124,42 @@ def test_source_sum_large_batches_match_small_blocks():
 def test_prepare_sources_rejects_non_positive_radius():
     with pytest.raises(ValueError, match="radii"):
         prepare_sources(np.zeros((2, 2)), None, 1.0, np.array([0.3, 0.0]))
+
+
+def test_scalar_radius_preparation_equals_per_source_radii():
+    # the scalar fast path must give exactly what one radius per source gives
+    sources = RNG.normal(scale=4.0, size=(3, 6, 2))
+    mask = RNG.random((3, 6)) < 0.7
+    mask[2] = False  # a drone that sees nothing
+    points = RNG.normal(scale=4.0, size=(3, 50, 2))
+    fast = prepare_sources(sources, mask, 0.6, 0.2)
+    slow = prepare_sources(sources, mask, 0.6, np.full((3, 6), 0.2))
+    for a, b in ((fast.xy, slow.xy), (fast.rad2, slow.rad2), (fast.weight, slow.weight)):
+        assert np.array_equal(a, b)
+    assert fast.exact == slow.exact
+    assert np.array_equal(sum_prepared(points, fast), sum_prepared(points, slow))
+    assert prepare_sources(sources, mask, 1.0, 1e-8).exact  # tiny sources take scipy's K0
+    with pytest.raises(ValueError, match="radii"):
+        prepare_sources(sources, mask, 1.0, 0.0)
+    # a bad radius on sources nobody sees is no error (they contribute nothing)
+    assert not prepare_sources(sources, np.zeros((3, 6), bool), 1.0, 0.0).weight.any()
+
+
+@pytest.mark.parametrize("points_shape", [(40, 2), (3, 4000, 2)])
+def test_shared_distances_give_the_same_sums_as_separate_calls(points_shape):
+    # one pass for two kernel lengths must be bit-identical to two passes, blocks included
+    sources = RNG.normal(scale=5.0, size=(3, 16, 2))
+    mask = RNG.random((3, 16)) < 0.8
+    points = RNG.normal(scale=5.0, size=points_shape)
+    prepared = prepare_lengths(sources, mask, (4.0, 0.5), 0.2)
+    assert prepared[1].xy is prepared[0].xy and prepared[1].rad2 is prepared[0].rad2
+    together = sum_prepared_many(points, prepared)
+    for got, length in zip(together, (4.0, 0.5), strict=True):
+        assert np.array_equal(got, source_sum(points, sources, mask, length, 0.2))
+    # sources that do not share their distances are simply summed one by one
+    apart = [prepare_sources(sources, mask, 4.0, 0.2), prepare_sources(sources, mask, 0.5, 0.2)]
+    for a, b in zip(sum_prepared_many(points, apart), together, strict=True):
+        assert np.array_equal(a, b)
 
 
 def test_sig_is_eq9_and_does_not_overflow():

@@ -213,3 +213,22 @@ def test_contour_polylines_trace_the_pattern_level():
     # the grid contour and the ray contour are the same curve, up to the grid resolution
     assert min_distance(p.contour, inner) < 0.05
     assert np.max(np.min(np.linalg.norm(p.contour[:, None] - inner[None], axis=-1), axis=1)) < 0.1
+
+
+@pytest.mark.parametrize("with_obstacles", [False, True])
+def test_pattern_field_is_eq8_without_neighbours(with_obstacles):
+    # the pattern field adds N's constant sig(0) (and O's, with no pillars) as scalars; it must
+    # still equal eq. 8 with N = 0 bit for bit, or C_P and C_C would drift from the fused M
+    from vgswarm.grn.field import evaluate_field
+
+    rng = np.random.default_rng(3)
+    fp = FieldParams()
+    points = rng.normal(scale=4.0, size=(2, 300, 2))
+    targets = rng.normal(scale=2.0, size=(2, 2, 2))
+    obstacles = rng.normal(scale=5.0, size=(2, 3, 2)) if with_obstacles else None
+    radius = np.full((2, 3), 0.4) if with_obstacles else None
+    got = pattern_field(points, targets, None, obstacles, radius, None, fp)
+    want = evaluate_field(
+        points, targets, None, obstacles, radius, None, None, None, fp, include_neighbours=False
+    ).M
+    assert np.array_equal(got, want)

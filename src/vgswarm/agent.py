@@ -36,9 +36,17 @@ import numpy as np
 
 from vgswarm.behavior import FsmParams, next_state
 from vgswarm.errors import ConfigError
-from vgswarm.grn.field import FieldParams, source_sum
+from vgswarm.grn.field import (
+    FieldParams,
+    PreparedSources,
+    prepare_lengths,
+    prepare_sources,
+    source_sum,
+    sum_prepared,
+    sum_prepared_many,
+)
 from vgswarm.grn.motion import SamplingParams, best_direction, eq10_velocity, sample_points
-from vgswarm.grn.pattern import PatternParams, pattern_field
+from vgswarm.grn.pattern import PatternParams, pattern_sources, prepared_pattern_field
 from vgswarm.grn.pattern_cache import PatternLevelCache
 from vgswarm.grn.safety import safety_filter
 from vgswarm.interface import Behaviour, Command, Mission, Perception
@@ -130,6 +138,7 @@ class _UpperLayer(NamedTuple):
     grad: np.ndarray  # (n, 2) grad M at the drone
     g: np.ndarray  # (n,) |grad M|
     offset: np.ndarray  # (n,) metres to the contour, positive outside
+    target_sources: PreparedSources  # the pattern's targets, prepared for the lower layer
 
 
 class VgrnController:
@@ -168,13 +177,22 @@ class VgrnController:
         perception = replace(perception, neighbour_mask=perception.neighbour_mask & level)
         tracking, seen = self._track(perception)
         up = self._upper_layer(perception, tracking, seen)
+        # The spreading field is sampled twice (motion samples, gradient probe): prepare once.
+        # Neighbours act through two kernels (spreading, hazard), sampled at the motion samples
+        # and, for spreading, at the gradient probe: prepare them once.
+        neighbour_sources = prepare_lengths(
+            perception.neighbours,
+            perception.neighbour_mask,
+            (self.params.motion.spread_length_m, self.params.motion.hazard_length_m),
+            self.params.field.neighbour_radius_m,
+        )
         started = np.asarray(active, dtype=bool)
         self.state = next_state(
             self.state, tracking, up.offset, started, np.zeros(n, bool), self.params.fsm
         )
         state = self.state
-        theta = self._direction(perception, up, state, started)
-        velocity = self._velocity(perception, up, state, theta, tracking)
+        theta = self._direction(perception, up, neighbour_sources, state, started)
+        velocity = self._velocity(perception, up, neighbour_sources[0], state, theta, tracking)
         velocity = np.where(started[:, None], velocity, 0.0)
         return Command(
             velocity=velocity,
@@ -234,16 +252,27 @@ class VgrnController:
         )
         # C_C on the same field as C_P: only the target group the pattern is built around.
         pattern_mask = mask & enclosed
-        probe = pattern_field(
-            self._probe, targets, pattern_mask, obstacles, oradius, omask, prm.field
+        target_sources, obstacle_sources = pattern_sources(
+            targets, pattern_mask, obstacles, oradius, omask, prm.field
         )
+        probe = prepared_pattern_field(self._probe, target_sources, obstacle_sources, prm.field)
         c_c = probe[:, 0]
         grad = _central_gradient(probe, mp.gradient_step_m)
         g = np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
         c_p = np.where(tracking, level, np.nan)
         offset = np.where(tracking, (c_c - np.nan_to_num(c_p)) / g, 0.0)
         return _UpperLayer(
-            targets, pattern_mask, obstacles, oradius, omask, c_c, c_p, grad, g, offset
+            targets,
+            pattern_mask,
+            obstacles,
+            oradius,
+            omask,
+            c_c,
+            c_p,
+            grad,
+            g,
+            offset,
+            target_sources,
         )
 
     def _pattern_obstacles(self, perception: Perception, tracking: np.ndarray):
@@ -262,7 +291,14 @@ class VgrnController:
         return compact(keep, obs, rad)
 
     # ------------------------------------------------------------------ lower layer
-    def _direction(self, perception: Perception, up: _UpperLayer, state, started) -> np.ndarray:
+    def _direction(
+        self,
+        perception: Perception,
+        up: _UpperLayer,
+        neighbour_sources: list[PreparedSources],
+        state,
+        started,
+    ) -> np.ndarray:
         """The sampled direction (angle from the nose) with the lowest summed cost."""
         prm, mp = self.params, self.params.motion
         pts = self._samples
@@ -272,7 +308,10 @@ class VgrnController:
             np.linalg.norm(up.obstacles[..., :2], axis=-1) - up.obstacle_radius < reach
         )
         s_obs, s_rad, s_mask = compact(near, up.obstacles, up.obstacle_radius)
-        m_pat = pattern_field(pts, up.targets, up.pattern_mask, s_obs, s_rad, s_mask, prm.field)
+        near_sources = None
+        if s_obs.shape[1]:
+            near_sources = prepare_sources(s_obs, s_mask, prm.field.obstacle_length_m, s_rad)
+        m_pat = prepared_pattern_field(pts, up.target_sources, near_sources, prm.field)
         g = up.g[:, None]
         rel = (m_pat - up.c_c[:, None]) / g
         cost = np.where(
@@ -288,12 +327,17 @@ class VgrnController:
         search_dir = self._search_direction(searching & started)
         search_cost = -(pts @ search_dir.T).T  # (n, P): progress along the search heading
         cost = np.where(searching[:, None], search_cost, cost)
-        hazard, spread, forbidden = self._neighbour_and_obstacle_terms(perception, pts)
-        cost = cost + mp.w_spread * spread + mp.w_hazard * hazard + forbidden
+        hazard, spreading, forbidden = self._neighbour_and_obstacle_terms(
+            perception, neighbour_sources, pts
+        )
+        cost = cost + mp.w_spread * spreading + mp.w_hazard * hazard + forbidden
         idx, _ = best_direction(cost, prm.sampling)
         return prm.sampling.angles[idx]
 
-    def _velocity(self, perception: Perception, up: _UpperLayer, state, theta, tracking):
+    def _velocity(
+        self, perception: Perception, up: _UpperLayer, spread: PreparedSources, state, theta,
+        tracking,
+    ):  # fmt: skip
         """Eq. 10 with the dynamic step, plus the keeping and spreading terms, made safe."""
         mp, m = self.params.motion, self.mission
         # Dynamic step s: far from the pattern fast, on it slow, braking so as not to overshoot.
@@ -309,9 +353,7 @@ class VgrnController:
         # contour; it vanishes when neighbours are evenly spaced on the pattern.
         normal = up.grad / up.g[:, None]
         tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
-        spread_grad = _central_gradient(
-            self._spread_field(perception, self._probe), mp.gradient_step_m
-        )
+        spread_grad = _central_gradient(sum_prepared(self._probe, spread), mp.gradient_step_m)
         along = mp.w_spread * np.einsum("ij,ij->i", spread_grad, tangent)
         keep_step = np.clip(mp.keep_gain * np.abs(along), 0.0, mp.keep_max_speed)
         keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
@@ -358,35 +400,35 @@ class VgrnController:
         )
         return np.where(self.goto_memory[:, None], to_memory, wander)
 
-    def _spread_field(self, perception: Perception, pts: np.ndarray) -> np.ndarray:
-        """Neighbour concentration that spreads drones along the pattern."""
-        return source_sum(
-            pts,
-            perception.neighbours,
-            perception.neighbour_mask,
-            self.params.motion.spread_length_m,
-            self.params.field.neighbour_radius_m,
-        )
-
-    def _neighbour_and_obstacle_terms(self, perception: Perception, pts: np.ndarray):
-        mp, fp = self.params.motion, self.params.field
+    def _neighbour_and_obstacle_terms(
+        self, perception: Perception, neighbour_sources: list[PreparedSources], pts: np.ndarray
+    ):
+        """Spreading, hazard and forbidden-sample terms of the motion cost at ``pts``."""
+        mp = self.params.motion
+        reach_max = float(self.params.sampling.radii[-1])
+        # the spreading and hazard kernels share the neighbours' distances to the samples
+        spreading, hazard = sum_prepared_many(pts, neighbour_sources)
         nb, nmask = perception.neighbours, perception.neighbour_mask
-        obs, orad = perception.obstacles, perception.obstacle_radius
-        # Only pillars within reach of the samples can matter for hazard and clearance.
-        reach = self.params.sampling.radii[-1] + 4.0 * mp.hazard_length_m
-        near = perception.obstacle_mask & (np.linalg.norm(obs[..., :2], axis=-1) - orad < reach)
-        obs, orad, omask = compact(near, obs, orad)
-        spread = self._spread_field(perception, pts)
-        hazard = source_sum(pts, nb, nmask, mp.hazard_length_m, fp.neighbour_radius_m)
         forbidden = np.zeros_like(hazard)
         if nb.shape[1]:
-            close = within(pts, nb, np.where(nmask, mp.neighbour_clearance_m, -1.0))
-            forbidden += close * mp.forbidden_cost
+            # Only a neighbour within the clearance of the outermost circle can forbid a sample.
+            close_by = nmask & (
+                np.linalg.norm(nb[..., :2], axis=-1) < reach_max + mp.neighbour_clearance_m
+            )
+            if close_by.any():
+                c_nb, _, c_mask = compact(close_by, nb, close_by.astype(float))
+                close = within(pts, c_nb, np.where(c_mask, mp.neighbour_clearance_m, -1.0))
+                forbidden += close * mp.forbidden_cost
+        obs, orad = perception.obstacles, perception.obstacle_radius
+        # Only pillars within reach of the samples can matter for hazard and clearance.
+        reach = reach_max + 4.0 * mp.hazard_length_m
+        near = perception.obstacle_mask & (np.linalg.norm(obs[..., :2], axis=-1) - orad < reach)
+        obs, orad, omask = compact(near, obs, orad)
         if obs.shape[1]:
             hazard = hazard + source_sum(pts, obs, omask, mp.hazard_length_m, orad)
             close = within(pts, obs, np.where(omask, orad + mp.obstacle_clearance_m, -1.0))
             forbidden += close * mp.forbidden_cost
-        return hazard, spread, forbidden
+        return hazard, spreading, forbidden
 
 
 def _central_gradient(probe: np.ndarray, h: float) -> np.ndarray:

@@ -98,7 +98,13 @@ def run_cmd(
             except ImportError:
                 _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
             extra = {"replay": record_episode(episode, record)}
-        summary = write_run(episode, out_dir, extra_config=extra)
+        timing = _stage_timing(sensor)
+        summary = write_run(
+            episode,
+            out_dir,
+            extra_config=extra,
+            extra_summary={"perception_timing_ms": timing} if timing else None,
+        )
     except VgswarmError as err:
         _fail(str(err))
     except KeyboardInterrupt:
@@ -112,6 +118,13 @@ def run_cmd(
             f"{spec.name} seed {seed}: {outcome}, {summary['collisions']} collisions, "
             f"{summary['realtime_factor']}x real time -> {out_dir}"
         )
+
+
+def _stage_timing(sensor: object) -> dict[str, float] | None:
+    """Per-stage mean timing of a sensor that keeps one (rendered perception), else None."""
+    while sensor is not None and not hasattr(sensor, "timing_summary"):
+        sensor = getattr(sensor, "inner", None)
+    return None if sensor is None else sensor.timing_summary()
 
 
 @app.command("figures")

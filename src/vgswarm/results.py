@@ -192,10 +192,17 @@ def trajectory_table(ep: Episode) -> pa.Table:
 
 
 def write_run(
-    ep: Episode, out_dir: Path, picture: bool = True, extra_config: dict | None = None
+    ep: Episode,
+    out_dir: Path,
+    picture: bool = True,
+    extra_config: dict | None = None,
+    extra_summary: dict | None = None,
 ) -> dict[str, Any]:
-    """Write the trajectory, resolved config, summary and picture of ``ep`` into ``out_dir``."""
-    summary = summarize(ep)
+    """Write the trajectory, resolved config, summary and picture of ``ep`` into ``out_dir``.
+
+    ``extra_summary`` entries (such as a sensor's per-stage timing) are added to summary.json.
+    """
+    summary = summarize(ep) | (extra_summary or {})
 
     def write_json(data: dict[str, Any]):
         def writer(path: Path) -> None:

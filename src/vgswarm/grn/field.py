@@ -29,8 +29,9 @@ what the closed form is tested and benchmarked against.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.fft
@@ -123,14 +124,6 @@ def _k0_of_log(s: np.ndarray) -> np.ndarray:
     return _lookup((s - _S_LO) * (1.0 / _H_TAB))
 
 
-def _k0_of_r2(r2: np.ndarray, length: float) -> np.ndarray:
-    """K0(sqrt(r2) / length) from the table, overwriting ``r2``; needs r2 >= (1e-6 length)^2."""
-    u = np.log(r2, out=r2)
-    u *= 0.5 / _H_TAB
-    u -= (_S_LO + np.log(length)) / _H_TAB
-    return _lookup(u)
-
-
 def _lookup(u: np.ndarray) -> np.ndarray:
     """Linear interpolation in the table at fractional indices ``u`` (overwritten)."""
     np.minimum(u, _U_MAX, out=u)
@@ -197,9 +190,27 @@ def prepare_sources(
         mask = np.ones(sources.shape[:-1], dtype=bool)
     mask = np.asarray(mask, dtype=bool)
     shape = np.broadcast_shapes(radius.shape, mask.shape, sources.shape[:-1])
-    mask = np.broadcast_to(mask, shape)
+    # broadcast only what needs it: this runs several times per control tick
+    if mask.shape != shape:
+        mask = np.broadcast_to(mask, shape)
+    if sources.shape[:-1] != shape:
+        sources = np.broadcast_to(sources, (*shape, 2))
     # masked rows may hold garbage (NaN, inf); zero them so no warning or NaN leaks through
-    xy = np.where(mask[..., None], np.broadcast_to(sources, (*shape, 2)), 0.0)
+    xy = np.where(mask[..., None], sources, 0.0)
+    if radius.ndim == 0:
+        # one radius for all (targets, neighbours): one K0, not one per source
+        r, any_valid = float(radius), bool(mask.any())
+        if any_valid and r <= 0:
+            raise ValueError("source radii must be > 0")
+        rad2 = np.where(mask, r * r, 1.0)
+        weight = (
+            np.where(mask, 1.0 / float(scipy.special.k0(r / length)), 0.0)
+            if any_valid
+            else (np.zeros(shape))
+        )
+        smallest = (r if any_valid else 1.0) if mask.all() else min(r if any_valid else 1.0, 1.0)
+        exact = bool(mask.size) and smallest / length < 1e-6
+        return PreparedSources(xy, rad2, weight, float(length), exact)
     radius = np.where(mask, np.broadcast_to(radius, shape), 1.0)
     if np.any(radius <= 0):
         raise ValueError("source radii must be > 0")
@@ -209,52 +220,91 @@ def prepare_sources(
     return PreparedSources(xy, radius * radius, weight, float(length), exact)
 
 
+def prepare_lengths(
+    sources: np.ndarray, mask: np.ndarray | None, lengths: Sequence[float], radius: float
+) -> list[PreparedSources]:
+    """The same sources prepared for several diffusion lengths, sharing positions and radii
+    so that :func:`sum_prepared_many` computes their distances once."""
+    first = prepare_sources(sources, mask, lengths[0], radius)
+    rest = [prepare_sources(sources, mask, length, radius) for length in lengths[1:]]
+    return [first] + [replace(p, xy=first.xy, rad2=first.rad2) for p in rest]
+
+
 # Work in blocks of about this many (point, source) pairs: the ~15 temporaries of a block then
 # stay in cache and are recycled by the allocator, which measured 2-3x faster than whole arrays.
 _BLOCK = 8192
 
 
-def _sum_block(points: np.ndarray, xy: np.ndarray, rad2: np.ndarray, weight: np.ndarray, length):
+def _sum_block(points: np.ndarray, xy: np.ndarray, rad2: np.ndarray, weights, lengths) -> list:
+    """Sums at ``points`` of sources at ``xy`` for each (weight, length): the geometry and the
+    logarithm are shared by all lengths (a negative length flags scipy's exact K0)."""
     dx = points[..., :, None, 0] - xy[..., None, :, 0]
     dy = points[..., :, None, 1] - xy[..., None, :, 1]
     r2 = np.multiply(dx, dx, out=dx)
     r2 += np.multiply(dy, dy, out=dy)
     np.maximum(r2, rad2[..., None, :], out=r2)
-    if length < 0:  # exact path, flagged by a negative length
-        k0 = scipy.special.k0(np.sqrt(r2) / -length)
-    else:
-        k0 = _k0_of_r2(r2, length)
-    # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
-    return np.matmul(k0, weight[..., :, None])[..., 0]
+    log_r2 = None
+    out = []
+    for weight, length in zip(weights, lengths, strict=True):
+        if length < 0:
+            k0 = scipy.special.k0(np.sqrt(r2) / -length)
+        else:
+            if log_r2 is None:
+                log_r2 = np.log(r2)
+            k0 = _k0_of_log_r2(log_r2, length)
+        # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
+        out.append(np.matmul(k0, weight[..., :, None])[..., 0])
+    return out
+
+
+def _k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
+    """K0(sqrt(r2) / length) from ln(r2) (``log_r2`` is left intact)."""
+    u = log_r2 * (0.5 / _H_TAB)
+    u -= (_S_LO + np.log(length)) / _H_TAB
+    return _lookup(u)
 
 
 def sum_prepared(points: np.ndarray, src: PreparedSources) -> np.ndarray:
     """:func:`source_sum` for prepared sources: ``points (..., P, 2)`` -> ``(..., P)``."""
+    return sum_prepared_many(points, [src])[0]
+
+
+def sum_prepared_many(points: np.ndarray, sources: Sequence[PreparedSources]) -> list[np.ndarray]:
+    """:func:`sum_prepared` for several preparations of the same sources at different lengths
+    (the same ``xy`` and ``rad2``, as for a drone's neighbours seen through two kernels): the
+    distances are computed once."""
+    first = sources[0]
+    if any(s.xy is not first.xy or s.rad2 is not first.rad2 for s in sources[1:]):
+        return [sum_prepared(points, s) for s in sources]
     points = np.asarray(points, dtype=float)[..., :2]
-    length = -src.length if src.exact else src.length
-    P, K = points.shape[-2], src.xy.shape[-2]
-    batch = np.broadcast_shapes(points.shape[:-2], src.xy.shape[:-2])
-    nb = int(np.prod(batch))
+    lengths = [-s.length if s.exact else s.length for s in sources]
+    P, K = points.shape[-2], first.xy.shape[-2]
+    batch = np.broadcast_shapes(points.shape[:-2], first.xy.shape[:-2])
+    weights = [s.weight for s in sources]
+    nb = math.prod(batch)
     if nb * P * K <= 2 * _BLOCK:
-        return _sum_block(points, src.xy, src.rad2, src.weight, length)
+        return _sum_block(points, first.xy, first.rad2, weights, lengths)
     pts = np.broadcast_to(points, (*batch, P, 2)).reshape(nb, P, 2)
-    xy = np.broadcast_to(src.xy, (*batch, K, 2)).reshape(nb, K, 2)
-    rad2 = np.broadcast_to(src.rad2, (*batch, K)).reshape(nb, K)
-    weight = np.broadcast_to(src.weight, (*batch, K)).reshape(nb, K)
-    out = np.empty((nb, P))
+    xy = np.broadcast_to(first.xy, (*batch, K, 2)).reshape(nb, K, 2)
+    rad2 = np.broadcast_to(first.rad2, (*batch, K)).reshape(nb, K)
+    weights = [np.broadcast_to(w, (*batch, K)).reshape(nb, K) for w in weights]
+    outs = [np.empty((nb, P)) for _ in sources]
     if P * K >= _BLOCK:
         step = max(_BLOCK // max(K, 1), 1)
         for b in range(nb):
             for p0 in range(0, P, step):
-                out[b, p0 : p0 + step] = _sum_block(
-                    pts[b, p0 : p0 + step], xy[b], rad2[b], weight[b], length
-                )
+                sl = slice(p0, p0 + step)
+                parts = _sum_block(pts[b, sl], xy[b], rad2[b], [w[b] for w in weights], lengths)
+                for o, part in zip(outs, parts, strict=True):
+                    o[b, sl] = part
     else:
         step = max(_BLOCK // (P * K), 1)
         for b0 in range(0, nb, step):
             sl = slice(b0, b0 + step)
-            out[sl] = _sum_block(pts[sl], xy[sl], rad2[sl], weight[sl], length)
-    return out.reshape(*batch, P)
+            parts = _sum_block(pts[sl], xy[sl], rad2[sl], [w[sl] for w in weights], lengths)
+            for o, part in zip(outs, parts, strict=True):
+                o[sl] = part
+    return [o.reshape(*batch, P) for o in outs]
 
 
 def source_sum(

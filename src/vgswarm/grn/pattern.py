@@ -61,11 +61,10 @@ import numpy as np
 
 from vgswarm.grn.field import (
     FieldParams,
-    fuse,
+    PreparedSources,
     prepare_sources,
     require_positive,
     sig,
-    source_sum,
     sum_prepared,
 )
 
@@ -75,6 +74,8 @@ __all__ = [
     "contour_polylines",
     "entrapping_pattern",
     "pattern_field",
+    "pattern_sources",
+    "prepared_pattern_field",
 ]
 
 
@@ -154,17 +155,46 @@ def pattern_field(
 
     To compare a drone's C_C with its C_P, pass ``pattern.enclosed`` as ``target_mask``.
     """
-    T = source_sum(
-        points, targets, target_mask, field_params.target_length_m, field_params.target_radius_m
+    sources = pattern_sources(
+        targets, target_mask, obstacles, obstacle_radius, obstacle_mask, field_params
     )
+    return prepared_pattern_field(points, *sources, field_params)
+
+
+def pattern_sources(
+    targets: np.ndarray,
+    target_mask: np.ndarray | None,
+    obstacles: np.ndarray | None,
+    obstacle_radius: np.ndarray | float | None,
+    obstacle_mask: np.ndarray | None,
+    field_params: FieldParams,
+) -> tuple[PreparedSources, PreparedSources | None]:
+    """Targets and obstacles of the pattern field prepared once for several point sets
+    (None for no obstacles)."""
+    fp = field_params
+    tg = prepare_sources(targets, target_mask, fp.target_length_m, fp.target_radius_m)
+    if obstacles is None or obstacles.shape[-2] == 0:
+        return tg, None
+    return tg, prepare_sources(obstacles, obstacle_mask, fp.obstacle_length_m, obstacle_radius)
+
+
+def prepared_pattern_field(
+    points: np.ndarray,
+    targets: PreparedSources,
+    obstacles: PreparedSources | None,
+    field_params: FieldParams,
+) -> np.ndarray:
+    """:func:`pattern_field` on sources from :func:`pattern_sources`: eq. 8 with N = 0, whose
+    constant sig(0) terms (and O's, without obstacles) are added as scalars."""
+    th, k = field_params.theta, field_params.k
+    sig0 = float(sig(0.0, th, k))
+    out = sig(1.0 - np.square(sum_prepared(points, targets)), th, k)
     if obstacles is None:
-        O = np.zeros_like(T)  # noqa: E741
+        out += sig0
     else:
-        O = source_sum(  # noqa: E741
-            points, obstacles, obstacle_mask, field_params.obstacle_length_m, obstacle_radius
-        )
-    T, O = np.broadcast_arrays(T, O)  # noqa: E741
-    return fuse(T, O, np.zeros_like(T), field_params)
+        out = out + sig(np.square(sum_prepared(points, obstacles)), th, k)
+    out += sig0
+    return out
 
 
 class _Maps:
