@@ -221,7 +221,7 @@ class VgrnController:
         self.ever_seen |= seen
         tracking = seen | (self.ever_seen & (self.lost_time <= self.params.fsm.lost_timeout_s))
         # Lost too long: first fly to where the target was last seen, then search at random.
-        lost_now = was_tracking & ~tracking & np.isin(self.state, _TRACKING)
+        lost_now = was_tracking & ~tracking & _is_tracking_state(self.state)
         self.goto_memory = (self.goto_memory | lost_now) & ~seen
         reached = np.linalg.norm(self.memory[:, :2], axis=1) < mp.reached_m
         self.goto_memory &= ~reached
@@ -429,6 +429,14 @@ class VgrnController:
             close = within(pts, obs, np.where(omask, orad + mp.obstacle_clearance_m, -1.0))
             forbidden += close * mp.forbidden_cost
         return hazard, spreading, forbidden
+
+
+def _is_tracking_state(state: np.ndarray) -> np.ndarray:
+    """``np.isin(state, _TRACKING)`` without its set-up cost (it runs every tick)."""
+    out = state == _TRACKING[0]
+    for code in _TRACKING[1:]:
+        out |= state == code
+    return out
 
 
 def _central_gradient(probe: np.ndarray, h: float) -> np.ndarray:
