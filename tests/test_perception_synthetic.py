@@ -196,3 +196,38 @@ def test_noise_settings_are_validated_and_records_have_fields() -> None:
     rec = exact().detect(scene_from_world(world, [0])).to_records()
     assert rec.dtype.names == ("drone", "camera", "cls", "cx", "cy", "w", "h", "gt")
     assert rec["cls"][0] == CLASS_CAPTOR and CLASS_TARGET == 1
+
+
+def _dense_occlusion_free(box, present, depth, fraction):
+    """Reference: every pair of present boxes of a camera, coverage summed densely."""
+    free = np.ones(present.shape, dtype=bool)
+    for i, c in zip(*np.nonzero(present.any(axis=2)), strict=True):
+        idx = np.nonzero(present[i, c])[0]
+        b, d = box[i, c, idx], depth[i, idx]
+        iw = np.minimum(b[:, None, 2], b[None, :, 2]) - np.maximum(b[:, None, 0], b[None, :, 0])
+        ih = np.minimum(b[:, None, 3], b[None, :, 3]) - np.maximum(b[:, None, 1], b[None, :, 1])
+        inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
+        covered = np.where(d[None, :] < d[:, None], inter, 0.0).sum(axis=1)
+        area = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+        free[i, c, idx] = covered < fraction * np.maximum(area, 1e-300)
+    return free
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_occlusion_sweep_matches_all_pairs(grid: bool) -> None:
+    # Boxes on a coarse grid make coverage hit the threshold exactly (ties in depth too).
+    det = SyntheticDetector(CameraRig(), DetectorConfig())
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        n, m = int(rng.integers(1, 5)), int(rng.integers(1, 30))
+        u0, v0 = rng.uniform(0, 640, (n, 4, m)), rng.uniform(0, 480, (n, 4, m))
+        w, h = rng.uniform(1, 200, (n, 4, m)), rng.uniform(1, 200, (n, 4, m))
+        depth = rng.uniform(1, 10, (n, m))
+        if grid:
+            u0, v0 = np.round(u0 / 40) * 40, np.round(v0 / 40) * 40
+            w, h = rng.choice([20.0, 40.0, 80.0], (2, n, 4, m))
+            depth = rng.integers(1, 4, (n, m)).astype(float)
+        box = np.stack([u0, v0, np.minimum(u0 + w, 640), np.minimum(v0 + h, 480)], -1)
+        present = rng.random((n, 4, m)) < 0.8
+        got = det._occlusion_free(box, None, present, depth)
+        assert np.array_equal(got, _dense_occlusion_free(box, present, depth, 0.5))

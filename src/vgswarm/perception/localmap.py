@@ -222,17 +222,32 @@ def _assign(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarr
     ii, kk, jj = np.nonzero(simple)
     match[ii, kk] = jj
     taken[ii, jj] = True
-    for i in np.nonzero((rows > 1).any(axis=1) | (cols > 1).any(axis=1))[0]:
-        r_idx = np.nonzero(rows[i])[0]
-        c_idx = np.nonzero(cols[i])[0]
-        sub = np.where(allowed[i][np.ix_(r_idx, c_idx)], cost[i][np.ix_(r_idx, c_idx)],
-                       _FORBIDDEN)  # fmt: skip
+    busy = np.nonzero((rows > 1).any(axis=1) | (cols > 1).any(axis=1))[0]
+    if not busy.size:
+        return match, taken
+    # The solver sees each such drone's boxes and objects that have any candidate. Index
+    # lists of all those drones are built at once and the results scattered at once, so
+    # that the loop holds little besides the solver.
+    masked = np.where(allowed[busy], cost[busy], _FORBIDDEN)
+    rb, rk = np.nonzero(rows[busy])
+    cb, ct = np.nonzero(cols[busy])
+    r_cut = np.searchsorted(rb, np.arange(busy.size + 1))
+    c_cut = np.searchsorted(cb, np.arange(busy.size + 1))
+    out_k, out_t = [], []
+    for b in range(busy.size):
+        r_idx = rk[r_cut[b] : r_cut[b + 1]]
+        c_idx = ct[c_cut[b] : c_cut[b + 1]]
+        sub = masked[b, r_idx[:, None], c_idx]
         ra, ca = linear_sum_assignment(sub)
         ok = sub[ra, ca] < _FORBIDDEN
-        match[i, r_idx] = -1
-        taken[i, c_idx] = False
-        match[i, r_idx[ra[ok]]] = c_idx[ca[ok]]
-        taken[i, c_idx[ca[ok]]] = True
+        out_k.append(r_idx[ra[ok]])
+        out_t.append(c_idx[ca[ok]])
+    match[busy[rb], rk] = -1
+    taken[busy[cb], ct] = False
+    ob = np.repeat(busy, [x.size for x in out_k])
+    mk, mt = np.concatenate(out_k), np.concatenate(out_t)
+    match[ob, mk] = mt
+    taken[ob, mt] = True
     return match, taken
 
 
@@ -475,10 +490,17 @@ class LocalMap:
             tr = self._store[self._rows, tslot]  # (n, ta, _NCOL)
             same = g[:, :, None, _FCLS] == tr[:, None, :, _CLS]
             same_cam = same & (g[:, :, None, _FCAM] == tr[:, None, :, _CAM])
-            iou = np.where(same_cam, box_iou(g[:, :, None, _FBOX], tr[:, None, :, _BOX]), 0.0)
-            diff = g[:, :, None, _FPOS] - tr[:, None, :, _POS]
-            gap = np.sqrt(np.einsum("nktj,nktj->nkt", diff, diff))
-            gap = gap / (c.gate_abs_m + c.gate_rel * tr[:, None, :, _D])  # 1 at the gate
+            # IoU and position gaps only for the pairs that can be matched at all (same
+            # class; for IoU also the same camera): elsewhere IoU is 0 and the gap unused.
+            pi, pk, pt = np.nonzero(same_cam)
+            iou = np.zeros(same.shape)
+            iou[pi, pk, pt] = box_iou(g[pi, pk, _FBOX], tr[pi, pt, _BOX])
+            pi, pk, pt = np.nonzero(same)
+            diff = g[pi, pk, _FPOS] - tr[pi, pt, _POS]
+            gap = np.full(same.shape, np.inf)
+            # 1 at the gate
+            gap[pi, pk, pt] = np.sqrt(np.einsum("pj,pj->p", diff, diff)) / (
+                c.gate_abs_m + c.gate_rel * tr[pi, pt, _D])  # fmt: skip
             if g_obs.any():
                 gap = np.where(g_obs[:, :, None], self._pillar_gap(g, tr, g_cut), gap)
             # Pillars of a wall overlap heavily in the image at a grazing angle: a box must
@@ -538,17 +560,17 @@ class LocalMap:
         if not pi.size:
             return keep
         sa, sb = cslot[pi, pa], cslot[pi, pb]
-        fa, fb = f[sa], f[sb]
-        near = np.minimum(fa[:, _FDIST], fb[:, _FDIST])
-        obs = fa[:, _FCLS] == CLASS_OBSTACLE
+        # Only the columns needed: whole feature rows only for pairs of pillars.
+        near = np.minimum(f[sa, _FDIST], f[sb, _FDIST])
+        obs = f[sa, _FCLS] == CLASS_OBSTACLE
         if obs.all():
-            dup = self._same_pillar(fa, fb, near)
+            dup = self._same_pillar(f[sa], f[sb], near)
         else:
-            diff = fa[:, _FPOS] - fb[:, _FPOS]
+            diff = f[sa, _FPOS] - f[sb, _FPOS]
             gate = c.gate_abs_m + c.gate_rel * near
             dup = np.einsum("pk,pk->p", diff, diff) <= gate * gate
             if obs.any():
-                dup[obs] = self._same_pillar(fa[obs], fb[obs], near[obs])
+                dup[obs] = self._same_pillar(f[sa[obs]], f[sb[obs]], near[obs])
         if not dup.any():
             return keep
         sa, sb, obs = sa[dup], sb[dup], obs[dup]

@@ -461,14 +461,17 @@ class SyntheticDetector:
                          np.where(left & out, np.minimum(u, 0.0), u))  # fmt: skip
             pix[pc, :, 0], pix[pc, :, 1] = u, v
         lin = (ii * nc + cc) * m + mm
+        # Samples first: reductions over the leading axis run as whole-array operations
+        # (a reduction over the short middle axis of (P, K, 2) is several times slower).
+        pix_k = np.ascontiguousarray(pix.transpose(1, 0, 2))  # (K, P, 2)
         raw = np.zeros((n * nc * m, 4))
-        raw[lin, :2] = pix.min(axis=1)
-        raw[lin, 2:] = pix.max(axis=1)
+        raw[lin, :2] = pix_k.min(axis=0)
+        raw[lin, 2:] = pix_k.max(axis=0)
         raw = raw.reshape(n, nc, m, 4)
         # A body wholly outside the image can still have a bounding box that overlaps it (one
         # right behind the camera surrounds the anti-axis); it needs a sample inside the image.
-        u, v = pix[..., 0], pix[..., 1]
-        inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=1)
+        u, v = pix_k[..., 0], pix_k[..., 1]
+        inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=0)
         seen = np.zeros(n * nc * m, dtype=bool)
         seen[lin] = inside
         seen = seen.reshape(n, nc, m)
@@ -547,35 +550,39 @@ class SyntheticDetector:
         self, box: np.ndarray, area: np.ndarray, present: np.ndarray, depth: np.ndarray
     ) -> np.ndarray:
         """False where nearer boxes of the same camera cover ``occlusion_drop_fraction`` of a
-        box. Works on the present boxes only, grouped by (observer, camera)."""
-        n, nc = present.shape[:2]
+        box. Works on the present boxes only, grouped by (observer, camera).
+
+        Only pairs of boxes that overlap horizontally can occlude each other: a sweep over
+        the boxes sorted by left edge finds them, so the cost grows with the overlapping pairs,
+        not with the square of the boxes in a camera. Coverage sums are then taken in another
+        order than a dense pairwise sum would; the few boxes whose coverage lies within
+        rounding of the threshold are summed again exactly as the dense sum does (so results
+        do not depend on the order)."""
+        nc = present.shape[1]
         free = np.ones(present.shape, dtype=bool)
         ii, cc, mm = np.nonzero(present)
         p = ii.size
         if p < 2:
             return free
         grp = ii * nc + cc
-        counts = np.bincount(grp, minlength=n * nc)
-        k = int(counts.max())
-        if k < 2:
-            return free
-        rank = np.arange(p) - (np.cumsum(counts) - counts)[grp]
-        slot = np.full((n * nc, k), p, dtype=np.int64)
-        slot[grp, rank] = np.arange(p)
-        pb = np.zeros((p + 1, 4))
-        pb[:p] = box[ii, cc, mm]
-        pd = np.full(p + 1, np.inf)
-        pd[:p] = depth[ii, mm]
-        b, d = pb[slot], pd[slot]  # (groups, k, 4), (groups, k)
-        iw = np.minimum(b[:, :, None, 2], b[:, None, :, 2]) - np.maximum(
-            b[:, :, None, 0], b[:, None, :, 0])  # fmt: skip
-        ih = np.minimum(b[:, :, None, 3], b[:, None, :, 3]) - np.maximum(
-            b[:, :, None, 1], b[:, None, :, 1])  # fmt: skip
+        pb = box[ii, cc, mm]
+        pd = depth[ii, mm]
+        a, b = _overlapping_pairs(grp, pb)
+        iw = np.minimum(pb[a, 2], pb[b, 2]) - np.maximum(pb[a, 0], pb[b, 0])
+        ih = np.minimum(pb[a, 3], pb[b, 3]) - np.maximum(pb[a, 1], pb[b, 1])
         inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
-        covered = np.sum(np.where(d[:, None, :] < d[:, :, None], inter, 0.0), axis=2)
-        ok = covered < self.config.occlusion_drop_fraction * np.maximum(
-            (b[..., 2] - b[..., 0]) * (b[..., 3] - b[..., 1]), 1e-300)  # fmt: skip
-        free[ii, cc, mm] = ok[grp, rank]
+        # Each pair's overlap counts against the farther box of the two (neither on a tie).
+        a_near, b_near = pd[a] < pd[b], pd[b] < pd[a]
+        occ = a_near | b_near
+        target = np.where(a_near, b, a)[occ]
+        covered = np.bincount(target, weights=inter[occ], minlength=p)
+        limit = self.config.occlusion_drop_fraction * np.maximum(
+            (pb[:, 2] - pb[:, 0]) * (pb[:, 3] - pb[:, 1]), 1e-300)  # fmt: skip
+        # Sums of c non-negative terms in any two orders differ by < 2 c eps of the sum.
+        close = np.nonzero(np.abs(covered - limit) <= 1e-9 * np.maximum(covered, limit))[0]
+        if close.size:
+            covered[close] = _dense_coverage(close, grp, pb, pd)
+        free[ii, cc, mm] = covered < limit
         return free
 
     def _add_false_positives(
@@ -608,3 +615,44 @@ class SyntheticDetector:
             np.concatenate([table.gt, fp.gt]),
         )
         return merged.select(np.argsort(merged.drone, kind="stable"))
+
+
+def _overlapping_pairs(grp: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(a, b)`` of boxes ``[u0, v0, u1, v1]`` ``(p, 4)`` of the same group
+    ``grp`` (sorted ascending) whose horizontal extents may overlap: a superset of those that
+    do, each unordered pair once."""
+    # One sort key for (group, left edge); groups sit 2048 px apart, wider than any image
+    # (boxes are clipped to it), and the search's slack covers the key's rounding.
+    key = grp * 2048.0 + box[:, 0]
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    end = np.searchsorted(skey, grp[order] * 2048.0 + box[order, 2] + 1e-6, side="left")
+    start = np.arange(order.size) + 1
+    cnt = np.maximum(end - start, 0)
+    total = int(cnt.sum())
+    first = np.repeat(np.arange(order.size), cnt)
+    offs = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    return order[first], order[first + 1 + offs]
+
+
+def _dense_coverage(
+    rows: np.ndarray, grp: np.ndarray, box: np.ndarray, depth: np.ndarray
+) -> np.ndarray:
+    """Coverage of boxes ``rows`` by the nearer boxes of their group, summed over all boxes
+    of the group in their order (padded to the largest group), as a dense pairwise sum."""
+    p = grp.size
+    counts = np.bincount(grp)
+    k = int(counts.max())
+    rank = np.arange(p) - (np.cumsum(counts) - counts)[grp]
+    slot = np.full((counts.size, k), p, dtype=np.int64)
+    slot[grp, rank] = np.arange(p)
+    pb = np.zeros((p + 1, 4))
+    pb[:p] = box
+    pd = np.full(p + 1, np.inf)
+    pd[:p] = depth
+    b, d = pb[slot[grp[rows]]], pd[slot[grp[rows]]]  # (q, k, 4), (q, k)
+    bi, di = box[rows][:, None, :], depth[rows][:, None]
+    iw = np.minimum(bi[..., 2], b[..., 2]) - np.maximum(bi[..., 0], b[..., 0])
+    ih = np.minimum(bi[..., 3], b[..., 3]) - np.maximum(bi[..., 1], b[..., 1])
+    inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
+    return np.sum(np.where(d < di, inter, 0.0), axis=1)
