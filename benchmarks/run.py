@@ -81,7 +81,8 @@ def realtime(quick: bool) -> list[dict]:
                 "captors": n,
                 "safe_distance_m": safe,
                 "d0": safe + 8.0,
-                "start_spread_deg": 180.0,
+                # 100 captors 1 m apart need the whole circle to start from
+                "start_spread_deg": 180.0 if n <= 30 else 360.0,
                 "duration_s": (2.0 if n >= 100 else 5.0) if quick else 10.0,
             },
         )

@@ -232,3 +232,15 @@ def test_pattern_field_is_eq8_without_neighbours(with_obstacles):
         points, targets, None, obstacles, radius, None, None, None, fp, include_neighbours=False
     ).M
     assert np.array_equal(got, want)
+
+
+def test_pattern_search_reaches_beyond_a_wide_ring():
+    # a large swarm's ring (24 m) must not fall outside the 15 m default ray search
+    from vgswarm.grn.pattern import PatternParams, pattern_params_for
+
+    assert pattern_params_for(3.0) == PatternParams()
+    wide = pattern_params_for(24.0)
+    assert wide.safe_distance_m == 24.0 and wide.max_radius_m == 36.0
+    pattern = entrapping_pattern(np.zeros((1, 2)), None, None, None, None, FieldParams(), wide)
+    assert pattern.feasible.all()
+    np.testing.assert_allclose(pattern.radii, 24.0, rtol=1e-3)

@@ -46,7 +46,12 @@ from vgswarm.grn.field import (
     sum_prepared_many,
 )
 from vgswarm.grn.motion import SamplingParams, best_direction, eq10_velocity, sample_points
-from vgswarm.grn.pattern import PatternParams, pattern_sources, prepared_pattern_field
+from vgswarm.grn.pattern import (
+    PatternParams,
+    pattern_params_for,
+    pattern_sources,
+    prepared_pattern_field,
+)
 from vgswarm.grn.pattern_cache import PatternLevelCache
 from vgswarm.grn.safety import safety_filter
 from vgswarm.interface import Behaviour, Command, Mission, Perception
@@ -156,7 +161,7 @@ class VgrnController:
     def reset(self, n_drones: int, mission: Mission, rng: np.random.Generator) -> None:
         self.mission = mission
         self.rng = rng
-        self.pattern_params = replace(self.params.pattern, safe_distance_m=mission.safe_distance)
+        self.pattern_params = pattern_params_for(mission.safe_distance, self.params.pattern)
         self.state = np.full(n_drones, Behaviour.INIT, dtype=np.int8)
         self.memory = np.zeros((n_drones, 3))
         self.ever_seen = np.zeros(n_drones, dtype=bool)

@@ -69,10 +69,10 @@ def true_pattern_radii(ep: Episode, recompute_m: float = 0.25) -> tuple[np.ndarr
     cone). Recomputed only when the target has moved ``recompute_m`` since the last time.
     Returns ray angles (R,) and radii (T, R).
     """
-    from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+    from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
 
     n = ep.n_captors
-    params = PatternParams(safe_distance_m=ep.spec.safe_distance_m)
+    params = pattern_params_for(ep.spec.safe_distance_m)
     target = ep.position[:, n, :2]
     radii = np.empty((len(target), params.n_rays))
     angles = None

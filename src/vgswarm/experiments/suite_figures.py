@@ -245,7 +245,7 @@ def fig_entrapment_error(main: RunData, others: list[RunData], path: Path) -> Pa
 
 def fig_obstacles(runs: list[RunData], path: Path, trail_s: float = 6.0) -> Path:
     """Fig. 12: field and true pattern at the target's final position, captors on top."""
-    from vgswarm.grn.pattern import PatternParams
+    from vgswarm.grn.pattern import pattern_params_for
     from vgswarm.viz.field import plot_field
 
     fig, axes = plt.subplots(1, len(runs), figsize=(4.3 * len(runs), 4.6), squeeze=False)
@@ -255,7 +255,7 @@ def fig_obstacles(runs: list[RunData], path: Path, trail_s: float = 6.0) -> Path
             ax,
             target,
             run.obstacles,
-            pattern_params=PatternParams(safe_distance_m=run.safe),
+            pattern_params=pattern_params_for(run.safe),
             half_width=8.0,
             resolution=121,
         )

@@ -55,7 +55,7 @@ broadcast against each other. Position arrays may carry a z column, which is ign
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -74,6 +74,7 @@ __all__ = [
     "contour_polylines",
     "entrapping_pattern",
     "pattern_field",
+    "pattern_params_for",
     "pattern_sources",
     "prepared_pattern_field",
 ]
@@ -117,6 +118,15 @@ class PatternParams:
         for name in ("level_margin", "balance_tolerance", "balance_level_step"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PatternParams.{name} must be >= 0")
+
+
+def pattern_params_for(safe_distance_m: float, base: PatternParams | None = None) -> PatternParams:
+    """``base`` (default: the defaults) for a ring of ``safe_distance_m``, searching rays at
+    least 12 m beyond it (the defaults' margin: 3 m ring, 15 m reach), so that a mission's wide
+    ring (a large swarm) never falls outside the pattern search."""
+    base = base or PatternParams()
+    reach = max(base.max_radius_m, safe_distance_m + 12.0)
+    return replace(base, safe_distance_m=safe_distance_m, max_radius_m=reach)
 
 
 @dataclass(frozen=True)

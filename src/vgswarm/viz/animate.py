@@ -59,12 +59,12 @@ def pattern_contours(
     target_xy: np.ndarray, obstacles: np.ndarray, safe_distance_m: float
 ) -> np.ndarray:
     """True V-GRN pattern contour ``(F, R, 2)`` around each target position ``(F, 2)``."""
-    from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+    from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
 
     cells = np.round(target_xy / _PATTERN_GRID_M)
     _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
     centres = target_xy[first]  # (U, 2): evaluated at a real position of each cell
-    params = PatternParams(safe_distance_m=safe_distance_m)
+    params = pattern_params_for(safe_distance_m)
     if len(obstacles):
         gap = np.linalg.norm(obstacles[None, :, :2] - centres[:, None], axis=-1)
         near = gap - obstacles[None, :, 2] < _PATTERN_REACH_M

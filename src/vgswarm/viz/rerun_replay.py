@@ -371,12 +371,12 @@ class _PatternContours:
         obstacle_reach_m: float = 12.0,
     ) -> None:
         from vgswarm.grn.field import FieldParams
-        from vgswarm.grn.pattern import PatternParams
+        from vgswarm.grn.pattern import pattern_params_for
 
         self.ep = ep
         self.n = ep.n_captors
         self.fp = FieldParams()
-        self.pp = PatternParams(safe_distance_m=ep.spec.safe_distance_m)
+        self.pp = pattern_params_for(ep.spec.safe_distance_m)
         self.angles = np.linspace(0.0, 2 * np.pi, n_rays, endpoint=False)
         self.dirs = np.column_stack([np.cos(self.angles), np.sin(self.angles)])
         self.radii = np.arange(self.fp.target_radius_m, max_radius_m + 1e-9, step_m)

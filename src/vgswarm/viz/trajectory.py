@@ -30,7 +30,7 @@ Overlay = Callable[[Any, Any], None]
 
 def _draw_true_pattern(ax, ep, target_xy: np.ndarray) -> None:
     """The V-GRN entrapping pattern around the target's final position (ground truth)."""
-    from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+    from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
 
     obs = ep.obstacles
     pat = entrapping_pattern(
@@ -39,7 +39,7 @@ def _draw_true_pattern(ax, ep, target_xy: np.ndarray) -> None:
         obs[:, :2],
         obs[:, 2],
         None,
-        pattern_params=PatternParams(safe_distance_m=ep.spec.safe_distance_m),
+        pattern_params=pattern_params_for(ep.spec.safe_distance_m),
     )
     ring = np.vstack([pat.contour, pat.contour[:1]])
     ax.plot(ring[:, 0], ring[:, 1], color="#27ae60", lw=1.6, zorder=3, label="V-GRN pattern")
