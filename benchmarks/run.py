@@ -42,17 +42,62 @@ def _perception() -> str:
     return "vision" if "vision" in SENSORS else "oracle"
 
 
-def _rtf(spec, perception: str, repeats: int) -> tuple[float, float]:
-    """Median real-time factor over ``repeats`` runs, and wall seconds per drone-tick."""
-    factors, per_tick = [], []
-    for seed in range(repeats):
-        sensor = make_sensor(perception, spec)
+class _TimedSensor:
+    """Sensor wrapper: wall time in ``sense`` and the objects each drone sees on average."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.name = inner, inner.name
+        self.seconds, self.seen, self.calls = 0.0, 0.0, 0
+
+    def reset(self, n_captors, rng) -> None:
+        self.inner.reset(n_captors, rng)
+
+    def sense(self, world, own_velocity_body, yaw_rate, dt):
         t0 = time.perf_counter()
-        ep = run_episode(spec, seed, make_controller("vgrn"), sensor)
+        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt)
+        self.seconds += time.perf_counter() - t0
+        seen = p.target_mask.sum(1) + p.neighbour_mask.sum(1) + p.obstacle_mask.sum(1)
+        self.seen += float(seen.mean())
+        self.calls += 1
+        return p
+
+
+class _TimedController:
+    def __init__(self, inner) -> None:
+        self.inner, self.name, self.seconds = inner, inner.name, 0.0
+
+    def reset(self, n_drones, mission, rng) -> None:
+        self.inner.reset(n_drones, mission, rng)
+
+    def act(self, perception, active):
+        t0 = time.perf_counter()
+        cmd = self.inner.act(perception, active)
+        self.seconds += time.perf_counter() - t0
+        return cmd
+
+
+def _rtf(spec, perception: str, repeats: int) -> dict:
+    """Median real-time factor over ``repeats`` runs, and the cost per drone-tick by stage."""
+    rows = []
+    for seed in range(repeats):
+        sensor = _TimedSensor(make_sensor(perception, spec))
+        controller = _TimedController(make_controller("vgrn"))
+        t0 = time.perf_counter()
+        ep = run_episode(spec, seed, controller, sensor)
         wall = time.perf_counter() - t0
-        factors.append(ep.time_s[-1] / wall)
-        per_tick.append(wall / (len(ep.time_s) - 1) / spec.captors)
-    return statistics.median(factors), statistics.median(per_tick)
+        drone_ticks = (len(ep.time_s) - 1) * spec.captors
+        rows.append(
+            {
+                "rtf": ep.time_s[-1] / wall,
+                "us_per_drone_tick": 1e6 * wall / drone_ticks,
+                "perception_us": 1e6 * sensor.seconds / drone_ticks,
+                "controller_us": 1e6 * controller.seconds / drone_ticks,
+                "simulator_us": 1e6 * (wall - sensor.seconds - controller.seconds) / drone_ticks,
+                "objects_seen": sensor.seen / max(sensor.calls, 1),
+            }
+        )
+    best = sorted(rows, key=lambda r: r["rtf"])[len(rows) // 2]  # the median run
+    return {k: round(v, 2 if k == "rtf" else 1) for k, v in best.items()}
 
 
 @benchmark
@@ -62,16 +107,11 @@ def realtime(quick: bool) -> list[dict]:
     perception = _perception()
     duration = 10.0 if quick else 20.0
     spec = apply_overrides(builtin_scenario("open"), {"duration_s": duration})
-    rtf, tick = _rtf(spec, perception, 1 if quick else 3)
-    out.append(
-        {
-            "name": "rtf_open_4",
-            "value": round(rtf, 1),
-            "unit": "x real time",
-            "us_per_drone_tick": round(tick * 1e6, 1),
-            "perception": perception,
-        }
-    )
+    for sensor_name in dict.fromkeys([perception, "oracle"]):
+        r = _rtf(spec, sensor_name, 1 if quick else 3)
+        name = "rtf_open_4" if sensor_name == perception else f"rtf_open_4_{sensor_name}"
+        out.append({"name": name, "value": r.pop("rtf"), "unit": "x real time",
+                    "perception": sensor_name, **r})  # fmt: skip
     for n in (10, 30, 100):
         # The ring must fit the swarm: about 1.5 m of arc per captor.
         safe = max(4.0, 1.5 * n / (2 * np.pi))
@@ -86,16 +126,9 @@ def realtime(quick: bool) -> list[dict]:
                 "duration_s": (2.0 if n >= 100 else 5.0) if quick else 10.0,
             },
         )
-        rtf, tick = _rtf(spec, perception, 1)
-        out.append(
-            {
-                "name": f"rtf_captors_{n}",
-                "value": round(rtf, 2),
-                "unit": "x real time",
-                "us_per_drone_tick": round(tick * 1e6, 1),
-                "perception": perception,
-            }
-        )
+        r = _rtf(spec, perception, 1)
+        out.append({"name": f"rtf_captors_{n}", "value": r.pop("rtf"), "unit": "x real time",
+                    "perception": perception, **r})  # fmt: skip
     return out
 
 

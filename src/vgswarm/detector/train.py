@@ -43,6 +43,8 @@ class TrainConfig:
     hsv_v: float = 0.3
     optimizer: str = "AdamW"
     cos_lr: bool = False
+    # wall-clock budget in hours (Ultralytics' ``time``): fits the schedule to it, epochs ignored
+    time_h: float | None = None
 
 
 def offline_env(config_dir: str | Path | None = None) -> Path:
@@ -104,7 +106,7 @@ def train(data_yaml: str | Path, out_dir: str | Path, cfg: TrainConfig | None = 
             close_mosaic=cfg.close_mosaic,
             scale=cfg.scale, translate=cfg.translate, fliplr=cfg.fliplr, hsv_h=cfg.hsv_h,
             hsv_s=cfg.hsv_s, hsv_v=cfg.hsv_v, mixup=0.0, degrees=0.0, plots=False,
-            save_period=-1, verbose=False,
+            save_period=-1, verbose=False, **({"time": cfg.time_h} if cfg.time_h else {}),
         )  # fmt: skip
     return out_dir / "train" / "weights" / "best.pt"
 
@@ -145,8 +147,13 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=TrainConfig.threads)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", default=None, help="continue from these weights (.pt)")
+    ap.add_argument("--imgsz", type=int, default=TrainConfig.imgsz, help="the dataset's crop")
+    ap.add_argument("--lr0", type=float, default=TrainConfig.lr0)
+    ap.add_argument("--warmup-epochs", type=float, default=TrainConfig.warmup_epochs)
+    ap.add_argument("--hours", type=float, default=None, help="time budget (overrides epochs)")
     a = ap.parse_args()
-    cfg = TrainConfig(epochs=a.epochs, batch=a.batch, threads=a.threads)
+    cfg = TrainConfig(epochs=a.epochs, batch=a.batch, threads=a.threads, imgsz=a.imgsz,
+                      lr0=a.lr0, warmup_epochs=a.warmup_epochs, time_h=a.hours)  # fmt: skip
     print(train(a.data, a.out, cfg, resume=a.resume, init=a.init))
 
 
