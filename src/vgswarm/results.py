@@ -140,7 +140,8 @@ def summarize(ep: Episode) -> dict[str, Any]:
             "sector_offset_deg": ep.spec.sector_offset_deg,
         },
         "wall_s": round(ep.wall_s, 3),
-        "realtime_factor": round(float(ep.time_s[-1]) / max(ep.wall_s, 1e-9), 1),
+        # three significant digits: rendered perception runs at a few thousandths of real time
+        "realtime_factor": float(f"{float(ep.time_s[-1]) / max(ep.wall_s, 1e-9):.3g}"),
     }
 
 
