@@ -41,6 +41,15 @@ def test_within():
     centres = np.array([[[0.3, 0.0, 0.0], [9.0, 9.0, 0.0]]])
     assert within(pts, centres, np.array([[0.5, 0.5]])).tolist() == [[True, False]]
     assert not within(pts, centres, np.array([[-1.0, 0.5]])).any()
+    # batched over drones and many centres: the same as the all-pairs definition
+    rng = np.random.default_rng(1)
+    pts = rng.normal(scale=3.0, size=(200, 2))
+    centres = rng.normal(scale=3.0, size=(3, 7, 3))
+    reach = rng.uniform(-0.5, 1.5, size=(3, 7))
+    d2 = ((pts[None, :, None, :] - centres[:, None, :, :2]) ** 2).sum(-1)
+    brute = ((d2 < reach[:, None, :] ** 2) & (reach[:, None, :] > 0)).any(-1)
+    assert np.array_equal(within(pts, centres, reach), brute)
+    assert within(pts, centres[:, :0], reach[:, :0]).shape == (3, 200)
 
 
 def test_sanitised_masks_bad_estimates_and_drops_padding():

@@ -33,10 +33,15 @@ def within(points: np.ndarray, centres: np.ndarray, reach: np.ndarray) -> np.nda
 
     Centres with a non-positive reach never count.
     """
-    dx = points[None, :, None, 0] - centres[:, None, :, 0]
-    dy = points[None, :, None, 1] - centres[:, None, :, 1]
-    r2 = np.where(reach > 0, reach * reach, -1.0)[:, None, :]
-    return (dx * dx + dy * dy < r2).any(axis=-1)
+    px, py = points[None, :, 0], points[None, :, 1]
+    r2 = np.where(reach > 0, reach * reach, -1.0)
+    out = np.zeros((centres.shape[0], points.shape[0]), dtype=bool)
+    # K is small (a drone's nearby objects): a loop over it beats reducing a short last axis
+    for k in range(centres.shape[1]):
+        dx = px - centres[:, k, None, 0]
+        dy = py - centres[:, k, None, 1]
+        out |= dx * dx + dy * dy < r2[:, k, None]
+    return out
 
 
 def sanitised(p: Perception) -> Perception:
