@@ -34,8 +34,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from vgswarm.behavior import FsmParams, next_state
+from vgswarm.behavior import (
+    APPROACHING,
+    DEPARTING,
+    KEEPING,
+    SEARCHING,
+    FsmParams,
+    next_state,
+)
 from vgswarm.errors import ConfigError
+from vgswarm.geometry import norm
 from vgswarm.grn.field import (
     FieldParams,
     PreparedSources,
@@ -57,7 +65,7 @@ from vgswarm.grn.safety import safety_filter
 from vgswarm.interface import Behaviour, Command, Mission, Perception
 from vgswarm.percepts import compact, sanitised, within
 
-_TRACKING = (Behaviour.APPROACHING, Behaviour.DEPARTING, Behaviour.KEEPING)
+_TRACKING = (APPROACHING, DEPARTING, KEEPING)
 
 
 @dataclass(frozen=True)
@@ -218,7 +226,7 @@ class VgrnController:
         targets, tmask = perception.targets, perception.target_mask
         n = perception.n_drones
         seen = tmask.any(axis=1)
-        dist = np.where(tmask, np.linalg.norm(targets[..., :2], axis=-1), np.inf)
+        dist = np.where(tmask, norm(targets[..., :2], axis=-1), np.inf)
         nearest = targets[np.arange(n), np.argmin(dist, axis=1)]
         self.memory = np.where(seen[:, None], nearest, self.memory)
         was_tracking = self.ever_seen & ~seen
@@ -228,7 +236,7 @@ class VgrnController:
         # Lost too long: first fly to where the target was last seen, then search at random.
         lost_now = was_tracking & ~tracking & _is_tracking_state(self.state)
         self.goto_memory = (self.goto_memory | lost_now) & ~seen
-        reached = np.linalg.norm(self.memory[:, :2], axis=1) < mp.reached_m
+        reached = norm(self.memory[:, :2], axis=1) < mp.reached_m
         self.goto_memory &= ~reached
         return tracking, seen
 
@@ -263,7 +271,7 @@ class VgrnController:
         probe = prepared_pattern_field(self._probe, target_sources, obstacle_sources, prm.field)
         c_c = probe[:, 0]
         grad = _central_gradient(probe, mp.gradient_step_m)
-        g = np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
+        g = np.maximum(norm(grad, axis=1), 1e-12)
         c_p = np.where(tracking, level, np.nan)
         offset = np.where(tracking, (c_c - np.nan_to_num(c_p)) / g, 0.0)
         return _UpperLayer(
@@ -291,7 +299,7 @@ class VgrnController:
         obs, rad, mask = perception.obstacles, perception.obstacle_radius, perception.obstacle_mask
         if obs.shape[1] == 0:
             return obs, rad, mask
-        surface_target = np.linalg.norm(obs[..., :2] - self.memory[:, None, :2], axis=-1) - rad
+        surface_target = norm(obs[..., :2] - self.memory[:, None, :2], axis=-1) - rad
         keep = mask & tracking[:, None] & (surface_target < mp.obstacle_reach_target_m)
         return compact(keep, obs, rad)
 
@@ -310,7 +318,7 @@ class VgrnController:
         # Pillars far from the drone add a constant below 1e-6 over the few metres sampled.
         reach = prm.sampling.radii[-1] + mp.sample_obstacle_reach_m
         near = up.obstacle_mask & (
-            np.linalg.norm(up.obstacles[..., :2], axis=-1) - up.obstacle_radius < reach
+            norm(up.obstacles[..., :2], axis=-1) - up.obstacle_radius < reach
         )
         s_obs, s_rad, s_mask = compact(near, up.obstacles, up.obstacle_radius)
         near_sources = None
@@ -320,15 +328,15 @@ class VgrnController:
         g = up.g[:, None]
         rel = (m_pat - up.c_c[:, None]) / g
         cost = np.where(
-            (state == Behaviour.APPROACHING)[:, None],
+            (state == APPROACHING)[:, None],
             rel,
             np.where(
-                (state == Behaviour.DEPARTING)[:, None],
+                (state == DEPARTING)[:, None],
                 -rel,
                 np.abs(m_pat - np.nan_to_num(up.c_p)[:, None]) / g,
             ),
         )
-        searching = state == Behaviour.SEARCHING
+        searching = state == SEARCHING
         search_dir = self._search_direction(searching & started)
         search_cost = -(pts @ search_dir.T).T  # (n, P): progress along the search heading
         cost = np.where(searching[:, None], search_cost, cost)
@@ -362,9 +370,9 @@ class VgrnController:
         along = mp.w_spread * np.einsum("ij,ij->i", spread_grad, tangent)
         keep_step = np.clip(mp.keep_gain * np.abs(along), 0.0, mp.keep_max_speed)
         keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
-        keeping = state == Behaviour.KEEPING
+        keeping = state == KEEPING
         step = np.where(keeping, keep_step, step)
-        step = np.where(state == Behaviour.SEARCHING, min(mp.search_speed, m.max_speed), step)
+        step = np.where(state == SEARCHING, min(mp.search_speed, m.max_speed), step)
         dh = np.where(tracking, self.memory[:, 2], 0.0)
         velocity = eq10_velocity(theta, step, mp.vertical_gain * dh, mp.k)
         # Keeping: the sampled direction moves drones along the contour (the five circles favour
@@ -376,14 +384,14 @@ class VgrnController:
         velocity[:, :2] += np.where(keeping, settle, 0.0)[:, None] * normal
         # Approaching near the pattern (a target that runs keeps drones approaching): spread
         # along the contour already, so the swarm closes around it rather than trailing it.
-        near = (state == Behaviour.APPROACHING) & (up.offset < mp.approach_spread_m)
+        near = (state == APPROACHING) & (up.offset < mp.approach_spread_m)
         closeness = np.clip(1.0 - up.offset / mp.approach_spread_m, 0.0, 1.0)
         slide = np.clip(-mp.keep_gain * along, -mp.keep_max_speed, mp.keep_max_speed)
         velocity[:, :2] += np.where(near, slide * closeness, 0.0)[:, None] * tangent
         velocity[:, :2] = safety_filter(
             velocity[:, :2], perception, mp.safety_radius_m, mp.obstacle_safety_m, mp.safety_gain
         )
-        speed = np.linalg.norm(velocity, axis=1)
+        speed = norm(velocity, axis=1)
         return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
 
     def _search_direction(self, searching: np.ndarray) -> np.ndarray:
@@ -401,7 +409,7 @@ class VgrnController:
         heading = self.heading + self.search_leg
         wander = np.column_stack([np.sin(heading), np.cos(heading)])
         to_memory = self.memory[:, :2] / np.maximum(
-            np.linalg.norm(self.memory[:, :2], axis=1, keepdims=True), 1e-9
+            norm(self.memory[:, :2], axis=1, keepdims=True), 1e-9
         )
         return np.where(self.goto_memory[:, None], to_memory, wander)
 
@@ -417,9 +425,7 @@ class VgrnController:
         forbidden = np.zeros_like(hazard)
         if nb.shape[1]:
             # Only a neighbour within the clearance of the outermost circle can forbid a sample.
-            close_by = nmask & (
-                np.linalg.norm(nb[..., :2], axis=-1) < reach_max + mp.neighbour_clearance_m
-            )
+            close_by = nmask & (norm(nb[..., :2], axis=-1) < reach_max + mp.neighbour_clearance_m)
             if close_by.any():
                 c_nb, _, c_mask = compact(close_by, nb, close_by.astype(float))
                 close = within(pts, c_nb, np.where(c_mask, mp.neighbour_clearance_m, -1.0))
@@ -427,7 +433,7 @@ class VgrnController:
         obs, orad = perception.obstacles, perception.obstacle_radius
         # Only pillars within reach of the samples can matter for hazard and clearance.
         reach = reach_max + 4.0 * mp.hazard_length_m
-        near = perception.obstacle_mask & (np.linalg.norm(obs[..., :2], axis=-1) - orad < reach)
+        near = perception.obstacle_mask & (norm(obs[..., :2], axis=-1) - orad < reach)
         obs, orad, omask = compact(near, obs, orad)
         if obs.shape[1]:
             hazard = hazard + source_sum(pts, obs, omask, mp.hazard_length_m, orad)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vgswarm.geometry import norm
 from vgswarm.interface import Behaviour, Command, Mission, Perception
 
 
@@ -51,13 +52,13 @@ class BaselineController:
         p, m = self.params, self.mission
         n = perception.n_drones
         targets = perception.targets
-        t_dist = np.where(perception.target_mask, np.linalg.norm(targets[..., :2], axis=-1), np.inf)
+        t_dist = np.where(perception.target_mask, norm(targets[..., :2], axis=-1), np.inf)
         has_target = np.isfinite(t_dist).any(axis=1) if t_dist.shape[1] else np.zeros(n, bool)
         nearest = np.argmin(t_dist, axis=1) if t_dist.shape[1] else np.zeros(n, int)
         tgt = (
             targets[np.arange(n), nearest] if targets.shape[1] else np.zeros((n, 3))
         )  # (n, 3) body frame
-        d = np.maximum(np.linalg.norm(tgt[:, :2], axis=1), 1e-6)
+        d = np.maximum(norm(tgt[:, :2], axis=1), 1e-6)
         to_target = tgt[:, :2] / d[:, None]
         radial_err = d - m.safe_distance
         v = np.zeros((n, 3))
@@ -91,7 +92,7 @@ class BaselineController:
         yaw_rate = np.where(has_target, 0.0, self.search_turn * p.search_turn_rate_rps)
 
         v[:, :2] += self._repulsion(perception)
-        speed = np.linalg.norm(v, axis=1)
+        speed = norm(v, axis=1)
         v *= np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
 
         spread_ok = np.abs(gap_diff) * m.safe_distance < p.keep_tolerance_m
@@ -115,7 +116,7 @@ class BaselineController:
         ):
             if rel.shape[1] == 0:
                 continue
-            dist = np.maximum(np.linalg.norm(rel, axis=-1), 1e-6)
+            dist = np.maximum(norm(rel, axis=-1), 1e-6)
             surface = dist - radius
             strength = np.clip(1.0 - surface / p.repulsion_radius_m, 0.0, None) * mask
             out -= ((p.repulsion_gain * strength / dist)[..., None] * rel).sum(axis=1)

@@ -16,6 +16,16 @@ import numpy as np
 
 from vgswarm.interface import Behaviour
 
+# Plain int codes: an IntEnum member lookup costs microseconds, and this runs every tick.
+INIT, SEARCHING, APPROACHING, DEPARTING, KEEPING, FAILED = (
+    int(Behaviour.INIT),
+    int(Behaviour.SEARCHING),
+    int(Behaviour.APPROACHING),
+    int(Behaviour.DEPARTING),
+    int(Behaviour.KEEPING),
+    int(Behaviour.FAILED),
+)
+
 
 @dataclass(frozen=True)
 class FsmParams:
@@ -44,17 +54,17 @@ def next_state(
     ``offset_m``: signed offset from the pattern (ignored where not tracking).
     """
     prev = np.asarray(previous)
-    keeping = prev == Behaviour.KEEPING
+    keeping = prev == KEEPING
     band = np.where(keeping, params.keep_exit_m, params.keep_enter_m)
     offset = np.where(tracking, offset_m, 0.0)
     engaged = np.where(
         np.abs(offset) <= band,
-        Behaviour.KEEPING,
-        np.where(offset > 0, Behaviour.APPROACHING, Behaviour.DEPARTING),
+        KEEPING,
+        np.where(offset > 0, APPROACHING, DEPARTING),
     )
-    out = np.where(tracking, engaged, Behaviour.SEARCHING)
-    out = np.where(started, out, Behaviour.INIT)
+    out = np.where(tracking, engaged, SEARCHING)
+    out = np.where(started, out, INIT)
     # INIT always passes through SEARCHING first (paper Fig. 6).
-    out = np.where(started & (prev == Behaviour.INIT), Behaviour.SEARCHING, out)
-    out = np.where(failed | (prev == Behaviour.FAILED), Behaviour.FAILED, out)
+    out = np.where(started & (prev == INIT), SEARCHING, out)
+    out = np.where(failed | (prev == FAILED), FAILED, out)
     return out.astype(np.int8)

@@ -38,9 +38,16 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
 
 def clip_norm(vec: np.ndarray, max_norm: np.ndarray | float) -> np.ndarray:
     """Scale vectors along the last axis so that their norm is at most ``max_norm``."""
-    norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+    length = norm(vec, axis=-1, keepdims=True)
     max_norm = np.asarray(max_norm, dtype=float)
     if max_norm.ndim:
         max_norm = max_norm[..., None]
-    scale = np.minimum(1.0, max_norm / np.maximum(norm, 1e-12))
+    scale = np.minimum(1.0, max_norm / np.maximum(length, 1e-12))
     return vec * scale
+
+
+def norm(vec: np.ndarray, axis: int = -1, keepdims: bool = False) -> np.ndarray:
+    """Euclidean norm along ``axis``: ``np.linalg.norm``'s own arithmetic for real arrays (so
+    bit-identical) without its dispatch, which costs several microseconds a call on the hot path."""
+    vec = np.asarray(vec, dtype=float)
+    return np.sqrt(np.add.reduce(vec * vec, axis=axis, keepdims=keepdims))

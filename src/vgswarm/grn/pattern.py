@@ -59,6 +59,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from vgswarm.geometry import norm
 from vgswarm.grn.field import (
     FieldParams,
     PreparedSources,
@@ -359,11 +360,11 @@ class _Rays:
 def _imbalance(contour: np.ndarray, centre: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """|arc-length centroid of the closed contour - centre| / mean radius, per row."""
     nxt = np.roll(contour, -1, axis=-2)
-    seg = np.linalg.norm(nxt - contour, axis=-1)
+    seg = norm(nxt - contour, axis=-1)
     mid = 0.5 * (nxt + contour)
     total = np.maximum(seg.sum(axis=-1, keepdims=True), 1e-12)
     centroid = (mid * seg[..., None]).sum(axis=-2) / total
-    return np.linalg.norm(centroid - centre, axis=-1) / np.maximum(radii.mean(axis=-1), 1e-12)
+    return norm(centroid - centre, axis=-1) / np.maximum(radii.mean(axis=-1), 1e-12)
 
 
 def _batch(arr, tail: int) -> tuple[int, ...]:
@@ -407,7 +408,7 @@ def _rim_max(maps: _Maps, drones, live, targets, use, pp: PatternParams, into, o
         # the peak sits on or near the obstacle: sample each target-to-obstacle line densely
         tk, ob, a = targets[d][:, :, None, :], obstacles[d][:, None], orad[d][:, None, :, None]
         off = ob - tk
-        dist = np.maximum(np.linalg.norm(off, axis=-1, keepdims=True), 1e-9)
+        dist = np.maximum(norm(off, axis=-1, keepdims=True), 1e-9)
         s0 = np.clip(dist - a - 0.5, 0.0, pp.safe_distance_m)
         s1 = np.clip(dist + a, 0.0, pp.safe_distance_m)
         s = s0 + (s1 - s0) * np.linspace(0.0, 1.0, 32)
@@ -500,11 +501,11 @@ def entrapping_pattern(
         tg, tm = targets[live], tmask[live]
 
         # group targets by single linkage (transitive closure by repeated squaring)
-        d_tt = np.linalg.norm(tg[:, :, None] - tg[:, None], axis=-1)
+        d_tt = norm(tg[:, :, None] - tg[:, None], axis=-1)
         reach = (d_tt <= pp.merge_factor * pp.safe_distance_m) & tm[:, :, None] & tm[:, None]
         for _ in range(int(np.ceil(np.log2(max(K, 2))))):
             reach = (reach.astype(float) @ reach.astype(float)) > 0
-        d_obs = np.where(tm, np.linalg.norm(tg - observer[live, None], axis=-1), np.inf)
+        d_obs = np.where(tm, norm(tg - observer[live, None], axis=-1), np.inf)
         nearest = np.argmin(d_obs, axis=1)
         use = reach[np.arange(live.size), nearest] & tm
         enclosed[live] = use
@@ -516,7 +517,7 @@ def entrapping_pattern(
 
         # safe-distance bound on the level
         R = pp.safe_distance_m
-        d_to = np.linalg.norm(obstacles[live][:, None] - tg[:, :, None], axis=-1)
+        d_to = norm(obstacles[live][:, None] - tg[:, :, None], axis=-1)
         into = (d_to < R + orad[live][:, None]) & omask[live][:, None] & use[..., None]
         # None: every drone is live, so the maps need no gathering
         drones = None if live.size == B else live
@@ -581,10 +582,10 @@ def entrapping_pattern(
 
         pts = c[:, None] + rad[..., None] * dirs
         # the safe distance is checked on the final contour against every visible target
-        d_ct = np.linalg.norm(pts[:, :, None] - tg[:, None], axis=-1)
+        d_ct = norm(pts[:, :, None] - tg[:, None], axis=-1)
         d_min = np.where(tm[:, None], d_ct, np.inf).min(axis=(1, 2))
         # (a) every enclosed target lies inside the star-shaped contour seen from the centre
-        rho = np.linalg.norm(w, axis=-1)
+        rho = norm(w, axis=-1)
         phi = np.arctan2(w[..., 1], w[..., 0]) % (2.0 * np.pi)
         u = phi / (2.0 * np.pi / nr)
         j0 = np.floor(u).astype(np.intp) % nr

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vgswarm.geometry import norm
 from vgswarm.interface import Perception
 
 
@@ -27,12 +28,10 @@ def safety_filter(
     """
     rel = [perception.neighbours[..., :2], perception.obstacles[..., :2]]
     depth = [
-        np.where(
-            perception.neighbour_mask, neighbour_radius_m - np.linalg.norm(rel[0], axis=-1), -1.0
-        ),
+        np.where(perception.neighbour_mask, neighbour_radius_m - norm(rel[0], axis=-1), -1.0),
         np.where(
             perception.obstacle_mask,
-            obstacle_margin_m + perception.obstacle_radius - np.linalg.norm(rel[1], axis=-1),
+            obstacle_margin_m + perception.obstacle_radius - norm(rel[1], axis=-1),
             -1.0,
         ),
     ]
@@ -43,7 +42,7 @@ def safety_filter(
         inside = d > 0  # (B, K)
         if not inside.any():
             continue
-        unit = r / np.maximum(np.linalg.norm(r, axis=-1, keepdims=True), 1e-9)
+        unit = r / np.maximum(norm(r, axis=-1, keepdims=True), 1e-9)
         # The projections only ever remove approach speed, so their order does not matter.
         for k in np.flatnonzero(inside.any(axis=0)):
             towards = np.einsum("ij,ij->i", out, unit[:, k])

@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from vgswarm.geometry import norm
 from vgswarm.interface import Perception
 from vgswarm.sim.world import WorldView
 
@@ -34,8 +35,8 @@ class RangeGatedSensor:
         r = self.range_m
         return replace(
             p,
-            target_mask=p.target_mask & (np.linalg.norm(p.targets, axis=-1) < r),
-            neighbour_mask=p.neighbour_mask & (np.linalg.norm(p.neighbours, axis=-1) < r),
+            target_mask=p.target_mask & (norm(p.targets, axis=-1) < r),
+            neighbour_mask=p.neighbour_mask & (norm(p.neighbours, axis=-1) < r),
             obstacle_mask=p.obstacle_mask
-            & (np.linalg.norm(p.obstacles[..., :2], axis=-1) - p.obstacle_radius < r),
+            & (norm(p.obstacles[..., :2], axis=-1) - p.obstacle_radius < r),
         )

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgswarm.geometry import world_to_body
+from vgswarm.geometry import norm, world_to_body
 from vgswarm.interface import Perception
 from vgswarm.sim.world import BodyKind, WorldView
 
@@ -36,11 +36,11 @@ class OracleSensor:
         n = world.n_captors
         me = world.position[:n]
         rel = world.position[None, :, :] - me[:, None, :]  # (n, b, 3)
-        dist = np.linalg.norm(rel, axis=2)
+        dist = norm(rel, axis=2)
         seen = (dist < self.range_m) & world.visible[None, :]
         seen[np.arange(n), np.arange(n)] = False
         if self.camera_fov:
-            horizontal = np.linalg.norm(rel[..., :2], axis=2)
+            horizontal = norm(rel[..., :2], axis=2)
             elevation = np.arctan2(np.abs(rel[..., 2]), np.maximum(horizontal, 1e-9))
             seen &= elevation <= np.deg2rad(self.vertical_half_fov_deg)
         rel_body = world_to_body(rel, world.yaw[:n, None])
@@ -48,7 +48,7 @@ class OracleSensor:
         obstacles = world.obstacles
         obs_rel = np.zeros((n, len(obstacles), 3))
         obs_rel[..., :2] = obstacles[None, :, :2] - me[:, None, :2]
-        surface = np.linalg.norm(obs_rel[..., :2], axis=2) - obstacles[None, :, 2]
+        surface = norm(obs_rel[..., :2], axis=2) - obstacles[None, :, 2]
         obs_seen = (surface < self.range_m) & (me[:, None, 2] <= obstacles[None, :, 3])
         return Perception(
             time_s=world.time_s,

@@ -44,6 +44,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from vgswarm.geometry import norm
 from vgswarm.perception.camera import (
     CAMERA_KINDS,
     DEFAULT_CAMERA_KIND,
@@ -414,7 +415,7 @@ class Ranger:
             )  # fmt: skip
             ray_cam = np.empty_like(local)
             ray_cam[:, 0], ray_cam[:, 1], ray_cam[:, 2] = local[:, 0], -local[:, 2], local[:, 1]
-            ray_cam /= np.maximum(np.linalg.norm(ray_cam, axis=-1, keepdims=True), 1e-300)
+            ray_cam /= np.maximum(norm(ray_cam, axis=-1, keepdims=True), 1e-300)
         else:
             ray_cam = g["centre"]
         bearing = np.einsum("mij,mj->mi", rot, ray_cam)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from vgswarm.geometry import norm
 from vgswarm.perception.camera import CameraRig
 from vgswarm.sim.world import WorldView
 
@@ -276,7 +277,7 @@ class DetectionTable:
 
 
 def _normalise(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+    return v / np.maximum(norm(v, axis=-1, keepdims=True), 1e-300)
 
 
 class SyntheticDetector:

@@ -12,6 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from vgswarm.geometry import norm
 from vgswarm.interface import Perception
 from vgswarm.perception.camera import DEFAULT_CAMERA_KIND, CameraKind, CameraModel, CameraRig
 from vgswarm.perception.localmap import BoxRejections, LocalMap, LocalMapConfig
@@ -265,7 +266,7 @@ def evaluate_ranging(
                        _pad(p.neighbours, p.targets))  # fmt: skip
         mask = np.where((cls == CLASS_TARGET)[:, None], _pad(p.target_mask, p.neighbour_mask),
                         _pad(p.neighbour_mask, p.target_mask))  # fmt: skip
-        e = np.linalg.norm(est - truth[:, None, :], axis=-1)
+        e = norm(est - truth[:, None, :], axis=-1)
         e = np.where(mask, e, np.inf).min(axis=1)
         errs.append(np.where(np.isfinite(e), e / dist, np.nan))
     rel = np.stack(errs, axis=1)  # (n, frames - warmup)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vgswarm.config import TargetSpec
+from vgswarm.geometry import norm
 
 _ARRIVAL_M = 0.05
 
@@ -67,7 +68,7 @@ class TargetBehaviour:
         self, position: np.ndarray, captors: np.ndarray, obstacles: np.ndarray
     ) -> np.ndarray:
         rel = captors[:, :2] - position[:2]
-        dist = np.linalg.norm(rel, axis=1)
+        dist = norm(rel, axis=1)
         near = dist < self.spec.flee_radius_m
         if not np.any(near):
             return np.zeros(3)
@@ -84,10 +85,10 @@ class TargetBehaviour:
         )
         direction = np.array([np.cos(heading), np.sin(heading)])
         direction = direction + _obstacle_push(position[:2], obstacles)
-        norm = np.linalg.norm(direction)
-        if norm < 1e-9:
+        length = np.linalg.norm(direction)
+        if length < 1e-9:
             return np.zeros(3)
-        vxy = direction / norm * self.spec.vehicle.max_speed_mps * urgency
+        vxy = direction / length * self.spec.vehicle.max_speed_mps * urgency
         return np.array([vxy[0], vxy[1], 0.0])
 
 
@@ -96,7 +97,7 @@ def _obstacle_push(xy: np.ndarray, obstacles: np.ndarray, reach_m: float = 2.0) 
     if len(obstacles) == 0:
         return np.zeros(2)
     rel = xy - obstacles[:, :2]
-    centre_dist = np.linalg.norm(rel, axis=1)
+    centre_dist = norm(rel, axis=1)
     surface = centre_dist - obstacles[:, 2]
     weight = np.clip(1.0 - surface / reach_m, 0.0, None) * 2.0
     return (rel / np.maximum(centre_dist, 1e-9)[:, None] * weight[:, None]).sum(axis=0)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgswarm.geometry import body_to_world
+from vgswarm.geometry import body_to_world, norm
 
 
 @dataclass(slots=True)
@@ -68,19 +68,19 @@ def step_vehicles(
     clipped to the speed limit again (so a limit is never exceeded, whatever the set-point).
     Position uses the velocity at the end of the step (semi-implicit Euler).
     """
-    speed_sp = np.linalg.norm(velocity_setpoint_world, axis=1)
+    speed_sp = norm(velocity_setpoint_world, axis=1)
     scale = np.minimum(1.0, params.max_speed / np.maximum(speed_sp, 1e-12))
     v_sp = velocity_setpoint_world * scale[:, None]
 
     accel = (v_sp - state.velocity) / params.tau[:, None]
-    accel_norm = np.linalg.norm(accel, axis=1)
+    accel_norm = norm(accel, axis=1)
     accel *= np.minimum(1.0, params.max_accel / np.maximum(accel_norm, 1e-12))[:, None]
     # Never overshoot the set-point within one step (dt may exceed tau).
     dv = accel * dt
-    overshoot = np.linalg.norm(dv, axis=1) > np.linalg.norm(v_sp - state.velocity, axis=1)
+    overshoot = norm(dv, axis=1) > norm(v_sp - state.velocity, axis=1)
     new_velocity = np.where(overshoot[:, None], v_sp, state.velocity + dv)
 
-    speed = np.linalg.norm(new_velocity, axis=1)
+    speed = norm(new_velocity, axis=1)
     new_velocity *= np.minimum(1.0, params.max_speed / np.maximum(speed, 1e-12))[:, None]
     position = state.position + new_velocity * dt
     # The ground stops descent: a landed vehicle rests at z = 0.
