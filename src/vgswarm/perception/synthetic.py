@@ -622,12 +622,13 @@ def _overlapping_pairs(grp: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np
     """Index pairs ``(a, b)`` of boxes ``[u0, v0, u1, v1]`` ``(p, 4)`` of the same group
     ``grp`` (sorted ascending) whose horizontal extents may overlap: a superset of those that
     do, each unordered pair once."""
-    # One sort key for (group, left edge); groups sit 2048 px apart, wider than any image
-    # (boxes are clipped to it), and the search's slack covers the key's rounding.
-    key = grp * 2048.0 + box[:, 0]
+    # One sort key for (group, left edge); groups sit farther apart than any box reaches
+    # (2048 px unless a camera is wider), and the search's slack covers the key's rounding.
+    spacing = max(2048.0, float(box[:, 2].max() - box[:, 0].min()) + 1.0)
+    key = grp * spacing + box[:, 0]
     order = np.argsort(key, kind="stable")
     skey = key[order]
-    end = np.searchsorted(skey, grp[order] * 2048.0 + box[order, 2] + 1e-6, side="left")
+    end = np.searchsorted(skey, grp[order] * spacing + box[order, 2] + 1e-6, side="left")
     start = np.arange(order.size) + 1
     cnt = np.maximum(end - start, 0)
     total = int(cnt.sum())
