@@ -190,7 +190,6 @@ class VgrnController:
         perception = replace(perception, neighbour_mask=perception.neighbour_mask & level)
         tracking, seen = self._track(perception)
         up = self._upper_layer(perception, tracking, seen)
-        # The spreading field is sampled twice (motion samples, gradient probe): prepare once.
         # Neighbours act through two kernels (spreading, hazard), sampled at the motion samples
         # and, for spreading, at the gradient probe: prepare them once.
         neighbour_sources = prepare_lengths(
