@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import csv
 import io
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,9 +43,8 @@ from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import (
     Backend,
-    finished_keys,
     resolve_workers,
-    run_sweep,
+    run_recorded_sweep,
     trial_seeds,
 )
 from vgswarm.experiments.trial import TrialConfig, trial_key
@@ -320,22 +318,17 @@ def run_robustness(
         "command": command or f"vgswarm robustness --out {out_dir} --seeds {seeds}",
     }
     configs = [c for _, _, c in planned]
-    before = len(finished_keys(out_dir))
-    t0 = time.perf_counter()
-    records = run_sweep(
+    records = run_recorded_sweep(
         configs,
         seed_list,
         out_dir,
+        settings,
         backend=backend,
         workers=workers,
         dask_address=dask_address,
         progress=progress,
-        meta={k: v for k, v in settings.items() if k != "command"},
     )
     settings.update(
-        sweep_wall_s=time.perf_counter() - t0,
-        trials=records.num_rows,
-        trials_run=len(finished_keys(out_dir)) - before,
         backend=backend,
         workers=workers,
     )

@@ -32,6 +32,7 @@ import logging
 import multiprocessing
 import os
 import platform
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -305,3 +306,36 @@ def _write_sweep_file(
         "trial_keys": [t.key for t in trials],
     }
     write_json_atomic(out_dir / SWEEP_FILE, data)
+
+
+def run_recorded_sweep(
+    configs: Sequence[TrialConfig],
+    seeds: Sequence[int],
+    out_dir: Path,
+    settings: dict[str, Any],
+    *,
+    backend: Backend = "processes",
+    workers: int | None = None,
+    dask_address: str | None = None,
+    progress: bool = True,
+) -> pa.Table:
+    """:func:`run_sweep` with ``settings`` (less its ``command``) stored beside the trials, and
+    the sweep's wall time, trial count and trials run now (not resumed) added to ``settings``."""
+    before = len(finished_keys(out_dir))
+    t0 = time.perf_counter()
+    records = run_sweep(
+        configs,
+        seeds,
+        out_dir,
+        backend=backend,
+        workers=workers,
+        dask_address=dask_address,
+        progress=progress,
+        meta={k: v for k, v in settings.items() if k != "command"},
+    )
+    settings.update(
+        sweep_wall_s=time.perf_counter() - t0,
+        trials=records.num_rows,
+        trials_run=len(finished_keys(out_dir)) - before,
+    )
+    return records

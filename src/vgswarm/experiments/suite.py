@@ -43,9 +43,8 @@ from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import (
     Backend,
-    finished_keys,
     resolve_workers,
-    run_sweep,
+    run_recorded_sweep,
     trial_seeds,
 )
 from vgswarm.experiments.trial import TrialConfig, trial_key
@@ -476,21 +475,16 @@ def run_suite(
         "command": command or f"vgswarm suite --out {out_dir} --seeds {seeds}",
     }
     configs = suite_configs(names, methods, duration_s)
-    before = len(finished_keys(out_dir))
-    t0 = time.perf_counter()
-    records = run_sweep(
+    records = run_recorded_sweep(
         configs,
         seed_list,
         out_dir,
+        settings,
         backend=backend,
         workers=workers,
         dask_address=dask_address,
         progress=progress,
-        meta={k: v for k, v in settings.items() if k != "command"},
     )
-    settings["sweep_wall_s"] = time.perf_counter() - t0
-    settings["trials"] = records.num_rows
-    settings["trials_run"] = len(finished_keys(out_dir)) - before
     settings["trial_compute_s"] = float(np.nansum(agg.column(records, "wall_s")))
     settings["backend"] = backend
     settings["workers"] = workers
