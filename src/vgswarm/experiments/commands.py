@@ -13,6 +13,14 @@ import typer
 
 from vgswarm.errors import VgswarmError
 
+# The sweep commands share how they run: one definition of each option.
+BackendOption = Annotated[str, typer.Option(help="serial, processes or dask.")]
+WorkersOption = Annotated[int | None, typer.Option(help="Parallel workers (default: all cores).")]
+DaskAddressOption = Annotated[
+    str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
+]
+ProgressOption = Annotated[bool, typer.Option(help="Show a progress bar.")]
+
 
 def _fail(message: str, code: int = 2) -> None:
     # a copy of cli._fail: importing cli here would be circular (cli imports this module)
@@ -69,14 +77,10 @@ def table1_cmd(
         float, typer.Option(help="Episode length (s); 15 s covers the 14 s horizon.")
     ] = 15.0,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
-    backend: Annotated[str, typer.Option(help="serial, processes or dask.")] = "processes",
-    workers: Annotated[
-        int | None, typer.Option(help="Parallel workers (default: all cores).")
-    ] = None,
-    dask_address: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
-    ] = None,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    backend: BackendOption = "processes",
+    workers: WorkersOption = None,
+    dask_address: DaskAddressOption = None,
+    progress: ProgressOption = True,
 ) -> None:
     """Reproduce paper Table 1: success at 6/10/14 s and speed against d0 (scenario open).
 
@@ -189,14 +193,10 @@ def suite_cmd(
     duration: Annotated[
         float | None, typer.Option(help="Override every episode's length (s).")
     ] = None,
-    backend: Annotated[str, typer.Option(help="serial, processes or dask.")] = "processes",
-    workers: Annotated[
-        int | None, typer.Option(help="Parallel workers (default: all cores).")
-    ] = None,
-    dask_address: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
-    ] = None,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    backend: BackendOption = "processes",
+    workers: WorkersOption = None,
+    dask_address: DaskAddressOption = None,
+    progress: ProgressOption = True,
 ) -> None:
     """Every scenario x {V-GRN+vision, V-GRN+oracle, baseline+vision}: report with figures.
 
@@ -254,14 +254,10 @@ def robustness_cmd(
         ),
     ] = None,
     duration: Annotated[float, typer.Option(help="Episode length (s).")] = 20.0,
-    backend: Annotated[str, typer.Option(help="serial, processes or dask.")] = "processes",
-    workers: Annotated[
-        int | None, typer.Option(help="Parallel workers (default: all cores).")
-    ] = None,
-    dask_address: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
-    ] = None,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    backend: BackendOption = "processes",
+    workers: WorkersOption = None,
+    dask_address: DaskAddressOption = None,
+    progress: ProgressOption = True,
 ) -> None:
     """Success and time to success in scenario open (d0 = 10 m) as perception degrades.
 
