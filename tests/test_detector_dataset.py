@@ -81,3 +81,25 @@ def test_labels_cover_the_drawn_pixels(renderer: Renderer) -> None:
                 checked += 1
         assert rows.shape[1] == 5
     assert checked >= 3
+
+
+def test_resume_refuses_a_dataset_with_other_label_rules(tmp_path) -> None:
+    """--resume never mixes frames of another dataset version or other settings."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from vgswarm.cli import app
+    from vgswarm.detector.dataset import DATASET_VERSION, _check_resumable
+    from vgswarm.errors import ConfigError
+
+    cfg = DatasetConfig(seed=3, train_frames=2, val_frames=1, test_frames=1, crop=320)
+    meta = {"version": DATASET_VERSION, "config": dict(cfg.__dict__)}
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    _check_resumable(tmp_path, DatasetConfig(**{**cfg.__dict__, "train_frames": 9}))  # more frames
+    with pytest.raises(ConfigError, match="crop"):
+        _check_resumable(tmp_path, DatasetConfig(**{**cfg.__dict__, "crop": 640}))
+    (tmp_path / "meta.json").write_text(json.dumps({**meta, "version": DATASET_VERSION - 1}))
+    res = CliRunner().invoke(app, ["dataset", "--out", str(tmp_path), "--seed", "3", "--resume"])
+    assert res.exit_code != 0 and "new directory" in res.output
+    assert "Traceback" not in res.output

@@ -88,6 +88,36 @@ def test_drone_pixels_where_projected(renderer: Renderer, kind: int, dist: float
         np.testing.assert_allclose(got, box, atol=1.6)
 
 
+@pytest.mark.parametrize(
+    ("pillar", "clipped_camera"),
+    # Near pillars a wide-angle lens bends across a border: clipping the projected silhouette
+    # to the image gave these boxes 152 and 12 x 419 px where the pillar covers 18 and 9 x 16.
+    [([2.46, -0.44, 0.52, 6.8], 1), ([-2.67, 0.63, 0.33, 3.1], 3), ([-6.0, 8.0, 0.6, 5.0], 3)],
+)
+def test_pillar_boxes_are_the_pixels_it_covers(renderer: Renderer, pillar: list[float],
+                                               clipped_camera: int) -> None:  # fmt: skip
+    """A pillar's label is where its pixels are, in every camera, also where it is cut."""
+
+    def scene(obstacles: list[list[float]]) -> RenderScene:
+        return RenderScene(np.array([[0, 0, 2.0]]), yaw_rotation(np.array([0.0])), np.array([0]),
+                           np.array([0.35]), np.ones(1, bool),
+                           np.array(obstacles, float).reshape(-1, 4))  # fmt: skip
+
+    a = renderer.render(scene([pillar]), [0])[0].astype(int)
+    z = renderer.render(scene([]), [0])[0].astype(int)
+    diff = np.abs(a - z).sum(-1) > 24
+    boxes = renderer.boxes(scene([pillar]), 0, min_side_px=0.5)
+    for cam in range(4):
+        x0, y0 = (cam % 2) * 640, (cam // 2) * 480
+        ys, xs = np.nonzero(diff[y0 : y0 + 480, x0 : x0 + 640])
+        label = boxes["box"][boxes["camera"] == cam]
+        assert len(label) == (1 if xs.size else 0), f"camera {cam}"
+        if xs.size:
+            got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
+            np.testing.assert_allclose(label[0], got, atol=1.6, err_msg=f"camera {cam}")
+    assert (boxes["camera"] == clipped_camera).any()
+
+
 def test_boxes_without_gl_agree_with_pinhole_model() -> None:
     """Ground-truth boxes work for every lens model (no GL needed)."""
     rig = CameraRig(CameraModel("pinhole"))

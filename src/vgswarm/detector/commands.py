@@ -9,6 +9,8 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from vgswarm.errors import VgswarmError
+
 
 def _fail(message: str, code: int = 2) -> None:
     typer.echo(f"error: {message}", err=True)
@@ -96,7 +98,12 @@ def register(app: typer.Typer) -> None:
             _fail("frame counts must be >= 0 and --crop within [32, 960]")
         cfg = DatasetConfig(seed=seed, train_frames=train, val_frames=val, test_frames=test,
                             crop=crop)  # fmt: skip
-        path = generate(out, cfg, resume=resume)
+        try:
+            path = generate(out, cfg, resume=resume)
+        except VgswarmError as err:
+            _fail(str(err))
+        except OSError as err:
+            _fail(f"cannot write the dataset to {str(out)!r}: {err.strerror or err}")
         typer.echo(json.dumps(json.loads((path / "meta.json").read_text())["counts"]))
 
     @app.command("train-detector")

@@ -22,12 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
+from vgswarm.errors import ConfigError
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.render import Environment, Renderer, RenderScene, save_png, yaw_rotation
 from vgswarm.perception.synthetic import CLASS_CAPTOR, CLASS_NAMES, CLASS_TARGET
 
 SPLITS: dict[str, int] = {"train": 0, "val": 1, "test": 2}
-DATASET_VERSION = 1
+# 2: pillars cut by a border are labelled by the pixels they cover (render.object_boxes)
+DATASET_VERSION = 2
+# settings a resumed dataset may change: more (or fewer) frames of the same kind
+SIZES_OF_SPLITS = frozenset({"train_frames", "val_frames", "test_frames"})
 
 
 @dataclass(frozen=True)
@@ -186,6 +190,8 @@ def generate(out: str | Path, cfg: DatasetConfig | None = None, renderer: Render
 
     cfg = cfg or DatasetConfig()
     out = Path(out)
+    if resume:
+        _check_resumable(out, cfg)
     renderer = renderer or Renderer(CameraRig())
     w, h = renderer.size
     counts: dict[str, dict[str, int]] = {}
@@ -240,6 +246,30 @@ def generate(out: str | Path, cfg: DatasetConfig | None = None, renderer: Render
             "camera_model": renderer.rig.model.kind, "frame_size": [w, h]}  # fmt: skip
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     return out
+
+
+def _check_resumable(out: Path, cfg: DatasetConfig) -> None:
+    """Refuse to resume into a dataset written with other settings or label rules: its frames
+    would be mixed with different ones."""
+    meta_path = out / "meta.json"
+    if not meta_path.exists():
+        return
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read {meta_path} to resume: {exc}") from exc
+    if meta.get("version") != DATASET_VERSION:
+        raise ConfigError(
+            f"{out} was written by dataset version {meta.get('version')}, this is version "
+            f"{DATASET_VERSION} (other label rules); write to a new directory instead of --resume"
+        )
+    old = meta.get("config", {})
+    changed = [k for k, v in asdict(cfg).items() if k not in SIZES_OF_SPLITS and old.get(k) != v]
+    if changed:
+        raise ConfigError(
+            f"{out} was written with other settings ({', '.join(changed)}); resume with the same "
+            "settings or write to a new directory"
+        )
 
 
 def read_labels(path: str | Path, width: int, height: int) -> np.ndarray:

@@ -683,6 +683,61 @@ class Renderer:
         return object_boxes(self.rig, scene, observer, min_side_px, occlusion_drop)
 
 
+def _ray_hits_pillar(eye: np.ndarray, rays: np.ndarray, pillar: np.ndarray) -> np.ndarray:
+    """Whether world rays ``(..., 3)`` from ``eye`` hit the solid pillar ``[x, y, r, h]``
+    (a vertical cylinder standing on z = 0) in front of the eye."""
+    x, y, r, h = (float(v) for v in pillar)
+    ox, oy, oz = eye[0] - x, eye[1] - y, eye[2]
+    dx, dy, dz = rays[..., 0], rays[..., 1], rays[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # radial interval: |o + t d|^2 <= r^2 in the horizontal plane
+        a = dx * dx + dy * dy
+        b = ox * dx + oy * dy
+        c = ox * ox + oy * oy - r * r
+        disc = np.sqrt(np.maximum(b * b - a * c, 0.0))
+        vertical = a < 1e-18
+        hits_side = (b * b - a * c >= 0.0) | vertical
+        t0 = np.where(vertical, np.where(c <= 0, -np.inf, np.inf), (-b - disc) / a)
+        t1 = np.where(vertical, np.where(c <= 0, np.inf, -np.inf), (-b + disc) / a)
+        # height interval: 0 <= oz + t dz <= h
+        za, zb = (0.0 - oz) / dz, (h - oz) / dz
+        level = np.abs(dz) < 1e-18
+        inside_z = (oz >= 0.0) & (oz <= h)
+        z0 = np.where(level, np.where(inside_z, -np.inf, np.inf), np.minimum(za, zb))
+        z1 = np.where(level, np.where(inside_z, np.inf, -np.inf), np.maximum(za, zb))
+    t_in = np.maximum(np.maximum(t0, z0), 0.0)
+    t_out = np.minimum(t1, z1)
+    return hits_side & (t_in <= t_out)
+
+
+def _visible_pillar_box(rig: CameraRig, camera: int, box: np.ndarray, pillar: np.ndarray,
+                        eye: np.ndarray, rot: np.ndarray) -> np.ndarray | None:  # fmt: skip
+    """Trim a pillar's border-clipped box to the pixels the pillar covers (None: none).
+
+    Clipping the projected silhouette to the image is exact for a shape that leaves the image
+    once, but a wide-angle lens bends a near pillar: it can leave by one border and come back
+    by another, or only its far-out samples clip onto a corner. The clipped box then covers
+    pixels the pillar never reaches (a label on empty sky). Casting the rays of the box's pixel
+    centres against the cylinder finds the pixels it really covers; every edge of the box
+    moves in to within one pixel of them (an edge that is right stays where it is)."""
+    m = rig.model
+    u0, v0 = int(np.floor(box[0])), int(np.floor(box[1]))
+    u1, v1 = int(np.ceil(box[2])), int(np.ceil(box[3]))
+    if u1 <= u0 or v1 <= v0:
+        return None
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    pix = np.stack([uu + 0.5, vv + 0.5], -1).astype(float)
+    world = rig.to_body(m.unproject(pix), camera) @ rot.T  # body to world: R d
+    hit = _ray_hits_pillar(eye, world, pillar)  # NaN rays (no lens ray) compare False
+    if not hit.any():
+        return None
+    cols, rows = np.nonzero(hit.any(axis=0))[0], np.nonzero(hit.any(axis=1))[0]
+    return np.array([
+        max(box[0], u0 + cols[0] + 0.5 - 1.0), max(box[1], v0 + rows[0] + 0.5 - 1.0),
+        min(box[2], u0 + cols[-1] + 0.5 + 1.0), min(box[3], v0 + rows[-1] + 0.5 + 1.0),
+    ])  # fmt: skip
+
+
 def object_boxes(rig: CameraRig, scene: RenderScene, observer: int, min_side_px: float = 1.0,
                  occlusion_drop: float = 0.5) -> dict[str, np.ndarray]:  # fmt: skip
     """See :meth:`Renderer.boxes` (usable without a GL context)."""
@@ -701,6 +756,7 @@ def object_boxes(rig: CameraRig, scene: RenderScene, observer: int, min_side_px:
         objs.append((CLASS_OBSTACLE, k, pillar_label_points(ob, eye), dist))
     rows = []
     hi = np.array([m.width, m.height, m.width, m.height], float)
+    obstacles = np.asarray(scene.obstacles, float).reshape(-1, 4)
     for cls, gt, pts, depth in objs:
         body = (pts - eye) @ rot  # world to body: R^T (p - eye)
         cam = rig.to_camera(body)  # (P, cams, 3)
@@ -711,9 +767,13 @@ def object_boxes(rig: CameraRig, scene: RenderScene, observer: int, min_side_px:
                 continue
             raw = np.concatenate([pix.min(0), pix.max(0)])
             box = np.minimum(np.maximum(raw, 0.0), hi)
+            trunc = bool(np.any(np.abs(box - raw) > 1e-9))
+            if trunc and cls == CLASS_OBSTACLE:
+                box = _visible_pillar_box(rig, c, box, obstacles[gt], eye, rot)
+                if box is None:
+                    continue
             if min(box[2] - box[0], box[3] - box[1]) < min_side_px:
                 continue
-            trunc = bool(np.any(np.abs(box - raw) > 1e-9))
             rows.append((c, cls, gt, depth, trunc, box))
     if not rows:
         return {
