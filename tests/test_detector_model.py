@@ -58,3 +58,28 @@ def test_closed_loop_episode_runs() -> None:
     t = sensor.timing_summary()
     assert t["ticks"] == 2 and t["render_ms"] > 0 and t["detect_ms"] > 0
     assert sensor.last_detections.n >= 0
+
+
+def test_eval_detector_cli_reports_ap_and_flags_old_labels(renderer: Renderer, tmp_path) -> None:
+    """`vgswarm eval-detector --json` on held-out frames: AP, parameters and time per frame;
+    a dataset written with older label rules gets a warning."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from vgswarm.cli import app
+    from vgswarm.detector.dataset import DATASET_VERSION, DatasetConfig, generate
+
+    cfg = DatasetConfig(seed=11, train_frames=0, val_frames=0, test_frames=2)
+    generate(tmp_path, cfg, renderer=renderer, progress=False)
+    runner = CliRunner()
+    res = runner.invoke(app, ["eval-detector", "--data", str(tmp_path), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert 0.0 <= out["ap50_95"] <= out["ap50"] <= 1.0
+    assert out["params"] > 1_000_000 and out["ms_per_frame"] > 0 and out["images"] == 2
+    assert out["dataset_version"] == DATASET_VERSION and "warning" not in res.output
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    (tmp_path / "meta.json").write_text(json.dumps({**meta, "version": DATASET_VERSION - 1}))
+    res = runner.invoke(app, ["eval-detector", "--data", str(tmp_path)])
+    assert res.exit_code == 0 and "regenerate it" in res.output and "AP50" in res.output

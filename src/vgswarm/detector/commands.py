@@ -151,6 +151,15 @@ def register(app: typer.Typer) -> None:
             res = evaluate(model, data, split, limit, threads)
         except FileNotFoundError as exc:
             _fail(str(exc))
+        from vgswarm.detector.dataset import DATASET_VERSION
+
+        if res["dataset_version"] is not None and res["dataset_version"] < DATASET_VERSION:
+            typer.echo(
+                f"warning: {data} has labels of dataset version {res['dataset_version']} (this is "
+                f"{DATASET_VERSION}: pillars cut by a border were labelled too large); "
+                "regenerate it for comparable numbers",
+                err=True,
+            )
         if json_:
             typer.echo(json.dumps(res, indent=2))
             return

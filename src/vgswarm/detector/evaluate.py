@@ -136,7 +136,18 @@ def evaluate(model: str | Path | None, dataset: str | Path, split: str = "test",
     out["threads"] = threads
     out["params"] = model_parameters(det.path)
     out["size_bytes"] = det.path.stat().st_size
+    out["dataset_version"] = dataset_version(dataset)
     return out
+
+
+def dataset_version(dataset: str | Path) -> int | None:
+    """The label-rule version a dataset was written with (its ``meta.json``), None if unknown."""
+    import json
+
+    try:
+        return int(json.loads((Path(dataset) / "meta.json").read_text())["version"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def model_parameters(path: str | Path) -> int:
