@@ -118,6 +118,32 @@ def test_pillar_boxes_are_the_pixels_it_covers(renderer: Renderer, pillar: list[
     assert (boxes["camera"] == clipped_camera).any()
 
 
+@pytest.mark.parametrize(
+    ("position", "yaw", "clipped_camera"),
+    # A target half a metre to a metre away, cut by a border: clipping its projected vertices
+    # gave boxes of 76 x 156 and 199 x 16 px where it covers 76 x 41 and 48 x 14.
+    [([0.27, 0.92, 1.93], 0.7, 0), ([0.6, 0.08, 1.34], 1.8, 1)],
+)
+def test_drone_boxes_cut_by_a_border_are_its_pixels(
+    renderer: Renderer, position: list[float], yaw: float, clipped_camera: int
+) -> None:
+    with_it = _scene([[0, 0, 2.0], position], [0, 1], [0.0, yaw])
+    without = _scene([[0, 0, 2.0], position], [0, 1], [0.0, yaw], visible=[True, False])
+    diff = np.abs(renderer.render(with_it, [0])[0].astype(int)
+                  - renderer.render(without, [0])[0].astype(int)).sum(-1) > 24  # fmt: skip
+    boxes = renderer.boxes(with_it, 0, min_side_px=0.5)
+    drone = boxes["cls"] == 1
+    for cam in range(4):
+        x0, y0 = (cam % 2) * 640, (cam // 2) * 480
+        ys, xs = np.nonzero(diff[y0 : y0 + 480, x0 : x0 + 640])
+        label = boxes["box"][drone & (boxes["camera"] == cam)]
+        assert len(label) == (1 if xs.size else 0), f"camera {cam}"
+        if xs.size:
+            got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
+            np.testing.assert_allclose(label[0], got, atol=1.6, err_msg=f"camera {cam}")
+    assert boxes["truncated"][drone & (boxes["camera"] == clipped_camera)].all()
+
+
 def test_boxes_without_gl_agree_with_pinhole_model() -> None:
     """Ground-truth boxes work for every lens model (no GL needed)."""
     rig = CameraRig(CameraModel("pinhole"))

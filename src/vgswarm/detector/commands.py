@@ -156,7 +156,7 @@ def register(app: typer.Typer) -> None:
         if res["dataset_version"] is not None and res["dataset_version"] < DATASET_VERSION:
             typer.echo(
                 f"warning: {data} has labels of dataset version {res['dataset_version']} (this is "
-                f"{DATASET_VERSION}: pillars cut by a border were labelled too large); "
+                f"{DATASET_VERSION}: objects cut by a border were labelled too large); "
                 "regenerate it for comparable numbers",
                 err=True,
             )

@@ -28,8 +28,9 @@ from vgswarm.perception.render import Environment, Renderer, RenderScene, save_p
 from vgswarm.perception.synthetic import CLASS_CAPTOR, CLASS_NAMES, CLASS_TARGET
 
 SPLITS: dict[str, int] = {"train": 0, "val": 1, "test": 2}
-# 2: pillars cut by a border are labelled by the pixels they cover (render.object_boxes)
-DATASET_VERSION = 2
+# 2: pillars cut by an image border are labelled by the pixels they cover (render.object_boxes)
+# 3: so are drones
+DATASET_VERSION = 3
 # settings a resumed dataset may change: more (or fewer) frames of the same kind
 SIZES_OF_SPLITS = frozenset({"train_frames", "val_frames", "test_frames"})
 

@@ -27,7 +27,7 @@ of the drones; tangent generators and rims of the pillars) with ``CameraModel.pr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, partial
 
 import numpy as np
 
@@ -279,6 +279,12 @@ def drone_mesh(kind: int) -> Mesh:
 def drone_label_points(kind: int) -> np.ndarray:
     """Unique vertices of the unit drone mesh: the points ground-truth boxes are built from."""
     return np.unique(np.round(drone_mesh(kind)[0], 6), axis=0)
+
+
+def drone_triangles(scene: RenderScene, body: int) -> np.ndarray:
+    """World-frame triangles ``(T, 3, 3)`` of body ``body`` as the renderer draws them."""
+    pos = drone_mesh(int(scene.kind[body]))[0] * scene.size[body]
+    return (pos @ scene.rotation[body].T + scene.position[body]).reshape(-1, 3, 3)
 
 
 def pillar_label_points(pillar: np.ndarray, eye: np.ndarray, n_z: int = 65,
@@ -710,25 +716,52 @@ def _ray_hits_pillar(eye: np.ndarray, rays: np.ndarray, pillar: np.ndarray) -> n
     return hits_side & (t_in <= t_out)
 
 
-def _visible_pillar_box(rig: CameraRig, camera: int, box: np.ndarray, pillar: np.ndarray,
-                        eye: np.ndarray, rot: np.ndarray) -> np.ndarray | None:  # fmt: skip
-    """Trim a pillar's border-clipped box to the pixels the pillar covers (None: none).
+def _ray_hits_mesh(eye: np.ndarray, rays: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Whether world rays ``(P, 3)`` from ``eye`` hit any of ``triangles (T, 3, 3)`` in front of
+    the eye (Moller-Trumbore). From a fixed eye, the determinant and both barycentric numerators
+    are linear in the ray, so one matrix product gives them for every (ray, triangle) pair."""
+    v0 = triangles[:, 0]
+    e1, e2 = triangles[:, 1] - v0, triangles[:, 2] - v0
+    to_eye = eye - v0
+    normal = np.cross(e2, e1)  # det = d . (e2 x e1)
+    along_u = np.cross(e2, to_eye)  # u det = d . (e2 x (eye - v0))
+    along_v = np.cross(to_eye, e1)  # v det = d . ((eye - v0) x e1)
+    t_num = np.einsum("ij,ij->i", e2, along_v)  # t det
+    coeffs = np.concatenate([normal, along_u, along_v]).T  # (3, 3T)
+    hit = np.zeros(rays.shape[0], bool)
+    n_tri = triangles.shape[0]
+    step = max(1, (1 << 21) // max(3 * n_tri, 1))  # a few MB of (ray, triangle) pairs a pass
+    for p0 in range(0, rays.shape[0], step):
+        d = np.nan_to_num(rays[p0 : p0 + step])  # no lens ray: a zero ray hits nothing
+        prod = d @ coeffs
+        det, u, v = prod[:, :n_tri], prod[:, n_tri : 2 * n_tri], prod[:, 2 * n_tri :]
+        sign = np.sign(det)
+        u, v, t, det = u * sign, v * sign, t_num * sign, np.abs(det)
+        inside = (det > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= det) & (t > 0)
+        hit[p0 : p0 + step] = inside.any(axis=1)
+    return hit
 
-    Clipping the projected silhouette to the image is exact for a shape that leaves the image
-    once, but a wide-angle lens bends a near pillar: it can leave by one border and come back
-    by another, or only its far-out samples clip onto a corner. The clipped box then covers
-    pixels the pillar never reaches (a label on empty sky). Casting the rays of the box's pixel
-    centres against the cylinder finds the pixels it really covers; every edge of the box
-    moves in to within one pixel of them (an edge that is right stays where it is)."""
+
+def _visible_box(rig: CameraRig, camera: int, box: np.ndarray, rot: np.ndarray,
+                 hits) -> np.ndarray | None:  # fmt: skip
+    """Trim an object's border-clipped box to the pixels the object covers (None: none).
+
+    Clipping the projected outline to the image is exact for a shape that leaves the image
+    once, but a wide-angle lens bends a near object: it can leave by one border and come back
+    by another, or only its far-out points clip onto a border or a corner. The clipped box then
+    covers pixels the object never reaches (a label on empty sky). Casting the rays of the
+    box's pixel centres at the object (``hits``: world rays ``(..., 3)`` to bool) finds the
+    pixels it covers; every edge of the box moves in to within one pixel of them (an edge that
+    is right stays where it is)."""
     m = rig.model
     u0, v0 = int(np.floor(box[0])), int(np.floor(box[1]))
     u1, v1 = int(np.ceil(box[2])), int(np.ceil(box[3]))
     if u1 <= u0 or v1 <= v0:
         return None
     vv, uu = np.mgrid[v0:v1, u0:u1]
-    pix = np.stack([uu + 0.5, vv + 0.5], -1).astype(float)
+    pix = np.stack([uu + 0.5, vv + 0.5], -1).astype(float).reshape(-1, 2)
     world = rig.to_body(m.unproject(pix), camera) @ rot.T  # body to world: R d
-    hit = _ray_hits_pillar(eye, world, pillar)  # NaN rays (no lens ray) compare False
+    hit = hits(world).reshape(v1 - v0, u1 - u0)  # NaN rays (no lens ray) never hit
     if not hit.any():
         return None
     cols, rows = np.nonzero(hit.any(axis=0))[0], np.nonzero(hit.any(axis=1))[0]
@@ -768,8 +801,12 @@ def object_boxes(rig: CameraRig, scene: RenderScene, observer: int, min_side_px:
             raw = np.concatenate([pix.min(0), pix.max(0)])
             box = np.minimum(np.maximum(raw, 0.0), hi)
             trunc = bool(np.any(np.abs(box - raw) > 1e-9))
-            if trunc and cls == CLASS_OBSTACLE:
-                box = _visible_pillar_box(rig, c, box, obstacles[gt], eye, rot)
+            if trunc:
+                if cls == CLASS_OBSTACLE:
+                    hits = partial(_ray_hits_pillar, eye, pillar=obstacles[gt])
+                else:
+                    hits = partial(_ray_hits_mesh, eye, triangles=drone_triangles(scene, gt))
+                box = _visible_box(rig, c, box, rot, hits)
                 if box is None:
                     continue
             if min(box[2] - box[0], box[3] - box[1]) < min_side_px:
