@@ -9,6 +9,7 @@ code. Per-tick wall time of each stage is kept in :attr:`RenderedSensor.timing`.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -39,14 +40,15 @@ class RenderedSensor:
     name = "rendered"
 
     def __init__(self, config: VisionConfig | None = None, model: str | Path | None = None,
-                 conf: float = PAPER_CONF, iou: float = PAPER_IOU, threads: int = 1,
+                 conf: float = PAPER_CONF, iou: float = PAPER_IOU, threads: int | None = None,
                  environment: Environment | None = None, keep_frames: bool = False,
                  ) -> None:  # fmt: skip
         self.vision = VisionSensor(config)
         if not hasattr(self.vision, "detector"):
             raise RuntimeError("VisionSensor no longer exposes .detector; update RenderedSensor")
         self.rig = self.vision.rig
-        self.detector = OnnxDetector(model, conf=conf, iou=iou, threads=threads)
+        self.threads = detector_threads() if threads is None else int(threads)
+        self.detector = OnnxDetector(model, conf=conf, iou=iou, threads=self.threads)
         self.environment = environment or Environment()
         self.keep_frames = keep_frames
         self.renderer: Renderer | None = None
@@ -109,7 +111,18 @@ class RenderedSensor:
         n = max(self.n_captors, 1)
         out["render_ms_per_drone"] = out.get("render_ms", 0.0) / n
         out["detect_ms_per_frame"] = out.get("detect_ms", 0.0) / n
+        out["detector_threads"] = float(self.threads)
         return out
+
+
+def detector_threads() -> int:
+    """onnxruntime threads for the closed loop: ``OMP_NUM_THREADS`` where set (joblib's sweep
+    workers and the single-core benchmarks set it), else every core."""
+    try:
+        wanted = int(os.environ.get("OMP_NUM_THREADS", ""))
+    except ValueError:
+        wanted = 0
+    return max(1, wanted if wanted > 0 else (os.cpu_count() or 1))
 
 
 def make_rendered_sensor(spec: object | None = None) -> RenderedSensor:
