@@ -22,6 +22,9 @@ Scene content, at real sizes (local frame: x right, y nose, z up):
 
 Ground-truth boxes (:meth:`Renderer.boxes`) project points of the same geometry (mesh vertices
 of the drones; tangent generators and rims of the pillars) with ``CameraModel.project_extended``.
+A box cut by the image border is then trimmed to the pixels the object covers, found by casting
+the box's pixel rays at the cylinder or the drone's triangles (a bent outline clipped to the
+border would otherwise reach past them).
 """
 
 from __future__ import annotations
