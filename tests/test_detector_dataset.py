@@ -103,3 +103,7 @@ def test_resume_refuses_a_dataset_with_other_label_rules(tmp_path) -> None:
     res = CliRunner().invoke(app, ["dataset", "--out", str(tmp_path), "--seed", "3", "--resume"])
     assert res.exit_code != 0 and "new directory" in res.output
     assert "Traceback" not in res.output
+    # Without --resume a directory holding a dataset is refused too: fewer new frames would
+    # leave old ones, with their labels, among them.
+    res = CliRunner().invoke(app, ["dataset", "--out", str(tmp_path), "--train", "1"])
+    assert res.exit_code != 0 and "already holds a dataset" in res.output

@@ -186,13 +186,20 @@ def frame(renderer: Renderer, cfg: DatasetConfig, split: str, index: int
 def generate(out: str | Path, cfg: DatasetConfig | None = None, renderer: Renderer | None = None,
              progress: bool = True, resume: bool = False) -> Path:  # fmt: skip
     """Write the dataset to ``out`` (images/, labels/, data.yaml, meta.json). With ``resume``
-    frames whose files all exist are kept (frames are deterministic, so this is safe)."""
+    frames whose files all exist are kept (frames are deterministic, so this is safe); without
+    it ``out`` must not hold a dataset already."""
     from tqdm import tqdm
 
     cfg = cfg or DatasetConfig()
     out = Path(out)
     if resume:
         _check_resumable(out, cfg)
+    elif (out / "meta.json").exists() or any((out / "images").glob("*/*.png")):
+        # writing over it would leave its extra frames, with their labels, among the new ones
+        raise ConfigError(
+            f"{out} already holds a dataset; pass --resume to keep its frames (same settings) "
+            "or write to a new directory"
+        )
     renderer = renderer or Renderer(CameraRig())
     w, h = renderer.size
     counts: dict[str, dict[str, int]] = {}
