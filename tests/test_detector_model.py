@@ -88,12 +88,14 @@ def test_eval_detector_cli_reports_ap_and_flags_old_labels(renderer: Renderer, t
 def test_closed_loop_uses_the_cores_it_is_given(monkeypatch) -> None:
     """The closed loop's detector takes OMP_NUM_THREADS where set (sweep workers, benchmarks),
     else every core; its network output does not depend on the thread count."""
+    import os
+
     from vgswarm.perception.rendered import detector_threads
 
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     assert detector_threads() == 1
     monkeypatch.delenv("OMP_NUM_THREADS")
-    assert detector_threads() == max(1, __import__("os").cpu_count() or 1)
+    assert detector_threads() == max(1, os.cpu_count() or 1)
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (960, 1280, 3), dtype=np.uint8)
     outs = [OnnxDetector(None, threads=t).raw(img)[0] for t in (1, 2)]

@@ -88,6 +88,19 @@ def test_drone_pixels_where_projected(renderer: Renderer, kind: int, dist: float
         np.testing.assert_allclose(got, box, atol=1.6)
 
 
+def _assert_label_is_the_changed_pixels(diff: np.ndarray, boxes: dict, keep: np.ndarray) -> None:
+    """In every camera, the one kept label is the bounding box of the pixels that ``diff``
+    (stitched frame, bool) marks, and there is no label where no pixel changed."""
+    for cam in range(4):
+        x0, y0 = (cam % 2) * 640, (cam // 2) * 480
+        ys, xs = np.nonzero(diff[y0 : y0 + 480, x0 : x0 + 640])
+        label = boxes["box"][keep & (boxes["camera"] == cam)]
+        assert len(label) == (1 if xs.size else 0), f"camera {cam}"
+        if xs.size:
+            got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
+            np.testing.assert_allclose(label[0], got, atol=1.6, err_msg=f"camera {cam}")
+
+
 @pytest.mark.parametrize(
     ("pillar", "clipped_camera"),
     # Near pillars a wide-angle lens bends across a border: clipping the projected silhouette
@@ -107,14 +120,7 @@ def test_pillar_boxes_are_the_pixels_it_covers(renderer: Renderer, pillar: list[
     z = renderer.render(scene([]), [0])[0].astype(int)
     diff = np.abs(a - z).sum(-1) > 24
     boxes = renderer.boxes(scene([pillar]), 0, min_side_px=0.5)
-    for cam in range(4):
-        x0, y0 = (cam % 2) * 640, (cam // 2) * 480
-        ys, xs = np.nonzero(diff[y0 : y0 + 480, x0 : x0 + 640])
-        label = boxes["box"][boxes["camera"] == cam]
-        assert len(label) == (1 if xs.size else 0), f"camera {cam}"
-        if xs.size:
-            got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
-            np.testing.assert_allclose(label[0], got, atol=1.6, err_msg=f"camera {cam}")
+    _assert_label_is_the_changed_pixels(diff, boxes, np.ones(len(boxes["cls"]), bool))
     assert (boxes["camera"] == clipped_camera).any()
 
 
@@ -133,14 +139,7 @@ def test_drone_boxes_cut_by_a_border_are_its_pixels(
                   - renderer.render(without, [0])[0].astype(int)).sum(-1) > 24  # fmt: skip
     boxes = renderer.boxes(with_it, 0, min_side_px=0.5)
     drone = boxes["cls"] == 1
-    for cam in range(4):
-        x0, y0 = (cam % 2) * 640, (cam // 2) * 480
-        ys, xs = np.nonzero(diff[y0 : y0 + 480, x0 : x0 + 640])
-        label = boxes["box"][drone & (boxes["camera"] == cam)]
-        assert len(label) == (1 if xs.size else 0), f"camera {cam}"
-        if xs.size:
-            got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
-            np.testing.assert_allclose(label[0], got, atol=1.6, err_msg=f"camera {cam}")
+    _assert_label_is_the_changed_pixels(diff, boxes, drone)
     assert boxes["truncated"][drone & (boxes["camera"] == clipped_camera)].all()
 
 
