@@ -19,7 +19,10 @@ average (p95 22 %) and width ranging by 3.3 % (p95 7.9 %); at equal altitudes ar
 better (2.4 % vs 2.6 %). The area law of eq. 3 is still fitted and can be chosen
 (``VisionConfig(drone_measure="area")``). A box cut by the left or right image border uses its
 height, one cut at the top or bottom its width; cut on both, it is flagged unreliable (the
-Kalman filter then trusts it 25x less).
+Kalman filter then trusts it 25x less). So is a box cut by one border whose cut side spans less
+than half the drone (its width against its height and the class's shape): the drone's centre is
+then out of view, and the box bounds only an end of it (as a real detector's box does), so its
+other side is short too.
 
 Pillars are usually cut at the top: by default their distance comes from where the pillar
 meets the ground (the bottom edge of the box, seen from the drone's own altitude above flat
@@ -351,9 +354,15 @@ class Ranger:
         position: Literal["camera", "paper"] = "camera",
         obstacle_ranging: Literal["ground", "width"] = "ground",
         drone_measure: Measure | None = None,
+        shapes: BodyShapes | None = None,
     ) -> None:
         model.check_camera(rig.model)
         self.rig, self.model = rig, model
+        shapes = shapes or BodyShapes()
+        # Width over height of each drone class seen level: tells a cut box whose other side
+        # still spans the whole drone from one that shows only its end.
+        self._aspect = np.array([1.0 / shapes.captor_height_ratio,
+                                 1.0 / shapes.target_height_ratio, 1.0])  # fmt: skip
         self.position, self.obstacle_ranging = position, obstacle_ranging
         self._alpha, self._beta, self._primary = model.tables()
         self._drone_measure = None if drone_measure is None else MEASURES.index(drone_measure)
@@ -396,7 +405,16 @@ class Ranger:
         drone = ~is_obs
         measure = np.where(drone & cut_lr & ~cut_tb, 2, np.where(drone & cut_tb & ~cut_lr, 1,
                                                                  measure))  # fmt: skip
-        reliable = np.where(is_obs, ~cut_lr, ~(cut_lr & cut_tb))
+        # A box cut by one border bounds the part in view. Its other side is the whole drone's
+        # only while the drone's centre is in view, when the cut side still spans at least half
+        # the drone. Otherwise the box shows an end of the drone, both sides shrink, and the
+        # range would come out too long.
+        # half the width the height implies, and half the height the width implies
+        implied_w = 0.5 * self._aspect[cls] * g["h_eq"]
+        implied_h = 0.5 * g["w_eq"] / self._aspect[cls]
+        whole = np.where(cut_lr, g["w_eq"] >= _WHOLE_FRACTION * implied_w,
+                         g["h_eq"] >= _WHOLE_FRACTION * implied_h)  # fmt: skip
+        reliable = np.where(is_obs, ~cut_lr, ~(cut_lr & cut_tb) & (whole | ~(cut_lr | cut_tb)))
         la = self._log_alpha[cls, measure]
         missing = ~np.isfinite(la)
         if missing.any():
@@ -458,6 +476,10 @@ class Ranger:
 
 
 _TAN_2DEG = float(np.tan(np.deg2rad(2.0)))
+# A cut side spanning this fraction of half the drone: an ellipse seen level whose centre is
+# out of view by t of its half-width shows a cut side of (1 - t) and another side of
+# sqrt(1 - t^2) of the whole, so 0.8 admits t <= 0.22 (the other side within 2.5 %).
+_WHOLE_FRACTION = 0.8
 
 
 # -- depth Kalman filter ---------------------------------------------------------------------

@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from vgswarm.geometry import norm
+from vgswarm.perception.border import visible_outline_box
 from vgswarm.perception.camera import CameraRig
 from vgswarm.sim.world import WorldView
 
@@ -368,17 +369,21 @@ class SyntheticDetector:
         e2[..., 2] = (rho * semi[..., 2]) * (nrm[..., 0] * u1y - nrm[..., 1] * u1x)
         return o, e1, e2, outside
 
-    def _samples(self, scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _samples(
+        self, scene: Scene
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
         """Body-frame samples ``(n, M, K, 3)`` of all bodies then pillars, whether the camera
-        is outside each solid, the horizontal angle each solid spans from its centre, and the
-        distance of each body's centre ``(n, B)``."""
+        is outside each solid, the horizontal angle each solid spans from its centre, the
+        distance of each body's centre ``(n, B)`` and the bodies' silhouette circles
+        ``(o, e1, e2)``."""
         o, e1, e2, outside = self._ellipsoid_basis(scene)
+        basis = (o, e1, e2)
         pts = (o[..., None, :] + self._cos_phi[:, None] * e1[..., None, :]
                + self._sin_phi[:, None] * e2[..., None, :])  # fmt: skip
         dist_b = np.sqrt(np.einsum("nbk,nbk->nb", scene.rel_pos, scene.rel_pos))
         half_b = np.arcsin(np.minimum(scene.size * 0.5 / np.maximum(dist_b, 1e-9), 1.0))
         if not scene.pillars.shape[1]:
-            return pts, outside, half_b, dist_b
+            return pts, outside, half_b, dist_b, basis
         pil = scene.pillars
         px, py, r, z0, z1 = (pil[..., k] for k in range(5))
         d = np.maximum(np.sqrt(px * px + py * py), 1e-9)
@@ -399,13 +404,13 @@ class SyntheticDetector:
         pts = np.concatenate([pts, ppts], axis=1)
         outside = np.concatenate([outside, p_out], axis=1)
         half = np.concatenate([half_b, np.arcsin(cos_g)], axis=1)
-        return pts, outside, half, dist_b
+        return pts, outside, half, dist_b, basis
 
     def exact_boxes(self, scene: Scene) -> dict[str, np.ndarray]:
         """Noise-free geometry: unclipped and clipped edge boxes ``[u0, v0, u1, v1]`` ``(n,
         cams, M, 4)`` of all bodies then pillars, their class and ground truth ``(n, M)``,
         depth ``(n, M)`` and whether each is in each camera's view ``(n, cams, M)``."""
-        pts, outside, half, depth = self._samples(scene)
+        pts, outside, half, depth, basis = self._samples(scene)
         n, m = pts.shape[:2]
         nc = self.rig.n_cameras
         cls, gt, exists = scene.cls, scene.gt, scene.mask
@@ -477,6 +482,7 @@ class SyntheticDetector:
         seen[lin] = inside
         seen = seen.reshape(n, nc, m)
         clipped = np.minimum(np.maximum(raw, 0.0), self._hi)
+        self._trim_cut(scene, basis, raw, clipped, seen)
         return {
             "raw": raw,
             "clipped": clipped,
@@ -485,6 +491,47 @@ class SyntheticDetector:
             "gt": np.asarray(gt),
             "exists": seen,
         }
+
+    def _trim_cut(self, scene: Scene, basis: tuple[np.ndarray, ...], raw: np.ndarray,
+                  clipped: np.ndarray, seen: np.ndarray) -> None:  # fmt: skip
+        """Trim boxes cut by the image border to the part of the object in view, in place.
+
+        Bodies cut by any border and pillars cut by a side border get a dense outline polygon
+        (pillars cut only at the top or bottom are already exact: their samples slide along
+        their vertical lines into view). ``clipped`` becomes the visible part's box; in
+        ``raw``, an edge that the trimming moved inside the image takes its new place (the
+        noise then moves it as a free edge) and an edge on the border stays beyond it."""
+        w = float(self.rig.model.width)
+        nb = scene.rel_pos.shape[1]
+        cut_any = np.any(np.abs(clipped - raw) > 0.0, axis=-1)
+        cut_side = (raw[..., 0] < 0.0) | (raw[..., 2] > w)
+        cut = seen & cut_any
+        cut[..., nb:] &= cut_side[..., nb:]
+        ii, cc, mm = np.nonzero(cut)
+        if not ii.size:
+            return
+        body = mm < nb
+        outline = np.empty((ii.size, _DENSE_SAMPLES, 2))
+        if body.any():
+            o, e1, e2 = (x[ii[body], mm[body]] for x in basis)
+            phi = np.arange(_DENSE_SAMPLES) * (2 * np.pi / _DENSE_SAMPLES)
+            pts = (o[:, None, :] + np.cos(phi)[:, None] * e1[:, None, :]
+                   + np.sin(phi)[:, None] * e2[:, None, :])  # fmt: skip
+            outline[body] = self._project_outline(pts, cc[body])
+        if (~body).any():
+            pil = scene.pillars[ii[~body], mm[~body] - nb]
+            outline[~body] = self._project_outline(_pillar_outline(pil), cc[~body])
+        box, inside = visible_outline_box(outline, w, float(self.rig.model.height),
+                                          corners_seen=self._corner_ray)  # fmt: skip
+        seen[ii, cc, mm] = inside
+        clipped[ii, cc, mm] = box
+        old = raw[ii, cc, mm]
+        moved_in = (box > 0.0) & (box < self._hi)
+        raw[ii, cc, mm] = np.where(moved_in, box, old)
+
+    def _project_outline(self, pts: np.ndarray, cams: np.ndarray) -> np.ndarray:
+        """Pixels ``(Q, K, 2)`` of body-frame outline points ``(Q, K, 3)`` in cameras ``(Q,)``."""
+        return self.rig.model.project_extended(np.matmul(pts, self._cam_to_cam[cams]))
 
     # -- detection ------------------------------------------------------------------------
     def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
@@ -616,6 +663,56 @@ class SyntheticDetector:
             np.concatenate([table.gt, fp.gt]),
         )
         return merged.select(np.argsort(merged.drone, kind="stable"))
+
+
+_DENSE_SAMPLES = 64  # outline vertices of a cut object (multiple of 4)
+_LINE_SAMPLES = (_DENSE_SAMPLES - 8) // 2  # per vertical edge of a pillar
+_ARC_SAMPLES = 4  # inner points per rim arc
+
+
+def _pillar_outline(pil: np.ndarray) -> np.ndarray:
+    """Silhouette polygons ``(Q, _DENSE_SAMPLES, 3)`` of pillars ``[x, y, r, z0, z1]`` ``(Q, 5)``
+    seen from the origin: one vertical tangent line from foot to top, the top rim's visible
+    arc, the other tangent line down, the foot rim's visible arc. Lines are sampled evenly in
+    elevation, where a wide-angle lens bends them most. A rim's near arc bounds the outline on
+    the side away from the eye (seen from below, the top's near arc is highest in the image);
+    seen from beyond a rim's plane, its far arc does."""
+    px, py, r, z0, z1 = (pil[:, k] for k in range(5))
+    d = np.maximum(np.hypot(px, py), 1e-9)
+    cos_g = np.minimum(r / d, 1.0)
+    g = np.arccos(cos_g)  # rim angle of the tangent points from the point nearest the eye
+    tx, ty = -px / d, -py / d  # towards the eye
+    nx, ny = ty, -tx
+    hor = np.sqrt(np.maximum(d * d - r * r, 1e-18))  # eye to either tangent line
+    s = np.linspace(0.0, 1.0, _LINE_SAMPLES)
+    e0, e1 = np.arctan2(z0, hor), np.arctan2(z1, hor)
+    elev = e0[:, None] + s * (e1 - e0)[:, None]
+    # The sample nearest eye level moves onto it: there a lens bends a vertical line furthest
+    # out, which makes the box's side edge.
+    near = np.argmin(np.abs(elev), axis=1)
+    rows = np.arange(len(pil))
+    elev[rows, near] = np.minimum(np.maximum(0.0, e0), e1)
+    z_up = hor[:, None] * np.tan(elev)  # (Q, L) foot to top
+    inner = np.arange(1, _ARC_SAMPLES + 1) / (_ARC_SAMPLES + 1)
+
+    def rim(psi: np.ndarray, z: np.ndarray) -> np.ndarray:
+        c, sn = np.cos(psi), np.sin(psi)
+        out = np.empty((*psi.shape, 3))
+        out[..., 0] = px[:, None] + r[:, None] * (c * tx[:, None] + sn * nx[:, None])
+        out[..., 1] = py[:, None] + r[:, None] * (c * ty[:, None] + sn * ny[:, None])
+        out[..., 2] = np.broadcast_to(z[:, None], psi.shape)
+        return out
+
+    gg = g[:, None]
+    line_a = rim(np.broadcast_to(gg, z_up.shape), np.zeros(len(pil)))
+    line_a[..., 2] = z_up
+    line_b = rim(np.broadcast_to(-gg, z_up.shape), np.zeros(len(pil)))
+    line_b[..., 2] = z_up[:, ::-1]
+    # top arc from +g to -g (near side, through 0; far side, through pi), foot arc back
+    top_psi = np.where((z1 > 0)[:, None], gg - 2 * gg * inner, gg + (2 * np.pi - 2 * gg) * inner)
+    foot_psi = np.where((z0 < 0)[:, None], -gg + 2 * gg * inner,
+                        -gg - (2 * np.pi - 2 * gg) * inner)  # fmt: skip
+    return np.concatenate([line_a, rim(top_psi, z1), line_b, rim(foot_psi, z0)], axis=1)
 
 
 def _overlapping_pairs(grp: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -85,7 +85,8 @@ class VisionSensor:
             )
         self.ranging = ranging
         self.detector = SyntheticDetector(self.rig, c.detector)
-        self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure)
+        self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure,
+                             c.detector.shapes)  # fmt: skip
         self.map = LocalMap(self.rig, self.ranger, c.local_map)
         self.n_captors = 0
         self._rng: np.random.Generator | None = None
