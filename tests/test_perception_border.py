@@ -26,7 +26,7 @@ def test_visible_outline_box_cases() -> None:
         square(-10, -10, W + 10, H + 10),  # encloses the whole image
         square(700, 100, 800, 150),  # wholly outside
         # a thin slanted sliver that crosses the top-right corner region outside the image:
-        np.array([[600.0, -5.0], [660.0, 10.0], [655.0, 12.0]]).repeat(1, 0)[[0, 1, 2, 2]],
+        np.array([[600.0, -5.0], [660.0, 10.0], [655.0, 12.0], [655.0, 12.0]]),
     ])  # fmt: skip
     box, inside = visible_outline_box(outlines, W, H)
     np.testing.assert_array_equal(inside, [True, True, True, True, False, True])
@@ -39,7 +39,7 @@ def test_visible_outline_box_cases() -> None:
     assert box[5][2] == W
     assert 0.0 < box[5][3] < 12.0
     # a lens whose corners see nothing: an enclosed corner does not count
-    box_dead, inside_dead = visible_outline_box(outlines[3:4], W, H, corners_seen=False)
+    _, inside_dead = visible_outline_box(outlines[3:4], W, H, corners_seen=False)
     assert not inside_dead[0]
 
 
