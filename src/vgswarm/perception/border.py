@@ -22,36 +22,45 @@ def visible_outline_box(
     and whether any part is inside ``(P,)``. ``corners_seen=False`` for a lens whose image
     corners see nothing (they then never count as covered)."""
     a = np.asarray(outline, dtype=float)
-    b = np.roll(a, -1, axis=1)
-    ua, va, ub, vb = a[..., 0], a[..., 1], b[..., 0], b[..., 1]
-    du, dv = ub - ua, vb - va
-    pts = [a]
-    ok = [(ua >= 0.0) & (ua <= width) & (va >= 0.0) & (va <= height)]
+    d = np.roll(a, -1, axis=1) - a  # edge k runs from vertex k to vertex k + 1
+    size = (float(width), float(height))
+    # Candidates for each coordinate, with masks: the vertices inside, then the crossings of
+    # the edges with the two border lines across that coordinate and with the two along it.
+    inside = (
+        (a[..., 0] >= 0.0) & (a[..., 0] <= size[0]) & (a[..., 1] >= 0.0) & (a[..., 1] <= size[1])
+    )
+    cand: list[list[np.ndarray]] = [[a[..., 0]], [a[..., 1]]]
+    ok: list[list[np.ndarray]] = [[inside], [inside]]
     with np.errstate(divide="ignore", invalid="ignore"):
-        for line in (0.0, float(width)):  # vertical border lines u = line
-            t = (line - ua) / du
-            v_at = va + t * dv
-            pts.append(np.stack([np.full_like(v_at, line), v_at], axis=-1))
-            ok.append((du != 0.0) & (t >= 0.0) & (t <= 1.0) & (v_at >= 0.0) & (v_at <= height))
-        for line in (0.0, float(height)):  # horizontal border lines v = line
-            t = (line - va) / dv
-            u_at = ua + t * du
-            pts.append(np.stack([u_at, np.full_like(u_at, line)], axis=-1))
-            ok.append((dv != 0.0) & (t >= 0.0) & (t <= 1.0) & (u_at >= 0.0) & (u_at <= width))
+        for axis in (0, 1):
+            other = 1 - axis
+            lines = np.array([0.0, size[axis]])
+            t = (lines - a[..., axis, None]) / d[..., axis, None]  # (P, K, 2); NaN/inf: parallel
+            at = a[..., other, None] + t * d[..., other, None]
+            hit = (t >= 0.0) & (t <= 1.0) & (at >= 0.0) & (at <= size[other])
+            cand[axis].append(np.broadcast_to(lines, t.shape))
+            cand[other].append(at)
+            ok[axis].append(hit)
+            ok[other].append(hit)
         if corners_seen:
-            corner = np.array([[0.0, 0.0], [width, 0.0], [0.0, height], [width, height]])
-            # Even-odd rule: a ray from the corner towards +u crosses the outline an odd
-            # number of times when the corner is inside.
-            cu, cv = corner[:, 0][None, :, None], corner[:, 1][None, :, None]
-            straddle = (va[:, None, :] > cv) != (vb[:, None, :] > cv)
-            u_cross = ua[:, None, :] + (cv - va[:, None, :]) * du[:, None, :] / dv[:, None, :]
-            odd = (np.count_nonzero(straddle & (u_cross > cu), axis=-1) % 2) == 1
-            pts.append(np.broadcast_to(corner, (a.shape[0], 4, 2)))
-            ok.append(odd)
-    p = np.concatenate(pts, axis=1)
-    m = np.concatenate(ok, axis=1)
-    lo = np.where(m[..., None], p, np.inf).min(axis=1)
-    hi = np.where(m[..., None], p, -np.inf).max(axis=1)
-    any_inside = m.any(axis=1)
-    box = np.concatenate([lo, hi], axis=-1)
+            # Even-odd rule: a ray from a corner towards +u crosses the outline an odd number of
+            # times when the corner is inside.
+            cu = np.array([0.0, size[0], 0.0, size[0]])[:, None]
+            cv = np.array([0.0, 0.0, size[1], size[1]])[:, None]
+            va, ua = a[:, None, :, 1], a[:, None, :, 0]
+            straddle = (va > cv) != (va + d[:, None, :, 1] > cv)
+            u_cross = ua + (cv - va) * d[:, None, :, 0] / d[:, None, :, 1]
+            odd = (np.count_nonzero(straddle & (u_cross > cu), axis=-1) % 2) == 1  # (P, 4)
+            cand[0].append(np.broadcast_to(cu[:, 0], odd.shape))
+            cand[1].append(np.broadcast_to(cv[:, 0], odd.shape))
+            ok[0].append(odd)
+            ok[1].append(odd)
+    n = a.shape[0]
+    box = np.empty((n, 4))
+    for axis in (0, 1):
+        c = np.concatenate([x.reshape(n, -1) for x in cand[axis]], axis=1)
+        m = np.concatenate([x.reshape(n, -1) for x in ok[axis]], axis=1)
+        box[:, axis] = np.where(m, c, np.inf).min(axis=1)
+        box[:, axis + 2] = np.where(m, c, -np.inf).max(axis=1)
+    any_inside = np.isfinite(box[:, 0])
     return np.where(any_inside[:, None], box, 0.0), any_inside

@@ -534,7 +534,8 @@ class LocalMap:
         """Which detections to keep ``(m,)`` when an object is seen by two cameras at once:
         only boxes reaching into a camera overlap can be; of two boxes of one object the one
         farther from the image border is kept. Drones are the same object when their
-        positions agree; pillars when their edges do (:meth:`_same_pillar`): ranges of
+        positions agree (their bearings, at the nearer range, when either box is unreliable);
+        pillars when their edges do (:meth:`_same_pillar`): ranges of
         neighbouring pillars of a wall differ by less than the position gate, their edge
         azimuths do not. A pillar cut by the border of both cameras takes each tangent edge
         from the camera that sees it (``f`` updated)."""
@@ -567,6 +568,12 @@ class LocalMap:
             dup = self._same_pillar(f[sa], f[sb], near)
         else:
             diff = f[sa, _FPOS] - f[sb, _FPOS]
+            # A box cut so far that it shows only an end of a drone ranges it too far: there
+            # the two views are compared by bearing, at the nearer range.
+            cut = (f[sa, _FREL] <= 0) | (f[sb, _FREL] <= 0)
+            if cut.any():
+                by_bearing = (f[sa, _FBEAR] - f[sb, _FBEAR]) * near[:, None]
+                diff = np.where(cut[:, None], by_bearing, diff)
             gate = c.gate_abs_m + c.gate_rel * near
             dup = np.einsum("pk,pk->p", diff, diff) <= gate * gate
             if obs.any():
