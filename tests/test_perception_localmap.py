@@ -153,6 +153,22 @@ def test_identity_kept_across_cameras_and_no_duplicates() -> None:
     assert max(n_tracks) == 1  # seen by two cameras at 45 deg, stored once
 
 
+def test_near_target_through_the_camera_overlap_is_stored_once() -> None:
+    # A target 3 m away spans 17 deg: crossing the overlap, one camera's box is often cut to an
+    # end of the target, which ranges too far; the two views must still be merged.
+    lmap, det = new_map()
+    n_tracks, errors = [], []
+    for f in range(50):
+        yaw = np.pi / 2 + 1.0 * f * DT
+        world = make_world([(0.0, 3.0, ALT, 1)], observer_yaw=yaw)
+        step(lmap, det.detect(scene_from_world(world, [0])), w=1.0 if f else 0.0)
+        n_tracks.append(int(lmap.active[0].sum()))
+        truth = world_to_body(world.position[1] - world.position[0], yaw)
+        errors.append(np.linalg.norm(lmap.pos[0][lmap.active[0]][0] - truth))
+    assert max(n_tracks) == 1
+    assert max(errors) < 0.15
+
+
 def test_map_capacity_is_respected() -> None:
     lmap, det = new_map(max_tracks=3)
     bodies = [(x, 6.0, ALT, 0) for x in (-3.0, -1.5, 0.0, 1.5, 3.0)]
