@@ -293,6 +293,8 @@ class SyntheticDetector:
         k = self.config.silhouette_samples
         phi = np.arange(k) * (2 * np.pi / k)
         self._cos_phi, self._sin_phi = np.cos(phi), np.sin(phi)
+        dense = np.arange(_BODY_OUTLINE) * (2 * np.pi / _BODY_OUTLINE)
+        self._dense_cos, self._dense_sin = np.cos(dense), np.sin(dense)
         # Pillar samples, as coefficients on (across, up, towards the camera): both vertical
         # edges at the foot, at eye level (where a fisheye lens bends an edge furthest out)
         # and at the top, then the nearest points of foot and top rims (lowest / highest in
@@ -511,18 +513,22 @@ class SyntheticDetector:
         if not ii.size:
             return
         body = mm < nb
-        outline = np.empty((ii.size, _DENSE_SAMPLES, 2))
+        size = (w, float(self.rig.model.height))
+        box = np.empty((ii.size, 4))
+        inside = np.empty(ii.size, dtype=bool)
         if body.any():
             o, e1, e2 = (x[ii[body], mm[body]] for x in basis)
-            phi = np.arange(_DENSE_SAMPLES) * (2 * np.pi / _DENSE_SAMPLES)
-            pts = (o[:, None, :] + np.cos(phi)[:, None] * e1[:, None, :]
-                   + np.sin(phi)[:, None] * e2[:, None, :])  # fmt: skip
-            outline[body] = self._project_outline(pts, cc[body])
-        if (~body).any():
+            pts = (o[:, None, :] + self._dense_cos[:, None] * e1[:, None, :]
+                   + self._dense_sin[:, None] * e2[:, None, :])  # fmt: skip
+            box[body], inside[body] = visible_outline_box(
+                self._project_outline(pts, cc[body]), *size, corners_seen=self._corner_ray
+            )
+        if not body.all():
             pil = scene.pillars[ii[~body], mm[~body] - nb]
-            outline[~body] = self._project_outline(_pillar_outline(pil), cc[~body])
-        box, inside = visible_outline_box(outline, w, float(self.rig.model.height),
-                                          corners_seen=self._corner_ray)  # fmt: skip
+            box[~body], inside[~body] = visible_outline_box(
+                self._project_outline(_pillar_outline(pil), cc[~body]), *size,
+                corners_seen=self._corner_ray,
+            )  # fmt: skip
         seen[ii, cc, mm] = inside
         clipped[ii, cc, mm] = box
         old = raw[ii, cc, mm]
@@ -665,18 +671,21 @@ class SyntheticDetector:
         return merged.select(np.argsort(merged.drone, kind="stable"))
 
 
-_DENSE_SAMPLES = 64  # outline vertices of a cut object (multiple of 4)
-_LINE_SAMPLES = (_DENSE_SAMPLES - 8) // 2  # per vertical edge of a pillar
+# Outline vertices of a cut object. An ellipse's 32-gon lies within 0.5 % of its radius of the
+# ellipse; a pillar's tangent lines need more, where a lens bends them near the border.
+_BODY_OUTLINE = 32
+_LINE_SAMPLES = 28  # per vertical edge of a pillar
 _ARC_SAMPLES = 4  # inner points per rim arc
 
 
 def _pillar_outline(pil: np.ndarray) -> np.ndarray:
-    """Silhouette polygons ``(Q, _DENSE_SAMPLES, 3)`` of pillars ``[x, y, r, z0, z1]`` ``(Q, 5)``
-    seen from the origin: one vertical tangent line from foot to top, the top rim's visible
-    arc, the other tangent line down, the foot rim's visible arc. Lines are sampled evenly in
-    elevation, where a wide-angle lens bends them most. A rim's near arc bounds the outline on
-    the side away from the eye (seen from below, the top's near arc is highest in the image);
-    seen from beyond a rim's plane, its far arc does."""
+    """Silhouette polygons ``(Q, 2 * (_LINE_SAMPLES + _ARC_SAMPLES), 3)`` of pillars
+    ``[x, y, r, z0, z1]`` ``(Q, 5)`` seen from the origin: one vertical tangent line from foot
+    to top, the top rim's visible arc, the other tangent line down, the foot rim's visible
+    arc. Lines are sampled evenly in elevation, where a wide-angle lens bends them most. A
+    rim's near arc bounds the outline on the side away from the eye (seen from below, the
+    top's near arc is highest in the image); seen from beyond a rim's plane, its far arc
+    does."""
     px, py, r, z0, z1 = (pil[:, k] for k in range(5))
     d = np.maximum(np.hypot(px, py), 1e-9)
     cos_g = np.minimum(r / d, 1.0)
