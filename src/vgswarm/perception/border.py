@@ -22,45 +22,48 @@ def visible_outline_box(
     and whether any part is inside ``(P,)``. ``corners_seen=False`` for a lens whose image
     corners see nothing (they then never count as covered)."""
     a = np.asarray(outline, dtype=float)
-    d = np.roll(a, -1, axis=1) - a  # edge k runs from vertex k to vertex k + 1
+    d = np.concatenate((a[:, 1:], a[:, :1]), axis=1) - a  # edge k: vertex k to vertex k + 1
     size = (float(width), float(height))
-    # Candidates for each coordinate, with masks: the vertices inside, then the crossings of
-    # the edges with the two border lines across that coordinate and with the two along it.
-    inside = (
-        (a[..., 0] >= 0.0) & (a[..., 0] <= size[0]) & (a[..., 1] >= 0.0) & (a[..., 1] <= size[1])
-    )
-    cand: list[list[np.ndarray]] = [[a[..., 0]], [a[..., 1]]]
-    ok: list[list[np.ndarray]] = [[inside], [inside]]
+    inside = ((a[..., 0] >= 0.0) & (a[..., 0] <= size[0]) & (a[..., 1] >= 0.0)
+              & (a[..., 1] <= size[1]))  # fmt: skip
+    lo = np.where(inside[..., None], a, np.inf).min(axis=1)  # (P, 2): u, v
+    hi = np.where(inside[..., None], a, -np.inf).max(axis=1)
+    # Only outlines that reach beyond a pair of border lines can cross them, and only those
+    # that reach beyond both lines of a corner can enclose it.
+    beyond = np.stack([a.min(axis=1) < 0.0, a.max(axis=1) > size], axis=-1).any(axis=0)  # (2, 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         for axis in (0, 1):
+            if not beyond[axis].any():
+                continue
             other = 1 - axis
             lines = np.array([0.0, size[axis]])
             t = (lines - a[..., axis, None]) / d[..., axis, None]  # (P, K, 2); NaN/inf: parallel
             at = a[..., other, None] + t * d[..., other, None]
             hit = (t >= 0.0) & (t <= 1.0) & (at >= 0.0) & (at <= size[other])
-            cand[axis].append(np.broadcast_to(lines, t.shape))
-            cand[other].append(at)
-            ok[axis].append(hit)
-            ok[other].append(hit)
-        if corners_seen:
-            # Even-odd rule: a ray from a corner towards +u crosses the outline an odd number of
-            # times when the corner is inside.
-            cu = np.array([0.0, size[0], 0.0, size[0]])[:, None]
-            cv = np.array([0.0, 0.0, size[1], size[1]])[:, None]
-            va, ua = a[:, None, :, 1], a[:, None, :, 0]
-            straddle = (va > cv) != (va + d[:, None, :, 1] > cv)
-            u_cross = ua + (cv - va) * d[:, None, :, 0] / d[:, None, :, 1]
-            odd = (np.count_nonzero(straddle & (u_cross > cu), axis=-1) % 2) == 1  # (P, 4)
-            cand[0].append(np.broadcast_to(cu[:, 0], odd.shape))
-            cand[1].append(np.broadcast_to(cv[:, 0], odd.shape))
-            ok[0].append(odd)
-            ok[1].append(odd)
-    n = a.shape[0]
-    box = np.empty((n, 4))
-    for axis in (0, 1):
-        c = np.concatenate([x.reshape(n, -1) for x in cand[axis]], axis=1)
-        m = np.concatenate([x.reshape(n, -1) for x in ok[axis]], axis=1)
-        box[:, axis] = np.where(m, c, np.inf).min(axis=1)
-        box[:, axis + 2] = np.where(m, c, -np.inf).max(axis=1)
-    any_inside = np.isfinite(box[:, 0])
+            lo[:, other] = np.minimum(lo[:, other], np.where(hit, at, np.inf).min(axis=(1, 2)))
+            hi[:, other] = np.maximum(hi[:, other], np.where(hit, at, -np.inf).max(axis=(1, 2)))
+            on_line = hit.any(axis=1)  # (P, 2): the outline reaches that border line in view
+            for k in (0, 1):
+                lo[:, axis] = np.where(
+                    on_line[:, k], np.minimum(lo[:, axis], lines[k]), lo[:, axis]
+                )
+                hi[:, axis] = np.where(
+                    on_line[:, k], np.maximum(hi[:, axis], lines[k]), hi[:, axis]
+                )
+            if corners_seen and axis == 1 and beyond[0].any():
+                # Even-odd rule along the top and bottom border lines: a corner is inside when
+                # an odd number of edges cross its line to the left of it (edges that straddle
+                # the line, so that a vertex touching it counts twice or not at all).
+                above = a[..., 1, None] > lines
+                straddle = above != ((a[..., 1] + d[..., 1])[..., None] > lines)
+                left_of_0 = np.count_nonzero(straddle & (at < 0.0), axis=1) % 2 == 1  # (P, 2)
+                left_of_w = np.count_nonzero(straddle & (at < size[0]), axis=1) % 2 == 1
+                for k in (0, 1):
+                    for corner_in, u in ((left_of_0[:, k], 0.0), (left_of_w[:, k], size[0])):
+                        lo[:, 0] = np.where(corner_in, np.minimum(lo[:, 0], u), lo[:, 0])
+                        hi[:, 0] = np.where(corner_in, np.maximum(hi[:, 0], u), hi[:, 0])
+                        lo[:, 1] = np.where(corner_in, np.minimum(lo[:, 1], lines[k]), lo[:, 1])
+                        hi[:, 1] = np.where(corner_in, np.maximum(hi[:, 1], lines[k]), hi[:, 1])
+    any_inside = np.isfinite(lo[:, 0])
+    box = np.concatenate([lo, hi], axis=1)
     return np.where(any_inside[:, None], box, 0.0), any_inside

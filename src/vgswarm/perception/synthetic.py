@@ -472,19 +472,21 @@ class SyntheticDetector:
         # Samples first: reductions over the leading axis run as whole-array operations
         # (a reduction over the short middle axis of (P, K, 2) is several times slower).
         pix_k = np.ascontiguousarray(pix.transpose(1, 0, 2))  # (K, P, 2)
-        raw = np.zeros((n * nc * m, 4))
-        raw[lin, :2] = pix_k.min(axis=0)
-        raw[lin, 2:] = pix_k.max(axis=0)
-        raw = raw.reshape(n, nc, m, 4)
+        box_p = np.concatenate([pix_k.min(axis=0), pix_k.max(axis=0)], axis=1)  # (P, 4)
         # A body wholly outside the image can still have a bounding box that overlaps it (one
         # right behind the camera surrounds the anti-axis); it needs a sample inside the image.
         u, v = pix_k[..., 0], pix_k[..., 1]
         inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=0)
+        trimmed, visible = self._trim_cut(scene, basis, ii, cc, mm, box_p, inside)
+        raw = np.zeros((n * nc * m, 4))
+        raw[lin] = box_p
+        clipped = np.minimum(np.maximum(raw, 0.0), self._hi)
+        clipped[lin[trimmed]] = visible
         seen = np.zeros(n * nc * m, dtype=bool)
         seen[lin] = inside
+        raw = raw.reshape(n, nc, m, 4)
+        clipped = clipped.reshape(n, nc, m, 4)
         seen = seen.reshape(n, nc, m)
-        clipped = np.minimum(np.maximum(raw, 0.0), self._hi)
-        self._trim_cut(scene, basis, raw, clipped, seen)
         return {
             "raw": raw,
             "clipped": clipped,
@@ -494,46 +496,47 @@ class SyntheticDetector:
             "exists": seen,
         }
 
-    def _trim_cut(self, scene: Scene, basis: tuple[np.ndarray, ...], raw: np.ndarray,
-                  clipped: np.ndarray, seen: np.ndarray) -> None:  # fmt: skip
-        """Trim boxes cut by the image border to the part of the object in view, in place.
+    def _trim_cut(
+        self, scene: Scene, basis: tuple[np.ndarray, ...], ii: np.ndarray, cc: np.ndarray,
+        mm: np.ndarray, box: np.ndarray, inside: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """Trim the projected boxes ``box (P, 4)`` of (observer ``ii``, camera ``cc``, object
+        ``mm``) that the image border cuts to the part of the object in view.
 
         Bodies cut by any border and pillars cut by a side border get a dense outline polygon
         (pillars cut only at the top or bottom are already exact: their samples slide along
-        their vertical lines into view). ``clipped`` becomes the visible part's box; in
-        ``raw``, an edge that the trimming moved inside the image takes its new place (the
-        noise then moves it as a free edge) and an edge on the border stays beyond it."""
-        w = float(self.rig.model.width)
+        their vertical lines into view). Returns which of the P boxes were trimmed and their
+        visible boxes; ``inside`` is updated in place, and in ``box`` an edge that the trimming
+        moved inside the image takes its new place (the noise then moves it as a free edge),
+        while an edge on the border stays beyond it."""
+        w, h = float(self.rig.model.width), float(self.rig.model.height)
         nb = scene.rel_pos.shape[1]
-        cut_any = np.any(np.abs(clipped - raw) > 0.0, axis=-1)
-        cut_side = (raw[..., 0] < 0.0) | (raw[..., 2] > w)
-        cut = seen & cut_any
-        cut[..., nb:] &= cut_side[..., nb:]
-        ii, cc, mm = np.nonzero(cut)
-        if not ii.size:
-            return
         body = mm < nb
-        size = (w, float(self.rig.model.height))
-        box = np.empty((ii.size, 4))
-        inside = np.empty(ii.size, dtype=bool)
-        if body.any():
-            o, e1, e2 = (x[ii[body], mm[body]] for x in basis)
+        cut_side = (box[:, 0] < 0.0) | (box[:, 2] > w)
+        cut = inside & (cut_side | (body & ((box[:, 1] < 0.0) | (box[:, 3] > h))))
+        sel = np.nonzero(cut)[0]
+        if not sel.size:
+            return sel, np.zeros((0, 4))
+        ci, cm, cb = cc[sel], mm[sel], body[sel]
+        vis = np.empty((sel.size, 4))
+        seen = np.empty(sel.size, dtype=bool)
+        if cb.any():
+            o, e1, e2 = (x[ii[sel[cb]], cm[cb]] for x in basis)
             pts = (o[:, None, :] + self._dense_cos[:, None] * e1[:, None, :]
                    + self._dense_sin[:, None] * e2[:, None, :])  # fmt: skip
-            box[body], inside[body] = visible_outline_box(
-                self._project_outline(pts, cc[body]), *size, corners_seen=self._corner_ray
+            vis[cb], seen[cb] = visible_outline_box(
+                self._project_outline(pts, ci[cb]), w, h, corners_seen=self._corner_ray
             )
-        if not body.all():
-            pil = scene.pillars[ii[~body], mm[~body] - nb]
-            box[~body], inside[~body] = visible_outline_box(
-                self._project_outline(_pillar_outline(pil), cc[~body]), *size,
+        if not cb.all():
+            pil = scene.pillars[ii[sel[~cb]], cm[~cb] - nb]
+            vis[~cb], seen[~cb] = visible_outline_box(
+                self._project_outline(_pillar_outline(pil), ci[~cb]), w, h,
                 corners_seen=self._corner_ray,
             )  # fmt: skip
-        seen[ii, cc, mm] = inside
-        clipped[ii, cc, mm] = box
-        old = raw[ii, cc, mm]
-        moved_in = (box > 0.0) & (box < self._hi)
-        raw[ii, cc, mm] = np.where(moved_in, box, old)
+        inside[sel] = seen
+        moved_in = (vis > 0.0) & (vis < self._hi)
+        box[sel] = np.where(moved_in, vis, box[sel])
+        return sel, vis
 
     def _project_outline(self, pts: np.ndarray, cams: np.ndarray) -> np.ndarray:
         """Pixels ``(Q, K, 2)`` of body-frame outline points ``(Q, K, 3)`` in cameras ``(Q,)``."""
