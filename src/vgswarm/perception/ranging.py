@@ -20,9 +20,9 @@ better (2.4 % vs 2.6 %). The area law of eq. 3 is still fitted and can be chosen
 (``VisionConfig(drone_measure="area")``). A box cut by the left or right image border uses its
 height, one cut at the top or bottom its width; cut on both, it is flagged unreliable (the
 Kalman filter then trusts it 25x less). So is a box cut by one border whose cut side spans less
-than half the drone (its width against its height and the class's shape): the drone's centre is
-then out of view, and the box bounds only an end of it (as a real detector's box does), so its
-other side is short too.
+than 0.8 of half the drone (its width against its height and the class's shape): the centre is
+out of view, and the box bounds only an end of the drone (as a real detector's box does), so
+its other side is short too.
 
 Pillars are usually cut at the top: by default their distance comes from where the pillar
 meets the ground (the bottom edge of the box, seen from the drone's own altitude above flat
@@ -407,9 +407,9 @@ class Ranger:
                                                                  measure))  # fmt: skip
         # A box cut by one border bounds the part in view. Its other side is the whole drone's
         # only while the drone's centre is in view, when the cut side still spans at least half
-        # the drone. Otherwise the box shows an end of the drone, both sides shrink, and the
-        # range would come out too long.
-        # half the width the height implies, and half the height the width implies
+        # the drone (half the width its height implies, or the height its width implies).
+        # Otherwise the box shows an end of the drone, both sides shrink, and the range would
+        # come out too long.
         implied_w = 0.5 * self._aspect[cls] * g["h_eq"]
         implied_h = 0.5 * g["w_eq"] / self._aspect[cls]
         whole = np.where(cut_lr, g["w_eq"] >= _WHOLE_FRACTION * implied_w,

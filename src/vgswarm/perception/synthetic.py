@@ -4,8 +4,10 @@ Every body is a solid whose silhouette is sampled and pushed through the camera 
 of the four cameras: drones are ellipsoids (width ``size``, height ``size * height_ratio``; an
 ellipsoid's outline does not change with the drone's yaw, as a quadcopter's roughly does not),
 pillars are vertical cylinders from the ground to their top. The box is the bounding box of the
-projected samples, clipped at the image border. All samples are points of the solid, so the box
-never exceeds the exact one; the samples sit on the silhouette's horizontal and vertical
+projected samples, clipped at the image border; a box the border cuts is then trimmed to the part
+of the object in view (a dense outline clipped to the image, :mod:`vgswarm.perception.border`),
+as a real detector's box is. All samples are points of the solid, so the box never exceeds the
+exact one; the samples sit on the silhouette's horizontal and vertical
 extremes (ellipsoid: tangent points; pillar: both vertical edges at foot, eye level and top,
 and the nearest points of foot and top rims), which makes boxes exact for objects at eye level.
 Pillar samples outside the vertical field of view slide along their vertical line to its edge
@@ -708,23 +710,22 @@ def _pillar_outline(pil: np.ndarray) -> np.ndarray:
     inner = np.arange(1, _ARC_SAMPLES + 1) / (_ARC_SAMPLES + 1)
 
     def rim(psi: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Points at rim angles ``psi (Q, S)`` and heights ``z`` (broadcast to it)."""
+        psi = np.broadcast_to(psi, np.broadcast_shapes(psi.shape, z.shape))
         c, sn = np.cos(psi), np.sin(psi)
         out = np.empty((*psi.shape, 3))
         out[..., 0] = px[:, None] + r[:, None] * (c * tx[:, None] + sn * nx[:, None])
         out[..., 1] = py[:, None] + r[:, None] * (c * ty[:, None] + sn * ny[:, None])
-        out[..., 2] = np.broadcast_to(z[:, None], psi.shape)
+        out[..., 2] = z
         return out
 
     gg = g[:, None]
-    line_a = rim(np.broadcast_to(gg, z_up.shape), np.zeros(len(pil)))
-    line_a[..., 2] = z_up
-    line_b = rim(np.broadcast_to(-gg, z_up.shape), np.zeros(len(pil)))
-    line_b[..., 2] = z_up[:, ::-1]
     # top arc from +g to -g (near side, through 0; far side, through pi), foot arc back
     top_psi = np.where((z1 > 0)[:, None], gg - 2 * gg * inner, gg + (2 * np.pi - 2 * gg) * inner)
     foot_psi = np.where((z0 < 0)[:, None], -gg + 2 * gg * inner,
                         -gg - (2 * np.pi - 2 * gg) * inner)  # fmt: skip
-    return np.concatenate([line_a, rim(top_psi, z1), line_b, rim(foot_psi, z0)], axis=1)
+    return np.concatenate([rim(gg, z_up), rim(top_psi, z1[:, None]), rim(-gg, z_up[:, ::-1]),
+                           rim(foot_psi, z0[:, None])], axis=1)  # fmt: skip
 
 
 def _overlapping_pairs(grp: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
