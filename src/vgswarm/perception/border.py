@@ -42,28 +42,28 @@ def visible_outline_box(
             hit = (t >= 0.0) & (t <= 1.0) & (at >= 0.0) & (at <= size[other])
             lo[:, other] = np.minimum(lo[:, other], np.where(hit, at, np.inf).min(axis=(1, 2)))
             hi[:, other] = np.maximum(hi[:, other], np.where(hit, at, -np.inf).max(axis=(1, 2)))
-            on_line = hit.any(axis=1)  # (P, 2): the outline reaches that border line in view
-            for k in (0, 1):
-                lo[:, axis] = np.where(
-                    on_line[:, k], np.minimum(lo[:, axis], lines[k]), lo[:, axis]
-                )
-                hi[:, axis] = np.where(
-                    on_line[:, k], np.maximum(hi[:, axis], lines[k]), hi[:, axis]
-                )
+            # the border line itself, where the outline reaches it in view
+            on_line = hit.any(axis=1)  # (P, 2)
+            lo[:, axis] = np.minimum(lo[:, axis], np.where(on_line, lines, np.inf).min(axis=1))
+            hi[:, axis] = np.maximum(hi[:, axis], np.where(on_line, lines, -np.inf).max(axis=1))
             if corners_seen and axis == 1 and beyond[0].any():
                 # Even-odd rule along the top and bottom border lines: a corner is inside when
                 # an odd number of edges cross its line to the left of it (edges that straddle
                 # the line, so that a vertex touching it counts twice or not at all).
                 above = a[..., 1, None] > lines
                 straddle = above != ((a[..., 1] + d[..., 1])[..., None] > lines)
-                left_of_0 = np.count_nonzero(straddle & (at < 0.0), axis=1) % 2 == 1  # (P, 2)
-                left_of_w = np.count_nonzero(straddle & (at < size[0]), axis=1) % 2 == 1
-                for k in (0, 1):
-                    for corner_in, u in ((left_of_0[:, k], 0.0), (left_of_w[:, k], size[0])):
-                        lo[:, 0] = np.where(corner_in, np.minimum(lo[:, 0], u), lo[:, 0])
-                        hi[:, 0] = np.where(corner_in, np.maximum(hi[:, 0], u), hi[:, 0])
-                        lo[:, 1] = np.where(corner_in, np.minimum(lo[:, 1], lines[k]), lo[:, 1])
-                        hi[:, 1] = np.where(corner_in, np.maximum(hi[:, 1], lines[k]), hi[:, 1])
+                corner_in = np.stack(
+                    [
+                        np.count_nonzero(straddle & (at < u), axis=1) % 2 == 1
+                        for u in (0.0, size[0])
+                    ],
+                    axis=1,
+                ).reshape(-1, 4)  # (P, 4): (0, 0), (0, h), (w, 0), (w, h)
+                cu = np.array([0.0, 0.0, size[0], size[0]])
+                cv = np.array([0.0, size[1], 0.0, size[1]])
+                for k, c in ((0, cu), (1, cv)):
+                    lo[:, k] = np.minimum(lo[:, k], np.where(corner_in, c, np.inf).min(axis=1))
+                    hi[:, k] = np.maximum(hi[:, k], np.where(corner_in, c, -np.inf).max(axis=1))
     any_inside = np.isfinite(lo[:, 0])
     box = np.concatenate([lo, hi], axis=1)
     return np.where(any_inside[:, None], box, 0.0), any_inside
