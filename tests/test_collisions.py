@@ -35,3 +35,33 @@ def test_monitor_counts_onsets_not_contact_steps():
     counts = mon.counts()
     assert counts["captor-obstacle"] == 1 and counts["captor-target"] == 1
     assert mon.captor_collisions() == 4
+
+
+def test_skipping_the_check_while_apart_never_changes_what_is_counted():
+    # Bodies on random walks at bounded speed through a field of pillars: checking only the
+    # ticks the monitor cannot rule out gives the same events as checking every step.
+    rng = np.random.default_rng(3)
+    b, substeps, dt, vmax = 6, 5, 0.01, np.full(6, 3.0)
+    radius = np.full(b, 0.3)
+    obstacles = np.array([[2.0, 0.0, 0.4, 5.0], [-2.0, 1.0, 0.3, 0.5]])
+    present = np.ones(b, dtype=bool)
+    every, skipping = CollisionMonitor(4, b, 2), CollisionMonitor(4, b, 2)
+    position = rng.uniform(-3, 3, (b, 3)) * [1, 1, 0.2] + [0, 0, 1]
+    velocity = np.zeros((b, 3))
+    skipped = 0
+    for tick in range(400):
+        if tick == 200:
+            present[2] = False
+        check = not skipping.apart_for(position, radius, present, obstacles, vmax * substeps * dt)
+        skipped += not check
+        for sub in range(substeps):
+            velocity = np.clip(velocity + rng.normal(0, 2.0, (b, 3)) * dt, -1.7, 1.7)
+            velocity -= 0.2 * position * dt  # stay near the origin
+            position = position + velocity * dt
+            t = (tick * substeps + sub + 1) * dt
+            every.update(t, position, radius, present, obstacles)
+            if check:
+                skipping.update(t, position, radius, present, obstacles)
+    assert len(every.events) > 10
+    assert 0 < skipped < 400
+    assert skipping.events == every.events

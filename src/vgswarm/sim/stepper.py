@@ -219,6 +219,11 @@ class SwarmStepper:
             self.time_s, s.position[n], captor_positions, self.obstacles
         )
         first_event = len(self.monitor.events)
+        # Speeds never exceed their limits, so far-apart bodies cannot touch within this tick.
+        check = not self.monitor.apart_for(
+            s.position, self.radius, self.visible, self.obstacles,
+            self.params.max_speed * (substeps * dt_phys),
+        )  # fmt: skip
         setpoint, yaw_setpoint = self._setpoint, self._yaw_setpoint
         for sub in range(substeps):
             step = k * substeps + sub
@@ -232,9 +237,10 @@ class SwarmStepper:
             setpoint[:n][self.landing, 2] = -LAND_SPEED_MPS
             world_sp = command_to_world(setpoint, s.yaw, self._body_frame)
             step_vehicles(s, world_sp, yaw_setpoint, self.params, dt_phys)
-            self.monitor.update(
-                (step + 1) * dt_phys, s.position, self.radius, self.visible, self.obstacles
-            )
+            if check:
+                self.monitor.update(
+                    (step + 1) * dt_phys, s.position, self.radius, self.visible, self.obstacles
+                )
         self.tick += 1
         self._perception = None
         if not self.done:
