@@ -225,6 +225,7 @@ class SwarmStepper:
             self.params.max_speed * (substeps * dt_phys),
         )  # fmt: skip
         setpoint, yaw_setpoint = self._setpoint, self._yaw_setpoint
+        any_failed = bool(self.failed.any())  # faults change between ticks only
         for sub in range(substeps):
             step = k * substeps + sub
             while self._pending and self._pending[0][0] <= step:
@@ -232,9 +233,10 @@ class SwarmStepper:
             setpoint[:n] = self._applied_vel
             yaw_setpoint[:n] = self._applied_yaw_rate
             # Failure overrides whatever command is still in flight.
-            setpoint[:n][self.failed] = 0.0
-            yaw_setpoint[:n][self.failed] = 0.0
-            setpoint[:n][self.landing, 2] = -LAND_SPEED_MPS
+            if any_failed:
+                setpoint[:n][self.failed] = 0.0
+                yaw_setpoint[:n][self.failed] = 0.0
+                setpoint[:n][self.landing, 2] = -LAND_SPEED_MPS
             world_sp = command_to_world(setpoint, s.yaw, self._body_frame)
             step_vehicles(s, world_sp, yaw_setpoint, self.params, dt_phys)
             if check:

@@ -72,12 +72,13 @@ def step_vehicles(
     scale = np.minimum(1.0, params.max_speed / np.maximum(speed_sp, 1e-12))
     v_sp = velocity_setpoint_world * scale[:, None]
 
-    accel = (v_sp - state.velocity) / params.tau[:, None]
+    to_setpoint = v_sp - state.velocity
+    accel = to_setpoint / params.tau[:, None]
     accel_norm = norm(accel, axis=1)
     accel *= np.minimum(1.0, params.max_accel / np.maximum(accel_norm, 1e-12))[:, None]
     # Never overshoot the set-point within one step (dt may exceed tau).
     dv = accel * dt
-    overshoot = norm(dv, axis=1) > norm(v_sp - state.velocity, axis=1)
+    overshoot = norm(dv, axis=1) > norm(to_setpoint, axis=1)
     new_velocity = np.where(overshoot[:, None], v_sp, state.velocity + dv)
 
     speed = norm(new_velocity, axis=1)
@@ -85,12 +86,14 @@ def step_vehicles(
     position = state.position + new_velocity * dt
     # The ground stops descent: a landed vehicle rests at z = 0.
     grounded = position[:, 2] < 0.0
-    position[grounded, 2] = 0.0
-    new_velocity[grounded, 2] = np.maximum(new_velocity[grounded, 2], 0.0)
+    if grounded.any():
+        position[grounded, 2] = 0.0
+        new_velocity[grounded, 2] = np.maximum(new_velocity[grounded, 2], 0.0)
     state.velocity = new_velocity
     state.position = position
 
-    yr_sp = np.clip(yaw_rate_setpoint, -params.max_yaw_rate, params.max_yaw_rate)
+    # np.clip's own arithmetic, without its dispatch (this runs at every physics step)
+    yr_sp = np.minimum(np.maximum(yaw_rate_setpoint, -params.max_yaw_rate), params.max_yaw_rate)
     alpha = np.minimum(1.0, dt / params.yaw_tau)
     state.yaw_rate = state.yaw_rate + (yr_sp - state.yaw_rate) * alpha
     state.yaw = (state.yaw + state.yaw_rate * dt + np.pi) % (2.0 * np.pi) - np.pi
