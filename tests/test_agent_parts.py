@@ -36,6 +36,25 @@ def test_compact_keeps_order_and_drops_unused_columns():
     assert r[0].tolist() == [1.0, 3.0] and r[1, 0] == 7.0
 
 
+def test_compact_matches_a_row_by_row_gather_for_any_mask():
+    rng = np.random.default_rng(4)
+    for prefix in (True, False):
+        counts = rng.integers(0, 6, 5)
+        keep = np.arange(6)[None, :] < counts[:, None]
+        if not prefix:
+            keep = rng.random((5, 6)) < 0.4
+        pos, rad = rng.normal(size=(5, 6, 3)), rng.random((5, 6))
+        p, r, k = compact(keep, pos, rad)
+        width = keep.sum(axis=1).max()
+        for row in range(5):
+            order = np.concatenate([np.flatnonzero(keep[row]), np.flatnonzero(~keep[row])])
+            assert np.array_equal(p[row], pos[row, order[:width]])
+            assert np.array_equal(r[row], rad[row, order[:width]])
+            assert np.array_equal(k[row], keep[row, order[:width]])
+        # a copy: the caller may write into what it gets back
+        assert not np.shares_memory(p, pos) and not np.shares_memory(r, rad)
+
+
 def test_within():
     pts = np.array([[0.0, 0.0], [5.0, 0.0]])
     centres = np.array([[[0.3, 0.0, 0.0], [9.0, 9.0, 0.0]]])

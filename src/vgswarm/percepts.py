@@ -20,12 +20,13 @@ def compact(keep: np.ndarray, positions: np.ndarray, radius: np.ndarray):
     width = int(keep.sum(axis=1).max(initial=0))
     if width == keep.shape[1]:
         return positions, radius, keep
+    if keep.shape[1] < 2 or not (keep[:, 1:] & ~keep[:, :-1]).any():
+        # Every row's kept objects already come first (sensors fill rows from the front):
+        # the first ``width`` columns are what the gather below would pick.
+        return positions[:, :width].copy(), radius[:, :width].copy(), keep[:, :width].copy()
     order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
-    return (
-        np.take_along_axis(positions, order[..., None], axis=1),
-        np.take_along_axis(radius, order, axis=1),
-        np.take_along_axis(keep, order, axis=1),
-    )
+    rows = np.arange(keep.shape[0])[:, None]
+    return positions[rows, order], radius[rows, order], keep[rows, order]
 
 
 def within(points: np.ndarray, centres: np.ndarray, reach: np.ndarray) -> np.ndarray:
@@ -54,7 +55,8 @@ def sanitised(p: Perception) -> Perception:
     tmask = p.target_mask & np.isfinite(p.targets).all(axis=-1)
     nmask = p.neighbour_mask & np.isfinite(p.neighbours).all(axis=-1)
     omask = p.obstacle_mask & np.isfinite(p.obstacles).all(axis=-1) & np.isfinite(p.obstacle_radius)
-    radius = np.where(omask, np.maximum(np.nan_to_num(p.obstacle_radius), MIN_PILLAR_RADIUS_M), 1.0)
+    # a kept radius is finite (omask says so); the others are replaced whatever they hold
+    radius = np.where(omask, np.maximum(p.obstacle_radius, MIN_PILLAR_RADIUS_M), 1.0)
     targets, _, tmask = compact(tmask, p.targets, tmask.astype(float))
     neighbours, _, nmask = compact(nmask, p.neighbours, nmask.astype(float))
     obstacles, radius, omask = compact(omask, p.obstacles, radius)
