@@ -1,6 +1,7 @@
 """`vgswarm animate`: a GIF from a short run, and clear errors."""
 
 import shutil
+from pathlib import Path
 
 import pytest
 import typer
@@ -63,6 +64,16 @@ def test_errors(run_dir, tmp_path, monkeypatch):
         animate_run(run_dir, tmp_path / "a.avi")
     with pytest.raises(ConfigError, match="every"):
         animate_run(run_dir, tmp_path / "a.gif", every=0)
+    # the missing input is named as the run, not as the (default) output folder inside it
+    with pytest.raises(ConfigError, match="run directory .* does not exist"):
+        animate_run(tmp_path / "nope", None)
+    with pytest.raises(ConfigError, match="cannot be written"):
+        animate_run(run_dir, Path("/proc/a.gif"))
+    odd = tmp_path / "odd"
+    shutil.copytree(run_dir, odd)
+    (odd / "config.json").write_text("[1]")
+    with pytest.raises(ConfigError, match="does not hold a run's config"):
+        animate_run(odd, tmp_path / "b.gif")
     monkeypatch.setattr(shutil, "which", lambda name: None)
     with pytest.raises(ConfigError, match="MP4 needs ffmpeg"):
         animate_run(run_dir, tmp_path / "a.mp4")

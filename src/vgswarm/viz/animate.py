@@ -24,6 +24,7 @@ from matplotlib.collections import PatchCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
+from vgswarm.atomic import ensure_writable_dir
 from vgswarm.errors import ConfigError
 from vgswarm.interface import Behaviour
 from vgswarm.results import CONFIG, SUMMARY, TRAJECTORY, load_trajectory
@@ -50,9 +51,15 @@ def _load_run(run_dir: Path) -> tuple[dict[str, Any], dict[str, np.ndarray], dic
         traj = load_trajectory(run_dir / TRAJECTORY)
     except (OSError, ValueError, KeyError) as err:
         raise ConfigError(f"cannot read the run in {str(run_dir)!r}: {err}") from None
+    if not isinstance(config, dict):
+        raise ConfigError(f"{str(run_dir / CONFIG)!r} does not hold a run's config (a JSON object)")
     summary_path = run_dir / SUMMARY
-    summary = json.loads(summary_path.read_text(encoding="utf-8")) if summary_path.is_file() else {}
-    return config, traj, summary
+    try:
+        text = summary_path.read_text(encoding="utf-8") if summary_path.is_file() else "{}"
+        summary = json.loads(text)
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"cannot read {str(summary_path)!r}: {err}") from None
+    return config, traj, summary if isinstance(summary, dict) else {}
 
 
 def pattern_contours(
@@ -184,9 +191,11 @@ def animate_run(
     run_dir = Path(run_dir)
     out = Path(out) if out is not None else run_dir / "animation.gif"
     suffix = _check_format(out)
+    # the run first: with the default output inside it, a missing run is the error to report
+    config, traj, summary = _load_run(run_dir)
     if not out.parent.is_dir():
         raise ConfigError(f"output folder {str(out.parent)!r} does not exist")
-    config, traj, summary = _load_run(run_dir)
+    ensure_writable_dir(out.parent)
 
     scenario = config.get("scenario", {})
     safe = float(scenario.get("safe_distance_m", 3.0))
