@@ -1,9 +1,11 @@
 import json
+import sys
 
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
+from vgswarm import cli
 from vgswarm.cli import app
 from vgswarm.results import load_trajectory
 
@@ -219,3 +221,45 @@ def test_stage_timing_is_found_through_sensor_wrappers():
 
     assert _stage_timing(RangeGatedSensor(Timed(), 10.0)) == {"render_ms": 1.5, "ticks": 2.0}
     assert _stage_timing(RangeGatedSensor(object(), 10.0)) is None
+
+
+def test_a_wrong_ranging_file_is_one_line(tmp_path):
+    bad = tmp_path / "r.json"
+    bad.write_text('{"alpha": "x"}')
+    res = _invoke("run", "--ranging", str(bad), "--duration", "1", "--out", str(tmp_path / "o"))
+    assert res.exit_code == 2 and "not a valid ranging model" in res.output
+    assert len(res.output.strip().splitlines()) == 1 and "errors.pydantic.dev" not in res.output
+
+
+def test_record_is_checked_before_the_episode_runs(tmp_path, monkeypatch):
+    import vgswarm.sim.engine as engine
+
+    def never(*a, **k):
+        raise AssertionError("the episode ran")
+
+    monkeypatch.setattr(engine, "run_episode", never)
+    res = _invoke("run", "--record", "/proc/x.rrd", "--out", str(tmp_path / "o"))
+    assert res.exit_code == 2 and "cannot be written" in res.output
+    monkeypatch.setattr(cli.importlib.util, "find_spec", lambda name: None)
+    res = _invoke("run", "--record", str(tmp_path / "x.rrd"), "--out", str(tmp_path / "o"))
+    assert res.exit_code == 2 and "needs the viz extra" in res.output
+
+
+def test_a_missing_extra_is_named_not_a_traceback(monkeypatch, capsys):
+    import vgswarm.detector.evaluate as evaluate
+
+    def no_runtime(*a, **k):
+        raise ModuleNotFoundError("No module named 'onnxruntime'", name="onnxruntime")
+
+    monkeypatch.setattr(evaluate, "evaluate", no_runtime)
+    monkeypatch.setattr(sys, "argv", ["vgswarm", "eval-detector", "--data", "nowhere"])
+    with pytest.raises(SystemExit) as stop:
+        cli.main()
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "error: this command needs 'onnxruntime', from the vision extra: "
+        "pip install 'vgswarm[vision]'"
+    )
+    # a module no extra provides is a bug, not a missing extra: it is not disguised
+    assert cli.missing_extra_message(ModuleNotFoundError("x", name="vgswarm.nothing")) is None

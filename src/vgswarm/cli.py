@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -88,8 +89,13 @@ def run_cmd(
         from vgswarm.atomic import ensure_writable_dir
 
         ensure_writable_dir(out_dir)
-        if record is not None and record.suffix != ".rrd":
-            _fail(f"--record expects a .rrd file name, got {str(record)!r}")
+        if record is not None:
+            # checked before the episode runs: a long run must not end in a lost recording
+            if record.suffix != ".rrd":
+                _fail(f"--record expects a .rrd file name, got {str(record)!r}")
+            if importlib.util.find_spec("rerun") is None:
+                _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
+            ensure_writable_dir(record.parent)
         episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
         extra = None
         if record is not None:
@@ -236,6 +242,40 @@ def _register_plugins() -> None:
 _register_plugins()
 
 
+# The optional extras (pyproject.toml) and the top-level modules that only they install.
+EXTRA_OF_MODULE = {
+    "onnxruntime": "vision",
+    "moderngl": "vision",
+    "glcontext": "vision",
+    "torch": "train",
+    "torchvision": "train",
+    "ultralytics": "train",
+    "onnx": "train",
+    "onnxslim": "train",
+    "imageio": "viz",
+    "rerun": "viz",
+    "pettingzoo": "rl",
+    "gymnasium": "rl",
+    "dask": "cluster",
+    "distributed": "cluster",
+    "msgpack": "airsim",
+    "pymavlink": "px4",
+}
+
+
+def missing_extra_message(err: ImportError) -> str | None:
+    """The one-line advice for a module that an optional extra installs, else None."""
+    name = (getattr(err, "name", None) or "").split(".")[0]
+    extra = EXTRA_OF_MODULE.get(name)
+    if extra is None:
+        return None
+    hint = " (install torch first: docs/detector.md)" if extra == "train" else ""
+    return (
+        f"this command needs {name!r}, from the {extra} extra: "
+        f"pip install 'vgswarm[{extra}]'{hint}"
+    )
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
@@ -243,6 +283,12 @@ def main() -> None:
     except KeyboardInterrupt:
         typer.echo("error: interrupted", err=True)
         sys.exit(130)
+    except ImportError as err:
+        message = missing_extra_message(err)
+        if message is None:
+            raise
+        typer.echo(f"error: {message}", err=True)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

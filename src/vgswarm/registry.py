@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from vgswarm.config import ScenarioSpec
-from vgswarm.errors import ConfigError
+from vgswarm.errors import ConfigError, first_validation_error
 from vgswarm.interface import Controller
 from vgswarm.sim.engine import Sensor
 
@@ -41,9 +41,7 @@ def _vision(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None =
         try:
             config = config.with_noise(DetectorNoise(**{**DetectorNoise().model_dump(), **noise}))
         except ValidationError as err:
-            first = err.errors()[0]
-            where = ".".join(str(p) for p in first["loc"])
-            raise ConfigError(f"detector noise {where}: {first['msg']}") from None
+            raise ConfigError(f"detector noise {first_validation_error(err)}") from None
     try:
         sensor = VisionSensor(config)
     except (RangingModelError, OSError) as err:

@@ -47,6 +47,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from vgswarm.errors import first_validation_error
 from vgswarm.geometry import norm
 from vgswarm.perception.camera import (
     CAMERA_KINDS,
@@ -213,7 +214,9 @@ class RangingModel(BaseModel):
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            raise RangingModelError(f"{source} is not a valid ranging model: {exc}") from exc
+            raise RangingModelError(
+                f"{source} is not a valid ranging model: {first_validation_error(exc)}"
+            ) from None
 
     @classmethod
     def load(cls, path: str | Path) -> RangingModel:
