@@ -65,7 +65,7 @@ def test_errors(run_dir, tmp_path, monkeypatch):
     with pytest.raises(ConfigError, match="every"):
         animate_run(run_dir, tmp_path / "a.gif", every=0)
     # the missing input is named as the run, not as the (default) output folder inside it
-    with pytest.raises(ConfigError, match="run directory .* does not exist"):
+    with pytest.raises(ConfigError, match=r"run directory .* does not exist"):
         animate_run(tmp_path / "nope", None)
     with pytest.raises(ConfigError, match="cannot be written"):
         animate_run(run_dir, Path("/proc/a.gif"))
