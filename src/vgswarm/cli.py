@@ -271,8 +271,7 @@ def missing_extra_message(err: ImportError) -> str | None:
         return None
     hint = " (install torch first: docs/detector.md)" if extra == "train" else ""
     return (
-        f"this command needs {name!r}, from the {extra} extra: "
-        f"pip install 'vgswarm[{extra}]'{hint}"
+        f"this command needs {name!r}, from the {extra} extra: pip install 'vgswarm[{extra}]'{hint}"
     )
 
 
