@@ -9,6 +9,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from vgswarm.atomic import ensure_writable_dir
 from vgswarm.errors import VgswarmError
 
 
@@ -54,17 +55,27 @@ def register(app: typer.Typer) -> None:
         from vgswarm.perception.camera import CAMERA_NAMES
         from vgswarm.perception.render import Renderer, RenderScene, save_png, split_stitched
 
-        if time < 0:
-            _fail("--time must be >= 0")
+        if not np.isfinite(time) or time < 0:
+            _fail(f"--time must be a finite number of seconds >= 0, got {time}")
+        if seed < 0:
+            _fail(f"--seed must be a non-negative integer, got {seed}")
         try:
+            picked = [int(x) for x in drones.split(",") if x.strip()]
+        except ValueError:
+            _fail(f"--drones expects comma-separated captor indices, got {drones!r}")
+        try:
+            ensure_writable_dir(out)
             world = world_at(scenario, time, seed, set_)
-        except Exception as exc:
+        except (VgswarmError, ValueError) as exc:
             _fail(str(exc))
-        obs = [int(x) for x in drones.split(",") if x.strip()] or list(range(world.n_captors))
+        wrong = [o for o in picked if not 0 <= o < world.n_captors]
+        if wrong:
+            last = world.n_captors - 1
+            _fail(f"--drones: no captor {wrong[0]}; {scenario!r} has captors 0-{last}")
+        obs = picked or list(range(world.n_captors))
         renderer = Renderer()
         scene = RenderScene.from_world(world)
         frames = renderer.render(scene, obs)
-        out.mkdir(parents=True, exist_ok=True)
         boxes = {}
         for o, f in zip(obs, frames, strict=True):
             save_png(str(out / f"drone{o}_stitched.png"), f)
@@ -96,6 +107,8 @@ def register(app: typer.Typer) -> None:
 
         if min(train, val, test) < 0 or crop < 32 or crop > 960:
             _fail("frame counts must be >= 0 and --crop within [32, 960]")
+        if seed < 0:
+            _fail(f"--seed must be a non-negative integer, got {seed}")
         cfg = DatasetConfig(seed=seed, train_frames=train, val_frames=val, test_frames=test,
                             crop=crop)  # fmt: skip
         try:
@@ -147,9 +160,13 @@ def register(app: typer.Typer) -> None:
         """AP50 / AP50-95 on held-out rendered frames with the run-time path (onnxruntime)."""
         from vgswarm.detector.evaluate import evaluate
 
+        if limit is not None and limit < 1:
+            _fail(f"--limit must be at least 1, got {limit}")
+        if threads < 1:
+            _fail(f"--threads must be at least 1, got {threads}")
         try:
             res = evaluate(model, data, split, limit, threads)
-        except FileNotFoundError as exc:
+        except (FileNotFoundError, VgswarmError) as exc:
             _fail(str(exc))
         from vgswarm.detector.dataset import DATASET_VERSION
 

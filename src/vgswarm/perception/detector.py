@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vgswarm.errors import ConfigError
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.synthetic import DetectionTable
 
@@ -138,9 +139,13 @@ class OnnxDetector:
         opts.intra_op_num_threads = int(threads)
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
-        self.session = ort.InferenceSession(
-            str(self.path), opts, providers=providers or ["CPUExecutionProvider"]
-        )
+        try:
+            self.session = ort.InferenceSession(
+                str(self.path), opts, providers=providers or ["CPUExecutionProvider"]
+            )
+        except Exception as err:  # onnxruntime's own error types (InvalidProtobuf, Fail, ...)
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise ConfigError(f"cannot load the detector model {self.path}: {first}") from None
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.input_shape = (int(inp.shape[2]), int(inp.shape[3]))  # (h, w)
