@@ -263,3 +263,18 @@ def test_a_missing_extra_is_named_not_a_traceback(monkeypatch, capsys):
     )
     # a module no extra provides is a bug, not a missing extra: it is not disguised
     assert cli.missing_extra_message(ModuleNotFoundError("x", name="vgswarm.nothing")) is None
+
+
+def test_the_gallery_panels_share_the_colour_bar_scale(tmp_path, monkeypatch):
+    from matplotlib.collections import QuadMesh
+    from matplotlib.figure import Figure
+
+    from vgswarm.viz.field import field_gallery
+
+    seen = []
+    monkeypatch.setattr(Figure, "savefig", lambda fig, path, **kw: seen.append(fig))
+    field_gallery(tmp_path / "g.png")
+    panels = seen[0].axes[:4]  # the fifth axes is the colour bar
+    meshes = [c for ax in panels for c in ax.collections if isinstance(c, QuadMesh)]
+    assert len(meshes) == 4
+    assert len({m.get_clim() for m in meshes}) == 1

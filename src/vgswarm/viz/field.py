@@ -100,13 +100,19 @@ def field_gallery(path: str | Path, field_params: FieldParams | None = None) -> 
         ("conical lane", np.array([0.0, 2.0]), cone),
     ]
     fig, axes = plt.subplots(2, 2, figsize=(10, 10), dpi=100)
-    info = {}
+    info, meshes = {}, []
     for ax, (title, target, obs) in zip(axes.ravel(), cases, strict=True):
         res = plot_field(ax, target, obs, field_params, title=title)
         ratio = res["y_extent_m"] / res["x_extent_m"]
         ax.set_title(f"{title}: along/across {ratio:.2f}", fontsize=10)
         info[title] = {k: v for k, v in res.items() if k != "mesh"} | {"ratio_y_x": ratio}
-    fig.colorbar(res["mesh"], ax=axes, shrink=0.6, label="M (eq. 8)")
+        meshes.append(res["mesh"])
+    # One colour scale for all panels, so that the one colour bar reads right on each.
+    lo = min(float(np.min(m.get_array())) for m in meshes)
+    hi = max(float(np.max(m.get_array())) for m in meshes)
+    for mesh in meshes:
+        mesh.set_clim(lo, hi)
+    fig.colorbar(meshes[-1], ax=axes, shrink=0.6, label="M (eq. 8)")
     fig.savefig(path)
     plt.close(fig)
     return info
