@@ -160,6 +160,23 @@ def test_calibrate_then_fly_with_the_file(tmp_path):
         "run", "--duration", "1", "--ranging", str(path), "--out", str(tmp_path / "r"), "--json"
     )
     assert res.exit_code == 0, res.output
+    saved = json.loads((tmp_path / "r" / "config.json").read_text())["perception_config"]
+    assert saved["ranging_path"] == str(path) and saved["camera_model"] == "equidistant"
+
+
+def test_another_lens_is_calibrated_and_flown(tmp_path):
+    path = tmp_path / "pinhole.json"
+    res = _invoke("calibrate", "--camera-model", "pinhole", "--out", str(path))
+    assert res.exit_code == 0 and "--camera-model pinhole" in res.output
+    fly = ["run", "--duration", "1", "--ranging", str(path), "--out", str(tmp_path / "r")]
+    res = _invoke(*fly)
+    assert res.exit_code == 2 and "vgswarm run --camera-model pinhole" in res.output
+    res = _invoke(*fly, "--camera-model", "pinhole", "--json")
+    assert res.exit_code == 0, res.output
+    saved = json.loads((tmp_path / "r" / "config.json").read_text())["perception_config"]
+    assert saved["camera_model"] == "pinhole"
+    res = _invoke("run", "--camera-model", "pinhole", "--perception", "oracle", *fly[1:3])
+    assert res.exit_code == 2 and "applies to --perception vision" in res.output
 
 
 def test_eval_ranging_json_meets_the_target(tmp_path):

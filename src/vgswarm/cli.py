@@ -53,6 +53,13 @@ def run_cmd(
     ranging: Annotated[
         Path | None, typer.Option(help="Ranging calibration file (from `vgswarm calibrate`).")
     ] = None,
+    camera_model: Annotated[
+        str | None,
+        typer.Option(
+            help="Lens of vision perception: equidistant (default), pinhole or sine; "
+            "another lens than the default needs --ranging from `vgswarm calibrate`."
+        ),
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
     record: Annotated[
         Path | None, typer.Option(help="Also write a Rerun recording (.rrd) of the episode.")
@@ -83,7 +90,10 @@ def run_cmd(
             spec = apply_overrides(spec, {"duration_s": duration})
         ctrl = make_controller(controller or DEFAULT_CONTROLLER)
         sensor = make_sensor(
-            perception or DEFAULT_PERCEPTION, spec, None if ranging is None else str(ranging)
+            perception or DEFAULT_PERCEPTION,
+            spec,
+            None if ranging is None else str(ranging),
+            camera_model=camera_model,
         )
         out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
         from vgswarm.atomic import ensure_writable_dir
@@ -97,13 +107,13 @@ def run_cmd(
                 _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
             ensure_writable_dir(record.parent)
         episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
-        extra = None
+        extra = _sensor_config(sensor)
         if record is not None:
             try:
                 from vgswarm.viz.rerun_replay import record_episode
             except ImportError:
                 _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
-            extra = {"replay": record_episode(episode, record)}
+            extra = {**(extra or {}), "replay": record_episode(episode, record)}
         timing = _stage_timing(sensor)
         summary = write_run(
             episode,
@@ -124,6 +134,16 @@ def run_cmd(
             f"{spec.name} seed {seed}: {outcome}, {summary['collisions']} collisions, "
             f"{summary['realtime_factor']}x real time -> {out_dir}"
         )
+
+
+def _sensor_config(sensor: object) -> dict | None:
+    """The resolved settings of a camera sensor (lens, ranging file, noise), for config.json."""
+    while sensor is not None and not hasattr(sensor, "config"):
+        sensor = getattr(sensor, "inner", None)
+    config = getattr(sensor, "config", None)
+    if config is None or not hasattr(config, "model_dump"):
+        return None
+    return {"perception_config": config.model_dump(mode="json")}
 
 
 def _stage_timing(sensor: object) -> dict[str, float] | None:
@@ -189,7 +209,10 @@ def calibrate_cmd(
     if json_:
         typer.echo(json.dumps(report, indent=2))
     else:
-        typer.echo(f"calibrated {camera_model} ranging -> {out}")
+        fly = "" if camera_model == "equidistant" else f" --camera-model {camera_model}"
+        typer.echo(
+            f"calibrated {camera_model} ranging -> {out} (fly: vgswarm run{fly} --ranging {out})"
+        )
 
 
 @app.command("eval-ranging")

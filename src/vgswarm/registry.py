@@ -28,7 +28,12 @@ def _oracle(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None =
     return OracleSensor(range_m=spec.sensing_range_m)
 
 
-def _vision(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None) -> Sensor:
+def _vision(
+    spec: ScenarioSpec,
+    ranging: str | None = None,
+    noise: dict | None = None,
+    camera_model: str | None = None,
+) -> Sensor:
     from pydantic import ValidationError
 
     from vgswarm.perception.gate import RangeGatedSensor
@@ -36,7 +41,12 @@ def _vision(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None =
     from vgswarm.perception.synthetic import DetectorNoise
     from vgswarm.perception.vision import VisionConfig, VisionSensor
 
-    config = VisionConfig(ranging_path=ranging)
+    try:
+        config = VisionConfig(
+            ranging_path=ranging, **({"camera_model": camera_model} if camera_model else {})
+        )
+    except ValidationError as err:
+        raise ConfigError(f"camera model {camera_model!r}: {first_validation_error(err)}") from None
     if noise:
         try:
             config = config.with_noise(DetectorNoise(**{**DetectorNoise().model_dump(), **noise}))
@@ -78,15 +88,25 @@ def make_controller(name: str) -> Controller:
 
 
 def make_sensor(
-    name: str, spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None
+    name: str,
+    spec: ScenarioSpec,
+    ranging: str | None = None,
+    noise: dict | None = None,
+    camera_model: str | None = None,
 ) -> Sensor:
     """The sensor ``name`` for ``spec``.
 
     ``ranging`` is a calibration file and ``noise`` overrides fields of
-    :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only).
+    :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only);
+    ``camera_model`` picks the lens of ``vision`` perception (default: equidistant, the
+    shipped calibration's; another lens needs its own file from ``vgswarm calibrate``).
     """
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
     if (ranging is not None or noise) and name == "oracle":
         raise ConfigError("--ranging and detector noise apply to camera perception, not the oracle")
+    if camera_model is not None:
+        if name != "vision":
+            raise ConfigError(f"--camera-model applies to --perception vision, not {name!r}")
+        return SENSORS[name](spec, ranging, noise, camera_model=camera_model)
     return SENSORS[name](spec, ranging, noise)

@@ -185,7 +185,8 @@ class RangingModel(BaseModel):
         if mine[0] != theirs[0] or mine[1] != theirs[1] or not np.allclose(mine[2], theirs[2]):
             raise RangingModelError(
                 f"ranging coefficients were calibrated for {mine} but the camera is {theirs}; "
-                "run the calibration for this camera (vgswarm calibrate) and load that file"
+                "fly with the camera it was made for (vgswarm run --camera-model "
+                f"{self.camera_model}), or calibrate this camera (vgswarm calibrate)"
             )
 
     def tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
