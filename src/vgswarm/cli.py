@@ -56,8 +56,8 @@ def run_cmd(
     camera_model: Annotated[
         str | None,
         typer.Option(
-            help="Lens of vision perception: equidistant (default), pinhole or sine; "
-            "another lens than the default needs --ranging from `vgswarm calibrate`."
+            help="Lens of vision perception: equidistant (default), pinhole or sine "
+            "(shipped ranging coefficients for each; --ranging must match the lens)."
         ),
     ] = None,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,

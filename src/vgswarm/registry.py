@@ -98,8 +98,8 @@ def make_sensor(
 
     ``ranging`` is a calibration file and ``noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only);
-    ``camera_model`` picks the lens of ``vision`` perception (default: equidistant, the
-    shipped calibration's; another lens needs its own file from ``vgswarm calibrate``).
+    ``camera_model`` picks the lens of ``vision`` perception (default: equidistant; shipped
+    ranging coefficients exist for each lens, and a ``ranging`` file must match the lens).
     """
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
