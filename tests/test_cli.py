@@ -195,6 +195,8 @@ def test_eval_ranging_json_meets_the_target(tmp_path):
         (["run", "--perception", "oracle", "--ranging", "x.json"], "not the oracle"),
         (["calibrate", "--noise", "bogus"], "unknown detector noise preset"),
         (["calibrate", "--camera-model", "fisheye"], "unknown camera model"),
+        (["calibrate", "--seed", "-1"], "--seed must be a non-negative integer"),
+        (["eval-ranging", "--seed", "-1"], "--seed must be a non-negative integer"),
     ],
 )
 def test_perception_bad_input(args, message, tmp_path):

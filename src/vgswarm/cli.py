@@ -192,6 +192,9 @@ def calibrate_cmd(
     from vgswarm.perception.ranging import calibrate
     from vgswarm.perception.synthetic import DetectorNoise
 
+    if seed < 0:
+        _fail(f"--seed must be a non-negative integer, got {seed}")
+
     try:
         preset = DetectorNoise.preset(noise)
     except (KeyError, ValueError) as err:
@@ -229,6 +232,9 @@ def eval_ranging_cmd(
     from vgswarm.atomic import ensure_writable_dir, write_json_atomic
     from vgswarm.perception.ranging import RangingModelError
     from vgswarm.perception.vision import VisionConfig, evaluate_ranging, plot_ranging_errors
+
+    if seed < 0:
+        _fail(f"--seed must be a non-negative integer, got {seed}")
 
     try:
         ensure_writable_dir(out)
