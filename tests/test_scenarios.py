@@ -84,7 +84,7 @@ def test_scenario_files_toml_and_yaml(tmp_path):
         'base = "open"\ncaptors = 5\n[[obstacles]]\nkind = "pillar"\nposition = [3.0, 3.0]\n'
     )
     spec = load_scenario_file(toml)
-    assert spec.name == "open" and spec.captors == 5 and len(spec.obstacles) == 1
+    assert spec.name == "mine" and spec.captors == 5 and len(spec.obstacles) == 1
     yml = tmp_path / "mine.yaml"
     yml.write_text("name: custom\ncaptors: 3\ntarget:\n  behaviour: evasive\n")
     spec = load_scenario_file(yml)

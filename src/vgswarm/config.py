@@ -3,21 +3,55 @@
 A scenario is declarative data (:class:`ScenarioSpec`). Built-in scenarios live in
 :mod:`vgswarm.sim.scenarios`; users write the same fields in a TOML or YAML file. Every field
 has a unit in its name or docstring. Validation errors name the field and the problem.
+
+Every number must be finite (NaN and infinities are refused), and a boolean is never taken for
+a number (``captors: true`` is an error, not 1 captor); plain integers are fine for floats.
 """
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
-NonNegFloat = Annotated[float, Field(ge=0.0)]
-Vec3 = tuple[float, float, float]
-Vec2 = tuple[float, float]
+
+def _no_bool_for_int(value: object) -> object:
+    if isinstance(value, bool):
+        raise ValueError("Input should be a valid integer, not a boolean")
+    return value
+
+
+def _no_bool_for_float(value: object) -> object:
+    if isinstance(value, bool):
+        raise ValueError("Input should be a valid number, not a boolean")
+    return value
+
+
+Int = Annotated[int, BeforeValidator(_no_bool_for_int)]
+Float = Annotated[float, BeforeValidator(_no_bool_for_float)]
+PositiveFloat = Annotated[Float, Field(gt=0.0)]
+NonNegFloat = Annotated[Float, Field(ge=0.0)]
+Vec3 = tuple[Float, Float, Float]
+Vec2 = tuple[Float, Float]
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")
+NAME_MAX_LEN = 100
+MAX_CONTROL_TICKS = 1_000_000
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name a scenario (it becomes part of output folder names), or None."""
+    if len(name) <= NAME_MAX_LEN and NAME_PATTERN.fullmatch(name):
+        return None
+    return (
+        f"{name!r} is not a valid scenario name: use 1 to {NAME_MAX_LEN} letters, digits, "
+        "'_', '-' or '.', not starting with '.' (it names output folders)"
+    )
 
 
 class StrictModel(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class VehicleSpec(StrictModel):
@@ -51,7 +85,7 @@ class TargetSpec(StrictModel):
 
     behaviour: Literal["static", "waypoints", "constant_velocity", "evasive"] = "static"
     position: Vec3 = (0.0, 0.0, 2.0)
-    heading_deg: float = 90.0
+    heading_deg: Float = 90.0
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
     waypoints: tuple[Waypoint, ...] = ()
     start_hold_s: NonNegFloat = 0.0
@@ -94,8 +128,8 @@ class RandomPillars(StrictModel):
     """
 
     kind: Literal["random"] = "random"
-    count: Annotated[int, Field(ge=0, le=500)] = 10
-    area: tuple[float, float, float, float] = (-15.0, 15.0, -15.0, 15.0)
+    count: Annotated[Int, Field(ge=0, le=500)] = 10
+    area: tuple[Float, Float, Float, Float] = (-15.0, 15.0, -15.0, 15.0)
     radius_range_m: tuple[PositiveFloat, PositiveFloat] = (0.2, 0.6)
     height_m: PositiveFloat = 10.0
     min_gap_m: NonNegFloat = 2.0
@@ -121,27 +155,36 @@ class Fault(StrictModel):
     been removed); True keeps it as a silent obstacle others still see.
     """
 
-    captor: Annotated[int, Field(ge=0)]
+    captor: Annotated[Int, Field(ge=0)]
     time_s: NonNegFloat
     mode: Literal["land", "stop"] = "land"
     visible: bool = True
 
 
 class ScenarioSpec(StrictModel):
-    """Everything that defines an episode except the seed and the controller."""
+    """Everything that defines an episode except the seed and the controller.
+
+    An episode runs ``round(duration_s * control_hz)`` control ticks (:attr:`ticks`): a duration
+    that is not a whole number of control periods goes to the NEAREST tick (ties to even), so
+    the episode may end up to half a control period before or after ``duration_s``. A duration
+    shorter than one control period, or longer than 1,000,000 ticks, is refused.
+    """
 
     name: str
+    """Letters, digits, ``_``, ``-`` and ``.``, not starting with ``.``: it names output
+    folders."""
     description: str = ""
     duration_s: PositiveFloat = 30.0
-    physics_hz: Annotated[float, Field(gt=0, le=2000)] = 100.0
-    control_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0
+    """Episode length (s), rounded to the nearest control tick (see the class docstring)."""
+    physics_hz: Annotated[Float, Field(ge=1.0, le=2000)] = 100.0
+    control_hz: Annotated[Float, Field(ge=1.0, le=1000)] = 20.0
 
-    captors: Annotated[int, Field(ge=1, le=1000)] = 4
+    captors: Annotated[Int, Field(ge=1, le=1000)] = 4
     d0: PositiveFloat = 10.0
     """Average initial captor-to-target distance (m), the x-axis of Table 1."""
-    start_bearing_deg: float = 270.0
+    start_bearing_deg: Float = 270.0
     """World bearing, from the target, of the captors' start area (270 = south = behind)."""
-    start_spread_deg: Annotated[float, Field(ge=0, le=360)] = 60.0
+    start_spread_deg: Annotated[Float, Field(ge=0, le=360)] = 60.0
     start_jitter_m: NonNegFloat = 1.0
     start_min_separation_m: PositiveFloat = 1.0
     altitude_m: PositiveFloat = 2.0
@@ -163,7 +206,15 @@ class ScenarioSpec(StrictModel):
     """The safe distance every captor is told: no closer to a target; the encirclement radius."""
     ring_tolerance_m: PositiveFloat = 1.0
     stop_speed_mps: PositiveFloat = 0.3
-    sector_offset_deg: float = 0.0
+    sector_offset_deg: Float = 0.0
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, value: str) -> str:
+        problem = name_problem(value)
+        if problem is not None:
+            raise ValueError(problem)
+        return value
 
     @model_validator(mode="after")
     def _consistent(self) -> ScenarioSpec:
@@ -172,6 +223,17 @@ class ScenarioSpec(StrictModel):
         ratio = self.physics_hz / self.control_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError("physics_hz must be an integer multiple of control_hz")
+        ticks = self.duration_s * self.control_hz
+        if ticks < 1.0 - 1e-9:
+            raise ValueError(
+                f"duration_s {self.duration_s:g} s is shorter than one control tick "
+                f"({self.control_dt:g} s at control_hz {self.control_hz:g})"
+            )
+        if round(ticks) > MAX_CONTROL_TICKS:
+            raise ValueError(
+                f"duration_s {self.duration_s:g} s at control_hz {self.control_hz:g} is "
+                f"{round(ticks)} control ticks; at most {MAX_CONTROL_TICKS} control ticks"
+            )
         if self.min_speed_mps > self.captor.max_speed_mps:
             raise ValueError("min_speed_mps must not exceed captor.max_speed_mps")
         for fault in self.faults:
@@ -181,6 +243,11 @@ class ScenarioSpec(StrictModel):
                     f"captors (0..{self.captors - 1})"
                 )
         return self
+
+    @property
+    def ticks(self) -> int:
+        """Control ticks of the episode: ``duration_s * control_hz`` to the nearest whole."""
+        return max(1, round(self.duration_s * self.control_hz))
 
     @property
     def control_dt(self) -> float:

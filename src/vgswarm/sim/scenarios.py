@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from vgswarm.config import Pillar, PillarRow, RandomPillars, ScenarioSpec
+from vgswarm.config import Pillar, PillarRow, RandomPillars, ScenarioSpec, name_problem
 from vgswarm.errors import ScenarioError
 
 # Lanes are 10 m wide: wide enough for a 3 m safe ring to squeeze into an ellipse without
@@ -178,38 +178,53 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_scenario_file(path: str | Path) -> ScenarioSpec:
-    """Read a user scenario from TOML (``.toml``) or YAML (``.yaml``/``.yml``)."""
+    """Read a user scenario from TOML (``.toml``) or YAML (``.yaml``/``.yml``), UTF-8 text.
+
+    ``base`` names a built-in scenario whose values the file's override (deep-merged). The
+    scenario is named ``name`` if the file sets it, else after the file's stem (never after the
+    base: its results must not land in the built-in scenario's folders).
+    """
     path = Path(path)
+    where = f"scenario file {str(path)!r}"
     if not path.is_file():
-        raise ScenarioError(f"scenario file {str(path)!r} does not exist or is not a file")
-    text = path.read_text(encoding="utf-8")
+        raise ScenarioError(f"{where} does not exist or is not a file")
     suffix = path.suffix.lower()
+    if suffix not in (".toml", ".yaml", ".yml"):
+        raise ScenarioError(f"{where}: unknown extension {suffix!r}; use .toml, .yaml or .yml")
     try:
-        if suffix == ".toml":
-            data = tomllib.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            data = yaml.safe_load(text)
-        else:
-            raise ScenarioError(
-                f"scenario file {str(path)!r}: unknown extension {suffix!r}; use .toml, .yaml or "
-                ".yml"
-            )
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise ScenarioError(
+            f"{where} is not UTF-8 text ({err.reason} at byte {err.start}); save it as UTF-8"
+        ) from None
+    except OSError as err:
+        raise ScenarioError(f"{where} cannot be read: {err.strerror or err}") from None
+    try:
+        data = tomllib.loads(text) if suffix == ".toml" else yaml.safe_load(text)
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
         detail = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise ScenarioError(
-            f"scenario file {str(path)!r} is not valid {suffix[1:]}: {detail}"
-        ) from None
+        raise ScenarioError(f"{where} is not valid {suffix[1:]}: {detail}") from None
     if not isinstance(data, dict):
-        raise ScenarioError(f"scenario file {str(path)!r} must hold a table of settings")
+        raise ScenarioError(f"{where} must hold a table of settings")
     base = data.pop("base", None)
     if base is not None:
-        if base not in _BUILTIN:
+        if not isinstance(base, str):
             raise ScenarioError(
-                f"scenario file {str(path)!r}: unknown base {base!r}; known: {', '.join(_BUILTIN)}"
+                f"{where}: base must be the name of a built-in scenario, got "
+                f"{type(base).__name__} {base!r}; known: {', '.join(_BUILTIN)}"
             )
-        data = _deep_merge({"name": base, **_BUILTIN[base]}, data)
-    data.setdefault("name", path.stem)
-    return validate_scenario(data, f"scenario file {str(path)!r}")
+        if base not in _BUILTIN:
+            raise ScenarioError(f"{where}: unknown base {base!r}; known: {', '.join(_BUILTIN)}")
+        data = _deep_merge(_BUILTIN[base], data)
+    if "name" not in data:
+        problem = name_problem(path.stem)
+        if problem is not None:
+            raise ScenarioError(
+                f"{where}: the file name gives the scenario name, but {problem}; rename the "
+                "file or set name in it"
+            )
+        data["name"] = path.stem
+    return validate_scenario(data, where)
 
 
 def settable_keys(model: type[BaseModel] = ScenarioSpec, prefix: str = "") -> list[str]:
