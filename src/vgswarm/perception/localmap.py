@@ -62,7 +62,7 @@ _FORBIDDEN = 1e6
 class LocalMapConfig(BaseModel):
     """Association and bookkeeping settings of the local map (see the module docstring)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     max_tracks: int = Field(32, ge=1)
     lost_frames: int = Field(20, ge=0)

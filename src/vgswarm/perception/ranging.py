@@ -102,7 +102,7 @@ def optical_expansion_depth(
 class PowerLaw(BaseModel):
     """``D = alpha * size ** beta`` (eq. 3)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     alpha: float = Field(gt=0.0)
     beta: float = Field(lt=0.0)
@@ -141,7 +141,7 @@ def fit_power_law(size: np.ndarray, distance: np.ndarray, trim_sigma: float = 3.
 class ClassRanging(BaseModel):
     """Power laws of one class, by box measure; ``primary`` is used for uncut boxes."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     primary: Measure
     laws: dict[Measure, PowerLaw]
@@ -160,7 +160,7 @@ class RangingModel(BaseModel):
     refuses a different lens, resolution or field of view.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     format: Literal["vgswarm-ranging"] = RANGING_FORMAT
     version: Literal[1] = 1

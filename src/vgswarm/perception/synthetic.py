@@ -70,7 +70,7 @@ class DetectorNoise(BaseModel):
       [``fp_min_px``, ``fp_max_px``], class uniform.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     edge_sigma_px: float = Field(0.25, ge=0.0)
     edge_sigma_frac: float = Field(0.03, ge=0.0, le=0.5)
@@ -121,7 +121,7 @@ class BodyShapes(BaseModel):
     """Heights of the drone ellipsoids as a fraction of their width (``WorldView.size``):
     captor 0.12 m / 0.35 m, target 0.30 m / 0.90 m."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     captor_height_ratio: float = Field(0.12 / 0.35, gt=0.0)
     target_height_ratio: float = Field(0.30 / 0.90, gt=0.0)
@@ -130,7 +130,7 @@ class BodyShapes(BaseModel):
 class DetectorConfig(BaseModel):
     """Everything the synthetic detector needs besides the camera rig."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     noise: DetectorNoise = Field(default_factory=DetectorNoise)
     shapes: BodyShapes = Field(default_factory=BodyShapes)

@@ -39,7 +39,7 @@ class VisionConfig(BaseModel):
     drones (``"area"`` is the paper's eq. 3; the shipped files use ``"width"``, see
     :mod:`vgswarm.perception.ranging`)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     camera_model: CameraKind = DEFAULT_CAMERA_KIND
     detector: DetectorConfig = Field(default_factory=DetectorConfig)
