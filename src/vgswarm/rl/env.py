@@ -2,7 +2,8 @@
 
 * **Agents** ``captor_0 .. captor_{n-1}``. A captor that fails (scenario ``faults``) is
   *terminated* at the tick its fault takes effect and leaves ``agents``; everyone is *truncated*
-  when the scenario's duration has elapsed (``ceil(duration_s * control_hz)`` steps).
+  when the scenario's duration has elapsed (``duration_s * control_hz`` steps, to the nearest
+  whole).
   With ``terminate_on_success`` every agent terminates as soon as the paper criterion holds.
 * **Observations** (:mod:`vgswarm.rl.observation`): a ``Box`` float32 vector per captor built
   only from that captor's own perception, own odometry and the mission clock.

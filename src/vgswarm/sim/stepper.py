@@ -47,7 +47,7 @@ class SwarmStepper:
         self.sensor = sensor
         self.controller_name = controller_name
         self.n = spec.captors
-        self.ticks = max(1, round(spec.duration_s * spec.control_hz))
+        self.ticks = spec.ticks
         self.mission: Mission = mission_for(spec)
         self._ready = False
 
