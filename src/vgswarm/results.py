@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import platform
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,9 @@ TRAJECTORY = "trajectory.parquet"
 CONFIG = "config.json"
 SUMMARY = "summary.json"
 PICTURE = "trajectory.png"
+# what write_run writes, and files derived from a run (``vgswarm animate``'s default outputs)
+RUN_OUTPUTS: tuple[str, ...] = (TRAJECTORY, CONFIG, SUMMARY, PICTURE)
+DERIVED_OUTPUTS: tuple[str, ...] = ("animation.gif", "animation.mp4")
 
 
 def success_series(ep: Episode) -> dict[str, np.ndarray]:
@@ -192,6 +196,35 @@ def trajectory_table(ep: Episode) -> pa.Table:
     return pa.table(columns).replace_schema_metadata(meta)
 
 
+def stale_outputs(out_dir: Path, keep: Iterable[str | Path] = ()) -> list[str]:
+    """The outputs of a run found in ``out_dir``: what :func:`write_run` replaces or removes.
+
+    Only known outputs count: :data:`RUN_OUTPUTS`, :data:`DERIVED_OUTPUTS` (drawn from a
+    trajectory by ``vgswarm animate``) and the Rerun recording that the ``config.json`` there
+    names (``replay.path``), if it lies directly in ``out_dir`` (a relative path is taken from
+    the current folder). ``keep``: paths left out (the new run's own recording). Names are
+    relative to ``out_dir``; only files that exist are listed.
+    """
+    out_dir = Path(out_dir)
+    names = [*RUN_OUTPUTS, *DERIVED_OUTPUTS]
+    try:
+        old = json.loads((out_dir / CONFIG).read_text(encoding="utf-8"))
+        replay = old.get("replay") if isinstance(old, dict) else None
+        recording = replay.get("path") if isinstance(replay, dict) else None
+    except (OSError, ValueError):
+        recording = None
+    if isinstance(recording, str) and recording.endswith(".rrd"):
+        where = Path(recording)
+        # a relative path was relative to the older run's working folder: assumed to be ours
+        if where.resolve().parent == out_dir.resolve():
+            names.append(where.name)
+    kept = {Path(k).resolve() for k in keep}
+    return [
+        n for n in dict.fromkeys(names)
+        if (out_dir / n).is_file() and (out_dir / n).resolve() not in kept
+    ]  # fmt: skip
+
+
 def write_run(
     ep: Episode,
     out_dir: Path,
@@ -202,6 +235,10 @@ def write_run(
     """Write the trajectory, resolved config, summary and picture of ``ep`` into ``out_dir``.
 
     ``extra_summary`` entries (such as a sensor's per-stage timing) are added to summary.json.
+    A directory that holds an older run is cleaned of that run's outputs that the new files do
+    not replace (:func:`stale_outputs`: its picture, ``animation.gif`` / ``.mp4``, the ``.rrd``
+    its config names), in the same atomic step; other files are left alone. A recording named
+    in ``extra_config["replay"]["path"]`` belongs to the new run and is kept.
     """
     summary = summarize(ep) | (extra_summary or {})
 
@@ -220,7 +257,10 @@ def write_run(
         from vgswarm.viz.trajectory import plot_episode
 
         writers[PICTURE] = lambda path: plot_episode(ep, summary, path)
-    write_files_atomically(Path(out_dir), writers)
+    replay = (extra_config or {}).get("replay")
+    own = [replay["path"]] if isinstance(replay, dict) and replay.get("path") else []
+    stale = [n for n in stale_outputs(Path(out_dir), keep=own) if n not in writers]
+    write_files_atomically(Path(out_dir), writers, remove=stale)
     return summary
 
 
