@@ -179,3 +179,33 @@ def test_records_are_null_not_nan_when_never_entrapped(tmp_path):
     row = table.to_pylist()[0]
     assert row["success_time_s"] is None and row["entrapment_error_at_success_m"] is None
     assert np.isfinite(row["final_entrapment_error_m"])
+
+
+def test_an_unreachable_dask_scheduler_is_a_config_error_naming_it(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(runner, "DASK_CONNECT_TIMEOUT_S", 1.0, raising=False)
+    with pytest.raises(ConfigError, match=r"dask scheduler at 'tcp://127\.0\.0\.1:1'"):
+        run_sweep(
+            CONFIGS[:1], [0], tmp_path, backend="dask", dask_address="tcp://127.0.0.1:1",
+            progress=False,
+        )  # fmt: skip
+    with pytest.raises(ConfigError, match="'nonsense'"):
+        run_sweep(CONFIGS[:1], [0], tmp_path, backend="dask", dask_address="nonsense",
+                  progress=False)  # fmt: skip
+    assert finished_keys(tmp_path) == set()
+
+
+def test_a_directory_holding_another_sweep_is_refused(tmp_path):
+    seeds = trial_seeds(0, 2)
+    first = run_sweep(CONFIGS[:1], seeds, tmp_path, backend="serial", progress=False)
+    # the same sweep resumes (nothing to run) and a larger one extends it
+    assert run_sweep(CONFIGS[:1], seeds, tmp_path, backend="serial", progress=False) == first
+    more = run_sweep(CONFIGS[:1], trial_seeds(0, 3), tmp_path, backend="serial", progress=False)
+    assert more.num_rows == 3 and len(finished_keys(tmp_path)) == 3
+    sweep_json = (tmp_path / "sweep.json").read_text()
+    # other settings, or fewer runs, would mix two sweeps in trials/: refused, nothing touched
+    for configs, fewer in ((CONFIGS[1:], seeds), (CONFIGS[:1], seeds[:1])):
+        with pytest.raises(ConfigError, match="already holds another sweep.*another --out"):
+            run_sweep(configs, fewer, tmp_path, backend="serial", progress=False)
+    assert len(finished_keys(tmp_path)) == 3
+    assert (tmp_path / "sweep.json").read_text() == sweep_json

@@ -3,6 +3,7 @@
 import csv
 import json
 
+import pytest
 import typer
 from typer.testing import CliRunner
 
@@ -71,3 +72,19 @@ def test_cli_suite_any_scenario_still_opens_with_a_picture(tmp_path):
     assert bad.exit_code == 2 and "unknown scenario 'nowhere'" in bad.output
     bad = CliRunner().invoke(app, ["suite", "--out", str(out), "--seeds", "0"])
     assert bad.exit_code == 2 and "--seeds" in bad.output
+
+
+def test_cli_suite_unreachable_dask_scheduler_is_one_line(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    from vgswarm.experiments import runner
+
+    monkeypatch.setattr(runner, "DASK_CONNECT_TIMEOUT_S", 1.0, raising=False)
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    register(app)
+    args = ["suite", "--out", str(tmp_path / "s"), "--seeds", "1", "--scenarios", "open",
+            "--duration", "0.5", "--backend", "dask", "--dask-address", "tcp://127.0.0.1:1",
+            "--no-progress"]  # fmt: skip
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert "cannot reach the dask scheduler at 'tcp://127.0.0.1:1'" in res.output

@@ -113,3 +113,18 @@ def test_parse_distances():
     for bad in ("", "6;10", "inf", "nan", "0"):
         with pytest.raises(ValueError):
             parse_distances(bad)
+
+
+def test_cli_table1_refuses_an_out_dir_holding_another_sweep(tmp_path):
+    out = str(tmp_path / "t1")
+    common = ["table1", "--backend", "serial", "--out", out, "--no-progress", "--duration", "0.5"]
+    assert _invoke(*common, "--runs", "2", "--distances", "6,10").exit_code == 0
+    before = sorted(p.name for p in (tmp_path / "t1" / "trials").iterdir())
+    res = _invoke(*common, "--runs", "2", "--distances", "6", "--duration", "0.6")
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert "already holds another sweep" in res.output and "pick another --out" in res.output
+    assert sorted(p.name for p in (tmp_path / "t1" / "trials").iterdir()) == before
+    # more runs of the same sweep are fine: the first two are reused
+    assert _invoke(*common, "--runs", "3", "--distances", "6,10").exit_code == 0
+    assert len(before) == 4 and len(list((tmp_path / "t1" / "trials").iterdir())) == 6

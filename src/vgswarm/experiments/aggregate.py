@@ -12,7 +12,6 @@ Definitions (the same everywhere in the reports):
 from __future__ import annotations
 
 import concurrent.futures as cf
-import multiprocessing
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -20,6 +19,8 @@ import numpy as np
 import pyarrow as pa
 
 from vgswarm import metrics
+from vgswarm.atomic import deferred_interrupts
+from vgswarm.experiments.pool import process_pool
 
 
 def column(records: pa.Table, name: str) -> np.ndarray:
@@ -80,7 +81,8 @@ def fmt(value: Any, decimals: int = 1, empty: str = "-") -> str:
 def parallel_map(
     fn: Callable[..., Any], calls: Sequence[tuple], workers: int, progress: Callable | None = None
 ) -> list[Any]:
-    """``[fn(*args) for args in calls]``, in local processes (spawn) when ``workers > 1``.
+    """``[fn(*args) for args in calls]``, in local processes (spawn, :func:`process_pool`) when
+    ``workers > 1``.
 
     For the few full episodes a report draws; sweeps go through :func:`run_sweep`.
     ``progress`` is called once per finished call.
@@ -92,9 +94,10 @@ def parallel_map(
             if progress is not None:
                 progress()
         return out
-    ctx = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(min(workers, len(calls)), mp_context=ctx) as pool:
-        futures = [pool.submit(fn, *args) for args in calls]
+    # process_pool: Ctrl-C or a failed call kills the other workers instead of waiting for them
+    with process_pool(min(workers, len(calls))) as pool:
+        with deferred_interrupts():  # a submit cut short can leave a worker nobody stops
+            futures = [pool.submit(fn, *args) for args in calls]
         for future in cf.as_completed(futures):
             future.result()  # raise early
             if progress is not None:

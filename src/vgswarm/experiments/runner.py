@@ -9,7 +9,9 @@ Each trial's file is named by :func:`~vgswarm.experiments.trial.trial_key` (a ha
 resolved scenario, controller, perception and seed) and appears only once it is complete. A
 rerun lists the directory, skips those keys and runs the rest: an interrupted sweep loses only
 the trials in flight and never duplicates a row. ``pyarrow.dataset.dataset(DIR / "trials")``
-(or :func:`load_results`) reads them all as one table. One directory serves one sweep at a time.
+(or :func:`load_results`) reads them all as one table. One directory serves one sweep: a sweep
+whose plan does not include every stored trial (other settings, fewer runs) is refused
+(:func:`check_same_sweep`); the same sweep resumes and a larger one extends.
 
 Seeds: :func:`trial_seeds` derives run ``i``'s seed from ``SeedSequence(root_seed).spawn(...)[i]``
 (its first 32-bit word). The child ``i`` does not depend on how many are spawned, so ``--runs 30``
@@ -19,8 +21,10 @@ directly reusable as ``vgswarm run --seed``.
 
 Backends, all through one loop (submit, then consume results as they complete):
 ``serial`` (in this process), ``processes`` (``concurrent.futures.ProcessPoolExecutor``,
-``spawn`` start method, default all cores) and ``dask`` (a ``distributed`` client's executor: a
-local cluster, or an existing scheduler given by ``dask_address``).
+``spawn`` start method, default all cores; Ctrl-C or SIGINT to the parent alone kills the
+workers at once, see :mod:`vgswarm.experiments.pool`) and ``dask`` (a ``distributed`` client's
+executor: a local cluster, or an existing scheduler given by ``dask_address``, which must answer
+within :data:`DASK_CONNECT_TIMEOUT_S`).
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ import concurrent.futures as cf
 import contextlib
 import json
 import logging
-import multiprocessing
 import os
 import platform
 import time
@@ -45,14 +48,17 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from vgswarm import __version__
-from vgswarm.atomic import ensure_writable_dir, write_json_atomic
+from vgswarm.atomic import deferred_interrupts, ensure_writable_dir, write_json_atomic
 from vgswarm.errors import ConfigError, VgswarmError
+from vgswarm.experiments.pool import process_pool
 from vgswarm.experiments.trial import RECORD_SCHEMA, TrialConfig, run_trial, trial_key
 
 Backend = Literal["serial", "processes", "dask"]
 BACKENDS: tuple[str, ...] = ("serial", "processes", "dask")
 TRIALS_DIR = "trials"
 SWEEP_FILE = "sweep.json"
+# how long a client waits for an existing dask scheduler (distributed's default is 30 s)
+DASK_CONNECT_TIMEOUT_S = 10.0
 
 Record = dict[str, Any]
 
@@ -115,6 +121,24 @@ def load_results(out_dir: Path, keys: Iterable[str] | None = None) -> pa.Table:
     return table.take(pa.array(order, type=pa.int64()))
 
 
+def check_same_sweep(out_dir: Path, planned: set[str], stored: set[str] | None = None) -> None:
+    """Refuse ``out_dir`` when it stores trials that the planned sweep does not include.
+
+    A rerun of the same sweep (resume) and a larger one (more seeds, more configs) pass: every
+    stored trial is one of theirs. Anything else would leave ``trials/`` (what
+    :func:`load_results` and ``pyarrow.dataset`` read) mixing two sweeps, while ``sweep.json``
+    describes only the last one.
+    """
+    stored = finished_keys(out_dir) if stored is None else stored
+    foreign = stored - planned
+    if foreign:
+        raise ConfigError(
+            f"{str(out_dir)!r} already holds another sweep: {len(foreign)} of the "
+            f"{len(stored)} trials stored in {TRIALS_DIR}/ are not part of this one (other "
+            "settings, or fewer runs); pick another --out or remove that folder"
+        )
+
+
 def _write_record(folder: Path, record: Record) -> None:
     """One row, written to a hidden temporary file and renamed: complete or absent."""
     path = folder / f"{record['trial_key']}.parquet"
@@ -153,12 +177,10 @@ def _executor(backend: str, workers: int, dask_address: str | None) -> Iterator[
     if backend == "serial":
         yield None
     elif backend == "processes":
-        # spawn: the same on every OS, and no fork of a process that already runs threads
-        pool = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-        try:
+        # spawn: the same on every OS, and no fork of a process that already runs threads;
+        # an exception (Ctrl-C included) kills the workers rather than waiting for them
+        with process_pool(workers) as pool:
             yield pool
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
     elif backend == "dask":
         try:
             from distributed import Client, LocalCluster
@@ -168,7 +190,7 @@ def _executor(backend: str, workers: int, dask_address: str | None) -> Iterator[
                 "`pip install 'vgswarm[cluster]'` (or `pip install 'dask[distributed]'`)"
             ) from None
         if dask_address:
-            client = Client(dask_address)
+            client = _connect(Client, dask_address)
             cluster = None
         else:
             # one single-threaded worker process per core, like the process pool
@@ -191,6 +213,33 @@ def _executor(backend: str, workers: int, dask_address: str | None) -> Iterator[
         raise ConfigError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
 
 
+def _connect(client_class: Any, address: str) -> Any:
+    """A client of the dask scheduler at ``address``; ConfigError if it cannot be reached."""
+    try:
+        return client_class(address, timeout=DASK_CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as err:
+        detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(
+            f"cannot reach the dask scheduler at {address!r} ({detail}); check --dask-address "
+            "and that the scheduler is running"
+        ) from None
+
+
+def describe_backend(backend: str, workers: int, dask_address: str | None = None) -> str:
+    """How the trials ran, for reports: "serially in this process", "in 4 local worker
+    processes", "on the dask scheduler at tcp://...", "on a local dask cluster of 4 workers"."""
+    plural = "" if workers == 1 else "es"
+    if backend == "serial":
+        return "serially in this process"
+    if backend == "processes":
+        return f"in {workers} local worker process{plural}"
+    if backend == "dask":
+        if dask_address:
+            return f"on the dask scheduler at {dask_address}"
+        return f"on a local dask cluster of {workers} worker{'' if workers == 1 else 's'}"
+    return f"with backend {backend}"
+
+
 def _results(
     backend: str, todo: Sequence[Trial], workers: int, dask_address: str | None
 ) -> Iterator[tuple[Trial, Record]]:
@@ -204,7 +253,10 @@ def _results(
                     raise _trial_error(trial, err) from err
                 yield trial, record
             return
-        futures = {pool.submit(_checked_trial, t.config, t.seed, t.key): t for t in todo}
+        # submitting whole: a Ctrl-C half-way through a submit (a worker being started) would
+        # leave the pool in a state that no shutdown cleans up
+        with deferred_interrupts():
+            futures = {pool.submit(_checked_trial, t.config, t.seed, t.key): t for t in todo}
         try:
             for future in cf.as_completed(futures):
                 trial = futures[future]
@@ -252,11 +304,15 @@ def run_sweep(
         raise ConfigError("a sweep needs at least one config and one seed")
     workers = resolve_workers(workers)
     out_dir = ensure_writable_dir(Path(out_dir))
-    folder = ensure_writable_dir(out_dir / TRIALS_DIR)
     trials = plan_trials(configs, seeds)
     done = finished_keys(out_dir)
+    check_same_sweep(out_dir, {t.key for t in trials}, done)
+    folder = ensure_writable_dir(out_dir / TRIALS_DIR)
     todo = [t for t in trials if t.key not in done]
-    _write_sweep_file(out_dir, configs, seeds, trials, backend, workers, meta)
+    # serial runs in this process whatever ``workers`` says
+    _write_sweep_file(
+        out_dir, configs, seeds, trials, backend, 1 if backend == "serial" else workers, meta
+    )
 
     if todo:
         bar = tqdm(
