@@ -43,6 +43,7 @@ from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import (
     Backend,
+    describe_backend,
     resolve_workers,
     run_recorded_sweep,
     trial_seeds,
@@ -225,11 +226,18 @@ def robustness_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]
             f"{agg.fmt(r['success_pct'], 0)} | {agg.fmt(r['median_success_time_s'], 2)} | "
             f"{r['collisions']} | {agg.fmt(r['entrapment_error_m'], 3)} |"
         )
+    if settings["duration_s"] < HORIZON_S:
+        lines += [
+            "",
+            f"Note: episodes of {settings['duration_s']:g} s end before the {HORIZON_S:g} s "
+            f"horizon; rates by {HORIZON_S:g} s are lower bounds.",
+        ]
+    ran = describe_backend(settings["backend"], settings["workers"], settings.get("dask_address"))
     lines += [
         "",
         f"Command: `{settings['command']}`; wall time {settings['sweep_wall_s']:.0f} s "
-        f"({settings['trials']} distinct trials, {settings['trials_run']} run now; backend "
-        f"{settings['backend']}, {settings['workers']} workers).",
+        f"({settings['trials']} distinct trials, {settings['trials_run']} run now; trials ran "
+        f"{ran}).",
         "",
     ]
     return "\n".join(lines)
@@ -331,6 +339,7 @@ def run_robustness(
     settings.update(
         backend=backend,
         workers=workers,
+        dask_address=dask_address,
     )
     rows = []
     for factor, level, config in planned:

@@ -43,6 +43,7 @@ from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import (
     Backend,
+    describe_backend,
     resolve_workers,
     run_recorded_sweep,
     trial_seeds,
@@ -421,7 +422,7 @@ def report_markdown(
             if settings["duration_s"] is None
             else f"{settings['duration_s']:g} s (override)"
         )
-        + f". Backend {settings['backend']} with {settings['workers']} workers. Wall time of "
+        + f". Trials ran {_ran(settings)}. Wall time of "
         f"this invocation: sweep {settings['sweep_wall_s']:.0f} s ({settings['trials']} trials, "
         f"{settings['trials_run']} run now), figure episodes {settings['episodes_wall_s']:.0f} s, "
         f"figures {settings['figures_wall_s']:.0f} s; the trials took "
@@ -431,6 +432,10 @@ def report_markdown(
         "",
     ]
     return "\n".join(lines)
+
+
+def _ran(settings: dict[str, Any]) -> str:
+    return describe_backend(settings["backend"], settings["workers"], settings.get("dask_address"))
 
 
 def run_suite(
@@ -488,6 +493,7 @@ def run_suite(
     settings["trial_compute_s"] = float(np.nansum(agg.column(records, "wall_s")))
     settings["backend"] = backend
     settings["workers"] = workers
+    settings["dask_address"] = dask_address
 
     t0 = time.perf_counter()
     episode_dirs = run_figure_episodes(
