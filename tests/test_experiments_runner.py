@@ -205,7 +205,7 @@ def test_a_directory_holding_another_sweep_is_refused(tmp_path):
     sweep_json = (tmp_path / "sweep.json").read_text()
     # other settings, or fewer runs, would mix two sweeps in trials/: refused, nothing touched
     for configs, fewer in ((CONFIGS[1:], seeds), (CONFIGS[:1], seeds[:1])):
-        with pytest.raises(ConfigError, match="already holds another sweep.*another --out"):
+        with pytest.raises(ConfigError, match=r"already holds another sweep.*another --out"):
             run_sweep(configs, fewer, tmp_path, backend="serial", progress=False)
     assert len(finished_keys(tmp_path)) == 3
     assert (tmp_path / "sweep.json").read_text() == sweep_json
