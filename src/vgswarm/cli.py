@@ -60,7 +60,10 @@ def run_cmd(
             "(shipped ranging coefficients for each; --ranging must match the lens)."
         ),
     ] = None,
-    out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Output directory (an older run's outputs in it are replaced)."),
+    ] = None,
     record: Annotated[
         Path | None, typer.Option(help="Also write a Rerun recording (.rrd) of the episode.")
     ] = None,
