@@ -1,8 +1,8 @@
 task: detect
 mode: train
-model: <repo>/src/vgswarm/detector/model_yaml/vgdet_p2.yaml
-data: <scratch>/ds_v4/data.yaml
-epochs: 3
+model: /work/main/src/vgswarm/detector/model_yaml/vgdet_p2.yaml
+data: /work/scratch/ds_tiny.yaml
+epochs: 1
 time: null
 patience: 100
 batch: 16
@@ -12,10 +12,10 @@ save_period: -1
 cache: false
 device: cpu
 workers: 1
-project: <scratch>/vgdet_run6
+project: /work/scratch/vgdet_run10
 name: train
 exist_ok: true
-pretrained: <scratch>/vgdet_run3/train/weights/best.pt
+pretrained: /work/scratch/vgdet_run9/train/weights/best.pt
 cls_remap: true
 optimizer: AdamW
 verbose: false
@@ -70,11 +70,11 @@ dynamic: false
 simplify: true
 opset: null
 workspace: null
-lr0: 0.0005
+lr0: 0.0002
 lrf: 0.01
 momentum: 0.937
 weight_decay: 0.0005
-warmup_epochs: 0.2
+warmup_epochs: 0.0
 warmup_momentum: 0.8
 warmup_bias_lr: 0.1
 distill_model: null
@@ -111,4 +111,4 @@ auto_augment: randaugment
 erasing: 0.4
 cfg: null
 tracker: tracktrack.yaml
-save_dir: <scratch>/vgdet_run6/train
+save_dir: /work/scratch/vgdet_run10/train
