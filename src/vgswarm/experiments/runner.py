@@ -49,7 +49,7 @@ from tqdm import tqdm
 
 from vgswarm import __version__
 from vgswarm.atomic import deferred_interrupts, ensure_writable_dir, write_json_atomic
-from vgswarm.errors import ConfigError, VgswarmError
+from vgswarm.errors import ConfigError, VgswarmError, first_line
 from vgswarm.experiments.pool import process_pool
 from vgswarm.experiments.trial import RECORD_SCHEMA, TrialConfig, run_trial, trial_key
 
@@ -218,7 +218,7 @@ def _connect(client_class: Any, address: str) -> Any:
     try:
         return client_class(address, timeout=DASK_CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as err:
-        detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        detail = first_line(err)
         raise ConfigError(
             f"cannot reach the dask scheduler at {address!r} ({detail}); check --dask-address "
             "and that the scheduler is running"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vgswarm.errors import ConfigError
+from vgswarm.errors import ConfigError, first_line
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.synthetic import DetectionTable
 
@@ -144,8 +144,9 @@ class OnnxDetector:
                 str(self.path), opts, providers=providers or ["CPUExecutionProvider"]
             )
         except Exception as err:  # onnxruntime's own error types (InvalidProtobuf, Fail, ...)
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise ConfigError(f"cannot load the detector model {self.path}: {first}") from None
+            raise ConfigError(
+                f"cannot load the detector model {self.path}: {first_line(err)}"
+            ) from None
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.input_shape = (int(inp.shape[2]), int(inp.shape[3]))  # (h, w)

@@ -18,7 +18,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from vgswarm.config import Pillar, PillarRow, RandomPillars, ScenarioSpec, name_problem
-from vgswarm.errors import ScenarioError
+from vgswarm.errors import ScenarioError, first_validation_error
 
 # Lanes are 10 m wide: wide enough for a 3 m safe ring to squeeze into an ellipse without
 # pushing captors onto the pillars, narrow enough that the pillars bend the pattern.
@@ -144,20 +144,12 @@ def scenario_names() -> list[str]:
     return list(_BUILTIN)
 
 
-def _format_validation_error(err: ValidationError, where: str) -> str:
-    first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"])
-    more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    msg = first["msg"].removeprefix("Value error, ")
-    return f"{where}: {loc or 'scenario'}: {msg}{more}"
-
-
 def validate_scenario(data: dict[str, Any], where: str) -> ScenarioSpec:
     """Validate a scenario dict; errors name ``where`` and the offending field."""
     try:
         return ScenarioSpec.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_format_validation_error(err, where)) from None
+        raise ScenarioError(f"{where}: {first_validation_error(err, 'scenario')}") from None
 
 
 def builtin_scenario(name: str) -> ScenarioSpec:
