@@ -19,8 +19,7 @@ import numpy as np
 import pyarrow as pa
 
 from vgswarm import metrics
-from vgswarm.atomic import deferred_interrupts
-from vgswarm.experiments.pool import process_pool
+from vgswarm.experiments.pool import process_pool, submit_all
 
 
 def column(records: pa.Table, name: str) -> np.ndarray:
@@ -96,8 +95,7 @@ def parallel_map(
         return out
     # process_pool: Ctrl-C or a failed call kills the other workers instead of waiting for them
     with process_pool(min(workers, len(calls))) as pool:
-        with deferred_interrupts():  # a submit cut short can leave a worker nobody stops
-            futures = [pool.submit(fn, *args) for args in calls]
+        futures = submit_all(pool, fn, calls)
         for future in cf.as_completed(futures):
             future.result()  # raise early
             if progress is not None:

@@ -22,7 +22,8 @@ import multiprocessing
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 from vgswarm.atomic import deferred_interrupts
 
@@ -56,6 +57,15 @@ def process_pool(workers: int) -> Iterator[cf.ProcessPoolExecutor]:
         with deferred_interrupts():
             kill_pool(pool, before)
         raise
+
+
+def submit_all(
+    pool: cf.Executor, fn: Callable[..., Any], calls: Iterable[tuple]
+) -> list[cf.Future]:
+    """``pool.submit(fn, *args)`` for every call, with Ctrl-C held until all are submitted: a
+    submit cut short (a worker being started) leaves the pool in a state no shutdown cleans up."""
+    with deferred_interrupts():
+        return [pool.submit(fn, *args) for args in calls]
 
 
 def kill_pool(pool: cf.ProcessPoolExecutor, before: set | frozenset = frozenset()) -> None:

@@ -48,9 +48,9 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from vgswarm import __version__
-from vgswarm.atomic import deferred_interrupts, ensure_writable_dir, write_json_atomic
+from vgswarm.atomic import ensure_writable_dir, write_json_atomic
 from vgswarm.errors import ConfigError, VgswarmError, first_line
-from vgswarm.experiments.pool import process_pool
+from vgswarm.experiments.pool import process_pool, submit_all
 from vgswarm.experiments.trial import RECORD_SCHEMA, TrialConfig, run_trial, trial_key
 
 Backend = Literal["serial", "processes", "dask"]
@@ -253,10 +253,8 @@ def _results(
                     raise _trial_error(trial, err) from err
                 yield trial, record
             return
-        # submitting whole: a Ctrl-C half-way through a submit (a worker being started) would
-        # leave the pool in a state that no shutdown cleans up
-        with deferred_interrupts():
-            futures = {pool.submit(_checked_trial, t.config, t.seed, t.key): t for t in todo}
+        submitted = submit_all(pool, _checked_trial, [(t.config, t.seed, t.key) for t in todo])
+        futures = dict(zip(submitted, todo, strict=True))
         try:
             for future in cf.as_completed(futures):
                 trial = futures[future]
