@@ -139,11 +139,16 @@ def run_cmd(
         )
 
 
+def _unwrapped(sensor: object, attribute: str) -> object | None:
+    """The first sensor with ``attribute`` through wrappers (``inner``, e.g. the range gate)."""
+    while sensor is not None and not hasattr(sensor, attribute):
+        sensor = getattr(sensor, "inner", None)
+    return sensor
+
+
 def _sensor_config(sensor: object) -> dict | None:
     """The resolved settings of a camera sensor (lens, ranging file, noise), for config.json."""
-    while sensor is not None and not hasattr(sensor, "config"):
-        sensor = getattr(sensor, "inner", None)
-    config = getattr(sensor, "config", None)
+    config = getattr(_unwrapped(sensor, "config"), "config", None)
     if config is None or not hasattr(config, "model_dump"):
         return None
     return {"perception_config": config.model_dump(mode="json")}
@@ -151,8 +156,7 @@ def _sensor_config(sensor: object) -> dict | None:
 
 def _stage_timing(sensor: object) -> dict[str, float] | None:
     """Per-stage mean timing of a sensor that keeps one (rendered perception), else None."""
-    while sensor is not None and not hasattr(sensor, "timing_summary"):
-        sensor = getattr(sensor, "inner", None)
+    sensor = _unwrapped(sensor, "timing_summary")
     return None if sensor is None else sensor.timing_summary()
 
 
