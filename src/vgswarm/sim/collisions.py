@@ -87,26 +87,17 @@ class CollisionMonitor:
         """True when no contact exists now and none can begin while every body moves at most
         ``reach (b,)`` metres: :meth:`update` would then find nothing, so it may be skipped.
 
-        The test ignores heights for pillars and keeps a margin, so it only errs towards
-        checking: skipping never changes what is counted.
+        Growing a body's sphere by ``reach`` (and a margin) only errs towards checking:
+        skipping never changes what is counted.
         """
         if self._pairs.any() or self._obst.any():
             return False
-        idx = np.flatnonzero(present)
-        p, r, m = position[idx], radius[idx] + reach[idx], 1e-6
-        if idx.size > 1:
-            delta = p[:, None, :] - p[None, :, :]
-            dist2 = np.einsum("ijk,ijk->ij", delta, delta)
-            gap = r[:, None] + r[None, :] + m
-            np.fill_diagonal(dist2, np.inf)
-            if (dist2 < gap * gap).any():
-                return False
-        if len(obstacles) and idx.size:
-            dxy = p[:, None, :2] - obstacles[None, :, :2]
-            gap = obstacles[None, :, 2] + r[:, None] + m
-            if (np.einsum("ijk,ijk->ij", dxy, dxy) < gap * gap).any():
-                return False
-        return True
+        # the contact tests themselves, with every body grown by how far it can move
+        grown = radius + reach + 1e-6
+        return not (
+            body_contacts(position, grown, present).any()
+            or obstacle_contacts(position, grown, present, obstacles).any()
+        )
 
     def counts(self) -> dict[str, int]:
         kinds = ("captor-captor", "captor-target", "captor-obstacle", "target-obstacle")
