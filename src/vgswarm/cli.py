@@ -280,6 +280,8 @@ _register_plugins()
 
 # The optional extras (pyproject.toml) and the top-level modules that only they install.
 EXTRA_OF_MODULE = {
+    "numba": "fast",
+    "llvmlite": "fast",
     "onnxruntime": "vision",
     "moderngl": "vision",
     "glcontext": "vision",
