@@ -76,6 +76,12 @@ class CollisionMonitor:
                 kind = "captor-obstacle" if a < self.n_captors else "target-obstacle"
                 self.events.append(CollisionEvent(time_s, kind, int(a), int(j)))
 
+    @property
+    def contact_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """The contacts of the last check: ``(b, b)`` upper-triangular body pairs and ``(b, k)``
+        body-pillar pairs. Compiled sub-steps update them in place."""
+        return self._pairs, self._obst
+
     def apart_for(
         self,
         position: np.ndarray,

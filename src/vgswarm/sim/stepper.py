@@ -23,6 +23,7 @@ from collections import deque
 
 import numpy as np
 
+from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.config import ScenarioSpec
 from vgswarm.geometry import world_to_body
 from vgswarm.interface import Behaviour, Mission, Perception
@@ -42,8 +43,16 @@ class SwarmStepper:
     Bodies are the ``n`` captors, then the target (index ``n``). Call :meth:`reset` first.
     """
 
-    def __init__(self, spec: ScenarioSpec, sensor: Sensor, controller_name: str = "external"):
+    def __init__(
+        self,
+        spec: ScenarioSpec,
+        sensor: Sensor,
+        controller_name: str = "external",
+        kernels: str = DEFAULT_KERNELS,
+    ):
         self.spec = spec
+        # "compiled": the physics sub-steps of a tick in one Numba call (same numbers, bit for bit)
+        self.kernels = check_kernels(kernels)
         self.sensor = sensor
         self.controller_name = controller_name
         self.n = spec.captors
@@ -83,6 +92,11 @@ class SwarmStepper:
         self.target = TargetBehaviour(spec.target)
         self.sensor.reset(n, sensor_rng)
         self.monitor = CollisionMonitor(n, b, len(self.obstacles))
+        if self.kernels == "compiled":
+            # every onset one tick could hold: each pair and body-pillar pair once per sub-step
+            pairs = b * (b - 1) // 2 + b * len(self.obstacles)
+            self._event_rows = np.zeros((spec.substeps * pairs, 4), dtype=np.int64)
+            self.obstacles = np.ascontiguousarray(self.obstacles, dtype=float)
         self._latency_steps = round(spec.latency_s / spec.physics_dt)
         self._faults = sorted(spec.faults, key=lambda f: f.time_s)
         self._next_fault = 0
@@ -220,34 +234,76 @@ class SwarmStepper:
         )
         first_event = len(self.monitor.events)
         # Speeds never exceed their limits, so far-apart bodies cannot touch within this tick.
+        reach = self.params.max_speed * (substeps * dt_phys)
+        if self.kernels == "compiled":
+            self._advance_compiled(k, reach)
+        else:
+            self._advance(k, reach)
+        self.tick += 1
+        self._perception = None
+        if not self.done:
+            self._apply_faults()
+        return self.monitor.events[first_event:]
+
+    def _advance(self, k: int, reach: np.ndarray) -> None:
+        """The physics steps of tick ``k``, the collision monitor watching each of them."""
+        s, substeps, dt_phys = self.state, self.spec.substeps, self.spec.physics_dt
         check = not self.monitor.apart_for(
-            s.position, self.radius, self.visible, self.obstacles,
-            self.params.max_speed * (substeps * dt_phys),
-        )  # fmt: skip
+            s.position, self.radius, self.visible, self.obstacles, reach
+        )
+        setpoints, yaw_setpoints = self._setpoints_of_tick(k)
+        for sub in range(substeps):
+            world_sp = command_to_world(setpoints[sub], s.yaw, self._body_frame)
+            step_vehicles(s, world_sp, yaw_setpoints[sub], self.params, dt_phys)
+            if check:
+                self.monitor.update(
+                    (k * substeps + sub + 1) * dt_phys,
+                    s.position, self.radius, self.visible, self.obstacles,
+                )  # fmt: skip
+
+    def _setpoints_of_tick(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The command-frame set-points ``(S, b, 3)`` and yaw-rate set-points ``(S, b)`` of the
+        ``S`` physics steps of tick ``k``: what is in flight, overridden for failed captors."""
+        n, substeps = self.n, self.spec.substeps
         setpoint, yaw_setpoint = self._setpoint, self._yaw_setpoint
-        any_failed = bool(self.failed.any())  # faults change between ticks only
+        any_failed = bool(self.failed.any())
+        out = np.empty((substeps, *setpoint.shape))
+        out_yaw = np.empty((substeps, *yaw_setpoint.shape))
         for sub in range(substeps):
             step = k * substeps + sub
             while self._pending and self._pending[0][0] <= step:
                 _, self._applied_vel, self._applied_yaw_rate = self._pending.popleft()
             setpoint[:n] = self._applied_vel
             yaw_setpoint[:n] = self._applied_yaw_rate
-            # Failure overrides whatever command is still in flight.
             if any_failed:
                 setpoint[:n][self.failed] = 0.0
                 yaw_setpoint[:n][self.failed] = 0.0
                 setpoint[:n][self.landing, 2] = -LAND_SPEED_MPS
-            world_sp = command_to_world(setpoint, s.yaw, self._body_frame)
-            step_vehicles(s, world_sp, yaw_setpoint, self.params, dt_phys)
-            if check:
-                self.monitor.update(
-                    (step + 1) * dt_phys, s.position, self.radius, self.visible, self.obstacles
-                )
-        self.tick += 1
-        self._perception = None
-        if not self.done:
-            self._apply_faults()
-        return self.monitor.events[first_event:]
+            out[sub], out_yaw[sub] = setpoint, yaw_setpoint
+        return out, out_yaw
+
+    def _advance_compiled(self, k: int, reach: np.ndarray) -> None:
+        """:meth:`_advance` in one Numba call (the same numbers, bit for bit)."""
+        from vgswarm.compiled.vehicles import EVENT_KINDS, advance, apart_for
+
+        s, p, m = self.state, self.params, self.monitor
+        pairs, obst = m.contact_tables
+        check = not apart_for(s.position, self.radius, self.visible, self.obstacles, reach,
+                              pairs, obst)  # fmt: skip
+        setpoints, yaw_setpoints = self._setpoints_of_tick(k)
+        # new arrays, as step_vehicles makes: views taken of the old state stay as they were
+        s.position, s.velocity = s.position.copy(), s.velocity.copy()
+        s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
+        count = advance(
+            s.position, s.velocity, s.yaw, s.yaw_rate, setpoints, yaw_setpoints,
+            self._body_frame, p.tau, p.max_accel, p.max_speed, p.yaw_tau, p.max_yaw_rate,
+            self.spec.physics_dt, check, self.radius, self.visible, self.obstacles,
+            pairs, obst, self.n, self._event_rows,
+        )  # fmt: skip
+        dt_phys, substeps = self.spec.physics_dt, self.spec.substeps
+        for sub, kind, a, b in self._event_rows[:count].tolist():
+            time_s = (k * substeps + sub + 1) * dt_phys
+            m.events.append(CollisionEvent(time_s, EVENT_KINDS[kind], a, b))
 
     def episode(self) -> Episode:
         """The record so far (complete once :attr:`done`), as ``run_episode`` returns it."""
