@@ -5,12 +5,12 @@ import pytest
 
 pytest.importorskip("numba")
 
-from vgswarm.errors import ConfigError  # noqa: E402
-from vgswarm.geometry import world_to_body  # noqa: E402
-from vgswarm.registry import make_controller, make_sensor  # noqa: E402
-from vgswarm.sim.engine import run_episode  # noqa: E402
-from vgswarm.sim.scenarios import apply_overrides, builtin_scenario  # noqa: E402
-from vgswarm.sim.stepper import SwarmStepper  # noqa: E402
+from vgswarm.errors import ConfigError
+from vgswarm.geometry import world_to_body
+from vgswarm.registry import make_controller, make_sensor
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+from vgswarm.sim.stepper import SwarmStepper
 
 FAULTS = [
     {"captor": 0, "time_s": 1.0, "mode": "land", "visible": True},
