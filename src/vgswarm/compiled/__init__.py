@@ -14,8 +14,13 @@ Modules in this package import Numba at import time; import them only after
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib.util
+import os
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import Literal, TypeVar
 
 from vgswarm.errors import ConfigError
@@ -43,14 +48,42 @@ def check_kernels(kernels: str) -> Kernels:
     return kernels  # type: ignore[return-value]
 
 
-def jit(fn: F) -> F:
-    """Compile ``fn`` with the project's Numba settings.
+@functools.cache
+def cache_dir() -> str:
+    """Where compiled kernels are cached: a folder named after a hash of this package's sources
+    and Numba's version, under ``$NUMBA_CACHE_DIR`` or ``~/.cache/vgswarm/numba``.
 
-    ``cache=True``: compiled once per machine and source version (about a second to load
-    afterwards). ``error_model="numpy"``: a division by zero gives inf or NaN as in NumPy
-    instead of raising. No ``fastmath`` and no ``parallel``: results must not depend on the
-    compiler's reassociation or the number of threads.
+    Numba checks a cached kernel against its own file only, so a kernel that calls one in
+    another file would outlive a change there; one folder per version of all the sources
+    rules that out.
     """
     import numba
 
+    digest = hashlib.sha256(numba.__version__.encode())
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(home, "vgswarm", "numba")
+    folder = os.path.join(base, digest.hexdigest()[:16])
+    try:
+        os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError:  # a read-only home: cache per user in the temporary folder
+        folder = os.path.join(tempfile.gettempdir(), f"vgswarm-numba-{os.getuid()}",
+                              digest.hexdigest()[:16])  # fmt: skip
+    return folder
+
+
+def jit(fn: F) -> F:
+    """Compile ``fn`` with the project's Numba settings.
+
+    ``cache=True``: compiled once per machine and source version (:func:`cache_dir`; loading
+    takes about a second afterwards). ``error_model="numpy"``: a division by zero gives inf
+    or NaN as in NumPy instead of raising. No ``fastmath`` and no ``parallel``: results must
+    not depend on the compiler's reassociation or the number of threads.
+    """
+    import numba
+
+    numba.config.CACHE_DIR = cache_dir()
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[return-value]
