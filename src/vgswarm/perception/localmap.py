@@ -50,6 +50,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.optimize import linear_sum_assignment
 
+from vgswarm.compiled import DEFAULT_KERNELS, Kernels, check_kernels
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.ranging import Measurements, Ranger, kalman_predict, kalman_update
 from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, N_CLASSES, DetectionTable
@@ -272,8 +273,15 @@ class LocalMap:
     """The local maps of ``n`` drones, as padded arrays ``(n, max_tracks)``."""
 
     def __init__(
-        self, rig: CameraRig, ranger: Ranger, config: LocalMapConfig | None = None
+        self,
+        rig: CameraRig,
+        ranger: Ranger,
+        config: LocalMapConfig | None = None,
+        kernels: Kernels = DEFAULT_KERNELS,
     ) -> None:
+        """``kernels="compiled"`` runs :meth:`step` and :meth:`nearest_all` in Numba kernels
+        (:mod:`vgswarm.compiled.localmap`): the same map, to rounding."""
+        self.kernels = check_kernels(kernels)
         self.rig, self.ranger = rig, ranger
         self.config = config or LocalMapConfig()
         c = self.config
@@ -291,6 +299,11 @@ class LocalMap:
         self.rejections = BoxRejections()
         self._class_ids = np.arange(N_CLASSES, dtype=float)
         self._read_cols: dict[tuple[tuple[int, int], ...], tuple[np.ndarray, ...]] = {}
+        self._compiled = None
+        if self.kernels == "compiled":
+            from vgswarm.compiled.localmap import CompiledLocalMap
+
+            self._compiled = CompiledLocalMap(self)
         self.reset(0)
 
     def reset(self, n_drones: int) -> None:
@@ -365,6 +378,9 @@ class LocalMap:
         turn rate (CCW) over the last ``dt`` seconds; ``altitude`` ``(n,)`` (altimeter) lets
         pillars be ranged from their foot.
         """
+        if self._compiled is not None:
+            self._compiled.step(det, own_velocity, yaw_rate, dt, altitude)
+            return
         c = self.config
         det = validate_detections(det, self.rig, self.n, self.rejections, c.border_tol_px)
         st = self.state
@@ -817,6 +833,8 @@ class LocalMap:
         self, maxima: dict[int, int]
     ) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """:meth:`nearest` for several classes ``{class: k_max}`` with a single sort."""
+        if self._compiled is not None:
+            return self._compiled.nearest_all(maxima)
         st = self.state
         t = st.shape[1]
         sel = (st[..., _ACT] > 0) & (st[..., _HITS] >= self.config.confirm_hits)
