@@ -183,8 +183,14 @@ def _garble(det: DetectionTable, n: int, rng: np.random.Generator) -> DetectionT
 def test_bad_input_is_counted_alike(caplog: pytest.LogCaptureFixture) -> None:
     n, vision, calls = record("random_obstacles")
     rng = np.random.default_rng(3)
-    garbled = [(_garble(d, n, rng) if t % 3 == 1 else d, v, w, dt, alt)
-               for t, (d, v, w, dt, alt) in enumerate(calls)]  # fmt: skip
+    # Every third table garbled, every third only shuffled (clean boxes out of drone order).
+    garbled = []
+    for t, (det, v, w, dt, alt) in enumerate(calls):
+        if t % 3 == 1:
+            det = _garble(det, n, rng)
+        elif t % 3 == 2:
+            det = det.select(rng.permutation(det.n))
+        garbled.append((det, v, w, dt, alt))
     a, _ = maps(vision, n)
     with caplog.at_level(logging.WARNING, logger="vgswarm.perception.localmap"):
         for det, v, w, dt, alt in garbled:

@@ -81,7 +81,12 @@ REASONS = ("not_finite", "non_positive_size", "outside_image", "bad_index")
 
 @jit
 def _wrap(a):
-    return (a + np.pi) % TWO_PI - np.pi
+    """Angles to [-pi, pi), as ``(a + pi) % (2 pi) - pi``; the remainder of a number already
+    in [0, 2 pi) is that number, so the division is skipped there."""
+    x = a + np.pi
+    if 0.0 <= x < TWO_PI:
+        return x - np.pi
+    return x % TWO_PI - np.pi
 
 
 @jit
@@ -221,28 +226,34 @@ def _propagate(store, vel, yaw, dt, pred, accel, rp, kind, b2c):
 # -- de-duplication across cameras -------------------------------------------------------------
 @jit
 def _same_pillar(f, a, b, near, lp, nc):
-    """:meth:`LocalMap._same_pillar` of detection rows ``a``, ``b``."""
-    aza0, aza1, azb0, azb1 = f[a, FAZ], f[a, FAZ + 1], f[b, FAZ], f[b, FAZ + 1]
+    """:meth:`LocalMap._same_pillar` of detection rows ``a``, ``b``: the same conditions,
+    the cheap ones first."""
+    step = (int(f[b, FCAM]) - int(f[a, FCAM])) % nc
+    if not (step == 1 or step == nc - 1):
+        return False
     oka0, oka1 = f[a, FCUT] <= 0, f[a, FCUT + 1] <= 0
     okb0, okb1 = f[b, FCUT] <= 0, f[b, FCUT + 1] <= 0
+    both0, both1 = oka0 and okb0, oka1 and okb1
+    facing = (step == 1 and not oka1 and not okb0 and oka0 and okb1) or (
+        step == nc - 1 and not oka0 and not okb1 and oka1 and okb0)  # fmt: skip
+    if not (both0 or both1 or facing):
+        return False
+    uncut = f[a, FREL] > 0 and f[b, FREL] > 0
+    agree = abs(f[a, FDIST] - f[b, FDIST]) <= lp[LP_GATE_ABS] + 2 * lp[LP_GATE_REL] * near
+    if not (agree or not uncut):
+        return False
+    aza0, aza1, azb0, azb1 = f[a, FAZ], f[a, FAZ + 1], f[b, FAZ], f[b, FAZ + 1]
     ref = 0.5 * (aza0 + aza1)
     w_a = fmax(aza1 - aza0, 0.0) if (oka0 and oka1) else np.inf
     w_b = fmax(azb1 - azb0, 0.0) if (okb0 and okb1) else np.inf
     tol = lp[LP_DEG1] + 0.25 * fmin(w_a, w_b)
     rel_b0 = ref + _wrap(azb0 - ref)
     rel_b1 = ref + _wrap(azb1 - ref)
-    both0, both1 = oka0 and okb0, oka1 and okb1
     edges_agree = (not both0 or abs(aza0 - rel_b0) <= tol) and (
         not both1 or abs(aza1 - rel_b1) <= tol)  # fmt: skip
     cross = (not oka0 or not okb1 or aza0 <= rel_b1 + tol) and (
         not okb0 or not oka1 or rel_b0 <= aza1 + tol)  # fmt: skip
-    step = (int(f[b, FCAM]) - int(f[a, FCAM])) % nc
-    facing = (step == 1 and not oka1 and not okb0 and oka0 and okb1) or (
-        step == nc - 1 and not oka0 and not okb1 and oka1 and okb0)  # fmt: skip
-    uncut = f[a, FREL] > 0 and f[b, FREL] > 0
-    agree = abs(f[a, FDIST] - f[b, FDIST]) <= lp[LP_GATE_ABS] + 2 * lp[LP_GATE_REL] * near
-    return (edges_agree and cross and (both0 or both1 or facing) and (agree or not uncut)
-            and (step == 1 or step == nc - 1))  # fmt: skip
+    return edges_agree and cross
 
 
 @jit
