@@ -244,11 +244,17 @@ def test_failed_drones_and_reset() -> None:
 def test_compiled_ranging_matches_numpy() -> None:
     n, vision, calls = record("random_obstacles")
     rig = vision.rig
+    # Coefficients without a height law for captors: a box cut at the side falls back on the
+    # primary measure and is unreliable.
+    doc = vision.ranging.model_dump()
+    del doc["classes"]["captor"]["laws"]["height"]
+    partial = RangingModel.from_dict(doc)
     rangers = [
         vision.ranger,
         Ranger(rig, vision.ranging, position="paper"),
         Ranger(rig, vision.ranging, obstacle_ranging="width", drone_measure="area"),
         Ranger(rig, vision.ranging, drone_measure="height"),
+        Ranger(rig, partial),
     ]
     for ranger in rangers:
         rp, ri = compiled_ranging.ranger_params(ranger)
