@@ -42,6 +42,7 @@ from vgswarm.behavior import (
     FsmParams,
     next_state,
 )
+from vgswarm.compiled import check_kernels
 from vgswarm.errors import ConfigError
 from vgswarm.geometry import norm
 from vgswarm.grn.field import (
@@ -159,12 +160,20 @@ class VgrnController:
 
     name = "vgrn"
 
-    def __init__(self, params: VgrnParams | None = None) -> None:
+    def __init__(self, params: VgrnParams | None = None, kernels: str = "numpy") -> None:
+        """``kernels="compiled"`` runs each tick in Numba kernels (the same computation, to
+        rounding; :mod:`vgswarm.compiled.controller`); ``"numpy"`` needs no extra install."""
         self.params = params or VgrnParams()
+        self.kernels = check_kernels(kernels)
         self._samples = sample_points(self.params.sampling)
         h = self.params.motion.gradient_step_m
         # C_C and the two central differences of the gradient, in one field evaluation.
         self._probe = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
+        self._compiled = None
+        if self.kernels == "compiled":
+            from vgswarm.compiled.controller import CompiledTick  # needs numba: import late
+
+            self._compiled = CompiledTick(self)
 
     def reset(self, n_drones: int, mission: Mission, rng: np.random.Generator) -> None:
         self.mission = mission
@@ -179,8 +188,12 @@ class VgrnController:
         self.search_time = np.zeros(n_drones)
         self.goto_memory = np.zeros(n_drones, dtype=bool)
         self._levels = PatternLevelCache(self.params.motion.pattern_reuse_m)
+        if self._compiled is not None:
+            self._compiled.reset(self, n_drones)
 
     def act(self, perception: Perception, active: np.ndarray) -> Command:
+        if self._compiled is not None:
+            return self._compiled.act(self, perception, active)
         n = perception.n_drones
         perception = sanitised(perception)
         # Neighbours far above or below (one that has landed) neither hold a place on the

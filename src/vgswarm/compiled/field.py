@@ -1,0 +1,94 @@
+"""Compiled scalar pieces of the concentration fields (:mod:`vgswarm.grn.field`).
+
+The same K0 table and interpolation formula as the NumPy code, evaluated one (point, source)
+pair at a time inside the controller's kernels, and the sigmoid of eq. 9 with the arithmetic of
+``scipy.special.expit``. Import only after ``check_kernels("compiled")`` accepted (needs Numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vgswarm.compiled import jit
+from vgswarm.grn.field import _DTAB, _H_TAB, _S_LO, _TAB, _U_MAX
+
+# Module constants are frozen into the compiled code (the table is 128 KiB, cached with it).
+_TABLE = np.ascontiguousarray(_TAB, dtype=np.float64)
+_DTABLE = np.ascontiguousarray(_DTAB, dtype=np.float64)
+_LAST = _TABLE.size - 1
+_UMAX = float(_U_MAX)
+# ``u = log(r^2) * (0.5 / h) - (s_lo + log(length)) / h``: the NumPy code's two factors
+_U_SCALE = 0.5 / _H_TAB
+
+
+def k0_offset(length: float) -> float:
+    """The length-dependent term of the table index, computed as the NumPy code does."""
+    return float((_S_LO + np.log(length)) / _H_TAB)
+
+
+@jit
+def k0_of_log_r2(log_r2: float, offset: float) -> float:
+    """K0(sqrt(r2) / length) from ln(r2) by linear interpolation in the table.
+
+    ``offset`` is :func:`k0_offset` of the length. Past the table's end the value is 0.
+    """
+    u = log_r2 * _U_SCALE
+    u -= offset
+    if u > _UMAX:
+        u = _UMAX
+    if u != u:
+        return u  # NaN in, NaN out (the NumPy code's clipped index keeps the NaN weight)
+    i = int(u)  # truncation, as NumPy's cast to intp
+    frac = u - i
+    j = min(max(i, 0), _LAST)  # np.take(..., mode="clip")
+    frac *= _DTABLE[j]
+    frac += _TABLE[j]
+    return frac
+
+
+@jit
+def sig(x: float, theta: float, k: float) -> float:
+    """Eq. 9's sigmoid as ``scipy.special.expit`` computes it: ``1 / (1 + exp(-z))``.
+
+    For very negative z, exp(-z) overflows to inf and the result is exactly 0, as in SciPy;
+    IEEE overflow raises nothing in compiled code, so no branch is needed (one would change
+    the subnormal results SciPy gives between z = -745 and z = -709).
+    """
+    z = k * (x - theta)
+    return 1.0 / (1.0 + math.exp(-z))
+
+
+@jit
+def fmax(a: float, b: float) -> float:
+    """``np.maximum`` for two floats (NaN propagates)."""
+    if a != a or b != b:
+        return math.nan
+    return a if a > b else b
+
+
+@jit
+def fmin(a: float, b: float) -> float:
+    """``np.minimum`` for two floats (NaN propagates)."""
+    if a != a or b != b:
+        return math.nan
+    return a if a < b else b
+
+
+@jit
+def fclip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` for a float: ``minimum(maximum(x, lo), hi)``."""
+    return fmin(fmax(x, lo), hi)
+
+
+@jit
+def nan_to_num(x: float) -> float:
+    """``np.nan_to_num`` for a float."""
+    if x != x:
+        return 0.0
+    if x == math.inf:
+        return 1.7976931348623157e308
+    if x == -math.inf:
+        return -1.7976931348623157e308
+    return x

@@ -1,0 +1,251 @@
+"""The compiled V-GRN controller tick against the NumPy one: same commands, same state."""
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from vgswarm.agent import VgrnController, VgrnParams
+from vgswarm.errors import ConfigError
+from vgswarm.grn.field import FieldParams
+from vgswarm.interface import Behaviour, Mission, Perception
+from vgswarm.perception.oracle import OracleSensor
+from vgswarm.registry import make_sensor
+from vgswarm.results import summarize
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+MISSION = Mission(
+    control_dt=0.05, max_speed=5.0, min_speed=0.0, safe_distance=3.0, altitude=2.0,
+    sensing_range=20.0,
+)  # fmt: skip
+TOL = 1e-9
+
+
+class _Recorder:
+    """A NumPy-path controller that keeps a copy of every (perception, active) it is given."""
+
+    def __init__(self) -> None:
+        self.inner, self.name, self.log = VgrnController(), "vgrn", []
+
+    def reset(self, n_drones, mission, rng) -> None:
+        self.n_drones, self.mission = n_drones, mission
+        self.inner.reset(n_drones, mission, rng)
+
+    def act(self, perception, active):
+        self.log.append((copy.deepcopy(perception), np.array(active, dtype=bool)))
+        return self.inner.act(perception, active)
+
+
+def _spec(name: str, duration: float, captors: int = 0):
+    over = {"duration_s": duration}
+    if captors:  # as benchmarks/run.py builds rtf_captors_N
+        safe = max(4.0, 1.5 * captors / (2 * np.pi))
+        over.update(captors=captors, safe_distance_m=safe, d0=safe + 8.0, start_spread_deg=180.0)
+    return apply_overrides(builtin_scenario(name), over)
+
+
+_RECORDINGS: dict = {}
+
+
+def _recording(name: str, duration: float, captors: int = 0) -> _Recorder:
+    key = (name, duration, captors)
+    if key not in _RECORDINGS:
+        spec = _spec(name, duration, captors)
+        rec = _Recorder()
+        run_episode(spec, 0, rec, make_sensor("vision", spec))
+        _RECORDINGS[key] = rec
+    return _RECORDINGS[key]
+
+
+def _replay(log, n, mission, kernels, seed=7):
+    ctrl = VgrnController(kernels=kernels)
+    ctrl.reset(n, mission, np.random.default_rng(seed))
+    out = []
+    for perception, active in log:
+        cmd = ctrl.act(perception, active)
+        state = {
+            k: getattr(ctrl, k).copy()
+            for k in ("memory", "ever_seen", "lost_time", "heading", "search_leg",
+                      "search_time", "goto_memory", "state")
+        }  # fmt: skip
+        out.append((cmd, state))
+    return out
+
+
+def _assert_same(numpy_run, compiled_run):
+    for tick, ((a, sa), (b, sb)) in enumerate(zip(numpy_run, compiled_run, strict=True)):
+        where = f"tick {tick}"
+        np.testing.assert_array_equal(a.state, b.state, err_msg=where)
+        np.testing.assert_allclose(b.velocity, a.velocity, rtol=0, atol=TOL, err_msg=where)
+        np.testing.assert_array_equal(a.yaw_rate, b.yaw_rate, err_msg=where)
+        assert a.extras.keys() == b.extras.keys()
+        for key in a.extras:
+            x, y = a.extras[key], b.extras[key]
+            np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=f"{where} {key}")
+            np.testing.assert_allclose(y, x, rtol=TOL, atol=TOL, err_msg=f"{where} {key}")
+        for key in ("ever_seen", "goto_memory", "state"):
+            np.testing.assert_array_equal(sa[key], sb[key], err_msg=f"{where} {key}")
+        for key in ("memory", "lost_time", "heading", "search_leg", "search_time"):
+            np.testing.assert_allclose(sb[key], sa[key], rtol=0, atol=TOL, err_msg=f"{where} {key}")
+
+
+CASES = [
+    ("open", 8.0, 0),
+    ("random_obstacles", 3.0, 0),
+    ("parallel_lanes", 3.0, 0),
+    ("conical_lanes", 3.0, 0),
+    ("swarm10", 1.5, 30),
+]
+
+
+@pytest.mark.parametrize(("name", "duration", "captors"), CASES)
+def test_recorded_vision_episodes_give_the_same_commands(name, duration, captors):
+    rec = _recording(name, duration, captors)
+    numpy_run = _replay(rec.log, rec.n_drones, rec.mission, "numpy")
+    compiled_run = _replay(rec.log, rec.n_drones, rec.mission, "compiled")
+    _assert_same(numpy_run, compiled_run)
+    if name == "open":  # the sequence exercises more than one behaviour
+        seen = {int(s) for cmd, _ in numpy_run for s in cmd.state}
+        assert {Behaviour.APPROACHING, Behaviour.KEEPING} <= seen
+
+
+def _perception(n, targets, tmask, neighbours, nmask, obstacles, radius, omask, yaw=True):
+    return Perception(
+        0.0,
+        np.asarray(targets, float).reshape(n, -1, 3),
+        np.asarray(tmask, bool).reshape(n, -1),
+        np.asarray(neighbours, float).reshape(n, -1, 3),
+        np.asarray(nmask, bool).reshape(n, -1),
+        np.asarray(obstacles, float).reshape(n, -1, 3),
+        np.asarray(radius, float).reshape(n, -1),
+        np.asarray(omask, bool).reshape(n, -1),
+        np.tile([0.3, -0.2, 0.0], (n, 1)),
+        np.full(n, 0.1) if yaw else None,
+    )
+
+
+def _edge_sequence():
+    """Hand-made ticks: nothing seen, NaN estimates and garbage in masked slots, rows packed
+    and unpacked, a neighbour far above, pillars near and far, a lost target, idle drones."""
+    nan = np.nan
+    n = 3
+    none3, none = np.zeros((n, 0, 3)), np.zeros((n, 0))
+    empty = _perception(n, none3, none, none3, none, none3, none, none)
+    targets = [
+        [[1.0, 9.0, 0.5], [nan, nan, nan]],
+        [[nan, 2.0, 0.0], [0.5, 4.0, -0.2]],  # a NaN estimate (masked by sanitising)
+        [[7.0, 7.0, 0.0], [-8.0, 8.0, 0.0]],  # two targets far apart: two groups
+    ]
+    tmask = [[True, False], [True, True], [True, True]]
+    neighbours = [
+        [[1.5, 0.2, 0.0], [0.0, -0.9, 0.0], [1e3, -4e2, 7.0]],  # masked garbage (finite, see
+        [[-0.7, 0.4, 0.1], [2.0, 2.0, 3.0], [1e9, 0.5, 0.0]],  # below); one far above
+        [[0.3, 1.2, 0.0], [-1.0, -1.0, 0.0], [1.6, -0.6, 0.0]],
+    ]
+    nmask = [[True, True, False], [True, True, False], [True, True, True]]
+    obstacles = [
+        [[0.0, 1.4, 0.0], [0.9, -0.3, 0.0], [1e4, 2e4, 0.0]],  # one within the safety margin
+        [[2.5, 6.0, 0.0], [-0.4, -0.9, 0.0], [4.0, -3.0, 0.0]],
+        [[5.0, 5.0, 0.0], [1.0, 1.0, 0.0], [-2.0, 1.0, 0.0]],
+    ]
+    # 0.02: below the minimum radius; inf: a bad estimate, masked by sanitising
+    radius = [[0.4, 0.5, nan], [0.3, 0.02, 0.7], [0.6, np.inf, 0.5]]
+    # drone 1 keeps every pillar column: the others' masked NaN garbage stays in place
+    omask = [[True, True, False], [True, True, True], [True, True, True]]
+    full = _perception(n, targets, tmask, neighbours, nmask, obstacles, radius, omask)
+    no_yaw = replace(full, own_yaw_rate=None)
+    lost = replace(full, target_mask=np.zeros((n, 2), bool))
+    moved = replace(full, targets=full.targets + np.array([0.05, 0.0, 0.0]))
+    drift = replace(full, targets=full.targets + np.array([0.01, 0.0, 0.0]))
+    one_col = replace(full, targets=full.targets[:, :1], target_mask=full.target_mask[:, :1])
+    all_on = np.ones(n, bool)
+    some = np.array([True, False, True])
+    ticks = [(empty, all_on), (full, some)] + [(full, all_on)] * 3
+    ticks += [(drift, all_on), (moved, all_on), (no_yaw, all_on), (one_col, all_on)]
+    ticks += [(lost, all_on)] * 30 + [(empty, all_on)] * 3 + [(full, all_on)] * 2
+    return n, ticks
+
+
+def test_edge_cases_give_the_same_commands():
+    n, ticks = _edge_sequence()
+    with np.errstate(all="ignore"):  # the garbage in masked slots is part of the test
+        numpy_run = _replay(ticks, n, MISSION, "numpy")
+    compiled_run = _replay(ticks, n, MISSION, "compiled")
+    _assert_same(numpy_run, compiled_run)
+    states = {int(s) for cmd, _ in numpy_run for s in cmd.state}
+    assert Behaviour.SEARCHING in states and Behaviour.INIT in states
+    assert all(np.isfinite(cmd.velocity).all() for cmd, _ in compiled_run)
+
+
+def test_garbage_in_masked_slots_never_reaches_the_command():
+    """A NaN in a masked column gives the same command as a zero there, even when another
+    row has an intruder in that column (the NumPy safety filter multiplies the NaN by 0)."""
+    n, ticks = _edge_sequence()
+    full = ticks[2][0]
+    near = full.neighbours.copy()
+    near[0, 2] = [np.nan, 1.0, 0.0]  # masked
+    near[2, 2] = [0.6, -0.6, 0.0]  # inside the safety radius of drone 2, column 2
+    garbage = replace(full, neighbours=near)
+    clean = replace(garbage, neighbours=np.where(garbage.neighbour_mask[..., None], near, 0.0))
+    a, b = (_replay([(p, np.ones(n, bool))] * 3, n, MISSION, "compiled") for p in (garbage, clean))
+    _assert_same(b, a)
+    assert np.isfinite(a[-1][0].velocity).all()
+    with np.errstate(all="ignore"):
+        numpy_run = _replay([(clean, np.ones(n, bool))] * 3, n, MISSION, "numpy")
+    _assert_same(numpy_run, b)
+
+
+def _one_target(n):
+    return _perception(
+        n,
+        np.tile([2.0, 9.0, 0.0], (n, 1)),
+        np.ones((n, 1)),
+        np.tile([1.0, 1.0, 0.0], (n, 1)),
+        np.ones((n, 1)),
+        np.tile([-1.0, 3.0, 0.0], (n, 1)),
+        np.full((n, 1), 0.4),
+        np.ones((n, 1)),
+    )
+
+
+def test_rows_are_independent():
+    """As tests/test_agent.py checks for the NumPy path, over a few ticks."""
+    full, alone = VgrnController(kernels="compiled"), VgrnController(kernels="compiled")
+    full.reset(3, MISSION, np.random.default_rng(0))
+    alone.reset(1, MISSION, np.random.default_rng(0))
+    p3, p1 = _one_target(3), _one_target(3).row(1)
+    for _ in range(4):
+        a = full.act(p3, np.ones(3, bool))
+        b = alone.act(p1, np.ones(1, bool))
+        np.testing.assert_allclose(a.velocity[1], b.velocity[0], rtol=0, atol=1e-12)
+        assert a.state[1] == b.state[0]
+
+
+def test_closed_loop_open_entraps_like_numpy():
+    spec = apply_overrides(builtin_scenario("open"), {"d0": 10.0, "duration_s": 12.0})
+    runs = {
+        k: run_episode(spec, 0, VgrnController(kernels=k), OracleSensor(spec.sensing_range_m))
+        for k in ("numpy", "compiled")
+    }
+    summaries = {k: summarize(ep) for k, ep in runs.items()}
+    for s in summaries.values():
+        assert s["success_time_s"] is not None and s["success_time_s"] <= 10.0
+        assert s["collisions"] == 0
+        assert min(s["final_distances_m"]) >= 3.0 * 0.97
+    assert summaries["compiled"]["success_time_s"] == pytest.approx(
+        summaries["numpy"]["success_time_s"], abs=0.1
+    )
+    np.testing.assert_array_equal(runs["numpy"].state, runs["compiled"].state)
+    np.testing.assert_allclose(runs["compiled"].position, runs["numpy"].position, atol=1e-6)
+
+
+def test_kernel_choice_is_validated():
+    with pytest.raises(ConfigError, match="unknown kernels"):
+        VgrnController(kernels="fortran")
+    tiny = replace(VgrnParams(), field=FieldParams(target_radius_m=1e-8))
+    with pytest.raises(ConfigError, match="1e-6 diffusion lengths"):
+        VgrnController(tiny, kernels="compiled")
