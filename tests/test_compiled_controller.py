@@ -249,3 +249,50 @@ def test_kernel_choice_is_validated():
     tiny = replace(VgrnParams(), field=FieldParams(target_radius_m=1e-8))
     with pytest.raises(ConfigError, match="1e-6 diffusion lengths"):
         VgrnController(tiny, kernels="compiled")
+
+
+def _scenes(rng, b=60):
+    """Random maps: one to three targets (some grouped, some apart), up to six pillars around
+    them (some inside a safe disc), padded columns."""
+    k, ko = 3, 6
+    targets = np.zeros((b, k, 3))
+    targets[..., :2] = rng.uniform(-4.0, 4.0, (b, k, 2)) + rng.uniform(-9.0, 9.0, (b, 1, 2))
+    targets[b // 2 :, 1:, :2] += rng.choice([0.0, 12.0], (b - b // 2, k - 1, 1))
+    tmask = rng.uniform(size=(b, k)) < [1.0, 0.4, 0.2]  # the cache asks for rows with one
+    obstacles = targets[:, :1] + np.concatenate(
+        [rng.uniform(-7.0, 7.0, (b, ko, 2)), np.zeros((b, ko, 1))], axis=-1
+    )
+    radius = rng.uniform(0.1, 0.8, (b, ko))
+    omask = rng.uniform(size=(b, ko)) < 0.5
+    # a pillar pair beside the target: unbalanced at the minimal level (tests/test_grn_pattern)
+    targets[0], tmask[0], omask[0], radius[0] = 0.0, [True, False, False], False, 0.3
+    obstacles[0, :2], omask[0, :2] = [[4.3, 1.0, 0.0], [4.3, -1.0, 0.0]], True
+    return targets, tmask, obstacles, radius, omask
+
+
+@pytest.mark.parametrize(
+    "pattern",
+    [{}, {"balance_tolerance": 0.08}, {"balance_tolerance": 0.01, "balance_steps": 3}],
+)
+def test_level_search_matches_entrapping_pattern(pattern):
+    from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+
+    params = replace(VgrnParams(), pattern=PatternParams(**pattern))
+    ctrl = VgrnController(params, kernels="compiled")
+    ctrl.reset(1, MISSION, np.random.default_rng(0))
+    scenes = _scenes(np.random.default_rng(len(pattern)))
+    level, enclosed = ctrl._compiled.levels_of(*scenes)
+    expected = entrapping_pattern(*scenes, params.field, ctrl.pattern_params)
+    np.testing.assert_array_equal(np.isnan(level), np.isnan(expected.level))
+    np.testing.assert_allclose(level, expected.level, rtol=0, atol=TOL)
+    np.testing.assert_array_equal(enclosed, expected.enclosed)
+    # the scenes exercise every branch of the search
+    fallback = expected.level < expected.min_level  # some ray never reached the bound
+    assert (~expected.feasible).any() and fallback.any()
+    assert (expected.enclosed.sum(axis=1) > 1).any()
+    assert (expected.enclosed.sum(axis=1) < scenes[1].sum(axis=1)).any()
+    tried = ~fallback & (expected.level == expected.min_level) & ~expected.balanced
+    if pattern.get("balance_steps") == 3:
+        assert tried.any()  # balance steps tried and given up
+    elif pattern:
+        assert (expected.level > expected.min_level).any()  # raised until balanced

@@ -41,7 +41,7 @@ from vgswarm.compiled.field import (
     sig,
 )
 from vgswarm.errors import ConfigError
-from vgswarm.grn.pattern import entrapping_pattern
+from vgswarm.grn.pattern import PatternParams, entrapping_pattern
 from vgswarm.interface import Command, Perception
 from vgswarm.percepts import MIN_PILLAR_RADIUS_M
 
@@ -798,6 +798,454 @@ def finish_tick(
         velocity[i, 0], velocity[i, 1], velocity[i, 2] = vx * scale, vy * scale, vz * scale
 
 
+# ---------------------------------------------------------------------------------------------
+# The level search (grn.pattern.entrapping_pattern) for the rows the cache check marked: the
+# same samples, brackets, refinements and decisions, per row (only the fallback's inner
+# lattice depends on the other rows, as in NumPy). Only C_P and the enclosed targets are
+# produced: the controller uses nothing else of the pattern.
+(
+    _PS_SAFE,
+    _PS_MAX_R,
+    _PS_STEP,
+    _PS_MARGIN,
+    _PS_BAL_TOL,
+    _PS_BAL_STEP,
+    _PS_MERGE,
+    _N_PS,
+) = range(8)
+# integer settings: refine iterations, balance steps, far stride, lattice end J
+_PI_REFINE, _PI_BAL, _PI_FAR, _PI_J, _N_PI = range(5)
+
+
+@jit
+def _map_m(px, py, tx, ty, n_t, ox, oy, oa2, ow, n_o, prm, sig0) -> float:
+    """M of one row's pattern map (grn.pattern._Maps.M) at (px, py)."""
+    theta, ksig = prm[_THETA], prm[_KSIG]
+    rad2_t, w_t, off_t, off_o = prm[_RAD2_T], prm[_W_T], prm[_OFF_T], prm[_OFF_O]
+    t_sum = 0.0
+    for q in range(n_t):
+        dx = px - tx[q]
+        dy = py - ty[q]
+        r2 = dx * dx
+        r2 += dy * dy
+        t_sum += k0_of_log_r2(math.log(fmax(r2, rad2_t)), off_t) * w_t
+    o_sum = 0.0
+    for q in range(n_o):
+        dx = px - ox[q]
+        dy = py - oy[q]
+        r2 = dx * dx
+        r2 += dy * dy
+        o_sum += k0_of_log_r2(math.log(fmax(r2, oa2[q])), off_o) * ow[q]
+    # N is left out of the pattern field; its constant sig(0) term stays
+    out = sig(1.0 - t_sum * t_sum, theta, ksig) + sig0
+    out += sig(o_sum * o_sum, theta, ksig) if o_sum != 0.0 else sig0
+    return out
+
+
+@jit
+def _secant(level, lo_r, lo_m, hi_r, hi_m) -> float:
+    """Where the line through (lo_r, lo_m) and (hi_r, hi_m) reaches ``level``."""
+    dm = hi_m - lo_m
+    frac = (level - lo_m) / dm if dm > 0 else 1.0
+    return lo_r + fclip(frac, 0.0, 1.0) * (hi_r - lo_r)
+
+
+@jit
+def _refine(level, lo_r, lo_m, hi_r, hi_m, cx, cy, dx, dy, src, prm, pi, sig0) -> float:
+    """Regula falsi inside [lo, hi] on the ray (cx, cy) + r (dx, dy) (_Rays.refine)."""
+    tx, ty, n_t, ox, oy, oa2, ow, n_o = src
+    for _ in range(pi[_PI_REFINE]):
+        r_new = _secant(level, lo_r, lo_m, hi_r, hi_m)
+        mm = _map_m(cx + r_new * dx, cy + r_new * dy, tx, ty, n_t, ox, oy, oa2, ow, n_o, prm, sig0)
+        if mm >= level:
+            hi_r, hi_m = r_new, mm
+        else:
+            lo_r, lo_m = r_new, mm
+    return _secant(level, lo_r, lo_m, hi_r, hi_m)
+
+
+@jit
+def _lattice_r(j, ps) -> float:
+    return min(j * ps[_PS_STEP], ps[_PS_MAX_R])
+
+
+@jit
+def _march(level, r_lo, cx, cy, dirs, src, prm, ps, pi, sig0, radius, best, profile) -> None:
+    """First crossing of ``level`` on every ray from r_lo (_Rays.march), for one row.
+
+    ``radius`` (NaN where none), ``best`` (largest M seen) and the lattice ``profile`` (NaN
+    where not sampled) are written per ray.
+    """
+    tx, ty, n_t, ox, oy, oa2, ow, n_o = src
+    step, max_r, big_j = ps[_PS_STEP], ps[_PS_MAX_R], pi[_PI_J]
+    far = pi[_PI_FAR]
+    for r in range(dirs.shape[0]):
+        dx, dy = dirs[r, 0], dirs[r, 1]
+        for j in range(big_j + 1):
+            profile[r, j] = math.nan
+        radius[r] = math.nan
+        r_prev = r_lo[r]
+        m_prev = _map_m(
+            cx + r_prev * dx, cy + r_prev * dy, tx, ty, n_t, ox, oy, oa2, ow, n_o, prm, sig0
+        )
+        best[r] = m_prev
+        if m_prev >= level:
+            radius[r] = r_prev
+            continue
+        if not r_prev < max_r:
+            continue
+        j_next = math.floor(r_prev / step + 1e-9) + 1
+        n, stride, chunk = 2, 1, 0
+        while True:
+            got = False
+            lo_r = lo_m = hi_r = hi_m = 0.0
+            jj = 0
+            rr = mm = 0.0
+            for q in range(n):
+                jj = min(j_next + stride * q, big_j)
+                rr = _lattice_r(jj, ps)
+                mm = _map_m(
+                    cx + rr * dx, cy + rr * dy, tx, ty, n_t, ox, oy, oa2, ow, n_o, prm, sig0
+                )
+                profile[r, jj] = mm
+                if not got and mm >= level:
+                    got = True
+                    lo_r, lo_m, hi_r, hi_m = r_prev, m_prev, rr, mm
+                best[r] = fmax(best[r], mm)
+                r_prev, m_prev = rr, mm
+            j_next += n * stride
+            chunk += 1
+            if chunk >= 2:
+                n, stride = min(2 * n, 16), far
+            if got:
+                radius[r] = _refine(
+                    level, lo_r, lo_m, hi_r, hi_m, cx, cy, dx, dy, src, prm, pi, sig0
+                )
+                break
+            if not jj < big_j:
+                break
+
+
+@jit
+def _pairwise_block(a, start, n) -> float:
+    """NumPy's pairwise summation of ``a[start:start + n]`` for n <= 128 (eight partial sums)."""
+    if n < 8:
+        res = 0.0
+        for q in range(n):
+            res += a[start + q]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    q = 8
+    while q + 8 <= n:
+        b = start + q
+        r0 += a[b]
+        r1 += a[b + 1]
+        r2 += a[b + 2]
+        r3 += a[b + 3]
+        r4 += a[b + 4]
+        r5 += a[b + 5]
+        r6 += a[b + 6]
+        r7 += a[b + 7]
+        q += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while q < n:
+        res += a[start + q]
+        q += 1
+    return res
+
+
+@jit
+def _pairwise_sum(a, start, n) -> float:
+    """``np.sum`` of the contiguous ``a[start:start + n]``: NumPy's pairwise summation.
+
+    NumPy halves blocks longer than 128 (the first half a multiple of 8) and adds the halves'
+    sums; the recursion runs on an explicit stack (Numba's cache mishandles recursion).
+    """
+    if n <= 128:
+        return _pairwise_block(a, start, n)
+    size = 64
+    st_s, st_n = np.empty(size, np.int64), np.empty(size, np.int64)
+    phase = np.zeros(size, np.int64)  # 0: start, 1: left half summed, 2: both summed
+    left, right = np.empty(size), np.empty(size)
+    d = 0
+    st_s[0], st_n[0] = start, n
+    while True:
+        s, m = st_s[d], st_n[d]
+        if m <= 128 or phase[d] == 2:
+            v = _pairwise_block(a, s, m) if m <= 128 else left[d] + right[d]
+            if d == 0:
+                return v
+            d -= 1
+            if phase[d] == 0:
+                left[d], phase[d] = v, 1
+            else:
+                right[d], phase[d] = v, 2
+            continue
+        half = m // 2
+        half -= half % 8
+        child_s, child_n = (s, half) if phase[d] == 0 else (s + half, m - half)
+        d += 1
+        st_s[d], st_n[d], phase[d] = child_s, child_n, 0
+
+
+@jit
+def _imbalance(cx, cy, rad, dirs, seg) -> float:
+    """|arc-length centroid of the contour - centre| / mean radius (grn.pattern._imbalance)."""
+    nr = dirs.shape[0]
+    sx, sy = 0.0, 0.0
+    for r in range(nr):
+        s = (r + 1) % nr
+        px, py = cx + rad[r] * dirs[r, 0], cy + rad[r] * dirs[r, 1]
+        qx, qy = cx + rad[s] * dirs[s, 0], cy + rad[s] * dirs[s, 1]
+        dx, dy = qx - px, qy - py
+        seg[r] = math.sqrt(dx * dx + dy * dy)
+        mx, my = 0.5 * (qx + px), 0.5 * (qy + py)
+        if r == 0:
+            sx, sy = mx * seg[r], my * seg[r]
+        else:
+            sx += mx * seg[r]
+            sy += my * seg[r]
+    total = fmax(_pairwise_sum(seg, 0, nr), 1e-12)
+    gx, gy = sx / total - cx, sy / total - cy
+    mean = _pairwise_sum(rad, 0, nr) / nr
+    return math.sqrt(gx * gx + gy * gy) / fmax(mean, 1e-12)
+
+
+@jit
+def _argmax(a, n) -> int:
+    """``np.argmax`` of ``a[:n]``: the first maximum, or the first NaN."""
+    best, at = a[0], 0
+    if best != best:
+        return 0
+    for q in range(1, n):
+        v = a[q]
+        if v != v:
+            return q
+        if v > best:
+            best, at = v, q
+    return at
+
+
+@jit
+def pattern_levels(
+    tg, tm, ob, orad, w_pat, in_pattern, k1, width_o, miss, prm, ps, pi, ring, disc, dirs, lin,
+    level, enclosed,
+) -> None:  # fmt: skip
+    """C_P and the enclosed targets of the ``miss`` rows (entrapping_pattern, module doc)."""
+    nr = dirs.shape[0]
+    big_j = pi[_PI_J]
+    safe, max_r, step, margin = ps[_PS_SAFE], ps[_PS_MAX_R], ps[_PS_STEP], ps[_PS_MARGIN]
+    sig0 = sig(0.0, prm[_THETA], prm[_KSIG])
+    rows = np.flatnonzero(miss)
+    n_rows = rows.size
+    use = np.zeros((n_rows, k1), np.bool_)
+    tx, ty = np.empty((n_rows, k1)), np.empty((n_rows, k1))
+    n_t = np.zeros(n_rows, np.int64)
+    ox, oy = np.empty((n_rows, max(width_o, 1))), np.empty((n_rows, max(width_o, 1)))
+    oa2, ow = np.empty((n_rows, max(width_o, 1))), np.empty((n_rows, max(width_o, 1)))
+    oa = np.empty((n_rows, max(width_o, 1)))
+    n_o = np.zeros(n_rows, np.int64)
+    centre = np.empty((n_rows, 2))
+    lvl = np.empty(n_rows)
+    r_lo = np.empty((n_rows, nr))
+    rad = np.empty((n_rows, nr))
+    best = np.empty((n_rows, nr))
+    profile = np.empty((n_rows, nr, big_j + 1))
+    closed = np.zeros(n_rows, np.bool_)
+    reach = np.zeros((k1, k1), np.bool_)
+    m_ring = np.empty(ring.shape[0])
+    seg = np.empty(nr)
+    for li in range(n_rows):
+        i = rows[li]
+        # group the targets by single linkage; the pattern is built around the nearest group
+        for a in range(k1):
+            for b in range(k1):
+                reach[a, b] = False
+                if tm[i, a] and tm[i, b]:
+                    dx = tg[i, a, 0] - tg[i, b, 0]
+                    dy = tg[i, a, 1] - tg[i, b, 1]
+                    reach[a, b] = math.sqrt(dx * dx + dy * dy) <= ps[_PS_MERGE]
+        for c in range(k1):  # transitive closure (NumPy: repeated squaring, same result)
+            for a in range(k1):
+                if reach[a, c]:
+                    for b in range(k1):
+                        if reach[c, b]:
+                            reach[a, b] = True
+        nearest, d_near = 0, math.inf
+        for a in range(k1):
+            if tm[i, a]:
+                d = math.sqrt(tg[i, a, 0] * tg[i, a, 0] + tg[i, a, 1] * tg[i, a, 1])
+                if d < d_near:
+                    nearest, d_near = a, d
+        count = 0
+        cx, cy = 0.0, 0.0
+        for a in range(k1):
+            use[li, a] = reach[nearest, a] and tm[i, a]
+            if use[li, a]:
+                tx[li, count], ty[li, count] = tg[i, a, 0], tg[i, a, 1]
+                cx += tg[i, a, 0]
+                cy += tg[i, a, 1]
+                count += 1
+        n_t[li] = count
+        cx, cy = cx / count, cy / count
+        centre[li, 0], centre[li, 1] = cx, cy
+        q = 0
+        for j in range(width_o):
+            if in_pattern[i, j]:
+                ox[li, q], oy[li, q] = ob[i, j, 0], ob[i, j, 1]
+                oa[li, q], oa2[li, q] = orad[i, j], orad[i, j] * orad[i, j]
+                ow[li, q] = w_pat[i, j]
+                q += 1
+        n_o[li] = q
+        src = (tx[li], ty[li], count, ox[li], oy[li], oa2[li], ow[li], q)
+
+        # safe-distance bound: the largest M on the safe circles (_rim_max)
+        peak = -math.inf
+        for a in range(count):
+            for s in range(ring.shape[0]):
+                m_ring[s] = _map_m(tx[li, a] + ring[s, 0], ty[li, a] + ring[s, 1], *src, prm, sig0)
+            ns = ring.shape[0]
+            j = _argmax(m_ring, ns)
+            y0, ym, yp = m_ring[j], m_ring[(j - 1) % ns], m_ring[(j + 1) % ns]
+            curv = ym - 2.0 * y0 + yp
+            # a parabola through the best sample and its neighbours finds the peak between
+            pk = y0 - ((yp - ym) * (yp - ym) / (8.0 * curv) if curv < 0 else 0.0)
+            peak = fmax(peak, pk)
+        any_into = False
+        for a in range(count):
+            for o in range(n_o[li]):
+                dx, dy = ox[li, o] - tx[li, a], oy[li, o] - ty[li, a]
+                if math.sqrt(dx * dx + dy * dy) < safe + oa[li, o]:
+                    any_into = True
+        if any_into:
+            # an obstacle reaching into a safe disc can put M's maximum inside it
+            md = -math.inf
+            for a in range(count):
+                for s in range(disc.shape[0]):
+                    md = fmax(
+                        md,
+                        _map_m(tx[li, a] + disc[s, 0], ty[li, a] + disc[s, 1], *src, prm, sig0),
+                    )
+            ml = -math.inf
+            for a in range(count):
+                for o in range(n_o[li]):
+                    offx, offy = ox[li, o] - tx[li, a], oy[li, o] - ty[li, a]
+                    a_r = oa[li, o]
+                    if not math.sqrt(offx * offx + offy * offy) < safe + a_r:
+                        continue
+                    dist = fmax(math.sqrt(offx * offx + offy * offy), 1e-9)
+                    s0 = fclip(dist - a_r - 0.5, 0.0, safe)
+                    s1 = fclip(dist + a_r, 0.0, safe)
+                    ux, uy = offx / dist, offy / dist
+                    for t in range(lin.size):
+                        s = s0 + (s1 - s0) * lin[t]
+                        ml = fmax(
+                            ml, _map_m(tx[li, a] + s * ux, ty[li, a] + s * uy, *src, prm, sig0)
+                        )
+            peak = fmax(peak, fmax(md, ml))
+        lvl[li] = peak + margin
+
+        # rays start where they leave the safe disc holding the centre
+        for r in range(nr):
+            far = 0.0
+            for a in range(count):
+                wx, wy = tx[li, a] - cx, ty[li, a] - cy
+                ww = wx * wx + wy * wy
+                if ww < safe * safe:
+                    bd = wx * dirs[r, 0] + wy * dirs[r, 1]
+                    ex = bd + math.sqrt(fmax(bd * bd - ww + safe * safe, 0.0))
+                    far = fmax(far, ex)
+            r_lo[li, r] = fmin(far, max_r)
+        _march(lvl[li], r_lo[li], cx, cy, dirs, src, prm, ps, pi, sig0, rad[li], best[li],
+               profile[li])  # fmt: skip
+        closed[li] = True
+        for r in range(nr):
+            if not math.isfinite(rad[li, r]):
+                closed[li] = False
+
+    # infeasible rows: the largest closed level, searched from the centre outward; the inner
+    # lattice sampled is as deep as the deepest start among these rows (as in NumPy)
+    deepest = -math.inf
+    for li in range(n_rows):
+        if not closed[li]:
+            for r in range(nr):
+                deepest = fmax(deepest, r_lo[li, r])
+    n_in = 0
+    if deepest > -math.inf:
+        n_in = min(math.ceil(deepest / step - 1e-9) + 1, big_j + 1)
+    for li in range(n_rows):
+        if closed[li]:
+            continue
+        cx, cy = centre[li, 0], centre[li, 1]
+        src = (tx[li], ty[li], n_t[li], ox[li], oy[li], oa2[li], ow[li], n_o[li])
+        fb = math.inf
+        for r in range(nr):
+            if not math.isfinite(rad[li, r]):
+                fb = fmin(fb, best[li, r])
+        fb -= margin
+        lvl[li] = fb
+        for r in range(nr):
+            prof = profile[li, r]
+            dx, dy = dirs[r, 0], dirs[r, 1]
+            for j in range(n_in):
+                if prof[j] != prof[j]:
+                    rr = _lattice_r(j, ps)
+                    prof[j] = _map_m(cx + rr * dx, cy + rr * dy, *src, prm, sig0)
+            radius = math.nan
+            last = -1
+            for j in range(big_j + 1):
+                if prof[j] >= fb:
+                    if j == 0:
+                        radius = 0.0
+                    else:
+                        lo_j = last if last >= 0 else j
+                        radius = _refine(fb, _lattice_r(lo_j, ps), prof[lo_j], _lattice_r(j, ps),
+                                         prof[j], cx, cy, dx, dy, src, prm, pi, sig0)  # fmt: skip
+                    break
+                if prof[j] == prof[j]:
+                    last = j
+            if not math.isfinite(radius):
+                # sampling can miss the limiting ray's peak by a hair: take its best sample
+                best_j, best_v = 0, -math.inf
+                for j in range(big_j + 1):
+                    v = prof[j] if prof[j] == prof[j] else -math.inf
+                    if v > best_v:
+                        best_j, best_v = j, v
+                radius = _lattice_r(best_j, ps)
+            rad[li, r] = radius
+
+    # balance: raise the level in a few bounded steps while the contour stays closed
+    new_rad = np.empty(nr)
+    new_best = np.empty(nr)
+    new_prof = np.empty((nr, big_j + 1))
+    for li in range(n_rows):
+        i = rows[li]
+        cx, cy = centre[li, 0], centre[li, 1]
+        if closed[li] and _imbalance(cx, cy, rad[li], dirs, seg) > ps[_PS_BAL_TOL]:
+            src = (tx[li], ty[li], n_t[li], ox[li], oy[li], oa2[li], ow[li], n_o[li])
+            cur_lvl = lvl[li]
+            cur_rad = rad[li].copy()
+            for _ in range(pi[_PI_BAL]):
+                cur_lvl = cur_lvl + ps[_PS_BAL_STEP]
+                # a higher level is first reached beyond the lower one's crossing
+                _march(cur_lvl, cur_rad, cx, cy, dirs, src, prm, ps, pi, sig0, new_rad, new_best,
+                       new_prof)  # fmt: skip
+                ok = True
+                for r in range(nr):
+                    if not math.isfinite(new_rad[r]):
+                        ok = False
+                if not ok:
+                    break
+                if _imbalance(cx, cy, new_rad, dirs, seg) <= ps[_PS_BAL_TOL]:
+                    lvl[li] = cur_lvl
+                    break
+                cur_rad[:] = new_rad
+        level[i] = lvl[li]
+        for a in range(k1):
+            enclosed[i, a] = use[li, a]
+
+
 def _k0_inverse_ok(radius: float, length: float) -> bool:
     """Whether sources of this radius use the K0 table in the NumPy code (not scipy's K0)."""
     return min(radius, 1.0) / length >= 1e-6
@@ -900,8 +1348,37 @@ class CompiledTick:
         for slot, value in values.items():
             self.prm[slot] = value
         self.no_yaw = np.zeros(n_drones)
+        self._pattern_settings(controller.pattern_params)
         self._shape = ()
         self._grow_cache(n_drones, 0, 0, fresh=True)
+
+    def _pattern_settings(self, pp: PatternParams) -> None:
+        """The level search's settings and sample offsets, computed as grn.pattern does."""
+        self.ps = np.zeros(_N_PS)
+        self.ps[_PS_SAFE] = pp.safe_distance_m
+        self.ps[_PS_MAX_R] = pp.max_radius_m
+        self.ps[_PS_STEP] = pp.radial_step_m
+        self.ps[_PS_MARGIN] = pp.level_margin
+        self.ps[_PS_BAL_TOL] = pp.balance_tolerance
+        self.ps[_PS_BAL_STEP] = pp.balance_level_step
+        self.ps[_PS_MERGE] = pp.merge_factor * pp.safe_distance_m
+        self.pi = np.zeros(_N_PI, dtype=np.int64)
+        self.pi[_PI_REFINE] = pp.refine_iterations
+        self.pi[_PI_BAL] = pp.balance_steps
+        self.pi[_PI_FAR] = max(round(pp.far_step_m / pp.radial_step_m), 1)
+        self.pi[_PI_J] = int(np.ceil(pp.max_radius_m / pp.radial_step_m - 1e-9))
+        n = pp.n_safe_samples
+        ang = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+        self.ring = pp.safe_distance_m * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+        fr = np.linspace(0.0, 1.0, 16, endpoint=False)
+        ang_d = ang[:: max(n // 90, 1)]
+        unit = np.stack([np.cos(ang_d), np.sin(ang_d)], axis=-1)[None]
+        self.disc = np.ascontiguousarray(
+            (pp.safe_distance_m * fr[:, None, None] * unit).reshape(-1, 2)
+        )
+        ray_angles = np.linspace(0.0, 2.0 * np.pi, pp.n_rays, endpoint=False)
+        self.dirs = np.stack([np.cos(ray_angles), np.sin(ray_angles)], axis=-1)
+        self.line = np.linspace(0.0, 1.0, 32)
 
     # ------------------------------------------------------------------ buffers
     def _grow_cache(self, n: int, k1: int, ko: int, fresh: bool = False) -> None:
@@ -1082,7 +1559,75 @@ class CompiledTick:
         )
 
     def _recompute_levels(self, ctrl: VgrnController) -> None:
-        """C_P of the rows the cache check marked, by the NumPy pattern search (same call)."""
+        """C_P of the rows the cache check marked, by the compiled level search."""
+        pattern_levels(
+            self.tg,
+            self.tm,
+            self.ob,
+            self.orad,
+            self.w_pat,
+            self.in_pattern,
+            int(self.dims[_DIM_K1]),
+            int(self.dims[_DIM_O]),
+            self.miss,
+            self.prm,
+            self.ps,
+            self.pi,
+            self.ring,
+            self.disc,
+            self.dirs,
+            self.line,
+            self.level,
+            self.enclosed,
+        )
+
+    def levels_of(
+        self,
+        targets: np.ndarray,
+        target_mask: np.ndarray,
+        obstacles: np.ndarray,
+        radius: np.ndarray,
+        obstacle_mask: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """C_P ``(B,)`` and the enclosed targets ``(B, K)`` of every row by the compiled level
+        search: ``entrapping_pattern(...).level`` and ``.enclosed`` for rows with a target, as
+        the cache calls it (radii > 0 where masked in; after :meth:`reset`)."""
+        targets = np.ascontiguousarray(targets, dtype=np.float64)
+        obstacles = np.ascontiguousarray(obstacles, dtype=np.float64)
+        radius = np.ascontiguousarray(np.broadcast_to(radius, obstacle_mask.shape), np.float64)
+        target_mask = np.ascontiguousarray(target_mask, dtype=bool)
+        obstacle_mask = np.ascontiguousarray(obstacle_mask, dtype=bool)
+        b, k = target_mask.shape
+        safe_radius = np.where(obstacle_mask, radius, 1.0)
+        weight = np.where(
+            obstacle_mask, 1.0 / scipy.special.k0(safe_radius / self.obstacle_length), 0.0
+        )
+        level, enclosed = np.full(b, np.nan), np.zeros((b, k), bool)
+        pattern_levels(
+            targets,
+            target_mask,
+            obstacles,
+            safe_radius,
+            weight,
+            obstacle_mask,
+            k,
+            obstacle_mask.shape[1],
+            target_mask.any(axis=1),
+            self.prm,
+            self.ps,
+            self.pi,
+            self.ring,
+            self.disc,
+            self.dirs,
+            self.line,
+            level,
+            enclosed,
+        )
+        return level, enclosed
+
+    def numpy_levels(self, ctrl: VgrnController) -> tuple[np.ndarray, np.ndarray]:
+        """C_P and enclosed targets of the marked rows by the NumPy pattern search, on the
+        arrays the NumPy path would pass (for tests)."""
         k1, wp = int(self.dims[_DIM_K1]), int(self.dims[_DIM_PO])
         rows = np.flatnonzero(self.miss)
         pat = entrapping_pattern(
@@ -1094,5 +1639,4 @@ class CompiledTick:
             self.field_params,
             ctrl.pattern_params,
         )
-        self.level[rows] = pat.level
-        self.enclosed[rows, :k1] = pat.enclosed
+        return pat.level, pat.enclosed
