@@ -1441,11 +1441,12 @@ class CompiledTick:
         # The NumPy path's only draw (agent._search_direction), same call; nothing else in a
         # tick draws, so drawing first consumes the stream in the same order.
         turn = ctrl.rng.normal(0.0, self.sigma, n)
-        f64 = np.float64
-        targets = np.asarray(p.targets, dtype=f64)
-        neighbours = np.asarray(p.neighbours, dtype=f64)
-        obstacles = np.asarray(p.obstacles, dtype=f64)
-        radius = np.asarray(p.obstacle_radius, dtype=f64)
+        # one memory layout and dtype per argument: each other one would compile the kernels anew
+        f64, contiguous = np.float64, np.ascontiguousarray
+        targets = contiguous(p.targets, dtype=f64)
+        neighbours = contiguous(p.neighbours, dtype=f64)
+        obstacles = contiguous(p.obstacles, dtype=f64)
+        radius = contiguous(p.obstacle_radius, dtype=f64)
         kt, kn, ko = targets.shape[1], neighbours.shape[1], obstacles.shape[1]
         self._buffers(n, kt, kn, ko)
         if ko:
@@ -1456,19 +1457,19 @@ class CompiledTick:
         else:
             k0_pattern = k0_hazard = self.no_obstacles
         yaw = p.own_yaw_rate
-        active = np.asarray(active, dtype=bool)
+        active = contiguous(active, dtype=bool)
         n_miss = prepare_tick(
             targets,
-            np.asarray(p.target_mask, dtype=bool),
+            contiguous(p.target_mask, dtype=bool),
             neighbours,
-            np.asarray(p.neighbour_mask, dtype=bool),
+            contiguous(p.neighbour_mask, dtype=bool),
             obstacles,
             radius,
-            np.asarray(p.obstacle_mask, dtype=bool),
+            contiguous(p.obstacle_mask, dtype=bool),
             k0_pattern,
             k0_hazard,
-            np.asarray(p.own_velocity, dtype=f64),
-            self.no_yaw if yaw is None else np.asarray(yaw, dtype=f64),
+            contiguous(p.own_velocity, dtype=f64),
+            self.no_yaw if yaw is None else contiguous(yaw, dtype=f64),
             yaw is not None,
             ctrl.memory,
             ctrl.ever_seen,
