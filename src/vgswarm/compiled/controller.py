@@ -5,17 +5,19 @@
 updates the target memory, picks the pillars that shape the pattern, runs the pattern-level
 cache check of :class:`vgswarm.grn.pattern_cache.PatternLevelCache` (same keys, same staleness
 rule, same recompute-all on a change of width) and lists the squared distances of every
-(point, source) pair the field kernels need. The rows it marks get C_P from the NumPy
-:func:`vgswarm.grn.pattern.entrapping_pattern` (same call on the same arrays), and one NumPy
-``np.log`` pass takes every logarithm (SIMD: several times faster than a scalar log per pair,
-and the NumPy path's own routine). Then ``finish_tick`` does the rest row by row: the pattern
-field probe (C_C and its gradient), the FSM, the search heading, the 900 motion-sample costs,
-the best direction, eq. 10 with the keeping / settling / sliding terms, the safety filter and
-the speed clip.
+(point, source) pair the field kernels need. The rows it marks get C_P from ``pattern_levels``,
+:func:`vgswarm.grn.pattern.entrapping_pattern`'s level search compiled (misses are the rule,
+not the exception, where vision noise moves the pillars by more than the reuse distance every
+tick), and one NumPy ``np.log`` pass takes every logarithm (SIMD: several times faster than
+a scalar log per pair, and the NumPy path's own routine). Then ``finish_tick`` does the rest
+row by row: the pattern field probe (C_C and its gradient), the FSM, the search heading, the
+900 motion-sample costs, the best direction, eq. 10 with the keeping / settling / sliding
+terms, the safety filter and the speed clip.
 
 Arithmetic follows the NumPy code operation by operation (same K0 table and interpolation, the
-sigmoid as SciPy computes it, sums in the same order), so results agree to the last bits of
-``cos`` and of the sums that BLAS (matmul) may order otherwise. The one deliberate difference:
+sigmoid as SciPy computes it, sums in the same order, NumPy's pairwise sums where it uses
+them), so results agree to the last bits of ``cos``, of the level search's scalar ``log`` and
+of the sums that BLAS (matmul) may order otherwise. The one deliberate difference:
 garbage (NaN) in a masked slot of an uncompacted perception never reaches a result here,
 whereas the NumPy safety filter multiplies it by zero (giving NaN) when any row has an
 intruder.
@@ -41,7 +43,7 @@ from vgswarm.compiled.field import (
     sig,
 )
 from vgswarm.errors import ConfigError
-from vgswarm.grn.pattern import PatternParams, entrapping_pattern
+from vgswarm.grn.pattern import PatternParams
 from vgswarm.interface import Command, Perception
 from vgswarm.percepts import MIN_PILLAR_RADIUS_M
 
@@ -1625,19 +1627,3 @@ class CompiledTick:
             enclosed,
         )
         return level, enclosed
-
-    def numpy_levels(self, ctrl: VgrnController) -> tuple[np.ndarray, np.ndarray]:
-        """C_P and enclosed targets of the marked rows by the NumPy pattern search, on the
-        arrays the NumPy path would pass (for tests)."""
-        k1, wp = int(self.dims[_DIM_K1]), int(self.dims[_DIM_PO])
-        rows = np.flatnonzero(self.miss)
-        pat = entrapping_pattern(
-            self.tg[rows, :k1],
-            self.tm[rows, :k1],
-            self.pob[rows, :wp],
-            self.prad[rows, :wp],
-            self.pm[rows, :wp],
-            self.field_params,
-            ctrl.pattern_params,
-        )
-        return pat.level, pat.enclosed
