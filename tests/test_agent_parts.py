@@ -143,3 +143,23 @@ def test_safety_filter_removes_approach_speed_only():
     assert np.allclose(out[1], v[1])  # masked neighbour: untouched
     away = safety_filter(np.array([[0.0, -1.0], [0.0, -1.0]]), p, 1.1, 0.6, 0.0)
     assert np.allclose(away, [[0.0, -1.0], [0.0, -1.0]])
+
+
+def test_safety_filter_ignores_garbage_in_masked_slots_of_other_rows():
+    # Row 0 has an intruder in column 0; row 1 holds garbage (NaN) there, masked. Row 1's
+    # command must not depend on row 0, nor on what its masked slot holds.
+    def filtered(garbage):
+        p = _perception(
+            targets=np.zeros((2, 1, 3)),
+            tmask=np.zeros((2, 1), bool),
+            nb=[[[0.0, 0.8, 0.0]], [[garbage, garbage, 0.0]]],
+            nmask=[[True], [False]],
+            obs=[[[0.9, 0.0, 0.0]], [[garbage, 1.0, 0.0]]],
+            orad=[[0.3], [0.3]],
+            omask=[[True], [False]],
+        )
+        return safety_filter(np.array([[1.0, 2.0], [1.0, 2.0]]), p, 1.1, 0.6, 2.0)
+
+    clean, dirty = filtered(0.0), filtered(np.nan)
+    assert np.isfinite(dirty).all()
+    assert np.array_equal(dirty, clean) and np.array_equal(dirty[1], [1.0, 2.0])

@@ -43,6 +43,9 @@ def safety_filter(
         if not inside.any():
             continue
         unit = r / np.maximum(norm(r, axis=-1, keepdims=True), 1e-9)
+        # A masked slot may hold garbage (NaN): 0 * NaN would leak it into the row's command,
+        # and only when another row's intruder shares its column.
+        unit = np.where(inside[..., None], unit, 0.0)
         # The projections only ever remove approach speed, so their order does not matter.
         for k in np.flatnonzero(inside.any(axis=0)):
             towards = np.einsum("ij,ij->i", out, unit[:, k])
