@@ -165,6 +165,18 @@ def test_batch_rows_match_single_drone_calls_and_no_target_is_nan():
     assert np.all(np.isfinite(batch.level[valid])) and np.all(np.isfinite(batch.radii[valid]))
 
 
+def test_batch_rows_without_a_target_do_not_lend_their_pillars_to_the_disc_search():
+    # Row 1 has a pillar inside its safe disc (the disc is sampled); row 0 sees no target and
+    # holds other pillars. Row 1's result must be its own.
+    targets = np.zeros((2, 1, 2))
+    tmask = np.array([[False], [True]])
+    obstacles = np.array([[[-5.0, 5.0]], [[2.0, 0.0]]])
+    batch = entrapping_pattern(targets, tmask, obstacles, 0.4, None, FP, PP)
+    one = entrapping_pattern(targets[1], tmask[1], obstacles[1], 0.4, None, FP, PP)
+    for name in ("level", "min_level", "radii"):
+        np.testing.assert_allclose(getattr(batch, name)[1], getattr(one, name), atol=1e-12)
+
+
 def test_leading_axes_broadcast():
     targets = np.array([[[0.0, 0.0]], [[1.0, 0.0]]])  # (2, 1, 2)
     obstacles = np.array([[4.5, 0.5]])  # shared by both drones
