@@ -408,7 +408,8 @@ def _rim_max(maps: _Maps, drones, live, targets, use, pp: PatternParams, into, o
         # the peak sits on or near the obstacle: sample each target-to-obstacle line densely
         # ``d`` counts live drones; the obstacle arrays hold every drone
         rows = live[d]
-        tk, ob, a = targets[d][:, :, None, :], obstacles[rows][:, None], orad[rows][:, None, :, None]
+        tk, ob = targets[d][:, :, None, :], obstacles[rows][:, None]
+        a = orad[rows][:, None, :, None]
         off = ob - tk
         dist = np.maximum(norm(off, axis=-1, keepdims=True), 1e-9)
         s0 = np.clip(dist - a - 0.5, 0.0, pp.safe_distance_m)
