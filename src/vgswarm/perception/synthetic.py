@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from vgswarm.compiled import check_kernels
 from vgswarm.geometry import norm
 from vgswarm.perception.border import visible_outline_box
 from vgswarm.perception.camera import CameraRig
@@ -286,7 +287,15 @@ def _normalise(v: np.ndarray) -> np.ndarray:
 class SyntheticDetector:
     """Projects the shapes of a :class:`Scene` through a :class:`CameraRig` into detections."""
 
-    def __init__(self, rig: CameraRig | None = None, config: DetectorConfig | None = None) -> None:
+    def __init__(
+        self,
+        rig: CameraRig | None = None,
+        config: DetectorConfig | None = None,
+        kernels: str = "numpy",
+    ) -> None:
+        """``kernels="compiled"`` runs :meth:`detect`'s geometry in Numba kernels
+        (:mod:`vgswarm.compiled.detector`; same detections, same random draws)."""
+        self.kernels = check_kernels(kernels)
         self.rig = rig or CameraRig()
         self.config = config or DetectorConfig()
         self._noise_seen: DetectorNoise | None = None
@@ -337,6 +346,11 @@ class SyntheticDetector:
         else:
             keep = top_az <= half_h + 1e-9
         self._top_az, self._top_tan = top_az[keep], top_tan[keep]
+        self._compiled = None
+        if self.kernels == "compiled":
+            from vgswarm.compiled.detector import CompiledDetectorKernels
+
+            self._compiled = CompiledDetectorKernels(self)
 
     # -- geometry -------------------------------------------------------------------------
     def _ellipsoid_basis(self, scene: Scene) -> tuple[np.ndarray, ...]:
@@ -553,6 +567,8 @@ class SyntheticDetector:
         exact = self._exact
         if rng is None and not exact:
             raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
+        if self._compiled is not None:
+            return self._compiled.detect(self, scene, rng, exact)
         geo = self.exact_boxes(scene)
         box = geo["clipped"]
         n, nc, m = box.shape[:3]

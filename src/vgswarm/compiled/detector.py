@@ -1,0 +1,763 @@
+"""Compiled geometry of the synthetic detector (:mod:`vgswarm.perception.synthetic`).
+
+One kernel projects every body and pillar of a :class:`~vgswarm.perception.synthetic.Scene` into
+every camera, trims the boxes the image border cuts, applies the occlusion rule and lists the
+boxes kept; a second applies the detector noise to them. The random numbers (miss draws, edge
+jitter, false positives) are drawn in NumPy between the two, with the same Generator calls in the
+same order and sizes as :meth:`SyntheticDetector.detect`'s NumPy path, so that both paths consume
+the same random streams.
+
+The kernels follow the NumPy code step for step, with the same operations in the same order
+(they differ only in the last bits of ``atan2``/``sin``/``tan``/``exp`` and of the 3 x 3 camera
+rotations). The decisions that depend on how values from several arrays were batched in NumPy
+are replicated too: the border trimming processes a border pair only when some outline of the
+whole batch (all cut bodies, or all cut pillars) reaches beyond it, and the occlusion coverage
+is always the dense pairwise sum that the NumPy path recomputes near the threshold (same terms,
+padded to the largest camera group, summed in NumPy's pairwise order), so keep/drop decisions
+agree also on exact ties.
+
+Import this module only after ``check_kernels("compiled")`` accepted the choice: it needs Numba.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vgswarm.compiled import jit
+
+if TYPE_CHECKING:
+    from vgswarm.perception.synthetic import (
+        DetectionTable,
+        DetectorNoise,
+        Scene,
+        SyntheticDetector,
+    )
+
+# Lens codes of the kernels (camera.CameraModel.kind).
+LENS_CODES: dict[str, int] = {"equidistant": 0, "pinhole": 1, "sine": 2}
+# Slots of the float parameter vector of the geometry kernel.
+_FX, _FY, _CX, _CY, _W, _H, _MAX_AZ, _LENS, _CORNER_RAY, _PIN_LIM, _PIN_COS2 = range(11)
+_N_PARAMS = 11
+# Outline sizes (synthetic._BODY_OUTLINE, 2 * (_LINE_SAMPLES + _ARC_SAMPLES)).
+_CLASS_OBSTACLE = 2
+
+
+@jit
+def _project(x, y, z, prm):
+    """Extended projection (CameraModel.project_extended) of one camera-frame ray."""
+    lens = prm[_LENS]
+    rxy = math.sqrt(x * x + y * y)
+    theta = math.atan2(rxy, z)
+    if lens == 0.0:
+        rho = theta
+    elif lens == 1.0:
+        lim = prm[_PIN_LIM]
+        t_in = min(theta, lim)
+        rho = math.tan(t_in) + (theta - t_in) / prm[_PIN_COS2]
+    else:
+        half_pi = math.pi / 2
+        rho = math.sin(min(theta, half_pi)) + max(theta - half_pi, 0.0)
+    if rxy <= 1e-12 * abs(z) and z < 0:
+        # straight behind the camera: any direction; +x lands outside the image
+        x = 1.0
+        rxy = 1.0
+    scale = rho / max(rxy, 1e-300)
+    return prm[_CX] + prm[_FX] * scale * x, prm[_CY] + prm[_FY] * scale * y
+
+
+@jit
+def _rotate(px, py, pz, rot, c):
+    """Body-frame point in camera ``c``'s frame: ``p @ rot[c]`` (rot = body_to_cam^T)."""
+    return (
+        px * rot[c, 0, 0] + py * rot[c, 1, 0] + pz * rot[c, 2, 0],
+        px * rot[c, 0, 1] + py * rot[c, 1, 1] + pz * rot[c, 2, 1],
+        px * rot[c, 0, 2] + py * rot[c, 1, 2] + pz * rot[c, 2, 2],
+    )
+
+
+@jit
+def _interp(x, xp, fp):
+    """``np.interp(x, xp, fp)`` for one finite ``x`` and increasing ``xp``, same formula."""
+    n = xp.shape[0]
+    if x < xp[0]:
+        return fp[0]
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x == xp[n - 1]:
+        return fp[n - 1]
+    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if xp[lo] == x:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    res = slope * (x - xp[lo]) + fp[lo]
+    if math.isnan(res):
+        res = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if math.isnan(res) and fp[lo] == fp[lo + 1]:
+            res = fp[lo]
+    return res
+
+
+@jit
+def _block_sum(a, start, n):
+    """NumPy's pairwise summation of ``a[start:start + n]`` for ``n <= 128``: sequential
+    below 8 terms, else eight running sums combined pairwise, then the remainder."""
+    if n < 8:
+        res = 0.0
+        for i in range(start, start + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    while i < n - (n % 8):
+        j = start + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@jit
+def _pairwise_sum(a, n):
+    """``np.sum(a[:n])`` bit for bit: NumPy halves a longer run (at a multiple of 8) and adds
+    the halves' sums. Walked with an explicit stack: Numba's cache cannot reload recursive
+    functions."""
+    if n <= 128:
+        return _block_sum(a, 0, n)
+    depth = 64
+    st_start = np.empty(depth, dtype=np.int64)
+    st_len = np.empty(depth, dtype=np.int64)
+    st_state = np.empty(depth, dtype=np.int64)  # 0: left half next, 1: right half, 2: add
+    st_left = np.empty(depth)
+    top = 0
+    st_start[0], st_len[0], st_state[0] = 0, n, 0
+    ret = 0.0
+    while top >= 0:
+        s, k = st_start[top], st_len[top]
+        if k <= 128:
+            ret = _block_sum(a, s, k)
+            top -= 1
+            continue
+        n2 = k // 2
+        n2 -= n2 % 8
+        state = st_state[top]
+        if state == 0:
+            st_state[top] = 1
+            top += 1
+            st_start[top], st_len[top], st_state[top] = s, n2, 0
+        elif state == 1:
+            st_left[top] = ret
+            st_state[top] = 2
+            top += 1
+            st_start[top], st_len[top], st_state[top] = s + n2, k - n2, 0
+        else:
+            ret = st_left[top] + ret
+            top -= 1
+    return ret
+
+
+@jit
+def _outline_box(pix, k, w, h, beyond_u, beyond_v, corners_seen, out):
+    """border.visible_outline_box for one closed outline ``pix[:k]``; the flags say whether
+    any outline of the NumPy batch reached beyond a border pair (NumPy then processes it for
+    all outlines). Writes ``out[:4]``; returns whether any part is inside."""
+    lo_u, lo_v, hi_u, hi_v = np.inf, np.inf, -np.inf, -np.inf
+    for q in range(k):
+        u, v = pix[q, 0], pix[q, 1]
+        if u >= 0.0 and u <= w and v >= 0.0 and v <= h:
+            lo_u, hi_u = min(lo_u, u), max(hi_u, u)
+            lo_v, hi_v = min(lo_v, v), max(hi_v, v)
+    size = (w, h)
+    for axis in range(2):
+        if (axis == 0 and not beyond_u) or (axis == 1 and not beyond_v):
+            continue
+        other = 1 - axis
+        do_corners = corners_seen and axis == 1 and beyond_u
+        on0 = False
+        on1 = False
+        cnt00 = 0  # crossings of line 0 (v = 0) left of u = 0, ... (u index, line index)
+        cnt01 = 0
+        cnt10 = 0
+        cnt11 = 0
+        lo_o, hi_o = np.inf, -np.inf
+        for q in range(k):
+            q1 = q + 1 if q + 1 < k else 0
+            a_ax, a_ot = pix[q, axis], pix[q, other]
+            d_ax = pix[q1, axis] - a_ax
+            d_ot = pix[q1, other] - a_ot
+            for li in range(2):
+                line = 0.0 if li == 0 else size[axis]
+                t = (line - a_ax) / d_ax
+                at = a_ot + t * d_ot
+                if t >= 0.0 and t <= 1.0 and at >= 0.0 and at <= size[other]:
+                    lo_o, hi_o = min(lo_o, at), max(hi_o, at)
+                    if li == 0:
+                        on0 = True
+                    else:
+                        on1 = True
+                if do_corners:
+                    above = a_ax > line
+                    if above != ((a_ax + d_ax) > line):
+                        if at < 0.0:
+                            if li == 0:
+                                cnt00 += 1
+                            else:
+                                cnt01 += 1
+                        if at < w:
+                            if li == 0:
+                                cnt10 += 1
+                            else:
+                                cnt11 += 1
+        lo_a, hi_a = np.inf, -np.inf
+        if on0:
+            lo_a, hi_a = min(lo_a, 0.0), max(hi_a, 0.0)
+        if on1:
+            lo_a, hi_a = min(lo_a, size[axis]), max(hi_a, size[axis])
+        if axis == 0:
+            lo_v, hi_v = min(lo_v, lo_o), max(hi_v, hi_o)
+            lo_u, hi_u = min(lo_u, lo_a), max(hi_u, hi_a)
+        else:
+            lo_u, hi_u = min(lo_u, lo_o), max(hi_u, hi_o)
+            lo_v, hi_v = min(lo_v, lo_a), max(hi_v, hi_a)
+        if do_corners:
+            # corners (0, 0), (0, h), (w, 0), (w, h): inside on an odd count
+            for corner, cnt in enumerate((cnt00, cnt01, cnt10, cnt11)):
+                if cnt % 2 == 1:
+                    cu = 0.0 if corner < 2 else w
+                    cv = 0.0 if corner % 2 == 0 else h
+                    lo_u, hi_u = min(lo_u, cu), max(hi_u, cu)
+                    lo_v, hi_v = min(lo_v, cv), max(hi_v, cv)
+    if math.isfinite(lo_u):
+        out[0], out[1], out[2], out[3] = lo_u, lo_v, hi_u, hi_v
+        return True
+    out[0] = out[1] = out[2] = out[3] = 0.0
+    return False
+
+
+@jit
+def _body_outline(basis, i, b, dense, rot, c, prm, pix):
+    """Pixels of a body's dense silhouette outline in camera ``c``; returns its size."""
+    k = dense.shape[1]
+    for q in range(k):
+        cs, sn = dense[0, q], dense[1, q]
+        x = basis[i, b, 0, 0] + cs * basis[i, b, 1, 0] + sn * basis[i, b, 2, 0]
+        y = basis[i, b, 0, 1] + cs * basis[i, b, 1, 1] + sn * basis[i, b, 2, 1]
+        z = basis[i, b, 0, 2] + cs * basis[i, b, 1, 2] + sn * basis[i, b, 2, 2]
+        xc, yc, zc = _rotate(x, y, z, rot, c)
+        pix[q, 0], pix[q, 1] = _project(xc, yc, zc, prm)
+    return k
+
+
+@jit
+def _rim_pixel(px, py, r, tx, ty, nx, ny, cs, sn, z, rot, c, prm, pix, q):
+    """Pixel ``pix[q]`` of the rim point at angle ``psi`` (``cs, sn = cos, sin psi``) and
+    height ``z`` of a pillar seen from the origin."""
+    x = px + r * (cs * tx + sn * nx)
+    y = py + r * (cs * ty + sn * ny)
+    xc, yc, zc = _rotate(x, y, z, rot, c)
+    pix[q, 0], pix[q, 1] = _project(xc, yc, zc, prm)
+
+
+@jit
+def _pillar_outline(pil, line_s, arc_in, rot, c, prm, pix, elev, z_up):
+    """Pixels of synthetic._pillar_outline of pillar ``pil`` in camera ``c``; returns its
+    size."""
+    px, py, r, z0, z1 = pil[0], pil[1], pil[2], pil[3], pil[4]
+    d = max(math.hypot(px, py), 1e-9)
+    cos_g = min(r / d, 1.0)
+    g = math.acos(cos_g)
+    tx, ty = -px / d, -py / d
+    nx, ny = ty, -tx
+    hor = math.sqrt(max(d * d - r * r, 1e-18))
+    nl = line_s.shape[0]
+    na = arc_in.shape[0]
+    e0, e1 = math.atan2(z0, hor), math.atan2(z1, hor)
+    near = 0
+    for q in range(nl):
+        elev[q] = e0 + line_s[q] * (e1 - e0)
+        if abs(elev[q]) < abs(elev[near]):
+            near = q
+    elev[near] = min(max(0.0, e0), e1)
+    for q in range(nl):
+        z_up[q] = hor * math.tan(elev[q])
+    k = 0
+    cos_p, sin_p = math.cos(g), math.sin(g)
+    cos_m, sin_m = math.cos(-g), math.sin(-g)
+    for q in range(nl):
+        _rim_pixel(px, py, r, tx, ty, nx, ny, cos_p, sin_p, z_up[q], rot, c, prm, pix, k)
+        k += 1
+    for q in range(na):
+        if z1 > 0:
+            psi = g - 2 * g * arc_in[q]
+        else:
+            psi = g + (2 * np.pi - 2 * g) * arc_in[q]
+        _rim_pixel(px, py, r, tx, ty, nx, ny, math.cos(psi), math.sin(psi), z1, rot, c, prm,
+                   pix, k)  # fmt: skip
+        k += 1
+    for q in range(nl):
+        _rim_pixel(px, py, r, tx, ty, nx, ny, cos_m, sin_m, z_up[nl - 1 - q], rot, c, prm,
+                   pix, k)  # fmt: skip
+        k += 1
+    for q in range(na):
+        if z0 < 0:
+            psi = -g + 2 * g * arc_in[q]
+        else:
+            psi = -g - (2 * np.pi - 2 * g) * arc_in[q]
+        _rim_pixel(px, py, r, tx, ty, nx, ny, math.cos(psi), math.sin(psi), z0, rot, c, prm,
+                   pix, k)  # fmt: skip
+        k += 1
+    return k
+
+
+@jit
+def _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, prm, pix, elev,
+                 z_up):  # fmt: skip
+    if mo < nb:
+        return _body_outline(basis, i, mo, dense, rot, c, prm, pix)
+    return _pillar_outline(pillars[i, mo - nb], line_s, arc_in, rot, c, prm, pix, elev, z_up)
+
+
+@jit
+def occlusion_free(box, present, depth, fraction):
+    """SyntheticDetector._occlusion_free: False where the nearer present boxes of the same
+    (observer, camera) cover ``fraction`` of a present box ``box (n, C, M, 4)``.
+
+    The coverage is the dense sum the NumPy path takes near the threshold (and which its
+    sweep's sum equals to rounding elsewhere): over the group's present boxes in object order,
+    padded with zeros to the largest group, in NumPy's pairwise order; so decisions agree
+    even on exact ties."""
+    n, nc, m = present.shape
+    free = np.ones((n, nc, m), dtype=np.bool_)
+    slots = 0
+    n_present = 0
+    for i in range(n):
+        for c in range(nc):
+            cnt = 0
+            for mo in range(m):
+                if present[i, c, mo]:
+                    cnt += 1
+            slots = max(slots, cnt)
+            n_present += cnt
+    if n_present < 2:
+        return free
+    members = np.empty(m, dtype=np.int64)
+    terms = np.zeros(slots)
+    for i in range(n):
+        for c in range(nc):
+            cnt = 0
+            for mo in range(m):
+                if present[i, c, mo]:
+                    members[cnt] = mo
+                    cnt += 1
+            for s in range(cnt):
+                mo = members[s]
+                b0, b1, b2, b3 = (
+                    box[i, c, mo, 0],
+                    box[i, c, mo, 1],
+                    box[i, c, mo, 2],
+                    box[i, c, mo, 3],
+                )
+                di = depth[i, mo]
+                for t in range(slots):
+                    terms[t] = 0.0
+                for t in range(cnt):
+                    mj = members[t]
+                    if depth[i, mj] < di:
+                        iw = min(b2, box[i, c, mj, 2]) - max(b0, box[i, c, mj, 0])
+                        ih = min(b3, box[i, c, mj, 3]) - max(b1, box[i, c, mj, 1])
+                        terms[t] = max(iw, 0.0) * max(ih, 0.0)
+                covered = _pairwise_sum(terms, slots)
+                limit = fraction * max((b2 - b0) * (b3 - b1), 1e-300)
+                free[i, c, mo] = covered < limit
+    return free
+
+
+@jit
+def detect_geometry(
+    rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt,
+    prm, rot, mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction,
+):  # fmt: skip
+    """The boxes a noise-free detector keeps, in the NumPy path's order (observer, camera,
+    object: bodies then pillars).
+
+    ``prm``: camera parameters (slots ``_FX`` ...); ``rot`` ``(C, 3, 3)``: body to camera,
+    transposed; ``mount`` ``(C,)`` camera azimuths; ``samples`` ``(5, K)``: the silhouette
+    sample coefficients (ellipsoid cos, sin; pillar across, height code, towards); ``top``
+    ``(2, T)``: top border azimuth and tangent table; ``dense`` ``(2, 32)``: cos, sin of
+    the cut-body outline; ``line_s``, ``arc_in``: pillar-outline parameters.
+
+    Returns ``(observer, camera, object, class, truth, clipped box, unclipped box)`` of the
+    kept boxes, boxes as edges ``[u0, v0, u1, v1]``; the unclipped box has the edges that
+    the border trimming moved into view in their new place.
+    """
+    n, nb = rel_pos.shape[0], rel_pos.shape[1]
+    npil = pillars.shape[1]
+    m = nb + npil
+    nc = rot.shape[0]
+    ks = samples.shape[1]
+    w, h = prm[_W], prm[_H]
+    corner_ray = prm[_CORNER_RAY] != 0.0
+    top_az, top_tan = top[0], top[1]
+    top_last = top_az[top_az.shape[0] - 1]
+
+    # -- per object: silhouette samples, depth, angular half-width, visibility
+    pts = np.empty((n, m, ks, 3))
+    depth = np.empty((n, m))
+    half = np.empty((n, m))
+    exists = np.zeros((n, m), dtype=np.bool_)
+    bearing = np.empty((n, m))  # azimuth of the centre, clockwise from the nose
+    basis = np.empty((n, nb, 3, 3))  # o, e1, e2 of the bodies' silhouette circles
+    for i in range(n):
+        for b in range(nb):
+            cx_, cy_, cz_ = rel_pos[i, b, 0], rel_pos[i, b, 1], rel_pos[i, b, 2]
+            sa = max(size[i, b] * 0.5, 1e-6)
+            sb = max(height[i, b] * 0.5, 1e-6)
+            qx, qy, qz = -cx_ / sa, -cy_ / sa, -cz_ / sb
+            qqx, qqy, qqz = qx * qx, qy * qy, qz * qz
+            l2 = qqx + qqy + qqz
+            outside = l2 > 1.0 + 1e-9
+            inv_l2 = 1.0 / max(l2, 1.0 + 1e-9)
+            rho = math.sqrt(1.0 - inv_l2)
+            hxy = math.sqrt(qqx + qqy)
+            flat = hxy < 1e-9
+            inv_h = 1.0 / (1.0 if flat else hxy)
+            u1x = 1.0 if flat else -qy * inv_h
+            u1y = 0.0 if flat else qx * inv_h
+            sq = math.sqrt(inv_l2)
+            nx_, ny_, nz_ = qx * sq, qy * sq, qz * sq
+            ox = cx_ + sa * qx * inv_l2
+            oy = cy_ + sa * qy * inv_l2
+            oz = cz_ + sb * qz * inv_l2
+            ra = rho * sa
+            e1x, e1y, e1z = ra * u1x, ra * u1y, 0.0
+            ra_nz = ra * nz_
+            e2x, e2y = -ra_nz * u1y, ra_nz * u1x
+            e2z = (rho * sb) * (nx_ * u1y - ny_ * u1x)
+            basis[i, b, 0, 0], basis[i, b, 0, 1], basis[i, b, 0, 2] = ox, oy, oz
+            basis[i, b, 1, 0], basis[i, b, 1, 1], basis[i, b, 1, 2] = e1x, e1y, e1z
+            basis[i, b, 2, 0], basis[i, b, 2, 1], basis[i, b, 2, 2] = e2x, e2y, e2z
+            for q in range(ks):
+                cs, sn = samples[0, q], samples[1, q]
+                pts[i, b, q, 0] = ox + cs * e1x + sn * e2x
+                pts[i, b, q, 1] = oy + cs * e1y + sn * e2y
+                pts[i, b, q, 2] = oz + cs * e1z + sn * e2z
+            dist = math.sqrt(cx_ * cx_ + cy_ * cy_ + cz_ * cz_)
+            depth[i, b] = dist
+            half[i, b] = math.asin(min(size[i, b] * 0.5 / max(dist, 1e-9), 1.0))
+            exists[i, b] = mask[i, b] and outside
+            bearing[i, b] = math.atan2(cx_, cy_)
+        for p in range(npil):
+            mo = nb + p
+            px, py, r = pillars[i, p, 0], pillars[i, p, 1], pillars[i, p, 2]
+            z0, z1 = pillars[i, p, 3], pillars[i, p, 4]
+            d = max(math.sqrt(px * px + py * py), 1e-9)
+            p_out = d > r * (1 + 1e-9) and z1 > z0
+            cos_g = min(r / d, 1.0)
+            sin_g = math.sqrt(1.0 - cos_g * cos_g)
+            tx, ty = -px / d, -py / d
+            ox, oy = px + r * cos_g * tx, py + r * cos_g * ty
+            ax, ay = r * sin_g * ty, -r * sin_g * tx
+            wx, wy = r * (1 - cos_g) * tx, r * (1 - cos_g) * ty
+            z_eye = min(max(0.0, z0), z1)
+            for q in range(ks):
+                ca, cc_ = samples[2, q], samples[4, q]
+                pts[i, mo, q, 0] = ox + ca * ax + cc_ * wx
+                pts[i, mo, q, 1] = oy + ca * ay + cc_ * wy
+                code = samples[3, q]
+                pts[i, mo, q, 2] = z0 if code == 0.0 else (z_eye if code == 1.0 else z1)
+            depth[i, mo] = math.hypot(px, py) - r
+            half[i, mo] = math.asin(cos_g)
+            exists[i, mo] = pillar_mask[i, p] and p_out
+            bearing[i, mo] = math.atan2(px, py)
+
+    # -- per camera: projected sample boxes; the cut ones are listed for trimming
+    raw = np.zeros((n, nc, m, 4))
+    seen = np.zeros((n, nc, m), dtype=np.bool_)
+    pix = np.empty((max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0])), 2))
+    elev = np.empty(line_s.shape[0])
+    z_up = np.empty(line_s.shape[0])
+    cut = np.empty((n * nc * m, 3), dtype=np.int64)
+    n_cut = 0
+    outlines = np.empty((16, pix.shape[0], 2))  # projected outlines of the cut boxes
+    outline_len = np.empty(n * nc * m, dtype=np.int64)
+    beyond = np.zeros((2, 2), dtype=np.bool_)  # (body, pillar) batch x (u, v)
+    two_pi = 2 * np.pi
+    for i in range(n):
+        for c in range(nc):
+            for mo in range(m):
+                if not exists[i, mo]:
+                    continue
+                off = bearing[i, mo] - mount[c]
+                off = abs((off + np.pi) % two_pi - np.pi)
+                if not off <= prm[_MAX_AZ] + half[i, mo] + 0.02:
+                    continue
+                is_body = mo < nb
+                u0, v0, u1, v1 = np.inf, np.inf, -np.inf, -np.inf
+                inside = False
+                # consecutive pillar samples on one vertical line share x and z exactly (the
+                # rotations leave z out of them): their slide limit is computed once
+                line_x, line_z, az, lim = np.nan, np.nan, 0.0, 0.0
+                for q in range(ks):
+                    x, y, z = _rotate(pts[i, mo, q, 0], pts[i, mo, q, 1], pts[i, mo, q, 2],
+                                      rot, c)  # fmt: skip
+                    if is_body:
+                        u, v = _project(x, y, z, prm)
+                    else:
+                        # slide the sample along its vertical line into the vertical field
+                        if not (x == line_x and z == line_z):
+                            line_x, line_z = x, z
+                            az = abs(math.atan2(x, z))
+                            lim = math.hypot(x, z) * _interp(az, top_az, top_tan)
+                        side = az <= top_last
+                        up = side and y < -lim
+                        down = side and y > lim
+                        if side:
+                            y = min(max(y, -lim), lim)
+                        beyond_corner = (not side) and corner_ray
+                        u, v = _project(x, y, z, prm)
+                        if up:
+                            v = 0.0
+                        if down:
+                            v = h
+                        if beyond_corner and (v < 0.0 or v > h):
+                            if x > 0:
+                                u = max(u, w)
+                            elif x < 0:
+                                u = min(u, 0.0)
+                    u0, v0 = min(u0, u), min(v0, v)
+                    u1, v1 = max(u1, u), max(v1, v)
+                    if u >= 0 and u <= w and v >= 0 and v <= h:
+                        inside = True
+                raw[i, c, mo, 0], raw[i, c, mo, 1] = u0, v0
+                raw[i, c, mo, 2], raw[i, c, mo, 3] = u1, v1
+                seen[i, c, mo] = inside
+                cut_side = u0 < 0.0 or u1 > w
+                if inside and (cut_side or (is_body and (v0 < 0.0 or v1 > h))):
+                    if n_cut == outlines.shape[0]:
+                        grown = np.empty((2 * n_cut, pix.shape[0], 2))
+                        grown[:n_cut] = outlines
+                        outlines = grown
+                    cut[n_cut, 0], cut[n_cut, 1], cut[n_cut, 2] = i, c, mo
+                    outl = outlines[n_cut]
+                    k = _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in,
+                                     rot, prm, outl, elev, z_up)  # fmt: skip
+                    outline_len[n_cut] = k
+                    n_cut += 1
+                    batch = 0 if is_body else 1
+                    for q in range(k):
+                        if outl[q, 0] < 0.0 or outl[q, 0] > w:
+                            beyond[batch, 0] = True
+                        if outl[q, 1] < 0.0 or outl[q, 1] > h:
+                            beyond[batch, 1] = True
+
+    # -- clip to the image; trim the cut boxes to the part of the object in view
+    clipped = np.empty((n, nc, m, 4))
+    hi = (w, h, w, h)
+    for i in range(n):
+        for c in range(nc):
+            for mo in range(m):
+                for e in range(4):
+                    clipped[i, c, mo, e] = min(max(raw[i, c, mo, e], 0.0), hi[e])
+    vis = np.empty(4)
+    for j in range(n_cut):
+        i, c, mo = cut[j, 0], cut[j, 1], cut[j, 2]
+        batch = 0 if mo < nb else 1
+        ok = _outline_box(outlines[j], outline_len[j], w, h, beyond[batch, 0], beyond[batch, 1],
+                          corner_ray, vis)  # fmt: skip
+        seen[i, c, mo] = ok
+        for e in range(4):
+            if vis[e] > 0.0 and vis[e] < hi[e]:
+                raw[i, c, mo, e] = vis[e]
+            clipped[i, c, mo, e] = vis[e]
+
+    # -- present boxes, minimum size, occlusion
+    present = np.zeros((n, nc, m), dtype=np.bool_)
+    n_present = 0
+    for i in range(n):
+        for c in range(nc):
+            for mo in range(m):
+                bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
+                bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
+                if seen[i, c, mo] and bw > 0 and bh > 0:
+                    present[i, c, mo] = True
+                    n_present += 1
+    if m > 1:
+        free = occlusion_free(clipped, present, depth, occlusion_fraction)
+    else:
+        free = np.ones((n, nc, m), dtype=np.bool_)
+    out_i = np.empty(n_present, dtype=np.int64)
+    out_c = np.empty(n_present, dtype=np.int64)
+    out_m = np.empty(n_present, dtype=np.int64)
+    n_keep = 0
+    for i in range(n):
+        for c in range(nc):
+            for mo in range(m):
+                bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
+                bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
+                if present[i, c, mo] and bw >= min_box_px and bh >= min_box_px and free[i, c, mo]:
+                    out_i[n_keep], out_c[n_keep], out_m[n_keep] = i, c, mo
+                    n_keep += 1
+
+    kept_cls = np.empty(n_keep, dtype=np.int64)
+    kept_gt = np.empty(n_keep, dtype=np.int64)
+    kept_clip = np.empty((n_keep, 4))
+    kept_raw = np.empty((n_keep, 4))
+    for j in range(n_keep):
+        i, c, mo = out_i[j], out_c[j], out_m[j]
+        if mo < nb:
+            kept_cls[j], kept_gt[j] = cls[i, mo], gt[i, mo]
+        else:
+            kept_cls[j], kept_gt[j] = _CLASS_OBSTACLE, pillar_gt[i, mo - nb]
+        for e in range(4):
+            kept_clip[j, e] = clipped[i, c, mo, e]
+            kept_raw[j, e] = raw[i, c, mo, e]
+    return (out_i[:n_keep].copy(), out_c[:n_keep].copy(), out_m[:n_keep].copy(), kept_cls,
+            kept_gt, kept_clip, kept_raw)  # fmt: skip
+
+
+@jit
+def apply_noise(ii, mm, clip, raw, u_draw, eps, aspect, nb, noise, hi, exact):
+    """Noisy boxes ``[cx, cy, w, h]`` of the kept boxes and which of them survive (misses,
+    boxes shrunk to nothing). ``noise``: edge sigma px, edge sigma fraction, aspect bias,
+    miss floor, miss half px, miss width px; ``u_draw`` ``(K,)`` and ``eps`` ``(K, 4)`` are
+    the NumPy path's draws (unused when ``exact``)."""
+    k = ii.shape[0]
+    sig_px, sig_frac, bias_frac = noise[0], noise[1], noise[2]
+    floor, half_px, width_px = noise[3], noise[4], noise[5]
+    box = np.empty((k, 4))
+    ok = np.ones(k, dtype=np.bool_)
+    eb = np.empty(4)
+    edge = np.empty(4)
+    n_ok = 0
+    for j in range(k):
+        if exact:
+            for e in range(4):
+                eb[e] = clip[j, e]
+        else:
+            bw = clip[j, 2] - clip[j, 0]
+            bh = clip[j, 3] - clip[j, 1]
+            if half_px > 0:
+                z = (half_px - math.sqrt(bw * bh)) / width_px
+                p_miss = floor + (1 - floor) / (1 + math.exp(-min(max(z, -50.0), 50.0)))
+            else:
+                p_miss = floor
+            for e in range(4):
+                edge[e] = raw[j, e]
+            if bias_frac > 0 and nb > 0:
+                mo = mm[j]
+                mb = min(mo, nb - 1)
+                bias = bias_frac * math.sin(2 * aspect[ii[j], mb] + 2.399963 * mb)
+                scale = 1.0 + bias if mo < nb else 1.0
+                for e in range(2):
+                    mid = 0.5 * (raw[j, e] + raw[j, e + 2])
+                    hw = 0.5 * (raw[j, e + 2] - raw[j, e]) * scale
+                    edge[e], edge[e + 2] = mid - hw, mid + hw
+            for e in range(4):
+                sig = sig_px + sig_frac * (clip[j, e % 2 + 2] - clip[j, e % 2])
+                free = edge[e] > 0.0 and edge[e] < hi[e]
+                moved = edge[e] + (eps[j, e] * sig if free else 0.0)
+                eb[e] = min(max(moved, 0.0), hi[e])
+            ok[j] = u_draw[j] >= p_miss and eb[2] - eb[0] > 0.5 and eb[3] - eb[1] > 0.5
+        if ok[j]:
+            box[n_ok, 0] = 0.5 * (eb[0] + eb[2])
+            box[n_ok, 1] = 0.5 * (eb[1] + eb[3])
+            box[n_ok, 2] = eb[2] - eb[0]
+            box[n_ok, 3] = eb[3] - eb[1]
+            n_ok += 1
+    return box[:n_ok].copy(), ok
+
+
+class CompiledDetectorKernels:
+    """The compiled :meth:`SyntheticDetector.detect` of one detector: its constants packed
+    for the kernels (taken from the detector, so that both paths use the same tables)."""
+
+    def __init__(self, detector: SyntheticDetector) -> None:
+        model = detector.rig.model
+        prm = np.zeros(_N_PARAMS)
+        prm[_FX], prm[_FY], prm[_CX], prm[_CY] = model.fx, model.fy, model.cx, model.cy
+        prm[_W], prm[_H] = float(model.width), float(model.height)
+        prm[_MAX_AZ] = detector._max_azimuth
+        prm[_LENS] = LENS_CODES[model.kind]
+        prm[_CORNER_RAY] = float(detector._corner_ray)
+        from vgswarm.perception.camera import _THETA_LIMIT
+
+        lim = _THETA_LIMIT["pinhole"]
+        prm[_PIN_LIM] = lim
+        prm[_PIN_COS2] = np.cos(lim) ** 2
+        self._prm = prm
+        self._rot = np.ascontiguousarray(detector._cam_to_cam, dtype=float)
+        self._mount = np.ascontiguousarray(detector._mount, dtype=float)
+        coefficients = [detector._cos_phi, detector._sin_phi, detector._pil_a,
+                        detector._pil_z.astype(float), detector._pil_c]  # fmt: skip
+        self._samples = np.ascontiguousarray(np.stack(coefficients))
+        self._top = np.ascontiguousarray(np.stack([detector._top_az, detector._top_tan]))
+        self._dense = np.ascontiguousarray(np.stack([detector._dense_cos, detector._dense_sin]))
+        from vgswarm.perception import synthetic
+
+        self._line_s = np.linspace(0.0, 1.0, synthetic._LINE_SAMPLES)
+        self._arc_in = np.arange(1, synthetic._ARC_SAMPLES + 1) / (synthetic._ARC_SAMPLES + 1)
+        self._hi = np.ascontiguousarray(detector._hi, dtype=float)
+        self._no_draws = np.zeros(0)
+        self._no_eps = np.zeros((0, 4))
+        self._noise_seen: DetectorNoise | None = None
+        self._noise_vec = np.zeros(6)
+
+    def detect(
+        self, detector: SyntheticDetector, scene: Scene, rng: np.random.Generator | None,
+        exact: bool,
+    ) -> DetectionTable:  # fmt: skip
+        """``detector.detect(scene, rng)`` with the geometry in compiled kernels (the caller
+        checked ``rng``)."""
+        from vgswarm.perception.synthetic import DetectionTable
+
+        config = detector.config
+        noise = config.noise
+        f64, i64, flag, c = np.float64, np.int64, np.bool_, np.ascontiguousarray
+        ii, cc, mm, cls, gt, clip, raw = detect_geometry(
+            c(scene.rel_pos, f64), c(scene.size, f64), c(scene.height, f64),
+            c(scene.mask, flag), c(scene.cls, i64), c(scene.gt, i64), c(scene.pillars, f64),
+            c(scene.pillar_mask, flag), c(scene.pillar_gt, i64), self._prm, self._rot,
+            self._mount, self._samples, self._top, self._dense, self._line_s, self._arc_in,
+            float(noise.min_box_px), float(config.occlusion_drop_fraction),
+        )  # fmt: skip
+        k = ii.shape[0]
+        if exact or not k:
+            u_draw, eps = self._no_draws, self._no_eps
+        else:
+            u_draw = rng.random(k)
+            eps = rng.standard_normal((k, 4))
+        if noise is not self._noise_seen:
+            self._noise_seen = noise
+            self._noise_vec = np.array([noise.edge_sigma_px, noise.edge_sigma_frac,
+                                        noise.aspect_bias_frac, noise.miss_floor,
+                                        noise.miss_half_px, noise.miss_width_px])  # fmt: skip
+        box, ok = apply_noise(
+            ii, mm, clip, raw, u_draw, eps, c(scene.aspect, f64),
+            scene.rel_pos.shape[1], self._noise_vec, self._hi, exact or not k,
+        )  # fmt: skip
+        if not exact and k:
+            ii, cc, cls, gt = ii[ok], cc[ok], cls[ok], gt[ok]
+        table = DetectionTable(ii, cc, cls, box, gt)
+        if not exact and noise.false_positive_rate > 0:
+            table = detector._add_false_positives(table, scene.n_observers, self._rot.shape[0],
+                                                  rng)  # fmt: skip
+        return table

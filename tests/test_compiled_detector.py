@@ -1,0 +1,329 @@
+"""The compiled synthetic detector (``kernels="compiled"``) against the NumPy one: same rows in
+the same order, boxes to rounding, and the same random draws (the Generators end in the same
+state), on scenes recorded from short vision episodes and on edge cases."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from test_perception_synthetic import ALT, make_world
+from vgswarm.errors import ConfigError
+from vgswarm.perception.camera import CameraModel, CameraRig
+from vgswarm.perception.synthetic import (
+    DetectionTable,
+    DetectorConfig,
+    DetectorNoise,
+    Scene,
+    SyntheticDetector,
+    scene_from_world,
+)
+from vgswarm.registry import make_controller, make_sensor
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+BOX_ATOL = 1e-9  # px
+LENSES = ("equidistant", "pinhole", "sine")
+NOISES = {
+    "default": DetectorNoise(),
+    "none": DetectorNoise.none(),
+    # many false positives, no view bias, a flat miss rate: the other branches of the noise
+    "fp": DetectorNoise(false_positive_rate=0.5, aspect_bias_frac=0.0, miss_half_px=0.0),
+}
+
+
+def pair(lens: str = "equidistant", noise: str = "default") -> tuple[SyntheticDetector, ...]:
+    rig, config = CameraRig(CameraModel(lens)), DetectorConfig(noise=NOISES[noise])
+    return SyntheticDetector(rig, config), SyntheticDetector(rig, config, kernels="compiled")
+
+
+def assert_same(a: DetectionTable, b: DetectionTable) -> None:
+    for name in ("drone", "camera", "cls", "gt"):
+        got, want = getattr(b, name), getattr(a, name)
+        assert got.dtype == want.dtype and np.array_equal(got, want), name
+    assert b.box.shape == a.box.shape
+    np.testing.assert_allclose(b.box, a.box, rtol=0, atol=BOX_ATOL)
+
+
+def check(dets: tuple[SyntheticDetector, ...], scene: Scene, seed: int = 0) -> DetectionTable:
+    """Detect ``scene`` with both detectors from Generators of one seed; compare tables and
+    the Generators' final states."""
+    numpy_det, compiled_det = dets
+    rng_a, rng_b = np.random.default_rng(seed), np.random.default_rng(seed)
+    a, b = numpy_det.detect(scene, rng_a), compiled_det.detect(scene, rng_b)
+    assert_same(a, b)
+    assert rng_b.bit_generator.state == rng_a.bit_generator.state
+    return a
+
+
+def _vision_detector(sensor):
+    while not hasattr(sensor, "detector"):
+        sensor = sensor.inner
+    return sensor.detector
+
+
+def record_scenes(spec) -> list[Scene]:
+    """The scenes a NumPy-path vision episode's detector saw, tick by tick."""
+    sensor = make_sensor("vision", spec)
+    det = _vision_detector(sensor)
+    scenes: list[Scene] = []
+    detect = det.detect
+
+    def recording(scene, rng):
+        scenes.append(scene)
+        return detect(scene, rng)
+
+    det.detect = recording
+    run_episode(spec, 0, make_controller("vgrn"), sensor)
+    return scenes
+
+
+def _swarm_spec(n: int, duration: float):
+    # as benchmarks/run.py builds rtf_captors_N
+    safe = max(4.0, 1.5 * n / (2 * np.pi))
+    overrides = {"captors": n, "safe_distance_m": safe, "d0": safe + 8.0,
+                 "start_spread_deg": 180.0, "duration_s": duration}  # fmt: skip
+    return apply_overrides(builtin_scenario("swarm10"), overrides)
+
+
+EPISODES = {
+    "open": lambda: apply_overrides(builtin_scenario("open"), {"duration_s": 3.0}),
+    "random_obstacles": lambda: apply_overrides(
+        builtin_scenario("random_obstacles"), {"duration_s": 3.0}
+    ),
+    "parallel_lanes": lambda: apply_overrides(
+        builtin_scenario("parallel_lanes"), {"duration_s": 3.0}
+    ),
+    "conical_lanes": lambda: apply_overrides(
+        builtin_scenario("conical_lanes"), {"duration_s": 3.0}
+    ),
+    "faults": lambda: apply_overrides(builtin_scenario("faults"), {"duration_s": 3.0}),
+    "captors_30": lambda: _swarm_spec(30, 1.0),
+}
+
+
+@pytest.fixture(scope="module")
+def episodes() -> dict[str, list[Scene]]:
+    return {name: record_scenes(make()) for name, make in EPISODES.items()}
+
+
+@pytest.mark.parametrize("noise", ["default", "none"])
+@pytest.mark.parametrize("name", list(EPISODES))
+def test_recorded_episodes_match(episodes, name: str, noise: str) -> None:
+    dets = pair("equidistant", noise)
+    rows = 0
+    for t, scene in enumerate(episodes[name]):
+        rows += check(dets, scene, seed=t).n
+    assert rows > 0
+
+
+@pytest.mark.parametrize("lens", ["pinhole", "sine"])
+def test_recorded_episodes_match_other_lenses(episodes, lens: str) -> None:
+    dets = pair(lens, "default")
+    for name in ("parallel_lanes", "captors_30"):
+        for t, scene in enumerate(episodes[name][::3]):
+            check(dets, scene, seed=t)
+
+
+def test_one_generator_over_a_whole_episode(episodes) -> None:
+    # One Generator carried from tick to tick, as the vision sensor does.
+    numpy_det, compiled_det = pair("equidistant", "fp")
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    for scene in episodes["random_obstacles"]:
+        assert_same(numpy_det.detect(scene, rng_a), compiled_det.detect(scene, rng_b))
+    assert rng_b.bit_generator.state == rng_a.bit_generator.state
+
+
+def constructed_worlds() -> list[tuple[object, list[int] | None]]:
+    """The worlds of the synthetic-detector and border tests (exact boxes, borders, cut
+    drones and pillars, occlusion, hidden bodies), with their observers."""
+    out = [
+        (make_world([(0.0, 6.0, ALT, 1)]), [0]),
+        (make_world([], [(0.0, 8.0, 0.4, 6.0)]), [0]),
+        (make_world([(5 * np.sin(1.0647), 5 * np.cos(1.0647), ALT, 1)]), [0]),
+        (make_world([(0.0, -5.0, ALT, 0)]), None),
+        (make_world([(0.0, 15.0, ALT, 0)]), [0]),
+        (make_world([(0.0, 40.0, ALT, 0)]), [0]),
+        (
+            make_world(
+                [
+                    (0.0, 9.0, ALT, 0),
+                    (3.0, 9.0, ALT, 0),
+                    (-6.0, 6.0, ALT, 0),
+                    (1.12, 9.0, ALT, 0),
+                    (0.0, 4.0, ALT, 1),
+                ],
+                [(-3.0, 3.0, 0.4, 6.0)],
+            ),
+            [0],
+        ),
+        (
+            make_world(
+                [(1.0, 5.0, ALT, 0), (-2.0, 7.0, 2.5, 0), (0.0, 9.0, ALT, 1)],
+                [(4.0, 4.0, 0.4, 6.0)],
+            ),
+            None,
+        ),
+        (make_world([]), None),  # the observer alone
+    ]
+    hidden = make_world([(0.0, -5.0, ALT, 0)])
+    out.append((dataclasses.replace(hidden, visible=np.array([True, False])), None))
+    for azimuth, dist in ((64.0, 1.2), (70.0, 0.9), (57.0, 1.0)):
+        a = np.deg2rad(azimuth)
+        out.append((make_world([(dist * np.sin(a), dist * np.cos(a), ALT - 0.15, 1)]), [0]))
+    for x, y, radius, height in ((0.83, 2.97, 0.48, 3.0), (1.26, -3.78, 0.34, 9.0),
+                                 (-2.43, 0.6, 0.32, 3.0), (-1.29, -3.3, 0.31, 3.0)):  # fmt: skip
+        out.append((make_world([(0.0, 30.0, ALT, 1)], [(x, y, radius, height)]), [0]))
+    for bearing in (58.0, 60.0, 62.0, 64.0):
+        a = np.deg2rad(bearing)
+        out.append((make_world([(4 * np.sin(a), 4 * np.cos(a), ALT, 1)]), [0]))
+    return out
+
+
+@pytest.mark.parametrize("noise", list(NOISES))
+@pytest.mark.parametrize("lens", LENSES)
+def test_constructed_scenes_match(lens: str, noise: str) -> None:
+    dets = pair(lens, noise)
+    for k, (world, observers) in enumerate(constructed_worlds()):
+        check(dets, scene_from_world(world, observers), seed=k)
+
+
+def test_cut_boxes_are_trimmed_alike() -> None:
+    # The cut drones and pillars above do reach the trimming (their box sits on the border).
+    dets = pair("equidistant", "none")
+    for world, observers in constructed_worlds()[10:17]:
+        table = check(dets, scene_from_world(world, observers))
+        edges = np.concatenate([table.box[:, :2] - table.box[:, 2:] / 2,
+                                table.box[:, :2] + table.box[:, 2:] / 2], axis=1)  # fmt: skip
+        assert np.any((np.abs(edges[:, 0]) < 1e-9) | (np.abs(edges[:, 2] - 640.0) < 1e-9))
+
+
+def random_scene(rng: np.random.Generator, n: int = 3, b: int = 10, p: int = 8) -> Scene:
+    """Bodies and pillars all round and near the observers: many boxes cut by the border,
+    bodies behind the cameras or around them, pillars seen from above or below, masked
+    slots."""
+    az = rng.uniform(-np.pi, np.pi, (n, b))
+    dist = np.exp(rng.uniform(np.log(0.15), np.log(15.0), (n, b)))
+    rel = np.stack([dist * np.sin(az), dist * np.cos(az), rng.uniform(-2.0, 2.0, (n, b))], -1)
+    size = rng.uniform(0.2, 1.0, (n, b))
+    cls = rng.integers(0, 2, (n, b))
+    pa = rng.uniform(-np.pi, np.pi, (n, p))
+    pd = np.exp(rng.uniform(np.log(0.6), np.log(12.0), (n, p)))
+    alt = rng.uniform(0.5, 4.0, n)
+    z0 = np.repeat(-alt[:, None], p, axis=1)
+    z1 = rng.uniform(-1.0, 8.0, (n, p)) - alt[:, None]
+    pillars = np.stack([pd * np.sin(pa), pd * np.cos(pa), rng.uniform(0.1, 0.8, (n, p)), z0, z1],
+                       -1)  # fmt: skip
+    return Scene(
+        rel_pos=rel, size=size, height=size * rng.uniform(0.2, 1.0, (n, b)), cls=cls,
+        mask=rng.random((n, b)) < 0.85, gt=np.repeat(np.arange(b)[None], n, axis=0),
+        aspect=rng.uniform(-np.pi, np.pi, (n, b)), pillars=pillars,
+        pillar_mask=rng.random((n, p)) < 0.85, pillar_gt=np.repeat(np.arange(p)[None], n, 0),
+        altitude=alt,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("lens", LENSES)
+def test_random_near_scenes_match(lens: str) -> None:
+    rng = np.random.default_rng(11)
+    for noise in ("default", "none"):
+        dets = pair(lens, noise)
+        for k in range(25):
+            check(dets, random_scene(rng), seed=k)
+
+
+def test_empty_and_degenerate_scenes() -> None:
+    rng = np.random.default_rng(2)
+    base = random_scene(rng)
+    no_observers = Scene(
+        rel_pos=np.zeros((0, 3, 3)), size=np.zeros((0, 3)), height=np.zeros((0, 3)),
+        cls=np.zeros((0, 3), np.int64), mask=np.zeros((0, 3), bool),
+        gt=np.zeros((0, 3), np.int64), aspect=np.zeros((0, 3)), pillars=np.zeros((0, 2, 5)),
+        pillar_mask=np.zeros((0, 2), bool), pillar_gt=np.zeros((0, 2), np.int64),
+        altitude=np.zeros(0),
+    )  # fmt: skip
+    no_bodies = dataclasses.replace(
+        base, rel_pos=base.rel_pos[:, :0], size=base.size[:, :0], height=base.height[:, :0],
+        cls=base.cls[:, :0], mask=base.mask[:, :0], gt=base.gt[:, :0], aspect=base.aspect[:, :0],
+    )  # fmt: skip
+    no_pillars = dataclasses.replace(
+        base, pillars=base.pillars[:, :0], pillar_mask=base.pillar_mask[:, :0],
+        pillar_gt=base.pillar_gt[:, :0],
+    )  # fmt: skip
+    one_body = dataclasses.replace(
+        no_pillars, rel_pos=base.rel_pos[:, :1], size=base.size[:, :1], height=base.height[:, :1],
+        cls=base.cls[:, :1], mask=np.ones((3, 1), bool), gt=base.gt[:, :1],
+        aspect=base.aspect[:, :1],
+    )  # fmt: skip
+    all_masked = dataclasses.replace(
+        base, mask=np.zeros_like(base.mask), pillar_mask=np.zeros_like(base.pillar_mask)
+    )
+    # garbage in masked slots must not matter
+    garbage_pos = np.where(base.mask[..., None], base.rel_pos, np.nan)
+    garbage_pil = np.where(base.pillar_mask[..., None], base.pillars, np.inf)
+    garbage = dataclasses.replace(base, rel_pos=garbage_pos, pillars=garbage_pil,
+                                  size=np.where(base.mask, base.size, np.nan))  # fmt: skip
+    inside = dataclasses.replace(base, rel_pos=base.rel_pos * 1e-3)  # observers inside bodies
+    for noise in NOISES:
+        dets = pair("equidistant", noise)
+        for k, scene in enumerate([no_observers, no_bodies, no_pillars, one_body, all_masked,
+                                   inside]):  # fmt: skip
+            check(dets, scene, seed=k)
+        with np.errstate(invalid="ignore"):
+            check(dets, garbage, seed=9)
+    numpy_det, compiled_det = pair("equidistant", "none")
+    assert compiled_det.detect(all_masked).n == 0 == numpy_det.detect(all_masked).n
+    assert compiled_det.detect(no_observers).n == 0
+
+
+def test_noise_and_rng_handling() -> None:
+    numpy_det, compiled_det = pair("equidistant", "default")
+    scene = scene_from_world(make_world([(0.0, 6.0, ALT, 1)]), [0])
+    with pytest.raises(ValueError, match="Generator"):
+        compiled_det.detect(scene)
+    with pytest.raises(ConfigError, match="kernels"):
+        SyntheticDetector(kernels="fortran")
+    # a new configuration (another noise) takes effect on the next frame
+    for det in (numpy_det, compiled_det):
+        det.config = DetectorConfig(noise=NOISES["fp"])
+    check((numpy_det, compiled_det), scene, seed=3)
+    for det in (numpy_det, compiled_det):
+        det.config = DetectorConfig(noise=DetectorNoise.none())
+    assert_same(numpy_det.detect(scene), compiled_det.detect(scene))
+
+
+def _occlusion_cases(grid: bool):
+    # the cases of test_perception_synthetic.test_occlusion_sweep_matches_all_pairs
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        n, m = int(rng.integers(1, 5)), int(rng.integers(1, 30))
+        u0, v0 = rng.uniform(0, 640, (n, 4, m)), rng.uniform(0, 480, (n, 4, m))
+        w, h = rng.uniform(1, 200, (n, 4, m)), rng.uniform(1, 200, (n, 4, m))
+        depth = rng.uniform(1, 10, (n, m))
+        if grid:
+            u0, v0 = np.round(u0 / 40) * 40, np.round(v0 / 40) * 40
+            w, h = rng.choice([20.0, 40.0, 80.0], (2, n, 4, m))
+            depth = rng.integers(1, 4, (n, m)).astype(float)
+        box = np.stack([u0, v0, np.minimum(u0 + w, 640), np.minimum(v0 + h, 480)], -1)
+        yield box, rng.random((n, 4, m)) < 0.8, depth
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_occlusion_decisions_identical(grid: bool) -> None:
+    from vgswarm.compiled.detector import occlusion_free
+
+    det = SyntheticDetector()
+    for box, present, depth in _occlusion_cases(grid):
+        want = det._occlusion_free(box, None, present, depth)
+        assert np.array_equal(occlusion_free(box, present, depth, 0.5), want)
+
+
+def test_pairwise_sum_is_numpys() -> None:
+    from vgswarm.compiled.detector import _pairwise_sum
+
+    rng = np.random.default_rng(4)
+    for k in [*range(40), 127, 128, 129, 255, 256, 300, 1000, 1500]:
+        a = rng.standard_normal(k) * 10.0 ** rng.integers(-4, 6, k)
+        assert _pairwise_sum(a, k) == np.sum(a)
