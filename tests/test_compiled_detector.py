@@ -13,6 +13,7 @@ from test_perception_synthetic import ALT, make_world
 from vgswarm.errors import ConfigError
 from vgswarm.perception.camera import CameraModel, CameraRig
 from vgswarm.perception.synthetic import (
+    BodyShapes,
     DetectionTable,
     DetectorConfig,
     DetectorNoise,
@@ -23,6 +24,7 @@ from vgswarm.perception.synthetic import (
 from vgswarm.registry import make_controller, make_sensor
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+from vgswarm.sim.world import WorldView
 
 BOX_ATOL = 1e-9  # px
 LENSES = ("equidistant", "pinhole", "sine")
@@ -58,26 +60,19 @@ def check(dets: tuple[SyntheticDetector, ...], scene: Scene, seed: int = 0) -> D
     return a
 
 
-def _vision_detector(sensor):
-    while not hasattr(sensor, "detector"):
-        sensor = sensor.inner
-    return sensor.detector
-
-
-def record_scenes(spec) -> list[Scene]:
-    """The scenes a NumPy-path vision episode's detector saw, tick by tick."""
+def record_worlds(spec) -> list[WorldView]:
+    """The worlds a NumPy-path vision episode sensed, tick by tick."""
     sensor = make_sensor("vision", spec)
-    det = _vision_detector(sensor)
-    scenes: list[Scene] = []
-    detect = det.detect
+    worlds: list[WorldView] = []
+    sense = sensor.sense
 
-    def recording(scene, rng):
-        scenes.append(scene)
-        return detect(scene, rng)
+    def recording(world, *args):
+        worlds.append(world)
+        return sense(world, *args)
 
-    det.detect = recording
+    sensor.sense = recording
     run_episode(spec, 0, make_controller("vgrn"), sensor)
-    return scenes
+    return worlds
 
 
 def _swarm_spec(n: int, duration: float):
@@ -105,8 +100,14 @@ EPISODES = {
 
 
 @pytest.fixture(scope="module")
-def episodes() -> dict[str, list[Scene]]:
-    return {name: record_scenes(make()) for name, make in EPISODES.items()}
+def worlds() -> dict[str, list[WorldView]]:
+    return {name: record_worlds(make()) for name, make in EPISODES.items()}
+
+
+@pytest.fixture(scope="module")
+def episodes(worlds) -> dict[str, list[Scene]]:
+    """The scenes the vision sensor built from those worlds for its detector."""
+    return {name: [scene_from_world(w) for w in ws] for name, ws in worlds.items()}
 
 
 @pytest.mark.parametrize("noise", ["default", "none"])
@@ -327,3 +328,29 @@ def test_pairwise_sum_is_numpys() -> None:
     for k in [*range(40), 127, 128, 129, 255, 256, 300, 1000, 1500]:
         a = rng.standard_normal(k) * 10.0 ** rng.integers(-4, 6, k)
         assert _pairwise_sum(a, k) == np.sum(a)
+
+
+def assert_same_scene(a: Scene, b: Scene) -> None:
+    for f in dataclasses.fields(Scene):
+        got, want = getattr(b, f.name), getattr(a, f.name)
+        assert got.shape == want.shape and got.dtype == want.dtype, f.name
+        if want.dtype.kind == "f":
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f.name)
+        else:
+            assert np.array_equal(got, want), f.name
+
+
+def test_scene_from_world_matches(worlds) -> None:
+    for name in ("open", "parallel_lanes", "faults", "captors_30"):
+        for world in worlds[name][::4]:
+            assert_same_scene(scene_from_world(world), scene_from_world(world, kernels="compiled"))
+    shapes = BodyShapes(captor_height_ratio=0.5)
+    for world, observers in constructed_worlds():
+        for obs in (observers, [0], [-1, 0]):
+            assert_same_scene(scene_from_world(world, obs, shapes),
+                              scene_from_world(world, obs, shapes, kernels="compiled"))  # fmt: skip
+    world = constructed_worlds()[3][0]
+    with pytest.raises(IndexError):
+        scene_from_world(world, [5], kernels="compiled")
+    with pytest.raises(ConfigError, match="kernels"):
+        scene_from_world(world, kernels="fortran")

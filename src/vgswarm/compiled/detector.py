@@ -30,11 +30,13 @@ from vgswarm.compiled import jit
 
 if TYPE_CHECKING:
     from vgswarm.perception.synthetic import (
+        BodyShapes,
         DetectionTable,
         DetectorNoise,
         Scene,
         SyntheticDetector,
     )
+    from vgswarm.sim.world import WorldView
 
 # Lens codes of the kernels (camera.CameraModel.kind).
 LENS_CODES: dict[str, int] = {"equidistant": 0, "pinhole": 1, "sine": 2}
@@ -42,6 +44,7 @@ LENS_CODES: dict[str, int] = {"equidistant": 0, "pinhole": 1, "sine": 2}
 _FX, _FY, _CX, _CY, _W, _H, _MAX_AZ, _LENS, _CORNER_RAY, _PIN_LIM, _PIN_COS2 = range(11)
 _N_PARAMS = 11
 # Outline sizes (synthetic._BODY_OUTLINE, 2 * (_LINE_SAMPLES + _ARC_SAMPLES)).
+_CLASS_TARGET = 1
 _CLASS_OBSTACLE = 2
 
 
@@ -635,11 +638,12 @@ def detect_geometry(
 
 
 @jit
-def apply_noise(ii, mm, clip, raw, u_draw, eps, aspect, nb, noise, hi, exact):
-    """Noisy boxes ``[cx, cy, w, h]`` of the kept boxes and which of them survive (misses,
-    boxes shrunk to nothing). ``noise``: edge sigma px, edge sigma fraction, aspect bias,
-    miss floor, miss half px, miss width px; ``u_draw`` ``(K,)`` and ``eps`` ``(K, 4)`` are
-    the NumPy path's draws (unused when ``exact``)."""
+def apply_noise(ii, cc, mm, cls, gt, clip, raw, u_draw, eps, aspect, nb, noise, hi, exact):
+    """The detection table's columns (observer, camera, class, box ``[cx, cy, w, h]``, truth)
+    of the kept boxes ``clip`` after the noise, less those missed or shrunk to nothing;
+    ``raw`` are their unclipped boxes, ``mm`` their objects. ``noise``: edge sigma px, edge
+    sigma fraction, aspect bias, miss floor, miss half px, miss width px; ``u_draw`` ``(K,)``
+    and ``eps`` ``(K, 4)`` are the NumPy path's draws (unused when ``exact``)."""
     k = ii.shape[0]
     sig_px, sig_frac, bias_frac = noise[0], noise[1], noise[2]
     floor, half_px, width_px = noise[3], noise[4], noise[5]
@@ -683,7 +687,86 @@ def apply_noise(ii, mm, clip, raw, u_draw, eps, aspect, nb, noise, hi, exact):
             box[n_ok, 2] = eb[2] - eb[0]
             box[n_ok, 3] = eb[3] - eb[1]
             n_ok += 1
-    return box[:n_ok].copy(), ok
+    sel = np.nonzero(ok)[0]
+    return ii[sel], cc[sel], cls[sel], box[:n_ok].copy(), gt[sel]
+
+
+@jit
+def scene_arrays(pos, yaw, observers, kind, size, visible, obstacles, target_ratio, captor_ratio):
+    """The arrays of synthetic.scene_from_world's Scene (same formulas, same order): what
+    each of ``observers`` (body indices, NumPy's negative indexing allowed) faces."""
+    n, b, p = observers.shape[0], pos.shape[0], obstacles.shape[0]
+    obs = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        o = observers[i]
+        if o < 0:
+            o += b
+        if o < 0 or o >= b:
+            raise IndexError("observer index out of range")
+        obs[i] = o
+    rel = np.empty((n, b, 3))
+    aspect = np.empty((n, b))
+    mask = np.empty((n, b), dtype=np.bool_)
+    sizes = np.empty((n, b))
+    height = np.empty((n, b))
+    cls = np.empty((n, b), dtype=np.int64)
+    gt = np.empty((n, b), dtype=np.int64)
+    pil = np.empty((n, p, 5))
+    pillar_mask = np.ones((n, p), dtype=np.bool_)
+    pillar_gt = np.empty((n, p), dtype=np.int64)
+    altitude = np.empty(n)
+    for i in range(n):
+        o = obs[i]
+        cy, sy = math.cos(yaw[o]), math.sin(yaw[o])
+        ox, oy, oz = pos[o, 0], pos[o, 1], pos[o, 2]
+        for j in range(b):
+            wx, wy, wz = pos[j, 0] - ox, pos[j, 1] - oy, pos[j, 2] - oz
+            # world to body: x right = (sin, -cos), y nose = (cos, sin)
+            rel[i, j, 0] = wx * sy - wy * cy
+            rel[i, j, 1] = wx * cy + wy * sy
+            rel[i, j, 2] = wz
+            aspect[i, j] = math.atan2(-wy, -wx) - yaw[j]
+            mask[i, j] = visible[j]
+            ratio = target_ratio if kind[j] == _CLASS_TARGET else captor_ratio
+            sizes[i, j] = size[j]
+            height[i, j] = size[j] * ratio
+            cls[i, j] = kind[j]
+            gt[i, j] = j
+        for k in range(p):
+            dx, dy = obstacles[k, 0] - ox, obstacles[k, 1] - oy
+            pil[i, k, 0] = dx * sy - dy * cy
+            pil[i, k, 1] = dx * cy + dy * sy
+            pil[i, k, 2] = obstacles[k, 2]
+            pil[i, k, 3] = -oz
+            pil[i, k, 4] = obstacles[k, 3] - oz
+            pillar_gt[i, k] = k
+        altitude[i] = oz
+    for i in range(n):
+        mask[i, obs[i]] = False
+    return rel, sizes, height, cls, mask, gt, aspect, pil, pillar_mask, pillar_gt, altitude
+
+
+def compiled_scene_from_world(
+    world: WorldView, observers: np.ndarray | None, shapes: BodyShapes
+) -> Scene:
+    """synthetic.scene_from_world with its arithmetic in one kernel."""
+    from vgswarm.perception.synthetic import Scene
+
+    c, f64 = np.ascontiguousarray, np.float64
+    if observers is None:
+        obs = np.arange(world.n_captors, dtype=np.int64)
+    else:
+        obs = c(observers, dtype=np.int64).reshape(-1)
+    arrays = scene_arrays(
+        c(world.position, f64).reshape(-1, 3), c(world.yaw, f64), obs,
+        c(world.kind, np.int64), c(world.size, f64), c(world.visible, np.bool_),
+        c(world.obstacles, f64).reshape(-1, 4), float(shapes.target_height_ratio),
+        float(shapes.captor_height_ratio),
+    )  # fmt: skip
+    rel, sizes, height, cls, mask, gt, aspect, pil, pillar_mask, pillar_gt, altitude = arrays
+    return Scene(rel_pos=rel, size=sizes, height=height, cls=cls, mask=mask, gt=gt, aspect=aspect,
+                 pillars=pil, pillar_mask=pillar_mask, pillar_gt=pillar_gt,
+                 altitude=altitude)  # fmt: skip
 
 
 class CompiledDetectorKernels:
@@ -750,13 +833,10 @@ class CompiledDetectorKernels:
             self._noise_vec = np.array([noise.edge_sigma_px, noise.edge_sigma_frac,
                                         noise.aspect_bias_frac, noise.miss_floor,
                                         noise.miss_half_px, noise.miss_width_px])  # fmt: skip
-        box, ok = apply_noise(
-            ii, mm, clip, raw, u_draw, eps, c(scene.aspect, f64),
+        table = DetectionTable(*apply_noise(
+            ii, cc, mm, cls, gt, clip, raw, u_draw, eps, c(scene.aspect, f64),
             scene.rel_pos.shape[1], self._noise_vec, self._hi, exact or not k,
-        )  # fmt: skip
-        if not exact and k:
-            ii, cc, cls, gt = ii[ok], cc[ok], cls[ok], gt[ok]
-        table = DetectionTable(ii, cc, cls, box, gt)
+        ))  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
             table = detector._add_false_positives(table, scene.n_observers, self._rot.shape[0],
                                                   rng)  # fmt: skip

@@ -166,10 +166,18 @@ class Scene:
 
 
 def scene_from_world(
-    world: WorldView, observers: np.ndarray | None = None, shapes: BodyShapes | None = None
+    world: WorldView,
+    observers: np.ndarray | None = None,
+    shapes: BodyShapes | None = None,
+    kernels: str = "numpy",
 ) -> Scene:
-    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``."""
+    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``;
+    ``kernels="compiled"`` computes it in one Numba kernel (the same scene to rounding)."""
     shapes = shapes or BodyShapes()
+    if kernels != "numpy" and check_kernels(kernels) == "compiled":
+        from vgswarm.compiled.detector import compiled_scene_from_world
+
+        return compiled_scene_from_world(world, observers, shapes)
     obs = np.arange(world.n_captors) if observers is None else np.asarray(observers, dtype=int)
     pos = np.asarray(world.position, dtype=float)
     yaw = np.asarray(world.yaw, dtype=float)
