@@ -87,9 +87,7 @@ def _interp(x, xp, fp):
     n = xp.shape[0]
     if x < xp[0]:
         return fp[0]
-    if x > xp[n - 1]:
-        return fp[n - 1]
-    if x == xp[n - 1]:
+    if x >= xp[n - 1]:
         return fp[n - 1]
     lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
     while hi - lo > 1:
@@ -421,6 +419,12 @@ def detect_geometry(
     corner_ray = prm[_CORNER_RAY] != 0.0
     top_az, top_tan = top[0], top[1]
     top_last = top_az[top_az.shape[0] - 1]
+    # |y| under this tangent times max(|x|, |z|) lies below the top border's tangent times
+    # hypot(x, z) at any azimuth, with a margin far above rounding
+    clear_tan = np.inf
+    for t in range(top_tan.shape[0]):
+        clear_tan = min(clear_tan, top_tan[t])
+    clear_tan *= 0.999
 
     # -- per object: silhouette samples, depth, angular half-width, visibility
     pts = np.empty((n, m, ks, 3))
@@ -516,36 +520,55 @@ def detect_geometry(
                 is_body = mo < nb
                 u0, v0, u1, v1 = np.inf, np.inf, -np.inf, -np.inf
                 inside = False
-                # consecutive pillar samples on one vertical line share x and z exactly (the
-                # rotations leave z out of them): their slide limit is computed once
+                # Consecutive pillar samples on one vertical line share x and z exactly (the
+                # rotations leave z out of them): its azimuth and slide limit are computed
+                # once, and only where needed.
                 line_x, line_z, az, lim = np.nan, np.nan, 0.0, 0.0
+                az_known = lim_known = False
                 for q in range(ks):
                     x, y, z = _rotate(pts[i, mo, q, 0], pts[i, mo, q, 1], pts[i, mo, q, 2],
                                       rot, c)  # fmt: skip
                     if is_body:
                         u, v = _project(x, y, z, prm)
                     else:
-                        # slide the sample along its vertical line into the vertical field
                         if not (x == line_x and z == line_z):
                             line_x, line_z = x, z
-                            az = abs(math.atan2(x, z))
-                            lim = math.hypot(x, z) * _interp(az, top_az, top_tan)
-                        side = az <= top_last
-                        up = side and y < -lim
-                        down = side and y > lim
-                        if side:
-                            y = min(max(y, -lim), lim)
-                        beyond_corner = (not side) and corner_ray
-                        u, v = _project(x, y, z, prm)
-                        if up:
-                            v = 0.0
-                        if down:
-                            v = h
-                        if beyond_corner and (v < 0.0 or v > h):
-                            if x > 0:
-                                u = max(u, w)
-                            elif x < 0:
-                                u = min(u, 0.0)
+                            az_known = lim_known = False
+                        if abs(y) <= clear_tan * max(abs(x), abs(z)):
+                            # within the vertical field at any azimuth (|y| < lim): the slide
+                            # leaves the sample where it is
+                            u, v = _project(x, y, z, prm)
+                            if corner_ray and (v < 0.0 or v > h):
+                                if not az_known:
+                                    az, az_known = abs(math.atan2(x, z)), True
+                                if not az <= top_last:
+                                    if x > 0:
+                                        u = max(u, w)
+                                    elif x < 0:
+                                        u = min(u, 0.0)
+                        else:
+                            # slide the sample along its vertical line into the vertical field
+                            if not az_known:
+                                az, az_known = abs(math.atan2(x, z)), True
+                            if not lim_known:
+                                lim = math.hypot(x, z) * _interp(az, top_az, top_tan)
+                                lim_known = True
+                            side = az <= top_last
+                            up = side and y < -lim
+                            down = side and y > lim
+                            if side:
+                                y = min(max(y, -lim), lim)
+                            beyond_corner = (not side) and corner_ray
+                            u, v = _project(x, y, z, prm)
+                            if up:
+                                v = 0.0
+                            if down:
+                                v = h
+                            if beyond_corner and (v < 0.0 or v > h):
+                                if x > 0:
+                                    u = max(u, w)
+                                elif x < 0:
+                                    u = min(u, 0.0)
                     u0, v0 = min(u0, u), min(v0, v)
                     u1, v1 = max(u1, u), max(v1, v)
                     if u >= 0 and u <= w and v >= 0 and v <= h:
