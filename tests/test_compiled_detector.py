@@ -83,6 +83,11 @@ def _swarm_spec(n: int, duration: float):
     return apply_overrides(builtin_scenario("swarm10"), overrides)
 
 
+# a landed captor that stays visible and a stopped one that vanishes, early in the episode
+EARLY_FAULTS = [
+    {"captor": 0, "time_s": 0.5, "mode": "land", "visible": True},
+    {"captor": 3, "time_s": 1.0, "mode": "stop", "visible": False},
+]
 EPISODES = {
     "open": lambda: apply_overrides(builtin_scenario("open"), {"duration_s": 3.0}),
     "random_obstacles": lambda: apply_overrides(
@@ -94,7 +99,9 @@ EPISODES = {
     "conical_lanes": lambda: apply_overrides(
         builtin_scenario("conical_lanes"), {"duration_s": 3.0}
     ),
-    "faults": lambda: apply_overrides(builtin_scenario("faults"), {"duration_s": 3.0}),
+    "faults": lambda: apply_overrides(
+        builtin_scenario("faults"), {"duration_s": 3.0, "faults": EARLY_FAULTS}
+    ),
     "captors_30": lambda: _swarm_spec(30, 1.0),
 }
 
@@ -118,6 +125,8 @@ def test_recorded_episodes_match(episodes, name: str, noise: str) -> None:
     for t, scene in enumerate(episodes[name]):
         rows += check(dets, scene, seed=t).n
     assert rows > 0
+    if name == "faults":  # a body is masked for every observer
+        assert (~episodes[name][-1].mask).sum() > episodes[name][-1].n_observers
 
 
 @pytest.mark.parametrize("lens", ["pinhole", "sine"])
