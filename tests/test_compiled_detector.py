@@ -244,6 +244,17 @@ def test_random_near_scenes_match(lens: str) -> None:
             check(dets, random_scene(rng), seed=k)
 
 
+def test_other_detector_settings(episodes) -> None:
+    # more silhouette samples (pillar samples repeat), another occlusion threshold
+    config = DetectorConfig(silhouette_samples=16, occlusion_drop_fraction=0.3)
+    dets = SyntheticDetector(config=config), SyntheticDetector(config=config, kernels="compiled")
+    rng = np.random.default_rng(12)
+    for k in range(10):
+        check(dets, random_scene(rng), seed=k)
+    for k, scene in enumerate(episodes["conical_lanes"][::6]):
+        check(dets, scene, seed=k)
+
+
 def test_empty_and_degenerate_scenes() -> None:
     rng = np.random.default_rng(2)
     base = random_scene(rng)
