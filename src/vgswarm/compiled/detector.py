@@ -27,15 +27,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vgswarm.compiled import jit
+from vgswarm.perception import synthetic
+from vgswarm.perception.camera import _THETA_LIMIT
+from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, DetectionTable, Scene
 
 if TYPE_CHECKING:
-    from vgswarm.perception.synthetic import (
-        BodyShapes,
-        DetectionTable,
-        DetectorNoise,
-        Scene,
-        SyntheticDetector,
-    )
+    from vgswarm.perception.synthetic import BodyShapes, DetectorNoise, SyntheticDetector
     from vgswarm.sim.world import WorldView
 
 # Lens codes of the kernels (camera.CameraModel.kind).
@@ -43,9 +40,6 @@ LENS_CODES: dict[str, int] = {"equidistant": 0, "pinhole": 1, "sine": 2}
 # Slots of the float parameter vector of the geometry kernel.
 _FX, _FY, _CX, _CY, _W, _H, _MAX_AZ, _LENS, _CORNER_RAY, _PIN_LIM, _PIN_COS2 = range(11)
 _N_PARAMS = 11
-# Outline sizes (synthetic._BODY_OUTLINE, 2 * (_LINE_SAMPLES + _ARC_SAMPLES)).
-_CLASS_TARGET = 1
-_CLASS_OBSTACLE = 2
 
 
 @jit
@@ -652,7 +646,7 @@ def detect_geometry(
         if mo < nb:
             kept_cls[j], kept_gt[j] = cls[i, mo], gt[i, mo]
         else:
-            kept_cls[j], kept_gt[j] = _CLASS_OBSTACLE, pillar_gt[i, mo - nb]
+            kept_cls[j], kept_gt[j] = CLASS_OBSTACLE, pillar_gt[i, mo - nb]
         for e in range(4):
             kept_clip[j, e] = clipped[i, c, mo, e]
             kept_raw[j, e] = raw[i, c, mo, e]
@@ -750,7 +744,7 @@ def scene_arrays(pos, yaw, observers, kind, size, visible, obstacles, target_rat
             rel[i, j, 2] = wz
             aspect[i, j] = math.atan2(-wy, -wx) - yaw[j]
             mask[i, j] = visible[j]
-            ratio = target_ratio if kind[j] == _CLASS_TARGET else captor_ratio
+            ratio = target_ratio if kind[j] == CLASS_TARGET else captor_ratio
             sizes[i, j] = size[j]
             height[i, j] = size[j] * ratio
             cls[i, j] = kind[j]
@@ -773,8 +767,6 @@ def compiled_scene_from_world(
     world: WorldView, observers: np.ndarray | None, shapes: BodyShapes
 ) -> Scene:
     """synthetic.scene_from_world with its arithmetic in one kernel."""
-    from vgswarm.perception.synthetic import Scene
-
     c, f64 = np.ascontiguousarray, np.float64
     if observers is None:
         obs = np.arange(world.n_captors, dtype=np.int64)
@@ -804,8 +796,6 @@ class CompiledDetectorKernels:
         prm[_MAX_AZ] = detector._max_azimuth
         prm[_LENS] = LENS_CODES[model.kind]
         prm[_CORNER_RAY] = float(detector._corner_ray)
-        from vgswarm.perception.camera import _THETA_LIMIT
-
         lim = _THETA_LIMIT["pinhole"]
         prm[_PIN_LIM] = lim
         prm[_PIN_COS2] = np.cos(lim) ** 2
@@ -817,8 +807,6 @@ class CompiledDetectorKernels:
         self._samples = np.ascontiguousarray(np.stack(coefficients))
         self._top = np.ascontiguousarray(np.stack([detector._top_az, detector._top_tan]))
         self._dense = np.ascontiguousarray(np.stack([detector._dense_cos, detector._dense_sin]))
-        from vgswarm.perception import synthetic
-
         self._line_s = np.linspace(0.0, 1.0, synthetic._LINE_SAMPLES)
         self._arc_in = np.arange(1, synthetic._ARC_SAMPLES + 1) / (synthetic._ARC_SAMPLES + 1)
         self._hi = np.ascontiguousarray(detector._hi, dtype=float)
@@ -833,8 +821,6 @@ class CompiledDetectorKernels:
     ) -> DetectionTable:  # fmt: skip
         """``detector.detect(scene, rng)`` with the geometry in compiled kernels (the caller
         checked ``rng``)."""
-        from vgswarm.perception.synthetic import DetectionTable
-
         config = detector.config
         noise = config.noise
         f64, i64, flag, c = np.float64, np.int64, np.bool_, np.ascontiguousarray

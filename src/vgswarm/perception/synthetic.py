@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from vgswarm.compiled import check_kernels
+from vgswarm.compiled import Kernels, check_kernels
 from vgswarm.geometry import norm
 from vgswarm.perception.border import visible_outline_box
 from vgswarm.perception.camera import CameraRig
@@ -169,7 +169,7 @@ def scene_from_world(
     world: WorldView,
     observers: np.ndarray | None = None,
     shapes: BodyShapes | None = None,
-    kernels: str = "numpy",
+    kernels: Kernels = "numpy",
 ) -> Scene:
     """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``;
     ``kernels="compiled"`` computes it in one Numba kernel (the same scene to rounding)."""
@@ -299,7 +299,7 @@ class SyntheticDetector:
         self,
         rig: CameraRig | None = None,
         config: DetectorConfig | None = None,
-        kernels: str = "numpy",
+        kernels: Kernels = "numpy",
     ) -> None:
         """``kernels="compiled"`` runs :meth:`detect`'s geometry in Numba kernels
         (:mod:`vgswarm.compiled.detector`; same detections, same random draws)."""
