@@ -76,14 +76,25 @@ class _TimedController:
         return cmd
 
 
-def _rtf(spec, perception: str, repeats: int) -> dict:
+def _kernel_choices() -> list[str]:
+    from vgswarm.compiled import compiled_available
+
+    return ["numpy", "compiled"] if compiled_available() else ["numpy"]
+
+
+def _rtf(spec, perception: str, repeats: int, kernels: str = "numpy") -> dict:
     """Median real-time factor over ``repeats`` runs, and the cost per drone-tick by stage."""
+    if kernels != "numpy":
+        # JIT compilation (or loading it from the cache) is start-up, not the figure
+        warm = apply_overrides(spec, {"duration_s": 0.5})
+        run_episode(warm, 0, make_controller("vgrn", kernels),
+                    make_sensor(perception, warm, kernels=kernels), kernels=kernels)  # fmt: skip
     rows = []
     for seed in range(repeats):
-        sensor = _TimedSensor(make_sensor(perception, spec))
-        controller = _TimedController(make_controller("vgrn"))
+        sensor = _TimedSensor(make_sensor(perception, spec, kernels=kernels))
+        controller = _TimedController(make_controller("vgrn", kernels))
         t0 = time.perf_counter()
-        ep = run_episode(spec, seed, controller, sensor)
+        ep = run_episode(spec, seed, controller, sensor, kernels=kernels)
         wall = time.perf_counter() - t0
         drone_ticks = (len(ep.time_s) - 1) * spec.captors
         rows.append(
@@ -100,18 +111,25 @@ def _rtf(spec, perception: str, repeats: int) -> dict:
     return {k: round(v, 2 if k == "rtf" else 1) for k, v in best.items()}
 
 
+def _suffix(kernels: str) -> str:
+    return "" if kernels == "numpy" else f"_{kernels}"
+
+
 @benchmark
 def realtime(quick: bool) -> list[dict]:
-    """Real-time factor of the full pipeline at 20 Hz, one core, as the swarm grows."""
+    """Real-time factor of the full pipeline at 20 Hz, one core, as the swarm grows; with each
+    kernel implementation installed (``_compiled`` rows: ``--kernels compiled``)."""
     out = []
     perception = _perception()
     duration = 10.0 if quick else 20.0
     spec = apply_overrides(builtin_scenario("open"), {"duration_s": duration})
-    for sensor_name in dict.fromkeys([perception, "oracle"]):
-        r = _rtf(spec, sensor_name, 1 if quick else 3)
-        name = "rtf_open_4" if sensor_name == perception else f"rtf_open_4_{sensor_name}"
-        out.append({"name": name, "value": r.pop("rtf"), "unit": "x real time",
-                    "perception": sensor_name, **r})  # fmt: skip
+    for kernels in _kernel_choices():
+        for sensor_name in dict.fromkeys([perception, "oracle"]):
+            r = _rtf(spec, sensor_name, 1 if quick else 3, kernels)
+            name = "rtf_open_4" if sensor_name == perception else f"rtf_open_4_{sensor_name}"
+            out.append({"name": name + _suffix(kernels), "value": r.pop("rtf"),
+                        "unit": "x real time", "perception": sensor_name, "kernels": kernels,
+                        **r})  # fmt: skip
     for n in (10, 30, 100):
         # The ring must fit the swarm: about 1.5 m of arc per captor.
         safe = max(4.0, 1.5 * n / (2 * np.pi))
@@ -126,9 +144,37 @@ def realtime(quick: bool) -> list[dict]:
                 "duration_s": (2.0 if n >= 100 else 5.0) if quick else 10.0,
             },
         )
-        r = _rtf(spec, perception, 1)
-        out.append({"name": f"rtf_captors_{n}", "value": r.pop("rtf"), "unit": "x real time",
-                    "perception": perception, **r})  # fmt: skip
+        for kernels in _kernel_choices():
+            r = _rtf(spec, perception, 1, kernels)
+            out.append({"name": f"rtf_captors_{n}{_suffix(kernels)}", "value": r.pop("rtf"),
+                        "unit": "x real time", "perception": perception, "kernels": kernels,
+                        **r})  # fmt: skip
+    return out
+
+
+@benchmark
+def jit(quick: bool) -> list[dict]:
+    """Start-up of ``--kernels compiled``: a one-tick episode in a fresh process, with Numba's
+    cache empty (compiling every kernel) and then filled (loading them)."""
+    if "compiled" not in _kernel_choices():
+        return []
+    code = (
+        "from vgswarm.registry import make_controller, make_sensor;"
+        "from vgswarm.sim.engine import run_episode;"
+        "from vgswarm.sim.scenarios import apply_overrides, builtin_scenario;"
+        "s = apply_overrides(builtin_scenario('open'), {'duration_s': 0.05});"
+        f"run_episode(s, 0, make_controller('vgrn', 'compiled'), make_sensor({_perception()!r},"
+        " s, kernels='compiled'), kernels='compiled')"
+    )
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for name in ("jit_cold_s", "jit_cached_s"):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-c", code], check=True, env=env)
+            wall = time.perf_counter() - t0
+            out.append({"name": name, "value": round(wall, 2),
+                        "unit": "s wall (python start-up, imports, one tick)"})  # fmt: skip
     return out
 
 
@@ -180,21 +226,25 @@ def table1(quick: bool) -> list[dict]:
     """Wall time of the default ``vgswarm table1`` (3 distances x 20 runs) on all cores."""
     runs = 4 if quick else 20
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS",)}
-    with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "vgswarm.cli", "table1", "--runs", str(runs)]
-        t0 = time.perf_counter()
-        subprocess.run([*cmd, "--out", out, "--no-progress"], check=True, env=env,
-                       stdout=subprocess.DEVNULL)  # fmt: skip
-        wall = time.perf_counter() - t0
-    return [
-        {
-            "name": "table1_wall_s",
-            "value": round(wall, 1),
-            "unit": "s wall (whole command, incl. start-up)",
-            "runs_per_distance": runs,
-            "workers": os.cpu_count(),
-        }
-    ]
+    out = []
+    for kernels in _kernel_choices():
+        with tempfile.TemporaryDirectory() as folder:
+            cmd = [sys.executable, "-m", "vgswarm.cli", "table1", "--runs", str(runs)]
+            cmd += ["--kernels", kernels, "--out", folder, "--no-progress"]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+            wall = time.perf_counter() - t0
+        out.append(
+            {
+                "name": "table1_wall_s" + _suffix(kernels),
+                "value": round(wall, 1),
+                "unit": "s wall (whole command, incl. start-up)",
+                "runs_per_distance": runs,
+                "workers": os.cpu_count(),
+                "kernels": kernels,
+            }
+        )
+    return out
 
 
 def _stitched_frame() -> tuple[np.ndarray, str]:

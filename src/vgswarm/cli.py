@@ -60,6 +60,13 @@ def run_cmd(
             "(shipped ranging coefficients for each; --ranging must match the lens)."
         ),
     ] = None,
+    kernels: Annotated[
+        str,
+        typer.Option(
+            help="numpy (default) or compiled: the same chain as Numba kernels, several times "
+            "faster, equal to rounding (needs the fast extra)."
+        ),
+    ] = "numpy",
     out: Annotated[
         Path | None,
         typer.Option(help="Output directory (an older run's outputs in it are replaced)."),
@@ -91,12 +98,13 @@ def run_cmd(
         spec = resolve_scenario(scenario, scenario_file, set_ or [])
         if duration is not None:
             spec = apply_overrides(spec, {"duration_s": duration})
-        ctrl = make_controller(controller or DEFAULT_CONTROLLER)
+        ctrl = make_controller(controller or DEFAULT_CONTROLLER, kernels)
         sensor = make_sensor(
             perception or DEFAULT_PERCEPTION,
             spec,
             None if ranging is None else str(ranging),
             camera_model=camera_model,
+            kernels=kernels,
         )
         out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
         from vgswarm.atomic import ensure_writable_dir
@@ -109,8 +117,14 @@ def run_cmd(
             if importlib.util.find_spec("rerun") is None:
                 _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
             ensure_writable_dir(record.parent)
-        episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
+        episode = run_episode(
+            spec, seed, ctrl, sensor, progress=progress and not json_, kernels=kernels
+        )
         extra = _sensor_config(sensor)
+        if kernels != "numpy":
+            from importlib.metadata import version
+
+            extra = {**(extra or {}), "kernels": kernels, "numba": version("numba")}
         if record is not None:
             try:
                 from vgswarm.viz.rerun_replay import record_episode

@@ -4,25 +4,31 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.config import ScenarioSpec
 from vgswarm.errors import ConfigError, first_validation_error
 from vgswarm.interface import Controller
 from vgswarm.sim.engine import Sensor
 
 
-def _baseline() -> Controller:
+def _baseline(kernels: str = DEFAULT_KERNELS) -> Controller:
     from vgswarm.baseline import BaselineController
 
-    return BaselineController()
+    return BaselineController()  # a few NumPy calls a tick: nothing to compile
 
 
-def _vgrn() -> Controller:
+def _vgrn(kernels: str = DEFAULT_KERNELS) -> Controller:
     from vgswarm.agent import VgrnController
 
-    return VgrnController()
+    return VgrnController(kernels=kernels)
 
 
-def _oracle(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None) -> Sensor:
+def _oracle(
+    spec: ScenarioSpec,
+    ranging: str | None = None,
+    noise: dict | None = None,
+    kernels: str = DEFAULT_KERNELS,
+) -> Sensor:
     from vgswarm.perception.oracle import OracleSensor
 
     return OracleSensor(range_m=spec.sensing_range_m)
@@ -33,6 +39,7 @@ def _vision(
     ranging: str | None = None,
     noise: dict | None = None,
     camera_model: str | None = None,
+    kernels: str = DEFAULT_KERNELS,
 ) -> Sensor:
     from pydantic import ValidationError
 
@@ -53,13 +60,18 @@ def _vision(
         except ValidationError as err:
             raise ConfigError(f"detector noise {first_validation_error(err)}") from None
     try:
-        sensor = VisionSensor(config)
+        sensor = VisionSensor(config, kernels=kernels)
     except (RangingModelError, OSError) as err:
         raise ConfigError(f"ranging file {ranging!r}: {err}") from None
     return RangeGatedSensor(sensor, spec.sensing_range_m)
 
 
-def _rendered(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None = None) -> Sensor:
+def _rendered(
+    spec: ScenarioSpec,
+    ranging: str | None = None,
+    noise: dict | None = None,
+    kernels: str = DEFAULT_KERNELS,
+) -> Sensor:
     try:
         from vgswarm.perception.rendered import make_rendered_sensor
     except ImportError as err:
@@ -71,7 +83,7 @@ def _rendered(spec: ScenarioSpec, ranging: str | None = None, noise: dict | None
     return make_rendered_sensor(spec)
 
 
-CONTROLLERS: dict[str, Callable[[], Controller]] = {"vgrn": _vgrn, "baseline": _baseline}
+CONTROLLERS: dict[str, Callable[..., Controller]] = {"vgrn": _vgrn, "baseline": _baseline}
 SENSORS: dict[str, Callable[..., Sensor]] = {
     "vision": _vision,
     "oracle": _oracle,
@@ -81,10 +93,12 @@ DEFAULT_CONTROLLER = "vgrn"
 DEFAULT_PERCEPTION = "vision"
 
 
-def make_controller(name: str) -> Controller:
+def make_controller(name: str, kernels: str = DEFAULT_KERNELS) -> Controller:
+    """The controller ``name``; ``kernels`` picks its implementation where it has a compiled
+    one (:mod:`vgswarm.compiled`)."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    return CONTROLLERS[name]()
+    return CONTROLLERS[name](check_kernels(kernels))
 
 
 def make_sensor(
@@ -93,14 +107,17 @@ def make_sensor(
     ranging: str | None = None,
     noise: dict | None = None,
     camera_model: str | None = None,
+    kernels: str = DEFAULT_KERNELS,
 ) -> Sensor:
     """The sensor ``name`` for ``spec``.
 
     ``ranging`` is a calibration file and ``noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only);
     ``camera_model`` picks the lens of ``vision`` perception (default: equidistant; shipped
-    ranging coefficients exist for each lens, and a ``ranging`` file must match the lens).
+    ranging coefficients exist for each lens, and a ``ranging`` file must match the lens);
+    ``kernels`` picks the implementation of the vision chain (:mod:`vgswarm.compiled`).
     """
+    kernels = check_kernels(kernels)
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
     if (ranging is not None or noise) and name == "oracle":
@@ -108,5 +125,5 @@ def make_sensor(
     if camera_model is not None:
         if name != "vision":
             raise ConfigError(f"--camera-model applies to --perception vision, not {name!r}")
-        return SENSORS[name](spec, ranging, noise, camera_model=camera_model)
-    return SENSORS[name](spec, ranging, noise)
+        return SENSORS[name](spec, ranging, noise, camera_model=camera_model, kernels=kernels)
+    return SENSORS[name](spec, ranging, noise, kernels=kernels)

@@ -77,6 +77,9 @@ def table1_cmd(
         float, typer.Option(help="Episode length (s); 15 s covers the 14 s horizon.")
     ] = 15.0,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
+    kernels: Annotated[
+        str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
+    ] = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -124,6 +127,7 @@ def table1_cmd(
             workers=workers,
             dask_address=dask_address,
             progress=progress,
+            kernels=kernels,
         ),
     )
     typer.echo(table1_csv(result.rows), nl=False)

@@ -12,6 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.geometry import norm
 from vgswarm.interface import Perception
 from vgswarm.perception.camera import DEFAULT_CAMERA_KIND, CameraKind, CameraModel, CameraRig
@@ -72,9 +73,13 @@ class VisionSensor:
     name = "vision"
 
     def __init__(
-        self, config: VisionConfig | None = None, ranging: RangingModel | None = None
+        self,
+        config: VisionConfig | None = None,
+        ranging: RangingModel | None = None,
+        kernels: str = DEFAULT_KERNELS,
     ) -> None:
         self.config = config or VisionConfig()
+        self.kernels = check_kernels(kernels)
         c = self.config
         self.rig = CameraRig(CameraModel(c.camera_model))
         if ranging is None:
@@ -84,10 +89,10 @@ class VisionSensor:
                 else RangingModel.default(c.camera_model)
             )
         self.ranging = ranging
-        self.detector = SyntheticDetector(self.rig, c.detector)
+        self.detector = SyntheticDetector(self.rig, c.detector, kernels=self.kernels)
         self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure,
                              c.detector.shapes)  # fmt: skip
-        self.map = LocalMap(self.rig, self.ranger, c.local_map)
+        self.map = LocalMap(self.rig, self.ranger, c.local_map, kernels=self.kernels)
         self.n_captors = 0
         self._rng: np.random.Generator | None = None
         self.last_detections = DetectionTable.empty()
@@ -120,7 +125,7 @@ class VisionSensor:
                 f"VisionSensor was reset for {self.n_captors} captors but the world has "
                 f"{world.n_captors}; call reset(n_captors, rng) first"
             )
-        scene = scene_from_world(world, None, self.config.detector.shapes)
+        scene = scene_from_world(world, None, self.config.detector.shapes, self.kernels)
         return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s)
 
     def sense_scene(

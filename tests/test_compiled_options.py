@@ -1,0 +1,52 @@
+"""Choosing the kernels: validated everywhere, recorded with results, refused without Numba."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+import vgswarm.compiled as compiled
+from vgswarm.cli import app
+from vgswarm.errors import ConfigError
+from vgswarm.experiments.trial import TrialConfig, trial_key
+from vgswarm.registry import make_controller, make_sensor
+from vgswarm.sim.scenarios import builtin_scenario
+
+runner = CliRunner()
+
+
+def test_unknown_kernels_are_refused_by_name():
+    spec = builtin_scenario("open")
+    with pytest.raises(ConfigError, match="unknown kernels 'gpu'; known: numpy, compiled"):
+        make_controller("vgrn", "gpu")
+    with pytest.raises(ConfigError, match="unknown kernels"):
+        make_sensor("vision", spec, kernels="gpu")
+    with pytest.raises(ConfigError, match="unknown kernels"):
+        TrialConfig(kernels="numpy").model_copy(update={"kernels": "gpu"}).check()
+
+
+def test_compiled_without_numba_names_the_extra(monkeypatch):
+    monkeypatch.setattr(compiled, "compiled_available", lambda: False)
+    with pytest.raises(ConfigError, match=r"pip install 'vgswarm\[fast\]'"):
+        make_controller("vgrn", "compiled")
+    result = runner.invoke(app, ["run", "--kernels", "compiled", "--duration", "0.1"])
+    assert result.exit_code == 2
+    assert "error: kernels 'compiled' needs numba, from the fast extra" in result.output
+    assert "Traceback" not in result.output
+
+
+def test_trial_keys_of_numpy_runs_are_unchanged_and_compiled_runs_differ():
+    # the key of the default trial before the option existed
+    assert trial_key(TrialConfig(), 0) == "ef83d8f00e4c740a"
+    assert trial_key(TrialConfig(kernels="compiled"), 0) != trial_key(TrialConfig(), 0)
+
+
+def test_run_records_the_kernels(tmp_path):
+    pytest.importorskip("numba")
+    out = tmp_path / "run"
+    result = runner.invoke(
+        app, ["run", "--kernels", "compiled", "--duration", "0.5", "--out", str(out),
+              "--no-progress"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "config.json").read_text())["kernels"] == "compiled"
