@@ -50,3 +50,26 @@ def test_run_records_the_kernels(tmp_path):
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     assert json.loads((out / "config.json").read_text())["kernels"] == "compiled"
+
+
+@pytest.mark.parametrize(
+    ("command", "table"),
+    [
+        (["table1", "--runs", "1", "--distances", "6", "--duration", "1"], "table1.csv"),
+        (["robustness", "--seeds", "1", "--factors", "latency_s", "--duration", "1"],
+         "robustness.csv"),
+        (["suite", "--seeds", "1", "--scenarios", "open", "--duration", "1"], "suite.csv"),
+    ],
+)  # fmt: skip
+def test_sweeps_run_their_trials_compiled(tmp_path, command, table):
+    pytest.importorskip("numba")
+    out = tmp_path / "sweep"
+    result = runner.invoke(
+        app, [*command, "--kernels", "compiled", "--out", str(out), "--backend", "serial",
+              "--no-progress"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    sweep = json.loads((out / "sweep.json").read_text())
+    assert {c["kernels"] for c in sweep["configs"]} == {"compiled"}
+    assert sweep["kernels"] == "compiled"  # the experiment's settings
+    assert len((out / table).read_text().splitlines()) >= 2  # the rows found their trials

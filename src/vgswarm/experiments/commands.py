@@ -197,6 +197,9 @@ def suite_cmd(
     duration: Annotated[
         float | None, typer.Option(help="Override every episode's length (s).")
     ] = None,
+    kernels: Annotated[
+        str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
+    ] = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -221,7 +224,7 @@ def suite_cmd(
     command = _command_line(
         "suite",
         {"out": out, "seeds": seeds, "root-seed": root_seed or None, "scenarios": scenarios,
-         "duration": duration},
+         "duration": duration, "kernels": kernels if kernels != "numpy" else None},
     )  # fmt: skip
     result = _resumable(
         out,
@@ -236,6 +239,7 @@ def suite_cmd(
             dask_address=dask_address,
             progress=progress,
             command=command,
+            kernels=kernels,
         ),
     )
     s = result.settings
@@ -258,6 +262,9 @@ def robustness_cmd(
         ),
     ] = None,
     duration: Annotated[float, typer.Option(help="Episode length (s).")] = 20.0,
+    kernels: Annotated[
+        str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
+    ] = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -282,7 +289,8 @@ def robustness_cmd(
     command = _command_line(
         "robustness",
         {"out": out, "seeds": seeds, "root-seed": root_seed or None, "factors": factors,
-         "duration": duration if duration != 20.0 else None},
+         "duration": duration if duration != 20.0 else None,
+         "kernels": kernels if kernels != "numpy" else None},
     )  # fmt: skip
     result = _resumable(
         out,
@@ -297,6 +305,7 @@ def robustness_cmd(
             dask_address=dask_address,
             progress=progress,
             command=command,
+            kernels=kernels,
         ),
     )
     typer.echo(robustness_csv(result.rows), nl=False)
