@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -73,3 +74,22 @@ def test_sweeps_run_their_trials_compiled(tmp_path, command, table):
     assert {c["kernels"] for c in sweep["configs"]} == {"compiled"}
     assert sweep["kernels"] == "compiled"  # the experiment's settings
     assert len((out / table).read_text().splitlines()) >= 2  # the rows found their trials
+
+
+def test_learning_environments_take_the_kernels():
+    pytest.importorskip("numba")
+    pytest.importorskip("pettingzoo")
+    from vgswarm.rl import VgrnPolicy, parallel_env, rollout
+    from vgswarm.sim.scenarios import apply_overrides
+
+    spec = apply_overrides(builtin_scenario("open"), {"d0": 6.0, "duration_s": 3.0})
+    runs = {}
+    for k in ("numpy", "compiled"):
+        env, policy = parallel_env(spec, kernels=k), VgrnPolicy(kernels=k)
+        runs[k] = rollout(env, policy, seed=0)
+        assert env.stepper.kernels == k and policy.controller.kernels == k
+    np.testing.assert_allclose(
+        runs["compiled"].episode.position, runs["numpy"].episode.position, atol=1e-9
+    )
+    with pytest.raises(ConfigError, match="unknown kernels"):
+        VgrnPolicy(kernels="gpu")
