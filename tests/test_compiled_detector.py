@@ -342,12 +342,12 @@ def test_occlusion_decisions_identical(grid: bool) -> None:
 
 
 def test_pairwise_sum_is_numpys() -> None:
-    from vgswarm.compiled.detector import _pairwise_sum
+    from vgswarm.compiled.summation import pairwise_sum
 
     rng = np.random.default_rng(4)
     for k in [*range(40), 127, 128, 129, 255, 256, 300, 1000, 1500]:
         a = rng.standard_normal(k) * 10.0 ** rng.integers(-4, 6, k)
-        assert _pairwise_sum(a, k) == np.sum(a)
+        assert pairwise_sum(a, 0, k) == np.sum(a)
 
 
 def assert_same_scene(a: Scene, b: Scene) -> None:

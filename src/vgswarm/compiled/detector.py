@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vgswarm.compiled import jit
+from vgswarm.compiled.summation import pairwise_sum
 from vgswarm.perception import synthetic
 from vgswarm.perception.camera import _THETA_LIMIT
 from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, DetectionTable, Scene
@@ -99,75 +100,6 @@ def _interp(x, xp, fp):
         if math.isnan(res) and fp[lo] == fp[lo + 1]:
             res = fp[lo]
     return res
-
-
-@jit
-def _block_sum(a, start, n):
-    """NumPy's pairwise summation of ``a[start:start + n]`` for ``n <= 128``: sequential
-    below 8 terms, else eight running sums combined pairwise, then the remainder."""
-    if n < 8:
-        res = 0.0
-        for i in range(start, start + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
-    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
-    i = 8
-    while i < n - (n % 8):
-        j = start + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[start + i]
-        i += 1
-    return res
-
-
-@jit
-def _pairwise_sum(a, n):
-    """``np.sum(a[:n])`` bit for bit: NumPy halves a longer run (at a multiple of 8) and adds
-    the halves' sums. Walked with an explicit stack: Numba's cache cannot reload recursive
-    functions."""
-    if n <= 128:
-        return _block_sum(a, 0, n)
-    depth = 64
-    st_start = np.empty(depth, dtype=np.int64)
-    st_len = np.empty(depth, dtype=np.int64)
-    st_state = np.empty(depth, dtype=np.int64)  # 0: left half next, 1: right half, 2: add
-    st_left = np.empty(depth)
-    top = 0
-    st_start[0], st_len[0], st_state[0] = 0, n, 0
-    ret = 0.0
-    while top >= 0:
-        s, k = st_start[top], st_len[top]
-        if k <= 128:
-            ret = _block_sum(a, s, k)
-            top -= 1
-            continue
-        n2 = k // 2
-        n2 -= n2 % 8
-        state = st_state[top]
-        if state == 0:
-            st_state[top] = 1
-            top += 1
-            st_start[top], st_len[top], st_state[top] = s, n2, 0
-        elif state == 1:
-            st_left[top] = ret
-            st_state[top] = 2
-            top += 1
-            st_start[top], st_len[top], st_state[top] = s + n2, k - n2, 0
-        else:
-            ret = st_left[top] + ret
-            top -= 1
-    return ret
 
 
 @jit
@@ -380,7 +312,7 @@ def occlusion_free(box, present, depth, fraction):
                         iw = min(b2, box[i, c, mj, 2]) - max(b0, box[i, c, mj, 0])
                         ih = min(b3, box[i, c, mj, 3]) - max(b1, box[i, c, mj, 1])
                         terms[t] = max(iw, 0.0) * max(ih, 0.0)
-                covered = _pairwise_sum(terms, slots)
+                covered = pairwise_sum(terms, 0, slots)
                 limit = fraction * max((b2 - b0) * (b3 - b1), 1e-300)
                 free[i, c, mo] = covered < limit
     return free
