@@ -93,3 +93,24 @@ def test_learning_environments_take_the_kernels():
     )
     with pytest.raises(ConfigError, match="unknown kernels"):
         VgrnPolicy(kernels="gpu")
+
+
+def test_first_compile_is_announced_once_before_the_work(tmp_path, monkeypatch):
+    pytest.importorskip("numba")
+    compiled.warm_up()  # every kernel, from the cache or compiled now
+    assert not compiled.first_compile_pending()
+    calls = []
+    monkeypatch.setattr(compiled, "first_compile_pending", lambda: True)
+    monkeypatch.setattr(compiled, "warm_up", lambda: calls.append("warm"))
+    result = runner.invoke(
+        app, ["run", "--kernels", "compiled", "--duration", "0.2", "--out", str(tmp_path / "r"),
+              "--no-progress"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "compiling the kernels once" in result.output and calls == ["warm"]
+    result = runner.invoke(
+        app, ["table1", "--runs", "1", "--distances", "6", "--duration", "0.2", "--kernels",
+              "compiled", "--backend", "serial", "--out", str(tmp_path / "t")],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert calls == ["warm", "warm"]

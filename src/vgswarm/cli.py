@@ -117,6 +117,10 @@ def run_cmd(
             if importlib.util.find_spec("rerun") is None:
                 _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
             ensure_writable_dir(record.parent)
+        if kernels == "compiled":
+            from vgswarm.compiled import compile_once
+
+            compile_once(lambda message: typer.echo(message, err=True))
         episode = run_episode(
             spec, seed, ctrl, sensor, progress=progress and not json_, kernels=kernels
         )

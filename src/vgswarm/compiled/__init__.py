@@ -75,6 +75,38 @@ def cache_dir() -> str:
     return folder
 
 
+def first_compile_pending() -> bool:
+    """Whether no kernel is cached yet for these sources (the next compiled run compiles)."""
+    return not any(Path(cache_dir()).rglob("*.nbi"))
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel of the compiled chain: fly two ticks of
+    ``random_obstacles`` (pillars, neighbours, a target) with vision perception.
+
+    A sweep calls this before it fans out, so that its workers load the kernels instead of
+    each compiling them.
+    """
+    from vgswarm.registry import make_controller, make_sensor
+    from vgswarm.sim.engine import run_episode
+    from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+    check_kernels("compiled")
+    spec = builtin_scenario("random_obstacles")
+    spec = apply_overrides(spec, {"duration_s": 2 * spec.control_dt})
+    controller = make_controller("vgrn", "compiled")
+    run_episode(spec, 0, controller, make_sensor("vision", spec, kernels="compiled"),
+                kernels="compiled")  # fmt: skip
+
+
+def compile_once(say: Callable[[str], None] | None = None) -> None:
+    """Compile every kernel now if none is cached yet, first telling ``say`` why it waits."""
+    if first_compile_pending():
+        if say is not None:
+            say("compiling the kernels once for this machine and version (about a minute) ...")
+        warm_up()
+
+
 def jit(fn: F) -> F:
     """Compile ``fn`` with the project's Numba settings.
 

@@ -35,6 +35,7 @@ import json
 import logging
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -313,6 +314,11 @@ def run_sweep(
     )
 
     if todo:
+        if any(t.config.kernels == "compiled" for t in todo):
+            from vgswarm.compiled import compile_once
+
+            # here, once, rather than in every worker at the same time
+            compile_once((lambda m: print(m, file=sys.stderr)) if progress else None)
         bar = tqdm(
             total=len(trials),
             initial=len(trials) - len(todo),
