@@ -341,6 +341,55 @@ def test_occlusion_decisions_identical(grid: bool) -> None:
         assert np.array_equal(occlusion_free(box, present, depth, 0.5), want)
 
 
+@pytest.mark.parametrize("fraction", [1e-6, 0.3, 1.0])
+def test_occlusion_decisions_identical_other_fractions(fraction: float) -> None:
+    # the sweep's running sums against the NumPy path's, also at thresholds met exactly
+    from vgswarm.compiled.detector import occlusion_free
+
+    det = SyntheticDetector(config=DetectorConfig(occlusion_drop_fraction=fraction))
+    for grid in (False, True):
+        for box, present, depth in _occlusion_cases(grid):
+            want = det._occlusion_free(box, None, present, depth)
+            assert np.array_equal(occlusion_free(box, present, depth, fraction), want)
+
+
+def test_occlusion_non_finite_boxes_take_the_dense_sums() -> None:
+    from vgswarm.compiled.detector import occlusion_free
+
+    box = np.array([[[[0.0, 0.0, 10.0, 10.0], [2.0, 2.0, 8.0, 8.0], [np.nan, 0.0, 5.0, 5.0]]]])
+    present = np.ones((1, 1, 3), dtype=bool)
+    depth = np.array([[2.0, 1.0, 3.0]])
+    # box 1 (nearest) covers 36 % of box 0; box 2's coverage is NaN: not free
+    assert occlusion_free(box, present, depth, 0.5).tolist() == [[[True, True, False]]]
+    assert occlusion_free(box, present, depth, 0.3).tolist() == [[[False, True, False]]]
+
+
+def test_azimuth_offset_is_the_modulo() -> None:
+    from vgswarm.compiled.detector import _azimuth_offset
+
+    rng = np.random.default_rng(6)
+    offs = np.concatenate([
+        rng.uniform(-3 * np.pi, 3 * np.pi, 2000),
+        np.array([0.0, -0.0, np.pi, -np.pi, 2 * np.pi, -2 * np.pi, 3 * np.pi, -3 * np.pi,
+                  np.nextafter(np.pi, 0), np.nextafter(-np.pi, 0), np.nextafter(3 * np.pi, 0),
+                  1e300, -1e300, np.inf, np.nan]),
+    ])  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        want = np.abs((offs + np.pi) % (2 * np.pi) - np.pi)
+    got = np.array([_azimuth_offset(o) for o in offs])
+    assert np.array_equal(got, want, equal_nan=True)
+
+
+def test_hundred_captors_match() -> None:
+    # the benchmark's 100-captor ring: many boxes per camera, much occlusion
+    spec = apply_overrides(_swarm_spec(100, 0.5), {"start_spread_deg": 360.0})
+    scenes = [scene_from_world(w) for w in record_worlds(spec)]
+    for noise in ("default", "none"):
+        dets = pair("equidistant", noise)
+        for t, scene in enumerate(scenes[::2]):
+            assert check(dets, scene, seed=t).n > 1000
+
+
 def test_pairwise_sum_is_numpys() -> None:
     from vgswarm.compiled.summation import pairwise_sum
 

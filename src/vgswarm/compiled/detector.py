@@ -103,6 +103,23 @@ def _interp(x, xp, fp):
 
 
 @jit
+def _azimuth_offset(off):
+    """``abs((off + pi) % (2 pi) - pi)``, bit for bit, without the floating-point modulo
+    (``fmod``) where it reduces to one exact subtraction or the same rounded addition."""
+    two_pi = 2 * np.pi
+    x = off + np.pi
+    if x >= 0.0 and x < two_pi:
+        r = x
+    elif x >= two_pi and x < 2 * two_pi:
+        r = x - two_pi  # exact (Sterbenz), as fmod's result is
+    elif x < 0.0 and x > -two_pi:
+        r = x + two_pi  # fmod(x) = x; Python's modulo then adds 2 pi
+    else:
+        r = x % two_pi
+    return abs(r - np.pi)
+
+
+@jit
 def _outline_box(pix, k, w, h, beyond_u, beyond_v, corners_seen, out):
     """border.visible_outline_box for one closed outline ``pix[:k]``; the flags say whether
     any outline of the NumPy batch reached beyond a border pair (NumPy then processes it for
@@ -264,14 +281,31 @@ def _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, prm, 
 
 
 @jit
+def _dense_coverage(grp, cnt, s, terms, slots):
+    """The NumPy path's dense coverage of group box ``s``: the overlaps of the nearer boxes
+    in object order, padded with zeros to ``slots``, summed in NumPy's pairwise order."""
+    b0, b1, b2, b3, di = grp[s, 0], grp[s, 1], grp[s, 2], grp[s, 3], grp[s, 4]
+    for t in range(slots):
+        terms[t] = 0.0
+    for t in range(cnt):
+        if grp[t, 4] < di:
+            iw = min(b2, grp[t, 2]) - max(b0, grp[t, 0])
+            ih = min(b3, grp[t, 3]) - max(b1, grp[t, 1])
+            terms[t] = max(iw, 0.0) * max(ih, 0.0)
+    return pairwise_sum(terms, 0, slots)
+
+
+@jit
 def occlusion_free(box, present, depth, fraction):
     """SyntheticDetector._occlusion_free: False where the nearer present boxes of the same
     (observer, camera) cover ``fraction`` of a present box ``box (n, C, M, 4)``.
 
-    The coverage is the dense sum the NumPy path takes near the threshold (and which its
-    sweep's sum equals to rounding elsewhere): over the group's present boxes in object order,
-    padded with zeros to the largest group, in NumPy's pairwise order; so decisions agree
-    even on exact ties."""
+    The decision is the one the dense sum the NumPy path takes near the threshold gives
+    (:func:`_dense_coverage`), so decisions agree even on exact ties. That sum is taken only
+    near the threshold: elsewhere the overlaps are found by a sweep over the group's boxes
+    sorted by left edge (a pair that does not overlap horizontally adds nothing) and summed
+    in another order, which changes a sum of c non-negative terms by under ``2 c eps`` of
+    it, so it lies on the same side of the threshold."""
     n, nc, m = present.shape
     free = np.ones((n, nc, m), dtype=np.bool_)
     slots = 0
@@ -287,34 +321,62 @@ def occlusion_free(box, present, depth, fraction):
     if n_present < 2:
         return free
     members = np.empty(m, dtype=np.int64)
+    order = np.empty(m, dtype=np.int64)
+    grp = np.empty((m, 5))  # the group's boxes (u0, v0, u1, v1) and depths, in object order
+    covered = np.empty(m)
     terms = np.zeros(slots)
     for i in range(n):
         for c in range(nc):
             cnt = 0
+            finite = True
             for mo in range(m):
                 if present[i, c, mo]:
                     members[cnt] = mo
+                    for e in range(4):
+                        grp[cnt, e] = box[i, c, mo, e]
+                        finite &= math.isfinite(grp[cnt, e])
+                    grp[cnt, 4] = depth[i, mo]
+                    finite &= not math.isnan(grp[cnt, 4])
+                    covered[cnt] = 0.0
                     cnt += 1
+            if not finite:  # the sweep's order needs numbers: the dense sums
+                for s in range(cnt):
+                    area = (grp[s, 2] - grp[s, 0]) * (grp[s, 3] - grp[s, 1])
+                    limit = fraction * max(area, 1e-300)
+                    free[i, c, members[s]] = _dense_coverage(grp, cnt, s, terms, slots) < limit
+                continue
+            # insertion sort of the group by left edge
             for s in range(cnt):
-                mo = members[s]
-                b0, b1, b2, b3 = (
-                    box[i, c, mo, 0],
-                    box[i, c, mo, 1],
-                    box[i, c, mo, 2],
-                    box[i, c, mo, 3],
-                )
-                di = depth[i, mo]
-                for t in range(slots):
-                    terms[t] = 0.0
-                for t in range(cnt):
-                    mj = members[t]
-                    if depth[i, mj] < di:
-                        iw = min(b2, box[i, c, mj, 2]) - max(b0, box[i, c, mj, 0])
-                        ih = min(b3, box[i, c, mj, 3]) - max(b1, box[i, c, mj, 1])
-                        terms[t] = max(iw, 0.0) * max(ih, 0.0)
-                covered = pairwise_sum(terms, 0, slots)
-                limit = fraction * max((b2 - b0) * (b3 - b1), 1e-300)
-                free[i, c, mo] = covered < limit
+                key = grp[s, 0]
+                t = s
+                while t > 0 and grp[order[t - 1], 0] > key:
+                    order[t] = order[t - 1]
+                    t -= 1
+                order[t] = s
+            for p in range(cnt):
+                a = order[p]
+                a0, a1, a2, a3, da = grp[a, 0], grp[a, 1], grp[a, 2], grp[a, 3], grp[a, 4]
+                for q in range(p + 1, cnt):
+                    b = order[q]
+                    if not grp[b, 0] < a2:
+                        break  # this box and all after it start right of a's end
+                    db = grp[b, 4]
+                    if da == db:
+                        continue
+                    iw = min(a2, grp[b, 2]) - max(a0, grp[b, 0])
+                    ih = min(a3, grp[b, 3]) - max(a1, grp[b, 1])
+                    inter = max(iw, 0.0) * max(ih, 0.0)
+                    if da < db:
+                        covered[b] += inter
+                    else:
+                        covered[a] += inter
+            for s in range(cnt):
+                area = (grp[s, 2] - grp[s, 0]) * (grp[s, 3] - grp[s, 1])
+                limit = fraction * max(area, 1e-300)
+                cov = covered[s]
+                if abs(cov - limit) <= 1e-9 * max(cov, limit):
+                    cov = _dense_coverage(grp, cnt, s, terms, slots)
+                free[i, c, members[s]] = cov < limit
     return free
 
 
@@ -352,13 +414,25 @@ def detect_geometry(
         clear_tan = min(clear_tan, top_tan[t])
     clear_tan *= 0.999
 
-    # -- per object: silhouette samples, depth, angular half-width, visibility
-    pts = np.empty((n, m, ks, 3))
+    # -- per observer: each object's silhouette samples, depth, angular half-width and
+    # visibility, then its projected sample boxes in each camera (one observer at a time,
+    # so that its samples are still in cache); the cut ones are listed for trimming
+    pts = np.empty((m, ks, 3))  # of the current observer
     depth = np.empty((n, m))
     half = np.empty((n, m))
     exists = np.zeros((n, m), dtype=np.bool_)
     bearing = np.empty((n, m))  # azimuth of the centre, clockwise from the nose
     basis = np.empty((n, nb, 3, 3))  # o, e1, e2 of the bodies' silhouette circles
+    raw = np.zeros((n, nc, m, 4))
+    seen = np.zeros((n, nc, m), dtype=np.bool_)
+    pix = np.empty((max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0])), 2))
+    elev = np.empty(line_s.shape[0])
+    z_up = np.empty(line_s.shape[0])
+    cut = np.empty((n * nc * m, 3), dtype=np.int64)
+    n_cut = 0
+    outlines = np.empty((16, pix.shape[0], 2))  # projected outlines of the cut boxes
+    outline_len = np.empty(n * nc * m, dtype=np.int64)
+    beyond = np.zeros((2, 2), dtype=np.bool_)  # (body, pillar) batch x (u, v)
     for i in range(n):
         for b in range(nb):
             cx_, cy_, cz_ = rel_pos[i, b, 0], rel_pos[i, b, 1], rel_pos[i, b, 2]
@@ -390,9 +464,9 @@ def detect_geometry(
             basis[i, b, 2, 0], basis[i, b, 2, 1], basis[i, b, 2, 2] = e2x, e2y, e2z
             for q in range(ks):
                 cs, sn = samples[0, q], samples[1, q]
-                pts[i, b, q, 0] = ox + cs * e1x + sn * e2x
-                pts[i, b, q, 1] = oy + cs * e1y + sn * e2y
-                pts[i, b, q, 2] = oz + cs * e1z + sn * e2z
+                pts[b, q, 0] = ox + cs * e1x + sn * e2x
+                pts[b, q, 1] = oy + cs * e1y + sn * e2y
+                pts[b, q, 2] = oz + cs * e1z + sn * e2z
             dist = math.sqrt(cx_ * cx_ + cy_ * cy_ + cz_ * cz_)
             depth[i, b] = dist
             half[i, b] = math.asin(min(size[i, b] * 0.5 / max(dist, 1e-9), 1.0))
@@ -413,34 +487,20 @@ def detect_geometry(
             z_eye = min(max(0.0, z0), z1)
             for q in range(ks):
                 ca, cc_ = samples[2, q], samples[4, q]
-                pts[i, mo, q, 0] = ox + ca * ax + cc_ * wx
-                pts[i, mo, q, 1] = oy + ca * ay + cc_ * wy
+                pts[mo, q, 0] = ox + ca * ax + cc_ * wx
+                pts[mo, q, 1] = oy + ca * ay + cc_ * wy
                 code = samples[3, q]
-                pts[i, mo, q, 2] = z0 if code == 0.0 else (z_eye if code == 1.0 else z1)
+                pts[mo, q, 2] = z0 if code == 0.0 else (z_eye if code == 1.0 else z1)
             depth[i, mo] = math.hypot(px, py) - r
             half[i, mo] = math.asin(cos_g)
             exists[i, mo] = pillar_mask[i, p] and p_out
             bearing[i, mo] = math.atan2(px, py)
 
-    # -- per camera: projected sample boxes; the cut ones are listed for trimming
-    raw = np.zeros((n, nc, m, 4))
-    seen = np.zeros((n, nc, m), dtype=np.bool_)
-    pix = np.empty((max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0])), 2))
-    elev = np.empty(line_s.shape[0])
-    z_up = np.empty(line_s.shape[0])
-    cut = np.empty((n * nc * m, 3), dtype=np.int64)
-    n_cut = 0
-    outlines = np.empty((16, pix.shape[0], 2))  # projected outlines of the cut boxes
-    outline_len = np.empty(n * nc * m, dtype=np.int64)
-    beyond = np.zeros((2, 2), dtype=np.bool_)  # (body, pillar) batch x (u, v)
-    two_pi = 2 * np.pi
-    for i in range(n):
         for c in range(nc):
             for mo in range(m):
                 if not exists[i, mo]:
                     continue
-                off = bearing[i, mo] - mount[c]
-                off = abs((off + np.pi) % two_pi - np.pi)
+                off = _azimuth_offset(bearing[i, mo] - mount[c])
                 if not off <= prm[_MAX_AZ] + half[i, mo] + 0.02:
                     continue
                 is_body = mo < nb
@@ -452,7 +512,7 @@ def detect_geometry(
                 line_x, line_z, az, lim = np.nan, np.nan, 0.0, 0.0
                 az_known = lim_known = False
                 for q in range(ks):
-                    x, y, z = _rotate(pts[i, mo, q, 0], pts[i, mo, q, 1], pts[i, mo, q, 2],
+                    x, y, z = _rotate(pts[mo, q, 0], pts[mo, q, 1], pts[mo, q, 2],
                                       rot, c)  # fmt: skip
                     if is_body:
                         u, v = _project(x, y, z, prm)
