@@ -190,12 +190,13 @@ def prepare_tick(
     cache_dims,
     miss,
     active,
-    samples,
+    sample_xy,
     probe,
     use_po,
     use_ho,
     row_start,
     r2_buf,
+    forbid,
 ) -> int:
     """Sanitise, track, select the pattern's pillars and check the C_P cache (module doc).
 
@@ -411,28 +412,62 @@ def prepare_tick(
     dims[_DIM_K], dims[_DIM_K1], dims[_DIM_N] = big_k, k1, width_n
     dims[_DIM_O], dims[_DIM_PO] = width_o, width_p
     dims[_DIM_R2] = _fill_r2(
-        tg, tm, nb, nm, ob, orad, om, in_pattern, k1, width_n, width_o, active, samples, probe,
-        prm, use_po, use_ho, row_start, r2_buf,
+        tg, tm, nb, nm, ob, orad, om, in_pattern, k1, width_n, width_o, active, sample_xy, probe,
+        prm, use_po, use_ho, row_start, r2_buf, forbid,
     )  # fmt: skip
     return n_miss
 
 
 @jit
+def _r2_to(r2_buf, at, xs, ys, cx, cy, floor2) -> None:
+    """``r2_buf[at + p]`` = max(|(xs[p], ys[p]) - (cx, cy)|^2, floor2) for every point p.
+
+    One source, every point: a branch-free contiguous loop that LLVM vectorises (indexing a
+    slice with the loop counter, which Numba knows is not negative: ``r2_buf[at + p]`` would
+    make LLVM compute every lane's wrap-around and scatter).
+    """
+    out = r2_buf[at : at + xs.size]
+    for p in range(xs.size):
+        dx = xs[p] - cx
+        dy = ys[p] - cy
+        r2 = dx * dx
+        r2 += dy * dy
+        out[p] = fmax(r2, floor2)
+
+
+@jit
+def _r2_marking(r2_buf, at, xs, ys, cx, cy, floor2, flag, reach2) -> None:
+    """:func:`_r2_to`, and ``flag[p]`` set where point p is closer than sqrt(reach2)."""
+    out = r2_buf[at : at + xs.size]
+    for p in range(xs.size):
+        dx = xs[p] - cx
+        dy = ys[p] - cy
+        r2 = dx * dx
+        r2 += dy * dy
+        out[p] = fmax(r2, floor2)
+        flag[p] |= r2 < reach2
+
+
+@jit
 def _fill_r2(
-    tg, tm, nb, nm, ob, orad, om, in_pattern, k1, width_n, width_o, active, samples, probe, prm,
-    use_po, use_ho, row_start, r2_buf,
+    tg, tm, nb, nm, ob, orad, om, in_pattern, k1, width_n, width_o, active, sample_xy, probe,
+    prm, use_po, use_ho, row_start, r2_buf, forbid,
 ) -> int:  # fmt: skip
     """Squared distances (floored at the source radius) of every (point, source) pair whose
     K0 the tick needs, in the order :func:`finish_tick` reads their logarithms.
 
     NumPy then takes all the logarithms in one SIMD pass (the NumPy path's own ``np.log``,
     several times faster than a scalar log per pair, and bit-identical to it). Per row: the 5
-    probe points x (valid targets, pattern pillars, neighbours); then, for a started drone,
-    the motion samples x (valid targets, pillars near enough for the pattern or the hazard
-    term, neighbours). Returns the number of entries.
+    probe points x (valid targets, pattern pillars, neighbours), point by point; then, for a
+    started drone, source by source (valid targets, pillars near enough for the pattern or the
+    hazard term, neighbours), the squared distances of all motion samples, so that the motion
+    costs stream them one source at a time; on the way, ``forbid[i, 0]`` / ``forbid[i, 1]``
+    mark the samples too close to a neighbour / a pillar. Returns the number of entries.
     """
     n = tm.shape[0]
     rad2_t, rad2_n = prm[_RAD2_T], prm[_RAD2_N]
+    xs, ys = sample_xy[0], sample_xy[1]
+    n_samples = xs.size
     ptr = 0
     for i in range(n):
         row_start[i] = ptr
@@ -441,14 +476,8 @@ def _fill_r2(
             # pillars far from the drone add a constant below 1e-6 over the samples
             use_po[i, j] = in_pattern[i, j] and d < prm[_SAMPLE_REACH]
             use_ho[i, j] = om[i, j] and d < prm[_OB_HAZARD_REACH]
-        for q in range(probe.shape[0] + samples.shape[0]):
-            is_probe = q < probe.shape[0]
-            if not is_probe and not active[i]:
-                break  # an idle drone's velocity is zero: no motion costs
-            if is_probe:
-                px, py = probe[q, 0], probe[q, 1]
-            else:
-                px, py = samples[q - probe.shape[0], 0], samples[q - probe.shape[0], 1]
+        for q in range(probe.shape[0]):
+            px, py = probe[q, 0], probe[q, 1]
             for j in range(k1):
                 if tm[i, j]:
                     dx = px - tg[i, j, 0]
@@ -458,13 +487,12 @@ def _fill_r2(
                     r2_buf[ptr] = fmax(r2, rad2_t)
                     ptr += 1
             for j in range(width_o):
-                if in_pattern[i, j] if is_probe else (use_po[i, j] or use_ho[i, j]):
+                if in_pattern[i, j]:
                     dx = px - ob[i, j, 0]
                     dy = py - ob[i, j, 1]
                     r2 = dx * dx
                     r2 += dy * dy
-                    a2 = orad[i, j] * orad[i, j]
-                    r2_buf[ptr] = fmax(r2, a2)
+                    r2_buf[ptr] = fmax(r2, orad[i, j] * orad[i, j])
                     ptr += 1
             for j in range(width_n):
                 if nm[i, j]:
@@ -474,6 +502,32 @@ def _fill_r2(
                     r2 += dy * dy
                     r2_buf[ptr] = fmax(r2, rad2_n)
                     ptr += 1
+        if not active[i]:
+            continue  # an idle drone's velocity is zero: no motion costs
+        for j in range(k1):
+            if tm[i, j]:
+                _r2_to(r2_buf, ptr, xs, ys, tg[i, j, 0], tg[i, j, 1], rad2_t)
+                ptr += n_samples
+        forbid[i] = False
+        for j in range(width_o):
+            if use_po[i, j] or use_ho[i, j]:
+                a2 = orad[i, j] * orad[i, j]
+                if use_ho[i, j]:
+                    reach = orad[i, j] + prm[_OB_CLEAR]
+                    _r2_marking(r2_buf, ptr, xs, ys, ob[i, j, 0], ob[i, j, 1], a2, forbid[i, 1],
+                                reach * reach)  # fmt: skip
+                else:
+                    _r2_to(r2_buf, ptr, xs, ys, ob[i, j, 0], ob[i, j, 1], a2)
+                ptr += n_samples
+        for j in range(width_n):
+            if nm[i, j]:
+                x, y = nb[i, j, 0], nb[i, j, 1]
+                # only a neighbour within the clearance of the outer circle can forbid a sample
+                if math.sqrt(x * x + y * y) < prm[_NB_CLOSE_REACH]:
+                    _r2_marking(r2_buf, ptr, xs, ys, x, y, rad2_n, forbid[i, 0], prm[_NB_CLEAR2])
+                else:
+                    _r2_to(r2_buf, ptr, xs, ys, x, y, rad2_n)
+                ptr += n_samples
     return ptr
 
 
@@ -539,6 +593,23 @@ def _safety(vx, vy, rx, ry, depth, use, gain):
 
 
 @jit
+def _add_k0(acc, logs, at, offset, weight) -> None:
+    """``acc[p] += K0 * weight`` from ``logs[at + p]`` for every sample p (one source)."""
+    log_r2 = logs[at : at + acc.size]  # a slice: contiguous loads (see _r2_to)
+    for p in range(acc.size):
+        acc[p] += k0_of_log_r2(log_r2[p], offset) * weight
+
+
+@jit
+def _add_k0_pair(acc_a, acc_b, logs, at, off_a, w_a, off_b, w_b) -> None:
+    """:func:`_add_k0` of two kernels (two lengths) on the same distances."""
+    log_r2 = logs[at : at + acc_a.size]
+    for p in range(acc_a.size):
+        acc_a[p] += k0_of_log_r2(log_r2[p], off_a) * w_a
+        acc_b[p] += k0_of_log_r2(log_r2[p], off_b) * w_b
+
+
+@jit
 def finish_tick(
     tg,
     tm,
@@ -564,7 +635,7 @@ def finish_tick(
     goto_memory,
     turn,
     active,
-    samples,
+    sample_xy,
     probe,
     sin_dir,
     cos_dir,
@@ -572,12 +643,14 @@ def finish_tick(
     prm,
     row_start,
     logs,
+    forbid,
     velocity,
     extras,
 ) -> None:
     """Upper layer, FSM, search heading, motion costs, eq. 10 and safety for every row.
 
-    ``logs`` holds ln(r2) of the pairs :func:`_fill_r2` listed, read in the same order.
+    ``logs`` holds ln(r2) of the pairs :func:`_fill_r2` listed, read in the same order, and
+    ``forbid`` its marks of the samples too close to a neighbour or a pillar.
     Writes ``velocity (n, 3)``, ``extras (3, n)`` (c_c, c_p, offset) and the state arrays.
     """
     n = tracking.size
@@ -589,12 +662,9 @@ def finish_tick(
     h2 = prm[_H2]
     dt = prm[_DT]
     n_probe = probe.shape[0]
-    n_samples = samples.shape[0]
+    n_samples = sample_xy.shape[1]
     n_dirs = n_samples // n_circles
     encl = np.empty(k1, np.bool_)
-    nbx = np.empty(width_n)
-    nby = np.empty(width_n)
-    nb_close = np.empty(width_n, np.bool_)
     ob_j = np.empty(width_o, np.int64)
     probe_m = np.empty(n_probe)
     probe_s = np.empty(n_probe)
@@ -602,6 +672,9 @@ def finish_tick(
     depth_o = np.empty(width_o)
     rx_n, ry_n = np.empty(width_n), np.empty(width_n)
     rx_o, ry_o = np.empty(width_o), np.empty(width_o)
+    xs, ys = sample_xy[0], sample_xy[1]
+    t_acc, o_acc, ob_hazard = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
+    nb_spread, nb_hazard = np.empty(n_samples), np.empty(n_samples)
     for i in range(n):
         trk = tracking[i]
         ptr = row_start[i]
@@ -614,10 +687,6 @@ def finish_tick(
         n_nb = 0
         for j in range(width_n):
             if nm[i, j]:
-                nbx[n_nb], nby[n_nb] = nb[i, j, 0], nb[i, j, 1]
-                d = math.sqrt(nb[i, j, 0] * nb[i, j, 0] + nb[i, j, 1] * nb[i, j, 1])
-                # only a neighbour within the clearance of the outer circle can forbid a sample
-                nb_close[n_nb] = d < prm[_NB_CLOSE_REACH]
                 n_nb += 1
         # ---- upper layer: C_C and grad M on the pattern field; spreading at the probe
         for q in range(n_probe):
@@ -677,48 +746,38 @@ def finish_tick(
 
         # ---- motion costs on D directions x C circles, summed per direction
         approaching, departing = new == APPROACHING, new == DEPARTING
+        # Each source's terms go into per-sample sums, source by source in _fill_r2's order
+        # (the order in which the NumPy code adds them too): contiguous, branch-free loops.
+        t_acc[:] = 0.0
+        o_acc[:] = 0.0
+        ob_hazard[:] = 0.0
+        nb_spread[:] = 0.0
+        nb_hazard[:] = 0.0
+        for j in range(n_t):
+            if encl[j] and not searching:
+                _add_k0(t_acc, logs, ptr, off_t, w_t)
+            ptr += n_samples
+        for q in range(n_ob):
+            j = ob_j[q]
+            if use_po[i, j] and not searching:
+                _add_k0(o_acc, logs, ptr, off_o, w_pat[i, j])
+            if use_ho[i, j]:
+                _add_k0(ob_hazard, logs, ptr, off_h, w_haz[i, j])
+            ptr += n_samples
+        for _ in range(n_nb):
+            # the spreading and hazard kernels share the neighbours' distances
+            _add_k0_pair(nb_spread, nb_hazard, logs, ptr, off_s, w_s, off_h, w_h)
+            ptr += n_samples
+        nb_forbid, ob_forbid = forbid[i, 0], forbid[i, 1]
         best, best_dir, nan_dir = math.inf, 0, -1
         for d in range(n_dirs):
             total = 0.0
             for c in range(n_circles):
                 p = d * n_circles + c
-                px, py = samples[p, 0], samples[p, 1]
-                t_sum = 0.0
-                for j in range(n_t):
-                    if encl[j] and not searching:
-                        t_sum += k0_of_log_r2(logs[ptr], off_t) * w_t
-                    ptr += 1
-                o_sum, hazard_ob = 0.0, 0.0
-                forbid_ob = False
-                for q in range(n_ob):
-                    j = ob_j[q]
-                    if use_po[i, j] and not searching:
-                        o_sum += k0_of_log_r2(logs[ptr], off_o) * w_pat[i, j]
-                    if use_ho[i, j]:
-                        hazard_ob += k0_of_log_r2(logs[ptr], off_h) * w_haz[i, j]
-                        dx = px - ob[i, j, 0]
-                        dy = py - ob[i, j, 1]
-                        reach = orad[i, j] + prm[_OB_CLEAR]
-                        if dx * dx + dy * dy < reach * reach:
-                            forbid_ob = True
-                    ptr += 1
-                spread, hazard_nb = 0.0, 0.0
-                forbid_nb = False
-                for q in range(n_nb):
-                    # the spreading and hazard kernels share the neighbours' distances
-                    log_r2 = logs[ptr]
-                    ptr += 1
-                    spread += k0_of_log_r2(log_r2, off_s) * w_s
-                    hazard_nb += k0_of_log_r2(log_r2, off_h) * w_h
-                    if nb_close[q]:
-                        dx = px - nbx[q]
-                        dy = py - nby[q]
-                        if dx * dx + dy * dy < prm[_NB_CLEAR2]:
-                            forbid_nb = True
                 if searching:
-                    cost = -(px * sx + py * sy)  # progress along the search heading
+                    cost = -(xs[p] * sx + ys[p] * sy)  # progress along the search heading
                 else:
-                    m = _sig_m(t_sum, o_sum, theta, ksig, sig0)
+                    m = _sig_m(t_acc[p], o_acc[p], theta, ksig, sig0)
                     if approaching:
                         cost = (m - c_c) / g
                     elif departing:
@@ -726,12 +785,12 @@ def finish_tick(
                     else:
                         cost = abs(m - c_p0) / g
                 forbidden = 0.0
-                if forbid_nb:
+                if nb_forbid[p]:
                     forbidden += prm[_FORBIDDEN]
-                if forbid_ob:
+                if ob_forbid[p]:
                     forbidden += prm[_FORBIDDEN]
-                cost = cost + prm[_W_SPREAD] * spread
-                cost = cost + prm[_W_HAZARD] * (hazard_nb + hazard_ob)
+                cost = cost + prm[_W_SPREAD] * nb_spread[p]
+                cost = cost + prm[_W_HAZARD] * (nb_hazard[p] + ob_hazard[p])
                 cost = cost + forbidden
                 total = cost if c == 0 else total + cost
             # np.argmin: the first minimum, or the first NaN
@@ -1215,7 +1274,8 @@ class CompiledTick:
         self.field_params = fp
         sampling = prm.sampling
         self.n_circles = int(sampling.n_circles)
-        self.samples = np.ascontiguousarray(controller._samples, dtype=np.float64)
+        # x and y of the motion samples as two contiguous rows, for the per-source loops
+        self.sample_xy = np.ascontiguousarray(controller._samples.T, dtype=np.float64)
         self.probe = np.ascontiguousarray(controller._probe, dtype=np.float64)
         angles = sampling.angles
         # NumPy's own sin/cos of the direction angles: eq. 10 then matches bit for bit
@@ -1360,8 +1420,10 @@ class CompiledTick:
         self.use_po, self.use_ho = np.zeros((n, ko), bool), np.zeros((n, ko), bool)
         self.row_start = np.zeros(n, dtype=np.int64)
         # room for every (point, source) pair; np.empty touches only the pages used
-        points = self.samples.shape[0] + self.probe.shape[0]
+        points = self.sample_xy.shape[1] + self.probe.shape[0]
         self.r2 = np.empty(n * points * (k1 + kn + ko))
+        # samples too close to a neighbour (0) or a pillar (1), per row
+        self.forbid = np.zeros((n, 2, self.sample_xy.shape[1]), bool)
         self.pob, self.prad, self.pm = (
             np.zeros((n, ko, 3)),
             np.ones((n, ko)),
@@ -1443,12 +1505,13 @@ class CompiledTick:
             self.cache_dims,
             self.miss,
             active,
-            self.samples,
+            self.sample_xy,
             self.probe,
             self.use_po,
             self.use_ho,
             self.row_start,
             self.r2,
+            self.forbid,
         )
         if n_miss:
             self._recompute_levels(ctrl)
@@ -1481,7 +1544,7 @@ class CompiledTick:
             ctrl.goto_memory,
             turn,
             active,
-            self.samples,
+            self.sample_xy,
             self.probe,
             self.sin_dir,
             self.cos_dir,
@@ -1489,6 +1552,7 @@ class CompiledTick:
             self.prm,
             self.row_start,
             self.r2,
+            self.forbid,
             velocity,
             extras,
         )

@@ -36,16 +36,17 @@ def k0_of_log_r2(log_r2: float, offset: float) -> float:
     """
     u = log_r2 * _U_SCALE
     u -= offset
-    if u > _UMAX:
-        u = _UMAX
-    if u != u:
-        return u  # NaN in, NaN out (the NumPy code's clipped index keeps the NaN weight)
-    i = int(u)  # truncation, as NumPy's cast to intp
-    frac = u - i
+    u = _UMAX if u > _UMAX else u
+    # NaN in, NaN out (the NumPy code's clipped index keeps the NaN weight); selects, not
+    # branches, so that loops over many points vectorise (the index of a NaN is set to 0)
+    finite = u == u
+    v = u if finite else 0.0
+    i = int(v)  # truncation, as NumPy's cast to intp
+    frac = v - i
     j = min(max(i, 0), _LAST)  # np.take(..., mode="clip")
     frac *= _DTABLE[j]
     frac += _TABLE[j]
-    return frac
+    return frac if finite else u
 
 
 @jit
