@@ -296,3 +296,24 @@ def test_level_search_matches_entrapping_pattern(pattern):
         assert tried.any()  # balance steps tried and given up
     elif pattern:
         assert (expected.level > expected.min_level).any()  # raised until balanced
+
+
+def test_k0_lookups_match_the_numpy_table_bit_for_bit():
+    """The branch-free K0 lookups (the general one and the one for logs known not to be NaN)
+    give the NumPy code's values exactly, below, inside and past the table, NaN included."""
+    from vgswarm.compiled.field import k0_of_finite_log_r2, k0_of_log_r2, k0_offset
+    from vgswarm.grn.field import _k0_of_log_r2
+
+    rng = np.random.default_rng(3)
+    log_r2 = np.concatenate(
+        [np.log(rng.uniform(1e-14, 1e4, 400)), rng.uniform(-30.0, 12.0, 400),
+         [-27.7, 0.0, 9.2, 11.0, 40.0, 1e300, np.inf]]
+    )  # fmt: skip
+    for length in (0.7, 2.0, 5.0):
+        expected = _k0_of_log_r2(log_r2, length)
+        offset = k0_offset(length)
+        general = np.array([k0_of_log_r2(x, offset) for x in log_r2])
+        finite = np.array([k0_of_finite_log_r2(x, offset) for x in log_r2])
+        np.testing.assert_array_equal(general, expected)
+        np.testing.assert_array_equal(finite, expected)
+        assert np.isnan(k0_of_log_r2(np.nan, offset))

@@ -37,6 +37,7 @@ from vgswarm.compiled.field import (
     fclip,
     fmax,
     fmin,
+    k0_of_finite_log_r2,
     k0_of_log_r2,
     k0_offset,
     nan_to_num,
@@ -597,7 +598,8 @@ def _add_k0(acc, logs, at, offset, weight) -> None:
     """``acc[p] += K0 * weight`` from ``logs[at + p]`` for every sample p (one source)."""
     log_r2 = logs[at : at + acc.size]  # a slice: contiguous loads (see _r2_to)
     for p in range(acc.size):
-        acc[p] += k0_of_log_r2(log_r2[p], offset) * weight
+        # logs of floored squared distances from sanitised (finite) positions: never NaN
+        acc[p] += k0_of_finite_log_r2(log_r2[p], offset) * weight
 
 
 @jit
@@ -605,8 +607,8 @@ def _add_k0_pair(acc_a, acc_b, logs, at, off_a, w_a, off_b, w_b) -> None:
     """:func:`_add_k0` of two kernels (two lengths) on the same distances."""
     log_r2 = logs[at : at + acc_a.size]
     for p in range(acc_a.size):
-        acc_a[p] += k0_of_log_r2(log_r2[p], off_a) * w_a
-        acc_b[p] += k0_of_log_r2(log_r2[p], off_b) * w_b
+        acc_a[p] += k0_of_finite_log_r2(log_r2[p], off_a) * w_a
+        acc_b[p] += k0_of_finite_log_r2(log_r2[p], off_b) * w_b
 
 
 @jit

@@ -32,21 +32,29 @@ def k0_offset(length: float) -> float:
 def k0_of_log_r2(log_r2: float, offset: float) -> float:
     """K0(sqrt(r2) / length) from ln(r2) by linear interpolation in the table.
 
-    ``offset`` is :func:`k0_offset` of the length. Past the table's end the value is 0.
+    ``offset`` is :func:`k0_offset` of the length. Past the table's end the value is 0; NaN in,
+    NaN out (the NumPy code's clipped index keeps the NaN weight). Selects, not branches, so
+    that loops over many points vectorise.
     """
+    finite = log_r2 == log_r2
+    value = k0_of_finite_log_r2(log_r2 if finite else 0.0, offset)
+    return value if finite else log_r2
+
+
+@jit
+def k0_of_finite_log_r2(log_r2: float, offset: float) -> float:
+    """:func:`k0_of_log_r2` for ``log_r2`` known not to be NaN (ln of a squared distance
+    floored at a positive radius, from finite positions; +inf gives 0): no NaN select, which
+    takes a fifth of the time of the vectorised neighbour loops."""
     u = log_r2 * _U_SCALE
     u -= offset
     u = _UMAX if u > _UMAX else u
-    # NaN in, NaN out (the NumPy code's clipped index keeps the NaN weight); selects, not
-    # branches, so that loops over many points vectorise (the index of a NaN is set to 0)
-    finite = u == u
-    v = u if finite else 0.0
-    i = int(v)  # truncation, as NumPy's cast to intp
-    frac = v - i
+    i = int(u)  # truncation, as NumPy's cast to intp
+    frac = u - i
     j = min(max(i, 0), _LAST)  # np.take(..., mode="clip")
     frac *= _DTABLE[j]
     frac += _TABLE[j]
-    return frac if finite else u
+    return frac
 
 
 @jit
