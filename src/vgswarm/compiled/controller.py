@@ -14,6 +14,12 @@ row by row: the pattern field probe (C_C and its gradient), the FSM, the search 
 900 motion-sample costs, the best direction, eq. 10 with the keeping / settling / sliding
 terms, the safety filter and the speed clip.
 
+The motion samples dominate (at 100 captors a drone has up to 16 neighbours, two kernels
+each, at 900 samples): their distances are listed source by source (all samples of one
+source together), and the costs' sums are built source by source into per-sample sums by
+contiguous, branch-free loops that LLVM vectorises (AVX-512 gathers for the K0 table). Each
+sample's sums still take the sources in the NumPy code's order.
+
 Arithmetic follows the NumPy code operation by operation (same K0 table and interpolation, the
 sigmoid as SciPy computes it, sums in the same order, NumPy's pairwise sums where it uses
 them), so results agree to the last bits of ``cos``, of the level search's scalar ``log`` and
