@@ -1439,7 +1439,8 @@ class CompiledTick:
         )
         self.tracking, self.seen, self.miss = (np.zeros(n, bool) for _ in range(3))
         self.dims = np.zeros(6, dtype=np.int64)
-        self.no_obstacles = np.zeros((n, 0))
+        # K0 of the radii where no pillar is seen: never read, so any value does
+        self.k0_unseen = np.ones((n, ko))
         _, ck1, cko = self._cache_shape
         self._grow_cache(n, max(k1, ck1), max(ko, cko))
         self._shape = shape
@@ -1459,13 +1460,16 @@ class CompiledTick:
         radius = contiguous(p.obstacle_radius, dtype=f64)
         kt, kn, ko = targets.shape[1], neighbours.shape[1], obstacles.shape[1]
         self._buffers(n, kt, kn, ko)
-        if ko:
-            # 1 / K0(radius / length) needs SciPy's exact K0, as prepare_sources does
-            r = np.maximum(radius, MIN_PILLAR_RADIUS_M)
-            k0_pattern = scipy.special.k0(r / self.obstacle_length)
-            k0_hazard = scipy.special.k0(r / self.hazard_length)
+        obstacle_mask = contiguous(p.obstacle_mask, dtype=bool)
+        if obstacle_mask.any():
+            # 1 / K0(radius / length) needs SciPy's exact K0, as prepare_sources does; only
+            # the seen pillars' values are read (the padded columns are most of the table)
+            r = np.maximum(radius[obstacle_mask], MIN_PILLAR_RADIUS_M)
+            k0_pattern, k0_hazard = np.ones((n, ko)), np.ones((n, ko))
+            k0_pattern[obstacle_mask] = scipy.special.k0(r / self.obstacle_length)
+            k0_hazard[obstacle_mask] = scipy.special.k0(r / self.hazard_length)
         else:
-            k0_pattern = k0_hazard = self.no_obstacles
+            k0_pattern = k0_hazard = self.k0_unseen
         yaw = p.own_yaw_rate
         active = contiguous(active, dtype=bool)
         n_miss = prepare_tick(
@@ -1475,7 +1479,7 @@ class CompiledTick:
             contiguous(p.neighbour_mask, dtype=bool),
             obstacles,
             radius,
-            contiguous(p.obstacle_mask, dtype=bool),
+            obstacle_mask,
             k0_pattern,
             k0_hazard,
             contiguous(p.own_velocity, dtype=f64),

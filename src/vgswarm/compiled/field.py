@@ -17,7 +17,6 @@ from vgswarm.grn.field import _DTAB, _H_TAB, _S_LO, _TAB, _U_MAX
 # Module constants are frozen into the compiled code (the table is 128 KiB, cached with it).
 _TABLE = np.ascontiguousarray(_TAB, dtype=np.float64)
 _DTABLE = np.ascontiguousarray(_DTAB, dtype=np.float64)
-_LAST = _TABLE.size - 1
 _UMAX = float(_U_MAX)
 # ``u = log(r^2) * (0.5 / h) - (s_lo + log(length)) / h``: the NumPy code's two factors
 _U_SCALE = 0.5 / _H_TAB
@@ -45,13 +44,15 @@ def k0_of_log_r2(log_r2: float, offset: float) -> float:
 def k0_of_finite_log_r2(log_r2: float, offset: float) -> float:
     """:func:`k0_of_log_r2` for ``log_r2`` known not to be NaN (ln of a squared distance
     floored at a positive radius, from finite positions; +inf gives 0): no NaN select, which
-    takes a fifth of the time of the vectorised neighbour loops."""
+    takes a fifth of the time of the vectorised neighbour loops (``k0_of_log_r2`` calls this
+    with 0 in place of a NaN)."""
     u = log_r2 * _U_SCALE
     u -= offset
-    u = _UMAX if u > _UMAX else u
+    u = u if u < _UMAX else _UMAX  # one vminpd (u is not NaN)
     i = int(u)  # truncation, as NumPy's cast to intp
     frac = u - i
-    j = min(max(i, 0), _LAST)  # np.take(..., mode="clip")
+    # np.take(..., mode="clip"): u <= _UMAX already keeps i within the table
+    j = max(i, 0)
     frac *= _DTABLE[j]
     frac += _TABLE[j]
     return frac
