@@ -23,10 +23,8 @@ sample's sums still take the sources in the NumPy code's order.
 Arithmetic follows the NumPy code operation by operation (same K0 table and interpolation, the
 sigmoid as SciPy computes it, sums in the same order, NumPy's pairwise sums where it uses
 them), so results agree to the last bits of ``cos``, of the level search's scalar ``log`` and
-of the sums that BLAS (matmul) may order otherwise. The one deliberate difference:
-garbage (NaN) in a masked slot of an uncompacted perception never reaches a result here,
-whereas the NumPy safety filter multiplies it by zero (giving NaN) when any row has an
-intruder.
+of the sums that BLAS (matmul) may order otherwise. Garbage (NaN) in a masked slot never
+reaches a result, here as in the NumPy path.
 """
 
 from __future__ import annotations
