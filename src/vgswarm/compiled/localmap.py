@@ -494,6 +494,10 @@ def _associate(store, i, f, rows, nk, lp, match):
     across_gate, along_gate, gam = np.empty(na), np.empty(na), np.empty(na)
     for q in range(na):
         tr = store[i, slots[q]]
+        # Only pillar boxes read these, and only against pillars (same class): the other
+        # objects skip the atan2 and asin.
+        if tr[CLS] != CLASS_OBSTACLE:
+            continue
         az_t[q] = math.atan2(tr[POS], tr[POS + 1])
         d_t[q] = fmax(tr[D], 1e-6)
         r_t[q] = tr[RAD]
