@@ -423,3 +423,55 @@ def test_scene_from_world_matches(worlds) -> None:
         scene_from_world(world, [5], kernels="compiled")
     with pytest.raises(ConfigError, match="kernels"):
         scene_from_world(world, kernels="fortran")
+
+
+@pytest.mark.parametrize("lens", ["equidistant", "sine"])
+def test_body_boxes_are_numpys_bit_for_bit(episodes, lens: str) -> None:
+    # With NumPy's arctan2 taken between the kernels, every projected body sample and cut
+    # outline point equals the NumPy path's (the same operations in the same order
+    # otherwise; sin is the same function in both), and so does every body box. Pillars
+    # take the C library's atan2, tan and acos on their way and agree to rounding.
+    numpy_det, compiled_det = pair(lens, "none")
+    kernels = compiled_det._compiled
+    n_body = 0
+    for name in ("open", "random_obstacles", "parallel_lanes", "captors_30"):
+        for scene in episodes[name][::4]:
+            geo = numpy_det.exact_boxes(scene)
+            kept = kernels.geometry(compiled_det, scene, numpy_atan2=True)
+            ii, cc, mm, _, _, clip, raw = kept
+            body = mm < scene.rel_pos.shape[1]
+            want_clip, want_raw = geo["clipped"][ii, cc, mm], geo["raw"][ii, cc, mm]
+            assert np.array_equal(clip[body], want_clip[body])
+            assert np.array_equal(raw[body], want_raw[body])
+            np.testing.assert_allclose(clip, want_clip, rtol=0, atol=BOX_ATOL)
+            np.testing.assert_allclose(raw, want_raw, rtol=0, atol=BOX_ATOL)
+            n_body += body.sum()
+            # the C library's atan2 instead: the same boxes kept, to rounding
+            scalar = kernels.geometry(compiled_det, scene, numpy_atan2=False)
+            for got, want in zip(scalar[:5], kept[:5], strict=True):
+                assert np.array_equal(got, want)
+            np.testing.assert_allclose(scalar[5], clip, rtol=0, atol=BOX_ATOL)
+            np.testing.assert_allclose(scalar[6], raw, rtol=0, atol=BOX_ATOL)
+    assert n_body > 1000
+
+
+@pytest.mark.parametrize("route", ["numpy", "scalar"])
+def test_both_atan2_routes_match(monkeypatch, episodes, route: str) -> None:
+    # The small scenes take the C library's atan2 in one kernel call, the large ones NumPy's
+    # between three: the tests above, each scene on the other route too.
+    import vgswarm.compiled.detector as kernels
+
+    def other_route(*args):
+        raise AssertionError("the other route")
+
+    monkeypatch.setattr(kernels, "SCALAR_ATAN2_MAX_SAMPLES", -1 if route == "numpy" else 10**9)
+    monkeypatch.setattr(kernels, "_geometry_scalar_atan2" if route == "numpy" else "_numpy_atan2",
+                        other_route)  # fmt: skip
+    for lens in LENSES:
+        test_constructed_scenes_match(lens, "default")
+    test_cut_boxes_are_trimmed_alike()
+    test_empty_and_degenerate_scenes()
+    dets = pair("equidistant", "default")
+    for name in EPISODES:
+        for t, scene in enumerate(episodes[name][::6]):
+            check(dets, scene, seed=t)

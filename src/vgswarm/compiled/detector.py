@@ -44,11 +44,11 @@ _N_PARAMS = 11
 
 
 @jit
-def _project(x, y, z, prm):
-    """Extended projection (CameraModel.project_extended) of one camera-frame ray."""
+def _lens(x, y, z, theta, prm):
+    """Extended projection (CameraModel.project_extended) of one camera-frame ray whose
+    angle off the axis ``theta = atan2(hypot(x, y), z)`` is given."""
     lens = prm[_LENS]
     rxy = math.sqrt(x * x + y * y)
-    theta = math.atan2(rxy, z)
     if lens == 0.0:
         rho = theta
     elif lens == 1.0:
@@ -64,6 +64,34 @@ def _project(x, y, z, prm):
         rxy = 1.0
     scale = rho / max(rxy, 1e-300)
     return prm[_CX] + prm[_FX] * scale * x, prm[_CY] + prm[_FY] * scale * y
+
+
+@jit
+def _lens_all(buf, used, prm):
+    """:func:`_lens` of the first ``used`` samples of a detect_geometry buffer, into its
+    rows ``_BUF_U``, ``_BUF_V`` (the f-theta lens in a loop the compiler vectorises)."""
+    xs, ys, zs, ts = buf[_BUF_X], buf[_BUF_Y], buf[_BUF_Z], buf[_BUF_THETA]
+    us, vs = buf[_BUF_U], buf[_BUF_V]
+    if prm[_LENS] != 0.0:
+        for s in range(used):
+            us[s], vs[s] = _lens(xs[s], ys[s], zs[s], ts[s], prm)
+        return
+    cx, cy, fx, fy = prm[_CX], prm[_CY], prm[_FX], prm[_FY]
+    for s in range(used):
+        x, y, z = xs[s], ys[s], zs[s]
+        rxy = math.sqrt(x * x + y * y)
+        behind = (rxy <= 1e-12 * abs(z)) & (z < 0)
+        x = 1.0 if behind else x
+        rxy = 1.0 if behind else rxy
+        scale = ts[s] / max(rxy, 1e-300)
+        us[s] = cx + fx * scale * x
+        vs[s] = cy + fy * scale * y
+
+
+@jit
+def _project(x, y, z, prm):
+    """Extended projection (CameraModel.project_extended) of one camera-frame ray."""
+    return _lens(x, y, z, math.atan2(math.sqrt(x * x + y * y), z), prm)
 
 
 @jit
@@ -198,33 +226,41 @@ def _outline_box(pix, k, w, h, beyond_u, beyond_v, corners_seen, out):
 
 
 @jit
-def _body_outline(basis, i, b, dense, rot, c, prm, pix):
-    """Pixels of a body's dense silhouette outline in camera ``c``; returns its size."""
+def _put_ray(out, s, x, y, z, rot, c):
+    """Body-frame point ``(x, y, z)`` in camera ``c``'s frame into column ``s`` of ``out``
+    (rows ``_BUF_X`` ..., and atan2's first argument ``hypot(x, y)`` in ``_BUF_THETA``)."""
+    xc, yc, zc = _rotate(x, y, z, rot, c)
+    out[_BUF_X, s], out[_BUF_Y, s], out[_BUF_Z, s] = xc, yc, zc
+    out[_BUF_THETA, s] = math.sqrt(xc * xc + yc * yc)
+
+
+@jit
+def _body_outline(basis, i, b, dense, rot, c, out, s0):
+    """Camera-frame points (:func:`_put_ray`) of a body's dense silhouette outline in camera
+    ``c``, from column ``s0`` of ``out``; returns their count."""
     k = dense.shape[1]
     for q in range(k):
         cs, sn = dense[0, q], dense[1, q]
         x = basis[i, b, 0, 0] + cs * basis[i, b, 1, 0] + sn * basis[i, b, 2, 0]
         y = basis[i, b, 0, 1] + cs * basis[i, b, 1, 1] + sn * basis[i, b, 2, 1]
         z = basis[i, b, 0, 2] + cs * basis[i, b, 1, 2] + sn * basis[i, b, 2, 2]
-        xc, yc, zc = _rotate(x, y, z, rot, c)
-        pix[q, 0], pix[q, 1] = _project(xc, yc, zc, prm)
+        _put_ray(out, s0 + q, x, y, z, rot, c)
     return k
 
 
 @jit
-def _rim_pixel(px, py, r, tx, ty, nx, ny, cs, sn, z, rot, c, prm, pix, q):
-    """Pixel ``pix[q]`` of the rim point at angle ``psi`` (``cs, sn = cos, sin psi``) and
-    height ``z`` of a pillar seen from the origin."""
+def _rim_point(px, py, r, tx, ty, nx, ny, cs, sn, z, rot, c, out, s):
+    """The rim point at angle ``psi`` (``cs, sn = cos, sin psi``) and height ``z`` of a
+    pillar seen from the origin, in camera ``c``'s frame into column ``s`` of ``out``."""
     x = px + r * (cs * tx + sn * nx)
     y = py + r * (cs * ty + sn * ny)
-    xc, yc, zc = _rotate(x, y, z, rot, c)
-    pix[q, 0], pix[q, 1] = _project(xc, yc, zc, prm)
+    _put_ray(out, s, x, y, z, rot, c)
 
 
 @jit
-def _pillar_outline(pil, line_s, arc_in, rot, c, prm, pix, elev, z_up):
-    """Pixels of synthetic._pillar_outline of pillar ``pil`` in camera ``c``; returns its
-    size."""
+def _pillar_outline(pil, line_s, arc_in, rot, c, out, s0, elev, z_up):
+    """Camera-frame points (:func:`_put_ray`) of synthetic._pillar_outline of pillar ``pil``
+    in camera ``c``, from column ``s0`` of ``out``; returns their count."""
     px, py, r, z0, z1 = pil[0], pil[1], pil[2], pil[3], pil[4]
     d = max(math.hypot(px, py), 1e-9)
     cos_g = min(r / d, 1.0)
@@ -243,41 +279,41 @@ def _pillar_outline(pil, line_s, arc_in, rot, c, prm, pix, elev, z_up):
     elev[near] = min(max(0.0, e0), e1)
     for q in range(nl):
         z_up[q] = hor * math.tan(elev[q])
-    k = 0
+    k = s0
     cos_p, sin_p = math.cos(g), math.sin(g)
     cos_m, sin_m = math.cos(-g), math.sin(-g)
     for q in range(nl):
-        _rim_pixel(px, py, r, tx, ty, nx, ny, cos_p, sin_p, z_up[q], rot, c, prm, pix, k)
+        _rim_point(px, py, r, tx, ty, nx, ny, cos_p, sin_p, z_up[q], rot, c, out, k)
         k += 1
     for q in range(na):
         if z1 > 0:
             psi = g - 2 * g * arc_in[q]
         else:
             psi = g + (2 * np.pi - 2 * g) * arc_in[q]
-        _rim_pixel(px, py, r, tx, ty, nx, ny, math.cos(psi), math.sin(psi), z1, rot, c, prm,
-                   pix, k)  # fmt: skip
+        _rim_point(px, py, r, tx, ty, nx, ny, math.cos(psi), math.sin(psi), z1, rot, c, out,
+                   k)  # fmt: skip
         k += 1
     for q in range(nl):
-        _rim_pixel(px, py, r, tx, ty, nx, ny, cos_m, sin_m, z_up[nl - 1 - q], rot, c, prm,
-                   pix, k)  # fmt: skip
+        _rim_point(px, py, r, tx, ty, nx, ny, cos_m, sin_m, z_up[nl - 1 - q], rot, c, out,
+                   k)  # fmt: skip
         k += 1
     for q in range(na):
         if z0 < 0:
             psi = -g + 2 * g * arc_in[q]
         else:
             psi = -g - (2 * np.pi - 2 * g) * arc_in[q]
-        _rim_pixel(px, py, r, tx, ty, nx, ny, math.cos(psi), math.sin(psi), z0, rot, c, prm,
-                   pix, k)  # fmt: skip
+        _rim_point(px, py, r, tx, ty, nx, ny, math.cos(psi), math.sin(psi), z0, rot, c, out,
+                   k)  # fmt: skip
         k += 1
-    return k
+    return k - s0
 
 
 @jit
-def _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, prm, pix, elev,
+def _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, out, s0, elev,
                  z_up):  # fmt: skip
     if mo < nb:
-        return _body_outline(basis, i, mo, dense, rot, c, prm, pix)
-    return _pillar_outline(pillars[i, mo - nb], line_s, arc_in, rot, c, prm, pix, elev, z_up)
+        return _body_outline(basis, i, mo, dense, rot, c, out, s0)
+    return _pillar_outline(pillars[i, mo - nb], line_s, arc_in, rot, c, out, s0, elev, z_up)
 
 
 @jit
@@ -380,30 +416,33 @@ def occlusion_free(box, present, depth, fraction):
     return free
 
 
+# Rows of the sample buffer between the two phases of detect_geometry: each projected
+# silhouette sample's camera-frame x, y (slid into view for pillars), z, then atan2's first
+# argument hypot(x, y) that the NumPy pass overwrites with the angle off the axis, and the
+# pillar samples' flags (_SLIDE_*).
+_BUF_X, _BUF_Y, _BUF_Z, _BUF_THETA, _BUF_FLAG, _BUF_U, _BUF_V = range(7)
+BUFFER_ROWS = 7
+# Pillar-sample flags: within the vertical field (not slid), slid to the top border, slid to
+# the bottom border, beyond the top border table's azimuth on a lens whose corners see.
+_SLIDE_CLEAR, _SLIDE_UP, _SLIDE_DOWN, _SLIDE_BEYOND = 1, 2, 4, 8
+
+
 @jit
-def detect_geometry(
-    rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt,
-    prm, rot, mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction,
+def prepare_samples(
+    rel_pos, size, height, mask, pillars, pillar_mask, prm, rot, mount, samples, top, buf,
 ):  # fmt: skip
-    """The boxes a noise-free detector keeps, in the NumPy path's order (observer, camera,
-    object: bodies then pillars).
+    """Phase A of :func:`detect_geometry`: each object's silhouette, depth and the cameras
+    it may appear in, then the camera-frame samples of those (observer, camera, object)
+    candidates in ``buf`` (rows ``_BUF_*``, candidate ``k``'s samples at ``k * K ...``),
+    with ``atan2``'s arguments of their projection in rows ``_BUF_THETA`` and ``_BUF_Z``.
 
-    ``prm``: camera parameters (slots ``_FX`` ...); ``rot`` ``(C, 3, 3)``: body to camera,
-    transposed; ``mount`` ``(C,)`` camera azimuths; ``samples`` ``(5, K)``: the silhouette
-    sample coefficients (ellipsoid cos, sin; pillar across, height code, towards); ``top``
-    ``(2, T)``: top border azimuth and tangent table; ``dense`` ``(2, 32)``: cos, sin of
-    the cut-body outline; ``line_s``, ``arc_in``: pillar-outline parameters.
-
-    Returns ``(observer, camera, object, class, truth, clipped box, unclipped box)`` of the
-    kept boxes, boxes as edges ``[u0, v0, u1, v1]``; the unclipped box has the edges that
-    the border trimming moved into view in their new place.
-    """
+    ``buf`` must hold ``n * C * M * K`` samples. Returns ``(depth, basis, candidates,
+    n_candidates)``."""
     n, nb = rel_pos.shape[0], rel_pos.shape[1]
     npil = pillars.shape[1]
     m = nb + npil
     nc = rot.shape[0]
     ks = samples.shape[1]
-    w, h = prm[_W], prm[_H]
     corner_ray = prm[_CORNER_RAY] != 0.0
     top_az, top_tan = top[0], top[1]
     top_last = top_az[top_az.shape[0] - 1]
@@ -415,24 +454,16 @@ def detect_geometry(
     clear_tan *= 0.999
 
     # -- per observer: each object's silhouette samples, depth, angular half-width and
-    # visibility, then its projected sample boxes in each camera (one observer at a time,
-    # so that its samples are still in cache); the cut ones are listed for trimming
+    # visibility, then its samples in the cameras it may appear in (one observer at a time,
+    # so that its samples are still in cache)
     pts = np.empty((m, ks, 3))  # of the current observer
     depth = np.empty((n, m))
-    half = np.empty((n, m))
-    exists = np.zeros((n, m), dtype=np.bool_)
-    bearing = np.empty((n, m))  # azimuth of the centre, clockwise from the nose
+    half = np.empty(m)
+    exists = np.zeros(m, dtype=np.bool_)
+    bearing = np.empty(m)  # azimuth of the centre, clockwise from the nose
     basis = np.empty((n, nb, 3, 3))  # o, e1, e2 of the bodies' silhouette circles
-    raw = np.zeros((n, nc, m, 4))
-    seen = np.zeros((n, nc, m), dtype=np.bool_)
-    pix = np.empty((max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0])), 2))
-    elev = np.empty(line_s.shape[0])
-    z_up = np.empty(line_s.shape[0])
-    cut = np.empty((n * nc * m, 3), dtype=np.int64)
-    n_cut = 0
-    outlines = np.empty((16, pix.shape[0], 2))  # projected outlines of the cut boxes
-    outline_len = np.empty(n * nc * m, dtype=np.int64)
-    beyond = np.zeros((2, 2), dtype=np.bool_)  # (body, pillar) batch x (u, v)
+    cand = np.empty((n * nc * m, 3), dtype=np.int64)
+    n_cand = 0
     for i in range(n):
         for b in range(nb):
             cx_, cy_, cz_ = rel_pos[i, b, 0], rel_pos[i, b, 1], rel_pos[i, b, 2]
@@ -469,9 +500,9 @@ def detect_geometry(
                 pts[b, q, 2] = oz + cs * e1z + sn * e2z
             dist = math.sqrt(cx_ * cx_ + cy_ * cy_ + cz_ * cz_)
             depth[i, b] = dist
-            half[i, b] = math.asin(min(size[i, b] * 0.5 / max(dist, 1e-9), 1.0))
-            exists[i, b] = mask[i, b] and outside
-            bearing[i, b] = math.atan2(cx_, cy_)
+            half[b] = math.asin(min(size[i, b] * 0.5 / max(dist, 1e-9), 1.0))
+            exists[b] = mask[i, b] and outside
+            bearing[b] = math.atan2(cx_, cy_)
         for p in range(npil):
             mo = nb + p
             px, py, r = pillars[i, p, 0], pillars[i, p, 1], pillars[i, p, 2]
@@ -492,20 +523,29 @@ def detect_geometry(
                 code = samples[3, q]
                 pts[mo, q, 2] = z0 if code == 0.0 else (z_eye if code == 1.0 else z1)
             depth[i, mo] = math.hypot(px, py) - r
-            half[i, mo] = math.asin(cos_g)
-            exists[i, mo] = pillar_mask[i, p] and p_out
-            bearing[i, mo] = math.atan2(px, py)
+            half[mo] = math.asin(cos_g)
+            exists[mo] = pillar_mask[i, p] and p_out
+            bearing[mo] = math.atan2(px, py)
 
         for c in range(nc):
             for mo in range(m):
-                if not exists[i, mo]:
+                if not exists[mo]:
                     continue
-                off = _azimuth_offset(bearing[i, mo] - mount[c])
-                if not off <= prm[_MAX_AZ] + half[i, mo] + 0.02:
+                off = _azimuth_offset(bearing[mo] - mount[c])
+                if not off <= prm[_MAX_AZ] + half[mo] + 0.02:
                     continue
-                is_body = mo < nb
-                u0, v0, u1, v1 = np.inf, np.inf, -np.inf, -np.inf
-                inside = False
+                cand[n_cand, 0], cand[n_cand, 1], cand[n_cand, 2] = i, c, mo
+                s0 = n_cand * ks
+                n_cand += 1
+                if mo < nb:
+                    for q in range(ks):
+                        x, y, z = _rotate(pts[mo, q, 0], pts[mo, q, 1], pts[mo, q, 2],
+                                          rot, c)  # fmt: skip
+                        s = s0 + q
+                        buf[_BUF_X, s], buf[_BUF_Y, s], buf[_BUF_Z, s] = x, y, z
+                        buf[_BUF_THETA, s] = math.sqrt(x * x + y * y)
+                        buf[_BUF_FLAG, s] = 0.0
+                    continue
                 # Consecutive pillar samples on one vertical line share x and z exactly (the
                 # rotations leave z out of them): its azimuth and slide limit are computed
                 # once, and only where needed.
@@ -514,72 +554,141 @@ def detect_geometry(
                 for q in range(ks):
                     x, y, z = _rotate(pts[mo, q, 0], pts[mo, q, 1], pts[mo, q, 2],
                                       rot, c)  # fmt: skip
-                    if is_body:
-                        u, v = _project(x, y, z, prm)
+                    if not (x == line_x and z == line_z):
+                        line_x, line_z = x, z
+                        az_known = lim_known = False
+                    if abs(y) <= clear_tan * max(abs(x), abs(z)):
+                        # within the vertical field at any azimuth (|y| < lim): the slide
+                        # leaves the sample where it is
+                        flag = _SLIDE_CLEAR
                     else:
+                        # slide the sample along its vertical line into the vertical field
+                        if not az_known:
+                            az, az_known = abs(math.atan2(x, z)), True
+                        if not lim_known:
+                            lim = math.hypot(x, z) * _interp(az, top_az, top_tan)
+                            lim_known = True
+                        side = az <= top_last
+                        flag = 0
+                        if side:
+                            if y < -lim:
+                                flag |= _SLIDE_UP
+                            if y > lim:
+                                flag |= _SLIDE_DOWN
+                            y = min(max(y, -lim), lim)
+                        elif corner_ray:
+                            flag |= _SLIDE_BEYOND
+                    s = s0 + q
+                    buf[_BUF_X, s], buf[_BUF_Y, s], buf[_BUF_Z, s] = x, y, z
+                    buf[_BUF_THETA, s] = math.sqrt(x * x + y * y)
+                    buf[_BUF_FLAG, s] = float(flag)
+    return depth, basis, cand, n_cand
+
+
+@jit
+def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s,
+                       arc_in, obuf):  # fmt: skip
+    """Phase B of :func:`detect_geometry`: the candidates' sample boxes from
+    :func:`prepare_samples`' samples, their angles off the axis and :func:`_lens_all`'s
+    pixels; the cut ones listed, with the camera-frame points of their dense outlines in
+    ``obuf`` (rows as ``buf``'s; grown when too small).
+
+    Returns ``(raw, seen, cut, n_cut, outline_start, obuf)``: cut box ``j``'s outline
+    takes columns ``outline_start[j]`` to ``outline_start[j + 1]`` of ``obuf``."""
+    n, nb = basis.shape[0], basis.shape[1]
+    m = nb + pillars.shape[1]
+    nc = rot.shape[0]
+    w, h = prm[_W], prm[_H]
+    corner_ray = prm[_CORNER_RAY] != 0.0
+    top_az = top[0]
+    top_last = top_az[top_az.shape[0] - 1]
+    raw = np.zeros((n, nc, m, 4))
+    seen = np.zeros((n, nc, m), dtype=np.bool_)
+    longest = max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0]))
+    elev = np.empty(line_s.shape[0])
+    z_up = np.empty(line_s.shape[0])
+    cut = np.empty((n * nc * m, 3), dtype=np.int64)
+    outline_start = np.zeros(n * nc * m + 1, dtype=np.int64)
+    n_cut = 0
+    _lens_all(buf, n_cand * ks, prm)
+    for j in range(n_cand):
+        i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
+        s0 = j * ks
+        is_body = mo < nb
+        u0, v0, u1, v1 = np.inf, np.inf, -np.inf, -np.inf
+        inside = False
+        line_x, line_z, az = np.nan, np.nan, 0.0
+        for q in range(ks):
+            s = s0 + q
+            u, v = buf[_BUF_U, s], buf[_BUF_V, s]
+            if not is_body:
+                x, z = buf[_BUF_X, s], buf[_BUF_Z, s]
+                flag = int(buf[_BUF_FLAG, s])
+                if flag == _SLIDE_CLEAR:
+                    if corner_ray and (v < 0.0 or v > h):
                         if not (x == line_x and z == line_z):
                             line_x, line_z = x, z
-                            az_known = lim_known = False
-                        if abs(y) <= clear_tan * max(abs(x), abs(z)):
-                            # within the vertical field at any azimuth (|y| < lim): the slide
-                            # leaves the sample where it is
-                            u, v = _project(x, y, z, prm)
-                            if corner_ray and (v < 0.0 or v > h):
-                                if not az_known:
-                                    az, az_known = abs(math.atan2(x, z)), True
-                                if not az <= top_last:
-                                    if x > 0:
-                                        u = max(u, w)
-                                    elif x < 0:
-                                        u = min(u, 0.0)
-                        else:
-                            # slide the sample along its vertical line into the vertical field
-                            if not az_known:
-                                az, az_known = abs(math.atan2(x, z)), True
-                            if not lim_known:
-                                lim = math.hypot(x, z) * _interp(az, top_az, top_tan)
-                                lim_known = True
-                            side = az <= top_last
-                            up = side and y < -lim
-                            down = side and y > lim
-                            if side:
-                                y = min(max(y, -lim), lim)
-                            beyond_corner = (not side) and corner_ray
-                            u, v = _project(x, y, z, prm)
-                            if up:
-                                v = 0.0
-                            if down:
-                                v = h
-                            if beyond_corner and (v < 0.0 or v > h):
-                                if x > 0:
-                                    u = max(u, w)
-                                elif x < 0:
-                                    u = min(u, 0.0)
-                    u0, v0 = min(u0, u), min(v0, v)
-                    u1, v1 = max(u1, u), max(v1, v)
-                    if u >= 0 and u <= w and v >= 0 and v <= h:
-                        inside = True
-                raw[i, c, mo, 0], raw[i, c, mo, 1] = u0, v0
-                raw[i, c, mo, 2], raw[i, c, mo, 3] = u1, v1
-                seen[i, c, mo] = inside
-                cut_side = u0 < 0.0 or u1 > w
-                if inside and (cut_side or (is_body and (v0 < 0.0 or v1 > h))):
-                    if n_cut == outlines.shape[0]:
-                        grown = np.empty((2 * n_cut, pix.shape[0], 2))
-                        grown[:n_cut] = outlines
-                        outlines = grown
-                    cut[n_cut, 0], cut[n_cut, 1], cut[n_cut, 2] = i, c, mo
-                    outl = outlines[n_cut]
-                    k = _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in,
-                                     rot, prm, outl, elev, z_up)  # fmt: skip
-                    outline_len[n_cut] = k
-                    n_cut += 1
-                    batch = 0 if is_body else 1
-                    for q in range(k):
-                        if outl[q, 0] < 0.0 or outl[q, 0] > w:
-                            beyond[batch, 0] = True
-                        if outl[q, 1] < 0.0 or outl[q, 1] > h:
-                            beyond[batch, 1] = True
+                            az = abs(math.atan2(x, z))
+                        if not az <= top_last:
+                            if x > 0:
+                                u = max(u, w)
+                            elif x < 0:
+                                u = min(u, 0.0)
+                else:
+                    # A sample slid to the border lies on it: snap it there exactly
+                    if flag & _SLIDE_UP:
+                        v = 0.0
+                    if flag & _SLIDE_DOWN:
+                        v = h
+                    if flag & _SLIDE_BEYOND and (v < 0.0 or v > h):
+                        if x > 0:
+                            u = max(u, w)
+                        elif x < 0:
+                            u = min(u, 0.0)
+            u0, v0 = min(u0, u), min(v0, v)
+            u1, v1 = max(u1, u), max(v1, v)
+            if u >= 0 and u <= w and v >= 0 and v <= h:
+                inside = True
+        raw[i, c, mo, 0], raw[i, c, mo, 1] = u0, v0
+        raw[i, c, mo, 2], raw[i, c, mo, 3] = u1, v1
+        seen[i, c, mo] = inside
+        cut_side = u0 < 0.0 or u1 > w
+        if inside and (cut_side or (is_body and (v0 < 0.0 or v1 > h))):
+            s0 = outline_start[n_cut]
+            if s0 + longest > obuf.shape[1]:
+                grown = np.empty((obuf.shape[0], 2 * (s0 + longest)))
+                grown[:, :s0] = obuf[:, :s0]
+                obuf = grown
+            cut[n_cut, 0], cut[n_cut, 1], cut[n_cut, 2] = i, c, mo
+            k = _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, obuf,
+                             s0, elev, z_up)  # fmt: skip
+            outline_start[n_cut + 1] = s0 + k
+            n_cut += 1
+    return raw, seen, cut, n_cut, outline_start, obuf
+
+
+@jit
+def finish_boxes(raw, seen, cut, n_cut, outline_start, obuf, depth, nb, cls, gt, pillar_gt,
+                 prm, min_box_px, occlusion_fraction):  # fmt: skip
+    """Phase C of :func:`detect_geometry`: the cut boxes trimmed to their outlines in view
+    (``obuf`` with the outline points' angles off the axis), the occlusion rule and the
+    boxes kept."""
+    n, nc, m = seen.shape
+    w, h = prm[_W], prm[_H]
+    corner_ray = prm[_CORNER_RAY] != 0.0
+    n_points = outline_start[n_cut]
+    pix = np.empty((n_points, 2))  # the outlines' pixels
+    beyond = np.zeros((2, 2), dtype=np.bool_)  # (body, pillar) batch x (u, v)
+    for j in range(n_cut):
+        batch = 0 if cut[j, 2] < nb else 1
+        for s in range(outline_start[j], outline_start[j + 1]):
+            u, v = _lens(obuf[_BUF_X, s], obuf[_BUF_Y, s], obuf[_BUF_Z, s],
+                         obuf[_BUF_THETA, s], prm)  # fmt: skip
+            pix[s, 0], pix[s, 1] = u, v
+            if u < 0.0 or u > w:
+                beyond[batch, 0] = True
+            if v < 0.0 or v > h:
+                beyond[batch, 1] = True
 
     # -- clip to the image; trim the cut boxes to the part of the object in view
     clipped = np.empty((n, nc, m, 4))
@@ -593,7 +702,8 @@ def detect_geometry(
     for j in range(n_cut):
         i, c, mo = cut[j, 0], cut[j, 1], cut[j, 2]
         batch = 0 if mo < nb else 1
-        ok = _outline_box(outlines[j], outline_len[j], w, h, beyond[batch, 0], beyond[batch, 1],
+        s0, s1 = outline_start[j], outline_start[j + 1]
+        ok = _outline_box(pix[s0:s1], s1 - s0, w, h, beyond[batch, 0], beyond[batch, 1],
                           corner_ray, vis)  # fmt: skip
         seen[i, c, mo] = ok
         for e in range(4):
@@ -644,6 +754,116 @@ def detect_geometry(
             kept_raw[j, e] = raw[i, c, mo, e]
     return (out_i[:n_keep].copy(), out_c[:n_keep].copy(), out_m[:n_keep].copy(), kept_cls,
             kept_gt, kept_clip, kept_raw)  # fmt: skip
+
+
+@jit
+def _scalar_atan2(rows, used):
+    """``rows[_BUF_THETA] = atan2(rows[_BUF_THETA], rows[_BUF_Z])`` over the first ``used``
+    columns, by the C library."""
+    for s in range(used):
+        rows[_BUF_THETA, s] = math.atan2(rows[_BUF_THETA, s], rows[_BUF_Z, s])
+
+
+@jit
+def _geometry_scalar_atan2(
+    rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt,
+    prm, rot, mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction,
+    buf, obuf,
+):  # fmt: skip
+    """:func:`detect_geometry`'s phases in one call, with the C library's atan2 in between
+    (for small scenes, where the calls cost more than the scalar atan2s)."""
+    ks = samples.shape[1]
+    depth, basis, cand, n_cand = prepare_samples(
+        rel_pos, size, height, mask, pillars, pillar_mask, prm, rot, mount, samples, top, buf
+    )
+    _scalar_atan2(buf, n_cand * ks)
+    raw, seen, cut, n_cut, start, obuf = project_candidates(
+        buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s, arc_in, obuf
+    )
+    _scalar_atan2(obuf, start[n_cut])
+    kept = finish_boxes(raw, seen, cut, n_cut, start, obuf, depth, rel_pos.shape[1], cls, gt,
+                        pillar_gt, prm, min_box_px, occlusion_fraction)  # fmt: skip
+    return kept, obuf
+
+
+# detect_geometry takes the C library's atan2 inside one kernel call up to this many
+# (observer, camera, object) samples, NumPy's in passes between three calls beyond.
+SCALAR_ATAN2_MAX_SAMPLES = 1024
+
+
+class GeometryWork:
+    """Work arrays of :func:`detect_geometry`, kept from call to call (allocating and first
+    touching them each tick would cost more than filling them)."""
+
+    def __init__(self) -> None:
+        self.samples = np.empty((BUFFER_ROWS, 0))
+        self.outlines = np.empty((BUFFER_ROWS, 256))
+
+    def sample_buffer(self, need: int) -> np.ndarray:
+        """The sample buffer, grown to at least ``need`` columns."""
+        if self.samples.shape[1] < need:
+            self.samples = np.empty((BUFFER_ROWS, need))
+        return self.samples
+
+
+def _numpy_atan2(rows: np.ndarray, used: int) -> None:
+    if used:
+        theta = rows[_BUF_THETA, :used]
+        np.arctan2(theta, rows[_BUF_Z, :used], out=theta)
+
+
+def detect_geometry(
+    rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt,
+    prm, rot, mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction,
+    work: GeometryWork | None = None, numpy_atan2: bool | None = None,
+):  # fmt: skip
+    """The boxes a noise-free detector keeps, in the NumPy path's order (observer, camera,
+    object: bodies then pillars).
+
+    ``prm``: camera parameters (slots ``_FX`` ...); ``rot`` ``(C, 3, 3)``: body to camera,
+    transposed; ``mount`` ``(C,)`` camera azimuths; ``samples`` ``(5, K)``: the silhouette
+    sample coefficients (ellipsoid cos, sin; pillar across, height code, towards); ``top``
+    ``(2, T)``: top border azimuth and tangent table; ``dense`` ``(2, 32)``: cos, sin of
+    the cut-body outline; ``line_s``, ``arc_in``: pillar-outline parameters; ``work``: the
+    work arrays to reuse (new ones when None).
+
+    Every projected point's angle off the camera axis, ``atan2(hypot(x, y), z)``, is taken
+    between the kernels (:func:`prepare_samples`, :func:`project_candidates`,
+    :func:`finish_boxes`) in one NumPy pass over all silhouette samples and one over all
+    cut-box outline points: NumPy's vectorised ``arctan2`` costs a fraction of the scalar
+    one, and the projected points then equal the NumPy path's bit for bit (same operations
+    in the same order otherwise). ``numpy_atan2`` False (default: False up to
+    ``SCALAR_ATAN2_MAX_SAMPLES`` samples) runs the kernels in one call with the C library's
+    atan2 instead, which is faster for a few samples.
+
+    Returns ``(observer, camera, object, class, truth, clipped box, unclipped box)`` of the
+    kept boxes, boxes as edges ``[u0, v0, u1, v1]``; the unclipped box has the edges that
+    the border trimming moved into view in their new place.
+    """
+    work = GeometryWork() if work is None else work
+    ks = samples.shape[1]
+    need = rel_pos.shape[0] * rot.shape[0] * (rel_pos.shape[1] + pillars.shape[1]) * ks
+    buf = work.sample_buffer(need)
+    if numpy_atan2 is None:
+        numpy_atan2 = need > SCALAR_ATAN2_MAX_SAMPLES
+    if not numpy_atan2:
+        kept, work.outlines = _geometry_scalar_atan2(
+            rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt, prm, rot,
+            mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction, buf,
+            work.outlines,
+        )  # fmt: skip
+        return kept
+    depth, basis, cand, n_cand = prepare_samples(
+        rel_pos, size, height, mask, pillars, pillar_mask, prm, rot, mount, samples, top, buf
+    )
+    _numpy_atan2(buf, n_cand * ks)
+    raw, seen, cut, n_cut, start, work.outlines = project_candidates(
+        buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s, arc_in,
+        work.outlines,
+    )  # fmt: skip
+    _numpy_atan2(work.outlines, int(start[n_cut]))
+    return finish_boxes(raw, seen, cut, n_cut, start, work.outlines, depth, rel_pos.shape[1],
+                        cls, gt, pillar_gt, prm, min_box_px, occlusion_fraction)  # fmt: skip
 
 
 @jit
@@ -803,9 +1023,25 @@ class CompiledDetectorKernels:
         self._arc_in = np.arange(1, synthetic._ARC_SAMPLES + 1) / (synthetic._ARC_SAMPLES + 1)
         self._hi = np.ascontiguousarray(detector._hi, dtype=float)
         self._no_draws = np.zeros(0)
+        self._work = GeometryWork()
         self._no_eps = np.zeros((0, 4))
         self._noise_seen: DetectorNoise | None = None
         self._noise_vec = np.zeros(6)
+
+    def geometry(
+        self, detector: SyntheticDetector, scene: Scene, numpy_atan2: bool | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """:func:`detect_geometry` of ``scene``: the noise-free boxes ``detector`` keeps."""
+        config = detector.config
+        f64, i64, flag, c = np.float64, np.int64, np.bool_, np.ascontiguousarray
+        return detect_geometry(
+            c(scene.rel_pos, f64), c(scene.size, f64), c(scene.height, f64),
+            c(scene.mask, flag), c(scene.cls, i64), c(scene.gt, i64), c(scene.pillars, f64),
+            c(scene.pillar_mask, flag), c(scene.pillar_gt, i64), self._prm, self._rot,
+            self._mount, self._samples, self._top, self._dense, self._line_s, self._arc_in,
+            float(config.noise.min_box_px), float(config.occlusion_drop_fraction), self._work,
+            numpy_atan2,
+        )  # fmt: skip
 
     def detect(
         self, detector: SyntheticDetector, scene: Scene, rng: np.random.Generator | None,
@@ -815,14 +1051,8 @@ class CompiledDetectorKernels:
         checked ``rng``)."""
         config = detector.config
         noise = config.noise
-        f64, i64, flag, c = np.float64, np.int64, np.bool_, np.ascontiguousarray
-        ii, cc, mm, cls, gt, clip, raw = detect_geometry(
-            c(scene.rel_pos, f64), c(scene.size, f64), c(scene.height, f64),
-            c(scene.mask, flag), c(scene.cls, i64), c(scene.gt, i64), c(scene.pillars, f64),
-            c(scene.pillar_mask, flag), c(scene.pillar_gt, i64), self._prm, self._rot,
-            self._mount, self._samples, self._top, self._dense, self._line_s, self._arc_in,
-            float(noise.min_box_px), float(config.occlusion_drop_fraction),
-        )  # fmt: skip
+        c, f64 = np.ascontiguousarray, np.float64
+        ii, cc, mm, cls, gt, clip, raw = self.geometry(detector, scene)
         k = ii.shape[0]
         if exact or not k:
             u_draw, eps = self._no_draws, self._no_eps
