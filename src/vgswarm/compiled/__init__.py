@@ -110,8 +110,9 @@ def compile_once(say: Callable[[str], None] | None = None) -> None:
 def jit(fn: F) -> F:
     """Compile ``fn`` with the project's Numba settings.
 
-    ``cache=True``: compiled once per machine and source version (:func:`cache_dir`; loading
-    takes about a second afterwards). ``error_model="numpy"``: a division by zero gives inf
+    ``cache=True``: compiled once per machine and source version (:func:`cache_dir`, which
+    becomes ``numba.config.CACHE_DIR`` for the whole process; loading takes about a second
+    afterwards). ``error_model="numpy"``: a division by zero gives inf
     or NaN as in NumPy instead of raising. No ``fastmath`` and no ``parallel``: results must
     not depend on the compiler's reassociation or the number of threads.
     """
