@@ -67,25 +67,15 @@ def _lens(x, y, z, theta, prm):
 
 
 @jit
-def _lens_all(buf, used, prm):
-    """:func:`_lens` of the first ``used`` samples of a detect_geometry buffer, into its
-    rows ``_BUF_U``, ``_BUF_V`` (the f-theta lens in a loop the compiler vectorises)."""
-    xs, ys, zs, ts = buf[_BUF_X], buf[_BUF_Y], buf[_BUF_Z], buf[_BUF_THETA]
-    us, vs = buf[_BUF_U], buf[_BUF_V]
-    if prm[_LENS] != 0.0:
-        for s in range(used):
-            us[s], vs[s] = _lens(xs[s], ys[s], zs[s], ts[s], prm)
-        return
-    cx, cy, fx, fy = prm[_CX], prm[_CY], prm[_FX], prm[_FY]
-    for s in range(used):
-        x, y, z = xs[s], ys[s], zs[s]
-        rxy = math.sqrt(x * x + y * y)
-        behind = (rxy <= 1e-12 * abs(z)) & (z < 0)
-        x = 1.0 if behind else x
-        rxy = 1.0 if behind else rxy
-        scale = ts[s] / max(rxy, 1e-300)
-        us[s] = cx + fx * scale * x
-        vs[s] = cy + fy * scale * y
+def _lens_f_theta(x, y, z, theta, cx, cy, fx, fy):
+    """:func:`_lens` of the f-theta lens (``rho = theta``), the same operations without
+    branches."""
+    rxy = math.sqrt(x * x + y * y)
+    behind = (rxy <= 1e-12 * abs(z)) & (z < 0)
+    x = 1.0 if behind else x
+    rxy = 1.0 if behind else rxy
+    scale = theta / max(rxy, 1e-300)
+    return cx + fx * scale * x, cy + fy * scale * y
 
 
 @jit
@@ -420,8 +410,8 @@ def occlusion_free(box, present, depth, fraction):
 # silhouette sample's camera-frame x, y (slid into view for pillars), z, then atan2's first
 # argument hypot(x, y) that the NumPy pass overwrites with the angle off the axis, and the
 # pillar samples' flags (_SLIDE_*).
-_BUF_X, _BUF_Y, _BUF_Z, _BUF_THETA, _BUF_FLAG, _BUF_U, _BUF_V = range(7)
-BUFFER_ROWS = 7
+_BUF_X, _BUF_Y, _BUF_Z, _BUF_THETA, _BUF_FLAG = range(5)
+BUFFER_ROWS = 5
 # Pillar-sample flags: within the vertical field (not slid), slid to the top border, slid to
 # the bottom border, beyond the top border table's azimuth on a lens whose corners see.
 _SLIDE_CLEAR, _SLIDE_UP, _SLIDE_DOWN, _SLIDE_BEYOND = 1, 2, 4, 8
@@ -589,9 +579,9 @@ def prepare_samples(
 def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s,
                        arc_in, obuf):  # fmt: skip
     """Phase B of :func:`detect_geometry`: the candidates' sample boxes from
-    :func:`prepare_samples`' samples, their angles off the axis and :func:`_lens_all`'s
-    pixels; the cut ones listed, with the camera-frame points of their dense outlines in
-    ``obuf`` (rows as ``buf``'s; grown when too small).
+    :func:`prepare_samples`' samples and their angles off the axis, projected as
+    :func:`_lens` does; the cut ones listed, with the camera-frame points of their dense
+    outlines in ``obuf`` (rows as ``buf``'s; grown when too small).
 
     Returns ``(raw, seen, cut, n_cut, outline_start, obuf)``: cut box ``j``'s outline
     takes columns ``outline_start[j]`` to ``outline_start[j + 1]`` of ``obuf``."""
@@ -599,6 +589,8 @@ def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, den
     m = nb + pillars.shape[1]
     nc = rot.shape[0]
     w, h = prm[_W], prm[_H]
+    cx, cy, fx, fy = prm[_CX], prm[_CY], prm[_FX], prm[_FY]
+    f_theta = prm[_LENS] == 0.0
     corner_ray = prm[_CORNER_RAY] != 0.0
     top_az = top[0]
     top_last = top_az[top_az.shape[0] - 1]
@@ -607,23 +599,42 @@ def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, den
     longest = max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0]))
     elev = np.empty(line_s.shape[0])
     z_up = np.empty(line_s.shape[0])
-    cut = np.empty((n * nc * m, 3), dtype=np.int64)
-    outline_start = np.zeros(n * nc * m + 1, dtype=np.int64)
+    cut = np.empty((n_cand, 3), dtype=np.int64)  # at most every candidate is cut
+    outline_start = np.empty(n_cand + 1, dtype=np.int64)
+    outline_start[0] = 0
     n_cut = 0
-    _lens_all(buf, n_cand * ks, prm)
+    used = n_cand * ks
+    # Row views indexed by the (non-negative) loop counters: no wrap-around checks, and the
+    # samples are projected right where they are read instead of in a pass of their own
+    xs, ys, zs = buf[_BUF_X, :used], buf[_BUF_Y, :used], buf[_BUF_Z, :used]
+    ts, flags = buf[_BUF_THETA, :used], buf[_BUF_FLAG, :used]
     for j in range(n_cand):
         i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
         s0 = j * ks
         is_body = mo < nb
         u0, v0, u1, v1 = np.inf, np.inf, -np.inf, -np.inf
         inside = False
-        line_x, line_z, az = np.nan, np.nan, 0.0
-        for q in range(ks):
-            s = s0 + q
-            u, v = buf[_BUF_U, s], buf[_BUF_V, s]
-            if not is_body:
-                x, z = buf[_BUF_X, s], buf[_BUF_Z, s]
-                flag = int(buf[_BUF_FLAG, s])
+        if is_body:
+            # the common case in a loop without branches
+            for q in range(ks):
+                s = s0 + q
+                if f_theta:
+                    u, v = _lens_f_theta(xs[s], ys[s], zs[s], ts[s], cx, cy, fx, fy)
+                else:
+                    u, v = _lens(xs[s], ys[s], zs[s], ts[s], prm)
+                u0, v0 = min(u0, u), min(v0, v)
+                u1, v1 = max(u1, u), max(v1, v)
+                inside |= (u >= 0) & (u <= w) & (v >= 0) & (v <= h)
+        else:
+            line_x, line_z, az = np.nan, np.nan, 0.0
+            for q in range(ks):
+                s = s0 + q
+                x, z = xs[s], zs[s]
+                if f_theta:
+                    u, v = _lens_f_theta(x, ys[s], z, ts[s], cx, cy, fx, fy)
+                else:
+                    u, v = _lens(x, ys[s], z, ts[s], prm)
+                flag = int(flags[s])
                 if flag == _SLIDE_CLEAR:
                     if corner_ray and (v < 0.0 or v > h):
                         if not (x == line_x and z == line_z):
@@ -645,25 +656,28 @@ def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, den
                             u = max(u, w)
                         elif x < 0:
                             u = min(u, 0.0)
-            u0, v0 = min(u0, u), min(v0, v)
-            u1, v1 = max(u1, u), max(v1, v)
-            if u >= 0 and u <= w and v >= 0 and v <= h:
-                inside = True
+                u0, v0 = min(u0, u), min(v0, v)
+                u1, v1 = max(u1, u), max(v1, v)
+                inside |= (u >= 0) & (u <= w) & (v >= 0) & (v <= h)
         raw[i, c, mo, 0], raw[i, c, mo, 1] = u0, v0
         raw[i, c, mo, 2], raw[i, c, mo, 3] = u1, v1
         seen[i, c, mo] = inside
         cut_side = u0 < 0.0 or u1 > w
         if inside and (cut_side or (is_body and (v0 < 0.0 or v1 > h))):
-            s0 = outline_start[n_cut]
-            if s0 + longest > obuf.shape[1]:
-                grown = np.empty((obuf.shape[0], 2 * (s0 + longest)))
-                grown[:, :s0] = obuf[:, :s0]
-                obuf = grown
             cut[n_cut, 0], cut[n_cut, 1], cut[n_cut, 2] = i, c, mo
-            k = _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, obuf,
-                             s0, elev, z_up)  # fmt: skip
-            outline_start[n_cut + 1] = s0 + k
             n_cut += 1
+    # The cut boxes' outlines in a loop of their own, which keeps the rare outline code out
+    # of the loop above
+    for j in range(n_cut):
+        i, c, mo = cut[j, 0], cut[j, 1], cut[j, 2]
+        s0 = outline_start[j]
+        if s0 + longest > obuf.shape[1]:
+            grown = np.empty((obuf.shape[0], 2 * (s0 + longest)))
+            grown[:, :s0] = obuf[:, :s0]
+            obuf = grown
+        k = _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, obuf, s0,
+                         elev, z_up)  # fmt: skip
+        outline_start[j + 1] = s0 + k
     return raw, seen, cut, n_cut, outline_start, obuf
 
 
