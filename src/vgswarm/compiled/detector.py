@@ -446,7 +446,7 @@ def prepare_samples(
     # -- per observer: each object's silhouette samples, depth, angular half-width and
     # visibility, then its samples in the cameras it may appear in (one observer at a time,
     # so that its samples are still in cache)
-    pts = np.empty((m, ks, 3))  # of the current observer
+    pts = np.empty((m, 3, ks))  # of the current observer: x, y, z rows, samples contiguous
     depth = np.empty((n, m))
     half = np.empty(m)
     exists = np.zeros(m, dtype=np.bool_)
@@ -485,9 +485,9 @@ def prepare_samples(
             basis[i, b, 2, 0], basis[i, b, 2, 1], basis[i, b, 2, 2] = e2x, e2y, e2z
             for q in range(ks):
                 cs, sn = samples[0, q], samples[1, q]
-                pts[b, q, 0] = ox + cs * e1x + sn * e2x
-                pts[b, q, 1] = oy + cs * e1y + sn * e2y
-                pts[b, q, 2] = oz + cs * e1z + sn * e2z
+                pts[b, 0, q] = ox + cs * e1x + sn * e2x
+                pts[b, 1, q] = oy + cs * e1y + sn * e2y
+                pts[b, 2, q] = oz + cs * e1z + sn * e2z
             dist = math.sqrt(cx_ * cx_ + cy_ * cy_ + cz_ * cz_)
             depth[i, b] = dist
             half[b] = math.asin(min(size[i, b] * 0.5 / max(dist, 1e-9), 1.0))
@@ -508,16 +508,19 @@ def prepare_samples(
             z_eye = min(max(0.0, z0), z1)
             for q in range(ks):
                 ca, cc_ = samples[2, q], samples[4, q]
-                pts[mo, q, 0] = ox + ca * ax + cc_ * wx
-                pts[mo, q, 1] = oy + ca * ay + cc_ * wy
+                pts[mo, 0, q] = ox + ca * ax + cc_ * wx
+                pts[mo, 1, q] = oy + ca * ay + cc_ * wy
                 code = samples[3, q]
-                pts[mo, q, 2] = z0 if code == 0.0 else (z_eye if code == 1.0 else z1)
+                pts[mo, 2, q] = z0 if code == 0.0 else (z_eye if code == 1.0 else z1)
             depth[i, mo] = math.hypot(px, py) - r
             half[mo] = math.asin(cos_g)
             exists[mo] = pillar_mask[i, p] and p_out
             bearing[mo] = math.atan2(px, py)
 
         for c in range(nc):
+            r00, r01, r02 = rot[c, 0, 0], rot[c, 0, 1], rot[c, 0, 2]
+            r10, r11, r12 = rot[c, 1, 0], rot[c, 1, 1], rot[c, 1, 2]
+            r20, r21, r22 = rot[c, 2, 0], rot[c, 2, 1], rot[c, 2, 2]
             for mo in range(m):
                 if not exists[mo]:
                     continue
@@ -528,13 +531,20 @@ def prepare_samples(
                 s0 = n_cand * ks
                 n_cand += 1
                 if mo < nb:
+                    # _rotate with the rotation in registers (the stores to buf might alias
+                    # rot as far as the compiler knows), into slices indexed from 0
+                    # (rows of contiguous samples that the compiler vectorises; no flags,
+                    # project_candidates reads them for pillars only)
+                    pxs, pys, pzs = pts[mo, 0], pts[mo, 1], pts[mo, 2]
+                    bx, by = buf[_BUF_X, s0 : s0 + ks], buf[_BUF_Y, s0 : s0 + ks]
+                    bz, bt = buf[_BUF_Z, s0 : s0 + ks], buf[_BUF_THETA, s0 : s0 + ks]
                     for q in range(ks):
-                        x, y, z = _rotate(pts[mo, q, 0], pts[mo, q, 1], pts[mo, q, 2],
-                                          rot, c)  # fmt: skip
-                        s = s0 + q
-                        buf[_BUF_X, s], buf[_BUF_Y, s], buf[_BUF_Z, s] = x, y, z
-                        buf[_BUF_THETA, s] = math.sqrt(x * x + y * y)
-                        buf[_BUF_FLAG, s] = 0.0
+                        px, py, pz = pxs[q], pys[q], pzs[q]
+                        x = px * r00 + py * r10 + pz * r20
+                        y = px * r01 + py * r11 + pz * r21
+                        z = px * r02 + py * r12 + pz * r22
+                        bx[q], by[q], bz[q] = x, y, z
+                        bt[q] = math.sqrt(x * x + y * y)
                     continue
                 # Consecutive pillar samples on one vertical line share x and z exactly (the
                 # rotations leave z out of them): its azimuth and slide limit are computed
@@ -542,7 +552,7 @@ def prepare_samples(
                 line_x, line_z, az, lim = np.nan, np.nan, 0.0, 0.0
                 az_known = lim_known = False
                 for q in range(ks):
-                    x, y, z = _rotate(pts[mo, q, 0], pts[mo, q, 1], pts[mo, q, 2],
+                    x, y, z = _rotate(pts[mo, 0, q], pts[mo, 1, q], pts[mo, 2, q],
                                       rot, c)  # fmt: skip
                     if not (x == line_x and z == line_z):
                         line_x, line_z = x, z
