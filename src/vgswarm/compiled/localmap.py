@@ -287,10 +287,10 @@ def _merge_edges(f, r, o0, o1, rp, ri):
 
 
 @jit
-def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri):
-    """:meth:`LocalMap._deduplicate` of one drone's rows ``lo:hi``."""
+def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup):
+    """:meth:`LocalMap._deduplicate` of one drone's rows ``lo:hi``; ``ci`` and
+    ``pillar_dup`` are work arrays of at least ``hi - lo`` (rows and columns)."""
     nc = ri[RI_NCAM]
-    ci = np.empty(hi - lo, dtype=np.int64)
     nci = 0
     for r in range(lo, hi):
         if side[r] >= lp[LP_U_OVERLAP]:
@@ -298,7 +298,9 @@ def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri):
             nci += 1
     if nci < 2:
         return
-    pillar_dup = np.zeros((nci, nci), dtype=np.bool_)
+    for a in range(nci):
+        for b in range(nci):
+            pillar_dup[a, b] = False
     any_pillar = False
     for a in range(nci):
         ra = ci[a]
@@ -432,11 +434,12 @@ def _lsap(cost):
 
 
 @jit
-def _assign(allowed, cost, nk, nt, col, taken):
+def _assign(allowed, cost, nk, nt, col, taken, rows, cols):
     """:func:`vgswarm.perception.localmap._assign` for one drone: ``col[:nk]`` the object
-    of each box (-1: none), ``taken[:nt]`` which objects got one."""
-    rows = np.zeros(nk, dtype=np.int64)
-    cols = np.zeros(nt, dtype=np.int64)
+    of each box (-1: none), ``taken[:nt]`` which objects got one (``rows``, ``cols``: work
+    arrays of at least ``nk`` / ``nt``)."""
+    rows[:nk] = 0
+    cols[:nt] = 0
     for k in range(nk):
         for t in range(nt):
             if allowed[k, t]:
@@ -456,8 +459,8 @@ def _assign(allowed, cost, nk, nt, col, taken):
                     col[k] = t
                     taken[t] = True
         return
-    r_idx = np.nonzero(rows > 0)[0]
-    c_idx = np.nonzero(cols > 0)[0]
+    r_idx = np.nonzero(rows[:nk] > 0)[0]
+    c_idx = np.nonzero(cols[:nt] > 0)[0]
     sub = np.empty((r_idx.size, c_idx.size))
     for a in range(r_idx.size):
         for b in range(c_idx.size):
@@ -472,11 +475,17 @@ def _assign(allowed, cost, nk, nt, col, taken):
 
 
 @jit
-def _associate(store, i, f, rows, nk, lp, match):
+def _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi):
     """Box-to-object association of drone ``i``'s kept rows ``rows[:nk]``: ``match[row]`` the
-    slot of the object each box updates (-1: none)."""
+    slot of the object each box updates (-1: none).
+
+    The work arrays (reused from drone to drone): ``work`` ``(3, K, T)`` floats (IoU, its
+    cost, gap), ``wb`` ``(4, K, T)`` bools (same class, near, allowed; row 0 of the fourth:
+    objects taken), ``wf`` ``(17, T)`` floats (per object), ``wi`` ``(5, max(K, T))`` ints,
+    for ``K >= 1`` boxes and ``T`` slots.
+    """
     t_max = store.shape[1] - 1
-    slots = np.empty(t_max, dtype=np.int64)
+    slots = wi[0]
     na = 0
     for t in range(t_max):
         if store[i, t, ACT] > 0:
@@ -484,14 +493,23 @@ def _associate(store, i, f, rows, nk, lp, match):
             na += 1
     if na == 0 or nk == 0:
         return
-    iou = np.zeros((nk, na))
-    gap = np.full((nk, na), np.inf)
-    same = np.zeros((nk, na), dtype=np.bool_)
-    near = np.zeros((nk, na), dtype=np.bool_)
-    allowed = np.zeros((nk, na), dtype=np.bool_)
+    iou, cost, gap = work[0], work[1], work[2]
+    same, near, allowed = wb[0], wb[1], wb[2]
     # Per object: what the pillar gates need (LocalMap._pillar_gap).
-    az_t, d_t, r_t = np.empty(na), np.empty(na), np.empty(na)
-    across_gate, along_gate, gam = np.empty(na), np.empty(na), np.empty(na)
+    az_t, d_t, r_t = wf[0], wf[1], wf[2]
+    across_gate, along_gate, gam = wf[3], wf[4], wf[5]
+    # The objects' columns the pairs read, gathered once (contiguous, and not reloaded for
+    # every box: the writes to the pair tables could alias the store).
+    cls_t, cam_t, gate_t = wf[6], wf[7], wf[8]
+    bx_t, by_t, bw_t, bh_t, barea_t = wf[9], wf[10], wf[11], wf[12], wf[13]
+    px_t, py_t, pz_t = wf[14], wf[15], wf[16]
+    for q in range(na):
+        tr = store[i, slots[q]]
+        cls_t[q], cam_t[q] = tr[CLS], tr[CAM]
+        gate_t[q] = lp[LP_GATE_ABS] + lp[LP_GATE_REL] * tr[D]
+        bx_t[q], by_t[q], bw_t[q], bh_t[q] = tr[BOX], tr[BOX + 1], tr[BOX + 2], tr[BOX + 3]
+        barea_t[q] = tr[BOX + 2] * tr[BOX + 3]
+        px_t[q], py_t[q], pz_t[q] = tr[POS], tr[POS + 1], tr[POS + 2]
     for q in range(na):
         tr = store[i, slots[q]]
         # Only pillar boxes read these, and only against pillars (same class): the other
@@ -504,39 +522,47 @@ def _associate(store, i, f, rows, nk, lp, match):
         across_gate[q] = lp[LP_ACROSS_M] + lp[LP_ACROSS_REL] * d_t[q]
         along_gate[q] = lp[LP_RANGE_M] + lp[LP_RANGE_REL] * d_t[q]
         gam[q] = math.asin(fmin(r_t[q] / d_t[q], 0.999))
+    iou_min = lp[LP_IOU_MIN]
     for k in range(nk):
         r = rows[k]
-        g_obs = f[r, FCLS] == CLASS_OBSTACLE
+        f_cls, f_cam = f[r, FCLS], f[r, FCAM]
+        g_obs = f_cls == CLASS_OBSTACLE
         g_cut = g_obs and f[r, FREL] <= 0
         az = math.atan2(f[r, FBEAR], f[r, FBEAR + 1]) if g_obs else 0.0
+        fb0, fb1, fb2, fb3 = f[r, FBOX], f[r, FBOX + 1], f[r, FBOX + 2], f[r, FBOX + 3]
+        ah2, ah3 = fb2 * 0.5, fb3 * 0.5
+        f_area = fb2 * fb3
+        use_r = f[r, FCUT] > 0 and not f[r, FCUT + 1] > 0
+        edge = f[r, FAZ + 1] if use_r else f[r, FAZ]
+        by_radius = f[r, FGROUND] <= 0
+        f_sin, f_dist = fmax(f[r, FSIN], 1e-3), f[r, FDIST]
         for q in range(na):
-            tr = store[i, slots[q]]
+            iou[k, q] = 0.0
+            gap[k, q] = np.inf
+            same[k, q] = near[k, q] = allowed[k, q] = False
             # Gaps only matter between boxes and objects of one class: elsewhere neither
             # pass of the assignment can pair them.
-            if not f[r, FCLS] == tr[CLS]:
+            if not f_cls == cls_t[q]:
                 continue
             same[k, q] = True
-            if f[r, FCAM] == tr[CAM]:
-                ah2, ah3 = f[r, FBOX + 2] * 0.5, f[r, FBOX + 3] * 0.5
-                bh2, bh3 = tr[BOX + 2] * 0.5, tr[BOX + 3] * 0.5
-                lo0 = fmax(f[r, FBOX] - ah2, tr[BOX] - bh2)
-                lo1 = fmax(f[r, FBOX + 1] - ah3, tr[BOX + 1] - bh3)
-                hi0 = fmin(f[r, FBOX] + ah2, tr[BOX] + bh2)
-                hi1 = fmin(f[r, FBOX + 1] + ah3, tr[BOX + 1] + bh3)
+            if f_cam == cam_t[q]:
+                bh2, bh3 = bw_t[q] * 0.5, bh_t[q] * 0.5
+                lo0 = fmax(fb0 - ah2, bx_t[q] - bh2)
+                lo1 = fmax(fb1 - ah3, by_t[q] - bh3)
+                hi0 = fmin(fb0 + ah2, bx_t[q] + bh2)
+                hi1 = fmin(fb1 + ah3, by_t[q] + bh3)
                 inter = fmax(hi0 - lo0, 0.0) * fmax(hi1 - lo1, 0.0)
-                union = f[r, FBOX + 2] * f[r, FBOX + 3] + tr[BOX + 2] * tr[BOX + 3] - inter
+                union = f_area + barea_t[q] - inter
                 v = inter / union
                 iou[k, q] = v if v >= 0.0 else 0.0
             if g_cut:
-                use_r = f[r, FCUT] > 0 and not f[r, FCUT + 1] > 0
-                edge = f[r, FAZ + 1] if use_r else f[r, FAZ]
                 pred = az_t[q] + (gam[q] if use_r else -gam[q])
                 gap[k, q] = d_t[q] * abs(_wrap(edge - pred)) / across_gate[q]
             elif g_obs:
-                if f[r, FGROUND] <= 0 and r_t[q] > 0:
-                    d = r_t[q] / fmax(f[r, FSIN], 1e-3)
+                if by_radius and r_t[q] > 0:
+                    d = r_t[q] / f_sin
                 else:
-                    d = f[r, FDIST]
+                    d = f_dist
                 along = abs(d - d_t[q]) / along_gate[q]
                 if along > 1.0:
                     gap[k, q] = along  # beyond the gate whatever the bearing says
@@ -544,25 +570,42 @@ def _associate(store, i, f, rows, nk, lp, match):
                     across = d_t[q] * abs(_wrap(az - az_t[q]))
                     gap[k, q] = fmax(across / across_gate[q], along)
             else:
-                ss = 0.0
-                for j in range(3):
-                    dj = f[r, FPOS + j] - tr[POS + j]
-                    ss += dj * dj
-                gap[k, q] = math.sqrt(ss) / (lp[LP_GATE_ABS] + lp[LP_GATE_REL] * tr[D])
+                # The first pass pairs other classes by IoU alone: their gaps are only read
+                # by the second pass, for boxes left over (below).
+                allowed[k, q] = iou[k, q] >= iou_min
+            if g_obs:
+                near[k, q] = gap[k, q] <= 1.0
+                allowed[k, q] = iou[k, q] >= iou_min and near[k, q]
+            # the assignment reads the costs of allowed pairs only
+            cost[k, q] = 1.0 - iou[k, q]
+    col, col2, cnt_r, cnt_c = wi[1], wi[2], wi[3], wi[4]
+    taken = wb[3, 0]
+    _assign(allowed, cost, nk, na, col, taken, cnt_r, cnt_c)
+    # Then by position among what is left: a move to another camera or a reappearance. The
+    # second pass reads the gaps of same-class pairs of a box and an object both left over
+    # only; those of the classes the first pass skipped are computed now.
+    for k in range(nk):
+        r = rows[k]
+        if col[k] >= 0 or f[r, FCLS] == CLASS_OBSTACLE:
+            continue
+        fp0, fp1, fp2 = f[r, FPOS], f[r, FPOS + 1], f[r, FPOS + 2]
+        for q in range(na):
+            if not same[k, q] or taken[q]:
+                continue
+            d0, d1, d2 = fp0 - px_t[q], fp1 - py_t[q], fp2 - pz_t[q]
+            ss = 0.0
+            ss += d0 * d0
+            ss += d1 * d1
+            ss += d2 * d2
+            gap[k, q] = math.sqrt(ss) / gate_t[q]
             near[k, q] = gap[k, q] <= 1.0
-            allowed[k, q] = iou[k, q] >= lp[LP_IOU_MIN] and (near[k, q] or not g_obs)
-    col = np.empty(nk, dtype=np.int64)
-    taken = np.empty(na, dtype=np.bool_)
-    _assign(allowed, 1.0 - iou, nk, na, col, taken)
-    # Then by position among what is left: a move to another camera or a reappearance.
     any_pos = False
     for k in range(nk):
         for q in range(na):
             allowed[k, q] = same[k, q] and near[k, q] and col[k] < 0 and not taken[q]
             any_pos |= allowed[k, q]
     if any_pos:
-        col2 = np.empty(nk, dtype=np.int64)
-        _assign(allowed, gap, nk, na, col2, taken)
+        _assign(allowed, gap, nk, na, col2, taken, cnt_r, cnt_c)
         for k in range(nk):
             if col[k] < 0:
                 col[k] = col2[k]
@@ -640,11 +683,11 @@ def _write(store, i, t, f, r, is_new, new_id, lp, filter_depth):
 
 
 @jit
-def _drop_duplicate_pillars(store, i, lp):
-    """:meth:`LocalMap._drop_duplicate_pillars` for drone ``i``."""
+def _drop_duplicate_pillars(store, i, lp, az, drop):
+    """:meth:`LocalMap._drop_duplicate_pillars` for drone ``i`` (``az``, ``drop``: work
+    arrays of the slots)."""
     t_max = store.shape[1] - 1
     st = store[i]
-    az = np.empty(t_max)
     n_seen = n_stale = 0
     for a in range(t_max):
         if st[a, ACT] > 0 and st[a, CLS] == CLASS_OBSTACLE:
@@ -655,7 +698,7 @@ def _drop_duplicate_pillars(store, i, lp):
                 n_stale += 1
     if n_seen == 0 or n_stale == 0:
         return
-    drop = np.zeros(t_max, dtype=np.bool_)
+    drop[:] = False
     for a in range(t_max):
         if not (st[a, ACT] > 0 and st[a, CLS] == CLASS_OBSTACLE and st[a, LOST] == 0):
             continue
@@ -724,6 +767,16 @@ def step_kernel(
             first[drone[r] + 1] += 1
         for i in range(n):
             first[i + 1] += first[i]
+        max_k = 1
+        for i in range(n):
+            max_k = max(max_k, first[i + 1] - first[i])
+        # Work arrays for every drone's de-duplication and association (allocated once)
+        ci = np.empty(max_k, dtype=np.int64)
+        pillar_dup = np.empty((max_k, max_k), dtype=np.bool_)
+        work = np.empty((3, max_k, t_max))
+        wb = np.empty((4, max_k, t_max), dtype=np.bool_)
+        wf = np.empty((17, t_max))
+        wi = np.empty((5, max(max_k, t_max)), dtype=np.int64)
         keep = np.ones(m, dtype=np.bool_)
         match = np.full(m, -1, dtype=np.int64)
         rows = np.empty(m, dtype=np.int64)
@@ -731,13 +784,13 @@ def step_kernel(
         room_all = True
         for i in range(n):
             lo, hi = first[i], first[i + 1]
-            _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri)
+            _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup)
             nk = 0
             for r in range(lo, hi):
                 if keep[r]:
                     rows[nk] = r
                     nk += 1
-            _associate(store, i, f, rows, nk, lp, match)
+            _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi)
             for q in range(nk):
                 r = rows[q]
                 g_cut = f[r, FCLS] == CLASS_OBSTACLE and f[r, FREL] <= 0
@@ -806,8 +859,10 @@ def step_kernel(
                 _write(store, i, take_t[q], f, take_r[q], True, counters[C_NEXT_ID], lp,
                        filter_depth)  # fmt: skip
                 counters[C_NEXT_ID] += 1
+        az_w = np.empty(t_max)
+        drop_w = np.empty(t_max, dtype=np.bool_)
         for i in range(n):
-            _drop_duplicate_pillars(store, i, lp)
+            _drop_duplicate_pillars(store, i, lp, az_w, drop_w)
     lost_frames, confirm = li[LI_LOST_FRAMES], li[LI_CONFIRM]
     for i in range(n):
         for t in range(t_max):
