@@ -481,7 +481,7 @@ def _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi):
 
     The work arrays (reused from drone to drone): ``work`` ``(3, K, T)`` floats (IoU, its
     cost, gap), ``wb`` ``(4, K, T)`` bools (same class, near, allowed; row 0 of the fourth:
-    objects taken), ``wf`` ``(17, T)`` floats (per object), ``wi`` ``(5, max(K, T))`` ints,
+    objects taken), ``wf`` ``(>= 17, T)`` floats (per object), ``wi`` ``(>= 5, max(K, T))`` ints,
     for ``K >= 1`` boxes and ``T`` slots.
     """
     t_max = store.shape[1] - 1
@@ -767,16 +767,17 @@ def step_kernel(
             first[drone[r] + 1] += 1
         for i in range(n):
             first[i + 1] += first[i]
-        max_k = 1
+        max_k = 2
         for i in range(n):
             max_k = max(max_k, first[i + 1] - first[i])
-        # Work arrays for every drone's de-duplication and association (allocated once)
-        ci = np.empty(max_k, dtype=np.int64)
+        # Work arrays for every drone's de-duplication, association and pillar check
+        # (allocated once a tick; the last rows of wi, wf and wb[3] serve the other steps)
         pillar_dup = np.empty((max_k, max_k), dtype=np.bool_)
         work = np.empty((3, max_k, t_max))
         wb = np.empty((4, max_k, t_max), dtype=np.bool_)
-        wf = np.empty((17, t_max))
-        wi = np.empty((5, max(max_k, t_max)), dtype=np.int64)
+        wf = np.empty((18, t_max))
+        wi = np.empty((6, max(max_k, t_max)), dtype=np.int64)
+        ci = wi[5]
         keep = np.ones(m, dtype=np.bool_)
         match = np.full(m, -1, dtype=np.int64)
         rows = np.empty(m, dtype=np.int64)
@@ -859,8 +860,7 @@ def step_kernel(
                 _write(store, i, take_t[q], f, take_r[q], True, counters[C_NEXT_ID], lp,
                        filter_depth)  # fmt: skip
                 counters[C_NEXT_ID] += 1
-        az_w = np.empty(t_max)
-        drop_w = np.empty(t_max, dtype=np.bool_)
+        az_w, drop_w = wf[17], wb[3, 1]
         for i in range(n):
             _drop_duplicate_pillars(store, i, lp, az_w, drop_w)
     lost_frames, confirm = li[LI_LOST_FRAMES], li[LI_CONFIRM]
