@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("numba")
 
-from test_perception_synthetic import ALT, make_world
+from test_perception_synthetic import ALT, make_world, occlusion_cases
 from vgswarm.errors import ConfigError
 from vgswarm.perception.camera import CameraModel, CameraRig
 from vgswarm.perception.synthetic import (
@@ -315,28 +315,12 @@ def test_noise_and_rng_handling() -> None:
     assert_same(numpy_det.detect(scene), compiled_det.detect(scene))
 
 
-def _occlusion_cases(grid: bool):
-    # the cases of test_perception_synthetic.test_occlusion_sweep_matches_all_pairs
-    rng = np.random.default_rng(3)
-    for _ in range(40):
-        n, m = int(rng.integers(1, 5)), int(rng.integers(1, 30))
-        u0, v0 = rng.uniform(0, 640, (n, 4, m)), rng.uniform(0, 480, (n, 4, m))
-        w, h = rng.uniform(1, 200, (n, 4, m)), rng.uniform(1, 200, (n, 4, m))
-        depth = rng.uniform(1, 10, (n, m))
-        if grid:
-            u0, v0 = np.round(u0 / 40) * 40, np.round(v0 / 40) * 40
-            w, h = rng.choice([20.0, 40.0, 80.0], (2, n, 4, m))
-            depth = rng.integers(1, 4, (n, m)).astype(float)
-        box = np.stack([u0, v0, np.minimum(u0 + w, 640), np.minimum(v0 + h, 480)], -1)
-        yield box, rng.random((n, 4, m)) < 0.8, depth
-
-
 @pytest.mark.parametrize("grid", [False, True])
 def test_occlusion_decisions_identical(grid: bool) -> None:
     from vgswarm.compiled.detector import occlusion_free
 
     det = SyntheticDetector()
-    for box, present, depth in _occlusion_cases(grid):
+    for box, present, depth in occlusion_cases(grid):
         want = det._occlusion_free(box, None, present, depth)
         assert np.array_equal(occlusion_free(box, present, depth, 0.5), want)
 
@@ -348,7 +332,7 @@ def test_occlusion_decisions_identical_other_fractions(fraction: float) -> None:
 
     det = SyntheticDetector(config=DetectorConfig(occlusion_drop_fraction=fraction))
     for grid in (False, True):
-        for box, present, depth in _occlusion_cases(grid):
+        for box, present, depth in occlusion_cases(grid):
             want = det._occlusion_free(box, None, present, depth)
             assert np.array_equal(occlusion_free(box, present, depth, fraction), want)
 

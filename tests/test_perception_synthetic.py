@@ -213,10 +213,9 @@ def _dense_occlusion_free(box, present, depth, fraction):
     return free
 
 
-@pytest.mark.parametrize("grid", [False, True])
-def test_occlusion_sweep_matches_all_pairs(grid: bool) -> None:
-    # Boxes on a coarse grid make coverage hit the threshold exactly (ties in depth too).
-    det = SyntheticDetector(CameraRig(), DetectorConfig())
+def occlusion_cases(grid: bool):
+    """Random camera groups of boxes ``(box, present, depth)``; ``grid`` puts the boxes on a
+    coarse grid, so that coverage hits the threshold exactly (ties in depth too)."""
     rng = np.random.default_rng(3)
     for _ in range(40):
         n, m = int(rng.integers(1, 5)), int(rng.integers(1, 30))
@@ -228,6 +227,12 @@ def test_occlusion_sweep_matches_all_pairs(grid: bool) -> None:
             w, h = rng.choice([20.0, 40.0, 80.0], (2, n, 4, m))
             depth = rng.integers(1, 4, (n, m)).astype(float)
         box = np.stack([u0, v0, np.minimum(u0 + w, 640), np.minimum(v0 + h, 480)], -1)
-        present = rng.random((n, 4, m)) < 0.8
+        yield box, rng.random((n, 4, m)) < 0.8, depth
+
+
+@pytest.mark.parametrize("grid", [False, True])
+def test_occlusion_sweep_matches_all_pairs(grid: bool) -> None:
+    det = SyntheticDetector(CameraRig(), DetectorConfig())
+    for box, present, depth in occlusion_cases(grid):
         got = det._occlusion_free(box, None, present, depth)
         assert np.array_equal(got, _dense_occlusion_free(box, present, depth, 0.5))
