@@ -32,8 +32,10 @@ DEFAULT_KERNELS: Kernels = "numpy"
 F = TypeVar("F", bound=Callable)
 
 
+@functools.cache
 def compiled_available() -> bool:
-    """Whether Numba is installed (the ``fast`` extra)."""
+    """Whether Numba is installed (the ``fast`` extra). Looked up once: the check runs where
+    the compiled scene is built, every tick, and the lookup costs ~30 us."""
     return importlib.util.find_spec("numba") is not None
 
 
