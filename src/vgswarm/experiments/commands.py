@@ -20,6 +20,9 @@ DaskAddressOption = Annotated[
     str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
 ]
 ProgressOption = Annotated[bool, typer.Option(help="Show a progress bar.")]
+KernelsOption = Annotated[
+    str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
+]
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -77,9 +80,7 @@ def table1_cmd(
         float, typer.Option(help="Episode length (s); 15 s covers the 14 s horizon.")
     ] = 15.0,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
-    kernels: Annotated[
-        str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
-    ] = "numpy",
+    kernels: KernelsOption = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -197,9 +198,7 @@ def suite_cmd(
     duration: Annotated[
         float | None, typer.Option(help="Override every episode's length (s).")
     ] = None,
-    kernels: Annotated[
-        str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
-    ] = "numpy",
+    kernels: KernelsOption = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -262,9 +261,7 @@ def robustness_cmd(
         ),
     ] = None,
     duration: Annotated[float, typer.Option(help="Episode length (s).")] = 20.0,
-    kernels: Annotated[
-        str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
-    ] = "numpy",
+    kernels: KernelsOption = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
