@@ -99,6 +99,11 @@ def test_first_compile_is_announced_once_before_the_work(tmp_path, monkeypatch):
     pytest.importorskip("numba")
     compiled.warm_up()  # every kernel, from the cache or compiled now
     assert not compiled.first_compile_pending()
+    from vgswarm.compiled import detector
+
+    # the detector's route for large scenes (NumPy arctan2 between three kernels) included
+    big_route = (detector.prepare_samples, detector.project_candidates, detector.finish_boxes)
+    assert all(kernel.signatures for kernel in big_route)
     calls = []
     monkeypatch.setattr(compiled, "first_compile_pending", lambda: True)
     monkeypatch.setattr(compiled, "warm_up", lambda: calls.append("warm"))

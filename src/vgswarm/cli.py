@@ -125,7 +125,7 @@ def run_cmd(
             spec, seed, ctrl, sensor, progress=progress and not json_, kernels=kernels
         )
         extra = _sensor_config(sensor)
-        if kernels != "numpy":
+        if kernels == "compiled":
             from importlib.metadata import version
 
             extra = {**(extra or {}), "kernels": kernels, "numba": version("numba")}
