@@ -42,7 +42,7 @@ from vgswarm.behavior import (
     FsmParams,
     next_state,
 )
-from vgswarm.compiled import check_kernels
+from vgswarm.compiled import check_kernels, check_threads
 from vgswarm.errors import ConfigError
 from vgswarm.geometry import norm
 from vgswarm.grn.field import (
@@ -160,11 +160,16 @@ class VgrnController:
 
     name = "vgrn"
 
-    def __init__(self, params: VgrnParams | None = None, kernels: str = "numpy") -> None:
+    def __init__(
+        self, params: VgrnParams | None = None, kernels: str = "numpy", threads: int = 1
+    ) -> None:
         """``kernels="compiled"`` runs each tick in Numba kernels (the same computation, to
-        rounding; :mod:`vgswarm.compiled.controller`); ``"numpy"`` needs no extra install."""
+        rounding; :mod:`vgswarm.compiled.controller`); ``"numpy"`` needs no extra install.
+        ``threads`` > 1 (compiled kernels only) shares the drones' rows of a tick among that
+        many threads; the result is the same bit for bit."""
         self.params = params or VgrnParams()
         self.kernels = check_kernels(kernels)
+        self.threads = check_threads(threads, self.kernels)
         self._samples = sample_points(self.params.sampling)
         h = self.params.motion.gradient_step_m
         # C_C and the two central differences of the gradient, in one field evaluation.

@@ -67,6 +67,13 @@ def run_cmd(
             "faster, equal to rounding (needs the fast extra)."
         ),
     ] = "numpy",
+    threads: Annotated[
+        int,
+        typer.Option(
+            help="Threads that share each tick of the compiled V-GRN controller and local "
+            "map (with --kernels compiled); the same result for any number."
+        ),
+    ] = 1,
     out: Annotated[
         Path | None,
         typer.Option(help="Output directory (an older run's outputs in it are replaced)."),
@@ -98,13 +105,14 @@ def run_cmd(
         spec = resolve_scenario(scenario, scenario_file, set_ or [])
         if duration is not None:
             spec = apply_overrides(spec, {"duration_s": duration})
-        ctrl = make_controller(controller or DEFAULT_CONTROLLER, kernels)
+        ctrl = make_controller(controller or DEFAULT_CONTROLLER, kernels, threads)
         sensor = make_sensor(
             perception or DEFAULT_PERCEPTION,
             spec,
             None if ranging is None else str(ranging),
             camera_model=camera_model,
             kernels=kernels,
+            threads=threads,
         )
         out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
         from vgswarm.atomic import ensure_writable_dir
@@ -129,6 +137,8 @@ def run_cmd(
             from importlib.metadata import version
 
             extra = {**(extra or {}), "kernels": kernels, "numba": version("numba")}
+            if threads > 1:
+                extra["threads"] = threads
         if record is not None:
             try:
                 from vgswarm.viz.rerun_replay import record_episode

@@ -4,23 +4,23 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
+from vgswarm.compiled import DEFAULT_KERNELS, check_kernels, check_threads
 from vgswarm.config import ScenarioSpec
 from vgswarm.errors import ConfigError, first_validation_error
 from vgswarm.interface import Controller
 from vgswarm.sim.engine import Sensor
 
 
-def _baseline(kernels: str = DEFAULT_KERNELS) -> Controller:
+def _baseline(kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
     from vgswarm.baseline import BaselineController
 
     return BaselineController()  # a few NumPy calls a tick: nothing to compile
 
 
-def _vgrn(kernels: str = DEFAULT_KERNELS) -> Controller:
+def _vgrn(kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
     from vgswarm.agent import VgrnController
 
-    return VgrnController(kernels=kernels)
+    return VgrnController(kernels=kernels, threads=threads)
 
 
 def _oracle(
@@ -28,6 +28,7 @@ def _oracle(
     ranging: str | None = None,
     noise: dict | None = None,
     kernels: str = DEFAULT_KERNELS,
+    threads: int = 1,
 ) -> Sensor:
     from vgswarm.perception.oracle import OracleSensor
 
@@ -40,6 +41,7 @@ def _vision(
     noise: dict | None = None,
     camera_model: str | None = None,
     kernels: str = DEFAULT_KERNELS,
+    threads: int = 1,
 ) -> Sensor:
     from pydantic import ValidationError
 
@@ -60,7 +62,7 @@ def _vision(
         except ValidationError as err:
             raise ConfigError(f"detector noise {first_validation_error(err)}") from None
     try:
-        sensor = VisionSensor(config, kernels=kernels)
+        sensor = VisionSensor(config, kernels=kernels, threads=threads)
     except (RangingModelError, OSError) as err:
         raise ConfigError(f"ranging file {ranging!r}: {err}") from None
     return RangeGatedSensor(sensor, spec.sensing_range_m)
@@ -71,6 +73,7 @@ def _rendered(
     ranging: str | None = None,
     noise: dict | None = None,
     kernels: str = DEFAULT_KERNELS,
+    threads: int = 1,
 ) -> Sensor:
     try:
         from vgswarm.perception.rendered import make_rendered_sensor
@@ -93,12 +96,14 @@ DEFAULT_CONTROLLER = "vgrn"
 DEFAULT_PERCEPTION = "vision"
 
 
-def make_controller(name: str, kernels: str = DEFAULT_KERNELS) -> Controller:
+def make_controller(name: str, kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
     """The controller ``name``; ``kernels`` picks its implementation where it has a compiled
-    one (:mod:`vgswarm.compiled`)."""
+    one (:mod:`vgswarm.compiled`), and ``threads`` how many threads share its compiled tick
+    (the same result for any number)."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    return CONTROLLERS[name](check_kernels(kernels))
+    kernels = check_kernels(kernels)
+    return CONTROLLERS[name](kernels, check_threads(threads, kernels))
 
 
 def make_sensor(
@@ -108,6 +113,7 @@ def make_sensor(
     noise: dict | None = None,
     camera_model: str | None = None,
     kernels: str = DEFAULT_KERNELS,
+    threads: int = 1,
 ) -> Sensor:
     """The sensor ``name`` for ``spec``.
 
@@ -115,9 +121,11 @@ def make_sensor(
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only);
     ``camera_model`` picks the lens of ``vision`` perception (default: equidistant; shipped
     ranging coefficients exist for each lens, and a ``ranging`` file must match the lens);
-    ``kernels`` picks the implementation of the vision chain (:mod:`vgswarm.compiled`).
+    ``kernels`` picks the implementation of the vision chain (:mod:`vgswarm.compiled`), and
+    ``threads`` how many threads share its compiled local map (the same result for any number).
     """
     kernels = check_kernels(kernels)
+    threads = check_threads(threads, kernels)
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
     if (ranging is not None or noise) and name == "oracle":
@@ -125,5 +133,7 @@ def make_sensor(
     if camera_model is not None:
         if name != "vision":
             raise ConfigError(f"--camera-model applies to --perception vision, not {name!r}")
-        return SENSORS[name](spec, ranging, noise, camera_model=camera_model, kernels=kernels)
-    return SENSORS[name](spec, ranging, noise, kernels=kernels)
+        return SENSORS[name](
+            spec, ranging, noise, camera_model=camera_model, kernels=kernels, threads=threads
+        )
+    return SENSORS[name](spec, ranging, noise, kernels=kernels, threads=threads)

@@ -17,9 +17,12 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.util
+import itertools
 import os
 import tempfile
 from collections.abc import Callable
+from concurrent import futures
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Literal, TypeVar
 
@@ -30,6 +33,7 @@ KERNELS: tuple[str, ...] = ("numpy", "compiled")
 DEFAULT_KERNELS: Kernels = "numpy"
 
 F = TypeVar("F", bound=Callable)
+R = TypeVar("R")
 
 
 @functools.cache
@@ -48,6 +52,52 @@ def check_kernels(kernels: str) -> Kernels:
             "kernels 'compiled' needs numba, from the fast extra: pip install 'vgswarm[fast]'"
         )
     return kernels  # type: ignore[return-value]
+
+
+def check_threads(threads: int, kernels: str) -> int:
+    """``threads`` if it is a whole number >= 1 that ``kernels`` can use, else ConfigError.
+
+    Only the compiled kernels share a tick among threads (they release the GIL); the NumPy
+    path is vectorised over all drones in one thread.
+    """
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"threads must be a whole number >= 1, got {threads!r}")
+    if threads > 1 and kernels != "compiled":
+        raise ConfigError(f"threads > 1 need kernels 'compiled' (got kernels {kernels!r})")
+    return threads
+
+
+def row_blocks(n: int, threads: int, min_rows: int) -> list[tuple[int, int]]:
+    """``(lo, hi)`` of contiguous blocks of ``n`` rows, one per thread, each of at least
+    ``min_rows`` rows (so fewer blocks where there are few rows)."""
+    parts = min(threads, max(n // min_rows, 1))
+    bounds = [n * k // parts for k in range(parts + 1)]
+    return list(itertools.pairwise(bounds))
+
+
+class BlockRunner:
+    """Runs a kernel on blocks of rows in parallel: the calling thread takes the first block,
+    a pool of ``threads - 1`` threads the others. The kernels release the GIL; each block
+    writes its own rows only, so the result does not depend on the number of threads."""
+
+    def __init__(self, threads: int, name: str) -> None:
+        self.threads = threads
+        self._pool = (
+            ThreadPoolExecutor(threads - 1, thread_name_prefix=f"vgswarm-{name}")
+            if threads > 1
+            else None
+        )
+
+    def map(self, fn: Callable[..., R], jobs: list[tuple]) -> list[R]:
+        """``fn(*job)`` for every job, results in the jobs' order."""
+        if self._pool is None or len(jobs) == 1:
+            return [fn(*job) for job in jobs]
+        others = [self._pool.submit(fn, *job) for job in jobs[1:]]
+        try:
+            first = fn(*jobs[0])
+        finally:
+            futures.wait(others)  # no block still writes when this returns or raises
+        return [first, *(f.result() for f in others)]
 
 
 @functools.cache

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.special
 
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING
-from vgswarm.compiled import jit
+from vgswarm.compiled import BlockRunner, jit, row_blocks
 from vgswarm.compiled.field import (
     fclip,
     fmax,
@@ -112,9 +112,15 @@ if TYPE_CHECKING:
     _N_PARAMS,
 ) = range(52)
 
+# Squared distances listed at a time (1 MiB: they stay in a core's L2 cache through the
+# log pass; at 100 captors a row needs ~14,500 and the whole swarm 12 MB).
+_ROWS_BUFFER_ENTRIES = 1 << 17
+# Below this many rows per thread, handing rows to another thread costs more than it saves.
+_MIN_ROWS_PER_THREAD = 8
+
 # dims: K (sanitised target columns), K1 (with the memory), neighbour, obstacle and pattern
-# obstacle columns, entries of the squared-distance list
-_DIM_K, _DIM_K1, _DIM_N, _DIM_O, _DIM_PO, _DIM_R2 = range(6)
+# obstacle columns
+_DIM_K, _DIM_K1, _DIM_N, _DIM_O, _DIM_PO = range(5)
 
 
 @jit
@@ -194,20 +200,11 @@ def prepare_tick(
     enclosed,
     cache_dims,
     miss,
-    active,
-    sample_xy,
-    probe,
-    use_po,
-    use_ho,
-    row_start,
-    r2_buf,
-    forbid,
 ) -> int:
     """Sanitise, track, select the pattern's pillars and check the C_P cache (module doc).
 
     Writes the work buffers and the state arrays in place; returns the number of rows whose
-    C_P must be recomputed (flagged in ``miss``). Also lists every squared distance whose
-    logarithm the field kernels need in ``r2_buf`` (see :func:`_fill_r2`), ``dims[5]`` long.
+    C_P must be recomputed (flagged in ``miss``).
     """
     n, kt = target_mask.shape
     kn = neighbour_mask.shape[1]
@@ -416,10 +413,6 @@ def prepare_tick(
     cache_dims[0], cache_dims[1] = k1, width_p
     dims[_DIM_K], dims[_DIM_K1], dims[_DIM_N] = big_k, k1, width_n
     dims[_DIM_O], dims[_DIM_PO] = width_o, width_p
-    dims[_DIM_R2] = _fill_r2(
-        tg, tm, nb, nm, ob, orad, om, in_pattern, k1, width_n, width_o, active, sample_xy, probe,
-        prm, use_po, use_ho, row_start, r2_buf, forbid,
-    )  # fmt: skip
     return n_miss
 
 
@@ -454,34 +447,55 @@ def _r2_marking(r2_buf, at, xs, ys, cx, cy, floor2, flag, reach2) -> None:
 
 
 @jit
-def _fill_r2(
-    tg, tm, nb, nm, ob, orad, om, in_pattern, k1, width_n, width_o, active, sample_xy, probe,
-    prm, use_po, use_ho, row_start, r2_buf, forbid,
-) -> int:  # fmt: skip
+def fill_r2(
+    lo, stop, tg, tm, nb, nm, ob, orad, om, in_pattern, dims, active, sample_xy, probe, prm,
+    use_po, use_ho, row_start, r2_buf, forbid,
+):  # fmt: skip
     """Squared distances (floored at the source radius) of every (point, source) pair whose
-    K0 the tick needs, in the order :func:`finish_tick` reads their logarithms.
+    K0 the rows from ``lo`` need, in the order :func:`finish_tick` reads their logarithms.
 
-    NumPy then takes all the logarithms in one SIMD pass (the NumPy path's own ``np.log``,
+    NumPy then takes their logarithms in one SIMD pass (the NumPy path's own ``np.log``,
     several times faster than a scalar log per pair, and bit-identical to it). Per row: the 5
     probe points x (valid targets, pattern pillars, neighbours), point by point; then, for a
     started drone, source by source (valid targets, pillars near enough for the pattern or the
     hazard term, neighbours), the squared distances of all motion samples, so that the motion
     costs stream them one source at a time; on the way, ``forbid[i, 0]`` / ``forbid[i, 1]``
-    mark the samples too close to a neighbour / a pillar. Returns the number of entries.
+    mark the samples too close to a neighbour / a pillar.
+
+    Rows are listed while they fit in ``r2_buf`` (at least one, which always fits), up to
+    ``stop``: a buffer of ~1 MiB stays in the core's cache from this pass through NumPy's log
+    to ``finish_tick``, where one list for the whole swarm (12 MB at 100 drones) did not.
+    ``row_start[i]`` is where row i begins in the buffer. Returns (the row after the last
+    listed, the number of entries).
     """
-    n = tm.shape[0]
+    k1, width_n, width_o = dims[_DIM_K1], dims[_DIM_N], dims[_DIM_O]
     rad2_t, rad2_n = prm[_RAD2_T], prm[_RAD2_N]
     xs, ys = sample_xy[0], sample_xy[1]
     n_samples = xs.size
+    n_probe = probe.shape[0]
+    budget = r2_buf.size
     ptr = 0
-    for i in range(n):
-        row_start[i] = ptr
+    for i in range(lo, stop):
+        n_probed, n_streamed = 0, 0
+        for j in range(k1):
+            if tm[i, j]:
+                n_probed += 1
+        for j in range(width_n):
+            if nm[i, j]:
+                n_probed += 1
+        n_streamed = n_probed
         for j in range(width_o):
             d = math.sqrt(ob[i, j, 0] * ob[i, j, 0] + ob[i, j, 1] * ob[i, j, 1]) - orad[i, j]
             # pillars far from the drone add a constant below 1e-6 over the samples
             use_po[i, j] = in_pattern[i, j] and d < prm[_SAMPLE_REACH]
             use_ho[i, j] = om[i, j] and d < prm[_OB_HAZARD_REACH]
-        for q in range(probe.shape[0]):
+            n_probed += in_pattern[i, j]
+            n_streamed += use_po[i, j] or use_ho[i, j]
+        entries = n_probe * n_probed + (n_samples * n_streamed if active[i] else 0)
+        if ptr + entries > budget and i > lo:
+            return i, ptr
+        row_start[i] = ptr
+        for q in range(n_probe):
             px, py = probe[q, 0], probe[q, 1]
             for j in range(k1):
                 if tm[i, j]:
@@ -533,7 +547,7 @@ def _fill_r2(
                 else:
                     _r2_to(r2_buf, ptr, xs, ys, x, y, rad2_n)
                 ptr += n_samples
-    return ptr
+    return stop, ptr
 
 
 @jit
@@ -617,6 +631,8 @@ def _add_k0_pair(acc_a, acc_b, logs, at, off_a, w_a, off_b, w_b) -> None:
 
 @jit
 def finish_tick(
+    lo,
+    hi,
     tg,
     tm,
     nb,
@@ -653,13 +669,12 @@ def finish_tick(
     velocity,
     extras,
 ) -> None:
-    """Upper layer, FSM, search heading, motion costs, eq. 10 and safety for every row.
+    """Upper layer, FSM, search heading, motion costs, eq. 10 and safety for rows lo..hi-1.
 
-    ``logs`` holds ln(r2) of the pairs :func:`_fill_r2` listed, read in the same order, and
-    ``forbid`` its marks of the samples too close to a neighbour or a pillar.
+    ``logs`` holds ln(r2) of the pairs :func:`fill_r2` listed for these rows, read in the same
+    order, and ``forbid`` its marks of the samples too close to a neighbour or a pillar.
     Writes ``velocity (n, 3)``, ``extras (3, n)`` (c_c, c_p, offset) and the state arrays.
     """
-    n = tracking.size
     k1, width_n, width_o = dims[_DIM_K1], dims[_DIM_N], dims[_DIM_O]
     theta, ksig = prm[_THETA], prm[_KSIG]
     w_t, off_t, off_o = prm[_W_T], prm[_OFF_T], prm[_OFF_O]
@@ -681,7 +696,7 @@ def finish_tick(
     xs, ys = sample_xy[0], sample_xy[1]
     t_acc, o_acc, ob_hazard = np.empty(n_samples), np.empty(n_samples), np.empty(n_samples)
     nb_spread, nb_hazard = np.empty(n_samples), np.empty(n_samples)
-    for i in range(n):
+    for i in range(lo, hi):
         trk = tracking[i]
         ptr = row_start[i]
         # ---- the row's sources, in _fill_r2's order
@@ -1291,6 +1306,7 @@ class CompiledTick:
         self.sigma = mp.search_turn_sigma
         self._shape: tuple[int, ...] = ()
         self._cache_shape: tuple[int, int, int] = (0, 0, 0)
+        self.runner = BlockRunner(controller.threads, "vgrn")
 
     def reset(self, controller: VgrnController, n_drones: int) -> None:
         """Constants that depend on the mission; an empty cache."""
@@ -1425,9 +1441,10 @@ class CompiledTick:
         self.in_pattern = np.zeros((n, ko), bool)
         self.use_po, self.use_ho = np.zeros((n, ko), bool), np.zeros((n, ko), bool)
         self.row_start = np.zeros(n, dtype=np.int64)
-        # room for every (point, source) pair; np.empty touches only the pages used
+        # room for the (point, source) pairs of a few rows, and always for one whole row
         points = self.sample_xy.shape[1] + self.probe.shape[0]
-        self.r2 = np.empty(n * points * (k1 + kn + ko))
+        size = max(points * (k1 + kn + ko), _ROWS_BUFFER_ENTRIES)
+        self.r2 = [np.empty(size) for _ in range(self.runner.threads)]  # one per thread
         # samples too close to a neighbour (0) or a pillar (1), per row
         self.forbid = np.zeros((n, 2, self.sample_xy.shape[1]), bool)
         self.pob, self.prad, self.pm = (
@@ -1514,64 +1531,87 @@ class CompiledTick:
             self.enclosed,
             self.cache_dims,
             self.miss,
-            active,
-            self.sample_xy,
-            self.probe,
-            self.use_po,
-            self.use_ho,
-            self.row_start,
-            self.r2,
-            self.forbid,
         )
         if n_miss:
             self._recompute_levels(ctrl)
-        pairs = self.r2[: self.dims[_DIM_R2]]
-        np.log(pairs, out=pairs)
         velocity = np.empty((n, 3))
         extras = np.empty((3, n))
-        finish_tick(
-            self.tg,
-            self.tm,
-            self.nb,
-            self.nm,
-            self.ob,
-            self.orad,
-            self.om,
-            self.w_pat,
-            self.w_haz,
-            self.in_pattern,
-            self.use_po,
-            self.use_ho,
-            self.tracking,
-            self.dims,
-            self.level,
-            self.enclosed,
-            ctrl.memory,
-            ctrl.state,
-            ctrl.heading,
-            ctrl.search_leg,
-            ctrl.search_time,
-            ctrl.goto_memory,
-            turn,
-            active,
-            self.sample_xy,
-            self.probe,
-            self.sin_dir,
-            self.cos_dir,
-            self.n_circles,
-            self.prm,
-            self.row_start,
-            self.r2,
-            self.forbid,
-            velocity,
-            extras,
-        )
+        # Rows are independent from here on (each writes its own row of every array), so
+        # the threads' blocks give the same bits as one pass over all rows.
+        blocks = row_blocks(n, self.runner.threads, _MIN_ROWS_PER_THREAD)
+        self.runner.map(
+            self._finish_rows,
+            [(ctrl, lo, hi, buf, turn, active, velocity, extras)
+             for (lo, hi), buf in zip(blocks, self.r2, strict=False)],
+        )  # fmt: skip
         return Command(
             velocity=velocity,
             yaw_rate=np.zeros(n),
             state=ctrl.state.copy(),
             extras={"c_c": extras[0], "c_p": extras[1], "pattern_offset_m": extras[2]},
         )
+
+    def _finish_rows(
+        self,
+        ctrl: VgrnController,
+        lo: int,
+        stop: int,
+        buffer: np.ndarray,
+        turn: np.ndarray,
+        active: np.ndarray,
+        velocity: np.ndarray,
+        extras: np.ndarray,
+    ) -> None:
+        """Rows lo..stop-1 after the cache check, a buffer's worth of rows at a time: their
+        squared distances, NumPy's log of them, then :func:`finish_tick`."""
+        while lo < stop:
+            hi, used = fill_r2(
+                lo, stop, self.tg, self.tm, self.nb, self.nm, self.ob, self.orad, self.om,
+                self.in_pattern, self.dims, active, self.sample_xy, self.probe, self.prm,
+                self.use_po, self.use_ho, self.row_start, buffer, self.forbid,
+            )  # fmt: skip
+            logs = buffer[:used]
+            np.log(logs, out=logs)
+            finish_tick(
+                lo,
+                hi,
+                self.tg,
+                self.tm,
+                self.nb,
+                self.nm,
+                self.ob,
+                self.orad,
+                self.om,
+                self.w_pat,
+                self.w_haz,
+                self.in_pattern,
+                self.use_po,
+                self.use_ho,
+                self.tracking,
+                self.dims,
+                self.level,
+                self.enclosed,
+                ctrl.memory,
+                ctrl.state,
+                ctrl.heading,
+                ctrl.search_leg,
+                ctrl.search_time,
+                ctrl.goto_memory,
+                turn,
+                active,
+                self.sample_xy,
+                self.probe,
+                self.sin_dir,
+                self.cos_dir,
+                self.n_circles,
+                self.prm,
+                self.row_start,
+                logs,
+                self.forbid,
+                velocity,
+                extras,
+            )
+            lo = hi
 
     def _recompute_levels(self, ctrl: VgrnController) -> None:
         """C_P of the rows the cache check marked, by the compiled level search."""

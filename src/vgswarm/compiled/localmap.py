@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from vgswarm.compiled import jit
+from vgswarm.compiled import BlockRunner, jit, row_blocks
 from vgswarm.compiled.ranging import (
     RI_B2C,
     RI_KIND,
@@ -718,89 +718,121 @@ def _drop_duplicate_pillars(store, i, lp, az, drop):
             st[s, ID] = -1.0
 
 
+# Below this many drones per thread, handing drones to another thread costs more than it saves.
+_MIN_ROWS_PER_THREAD = 8
+
+
 # -- one tick --------------------------------------------------------------------------------
+# LocalMap.step in three kernels: measure (all drones), associate (any block of drones: each
+# drone's boxes and tracks only, so blocks may run in threads), update (all drones: new
+# tracks take ids in drone order, and room for them is decided for the whole swarm at once).
 @jit
-def step_kernel(
+def step_measure(
     store, drone_in, cam_in, cls_in, box_in, gt_in, vel, yaw, dt, pred, altitude, has_altitude,
     lp, li, rp, ri, counters,
 ):  # fmt: skip
-    """:meth:`LocalMap.step` for all drones; ``counters`` holds the next track id and the
-    rejection counts (updated)."""
-    n, t_max = store.shape[0], store.shape[1] - 1
+    """Checks, propagation and ranging of :meth:`LocalMap.step` for all drones; ``counters``
+    holds the next track id and the rejection counts (updated).
+
+    Returns ``(f, side, margin, first, max_k)``: the feature rows of the boxes kept (drone
+    ``i``'s are ``first[i]:first[i + 1]``), their de-duplication keys, and the most boxes of
+    one drone (at least 2). ``f`` has no rows when no box was kept.
+    """
+    n = store.shape[0]
     w_img, h_img, cx, cy = rp[RP_W], rp[RP_H], rp[RP_CX], rp[RP_CY]
     src, box_all, m = _validate(drone_in, cam_in, cls_in, box_in, n, ri[RI_NCAM], w_img, h_img,
                             lp[LP_BORDER_TOL], counters)  # fmt: skip
     _propagate(store, vel, yaw, dt, pred, lp[LP_ACCEL : LP_ACCEL + 3], rp, ri[RI_KIND], ri[RI_B2C])
+    f = np.empty((m, NF))
+    side = np.empty(m)
+    margin = np.empty(m)
+    first = np.zeros(n + 1, dtype=np.int64)
+    if m == 0:
+        return f, side, margin, first, 2
+    box = box_all[:m]
+    drone = np.empty(m, dtype=np.int64)
+    cam = np.empty(m, dtype=np.int64)
+    cls = np.empty(m, dtype=np.int64)
+    for r in range(m):
+        drone[r], cam[r], cls[r] = drone_in[src[r]], cam_in[src[r]], cls_in[src[r]]
+    pos, bearing, edge_az = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
+    dist, radius, sin_half = np.empty(m), np.empty(m), np.empty(m)
+    reliable = np.empty(m, dtype=np.bool_)
+    grounded = np.empty(m, dtype=np.bool_)
+    edge_cut = np.empty((m, 2), dtype=np.bool_)
+    measure_rows(box, cls, cam, drone, altitude, has_altitude, rp, ri, pos, dist, bearing,
+                 reliable, radius, grounded, sin_half, edge_az, edge_cut)  # fmt: skip
+    for r in range(m):
+        for j in range(4):
+            f[r, FBOX + j] = box[r, j]
+        for j in range(3):
+            f[r, FPOS + j] = pos[r, j]
+            f[r, FBEAR + j] = bearing[r, j]
+        f[r, FDIST], f[r, FCLS], f[r, FCAM] = dist[r], cls[r], cam[r]
+        f[r, FREL], f[r, FRAD], f[r, FGT] = reliable[r], radius[r], gt_in[src[r]]
+        f[r, FGROUND], f[r, FSIN] = grounded[r], sin_half[r]
+        f[r, FAZ], f[r, FAZ + 1] = edge_az[r, 0], edge_az[r, 1]
+        f[r, FCUT], f[r, FCUT + 1] = edge_cut[r, 0], edge_cut[r, 1]
+        side[r] = abs(box[r, 0] - cx) + box[r, 2] / 2
+        margin[r] = fmin(w_img / 2 - side[r], cy - abs(box[r, 1] - cy) - box[r, 3] / 2) + (
+            1e4 if reliable[r] else 0.0)  # fmt: skip
+    for r in range(m):
+        first[drone[r] + 1] += 1
+    for i in range(n):
+        first[i + 1] += first[i]
+    max_k = 2
+    for i in range(n):
+        max_k = max(max_k, first[i + 1] - first[i])
+    return f, side, margin, first, max_k
+
+
+@jit
+def step_associate(lo, hi, store, f, side, margin, first, max_k, lp, rp, ri, keep, match) -> bool:
+    """De-duplication and association of drones lo..hi-1 (``keep`` and ``match`` of their
+    rows). Returns whether every one of them has a free slot for each of its new objects."""
+    t_max = store.shape[1] - 1
+    # Work arrays for each drone's de-duplication, association and pillar check (the last
+    # rows of wi, wf and wb[3] serve the other steps)
+    pillar_dup = np.empty((max_k, max_k), dtype=np.bool_)
+    work = np.empty((3, max_k, t_max))
+    wb = np.empty((4, max_k, t_max), dtype=np.bool_)
+    wf = np.empty((18, t_max))
+    wi = np.empty((6, max(max_k, t_max)), dtype=np.int64)
+    ci = wi[5]
+    rows = np.empty(max_k, dtype=np.int64)
+    room_all = True
+    for i in range(lo, hi):
+        lo_r, hi_r = first[i], first[i + 1]
+        for r in range(lo_r, hi_r):
+            keep[r] = True
+            match[r] = -1
+        _deduplicate(f, lo_r, hi_r, side, margin, keep, lp, rp, ri, ci, pillar_dup)
+        nk = 0
+        for r in range(lo_r, hi_r):
+            if keep[r]:
+                rows[nk] = r
+                nk += 1
+        _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi)
+        n_new = 0
+        for q in range(nk):
+            r = rows[q]
+            g_cut = f[r, FCLS] == CLASS_OBSTACLE and f[r, FREL] <= 0
+            if f[r, FCLS] >= 0 and match[r] < 0 and not g_cut:
+                n_new += 1
+        n_free = 0
+        for t in range(t_max):
+            n_free += not store[i, t, ACT] > 0
+        room_all &= n_new <= n_free
+    return room_all
+
+
+@jit
+def step_update(store, f, first, keep, match, room_all, lp, li, counters):
+    """Track updates, new tracks (ids in drone order), pillar de-duplication and expiry of
+    :meth:`LocalMap.step` for all drones, after :func:`step_associate` of all of them."""
+    n, t_max = store.shape[0], store.shape[1] - 1
+    m = f.shape[0]
     if m > 0:
-        box = box_all[:m]
-        drone = np.empty(m, dtype=np.int64)
-        cam = np.empty(m, dtype=np.int64)
-        cls = np.empty(m, dtype=np.int64)
-        for r in range(m):
-            drone[r], cam[r], cls[r] = drone_in[src[r]], cam_in[src[r]], cls_in[src[r]]
-        pos, bearing, edge_az = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
-        dist, radius, sin_half = np.empty(m), np.empty(m), np.empty(m)
-        reliable = np.empty(m, dtype=np.bool_)
-        grounded = np.empty(m, dtype=np.bool_)
-        edge_cut = np.empty((m, 2), dtype=np.bool_)
-        measure_rows(box, cls, cam, drone, altitude, has_altitude, rp, ri, pos, dist, bearing,
-                     reliable, radius, grounded, sin_half, edge_az, edge_cut)  # fmt: skip
-        f = np.empty((m, NF))
-        side = np.empty(m)
-        margin = np.empty(m)
-        for r in range(m):
-            for j in range(4):
-                f[r, FBOX + j] = box[r, j]
-            for j in range(3):
-                f[r, FPOS + j] = pos[r, j]
-                f[r, FBEAR + j] = bearing[r, j]
-            f[r, FDIST], f[r, FCLS], f[r, FCAM] = dist[r], cls[r], cam[r]
-            f[r, FREL], f[r, FRAD], f[r, FGT] = reliable[r], radius[r], gt_in[src[r]]
-            f[r, FGROUND], f[r, FSIN] = grounded[r], sin_half[r]
-            f[r, FAZ], f[r, FAZ + 1] = edge_az[r, 0], edge_az[r, 1]
-            f[r, FCUT], f[r, FCUT + 1] = edge_cut[r, 0], edge_cut[r, 1]
-            side[r] = abs(box[r, 0] - cx) + box[r, 2] / 2
-            margin[r] = fmin(w_img / 2 - side[r], cy - abs(box[r, 1] - cy) - box[r, 3] / 2) + (
-                1e4 if reliable[r] else 0.0)  # fmt: skip
-        first = np.zeros(n + 1, dtype=np.int64)
-        for r in range(m):
-            first[drone[r] + 1] += 1
-        for i in range(n):
-            first[i + 1] += first[i]
-        max_k = 2
-        for i in range(n):
-            max_k = max(max_k, first[i + 1] - first[i])
-        # Work arrays for every drone's de-duplication, association and pillar check
-        # (allocated once a tick; the last rows of wi, wf and wb[3] serve the other steps)
-        pillar_dup = np.empty((max_k, max_k), dtype=np.bool_)
-        work = np.empty((3, max_k, t_max))
-        wb = np.empty((4, max_k, t_max), dtype=np.bool_)
-        wf = np.empty((18, t_max))
-        wi = np.empty((6, max(max_k, t_max)), dtype=np.int64)
-        ci = wi[5]
-        keep = np.ones(m, dtype=np.bool_)
-        match = np.full(m, -1, dtype=np.int64)
-        rows = np.empty(m, dtype=np.int64)
-        n_new = np.zeros(n, dtype=np.int64)
-        room_all = True
-        for i in range(n):
-            lo, hi = first[i], first[i + 1]
-            _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup)
-            nk = 0
-            for r in range(lo, hi):
-                if keep[r]:
-                    rows[nk] = r
-                    nk += 1
-            _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi)
-            for q in range(nk):
-                r = rows[q]
-                g_cut = f[r, FCLS] == CLASS_OBSTACLE and f[r, FREL] <= 0
-                if f[r, FCLS] >= 0 and match[r] < 0 and not g_cut:
-                    n_new[i] += 1
-            n_free = 0
-            for t in range(t_max):
-                n_free += not store[i, t, ACT] > 0
-            room_all &= n_new[i] <= n_free
         filter_depth = li[LI_FILTER] != 0
         cand = np.empty(m, dtype=np.int64)
         key_u = np.empty(m)
@@ -860,7 +892,7 @@ def step_kernel(
                 _write(store, i, take_t[q], f, take_r[q], True, counters[C_NEXT_ID], lp,
                        filter_depth)  # fmt: skip
                 counters[C_NEXT_ID] += 1
-        az_w, drop_w = wf[17], wb[3, 1]
+        az_w, drop_w = np.empty(t_max), np.empty(t_max, dtype=np.bool_)
         for i in range(n):
             _drop_duplicate_pillars(store, i, lp, az_w, drop_w)
     lost_frames, confirm = li[LI_LOST_FRAMES], li[LI_CONFIRM]
@@ -917,8 +949,11 @@ def nearest_kernel(store, confirm, block_cls, block_k, pos, mask, rad):
 class CompiledLocalMap:
     """The compiled kernels bound to one :class:`LocalMap` (its settings packed once)."""
 
-    def __init__(self, lmap: _lm.LocalMap) -> None:
+    def __init__(self, lmap: _lm.LocalMap, threads: int = 1) -> None:
+        """``threads`` share the association of a tick's drones (the same map for any
+        number)."""
         self.lmap = lmap
+        self.runner = BlockRunner(threads, "localmap")
         c = lmap.config
         self.rp, self.ri = ranger_params(lmap.ranger)
         self.lp = np.array([
@@ -959,14 +994,24 @@ class CompiledLocalMap:
             alt, has_alt = np.ascontiguousarray(altitude, dtype=float).reshape(-1), True
         rej = lmap.rejections
         counters = np.array([lmap._next_id, 0, 0, 0, 0], dtype=np.int64)
-        step_kernel(
-            lmap._store, np.ascontiguousarray(det.drone, dtype=np.int64),
+        store = lmap._store
+        f, side, margin, first, max_k = step_measure(
+            store, np.ascontiguousarray(det.drone, dtype=np.int64),
             np.ascontiguousarray(det.camera, dtype=np.int64),
             np.ascontiguousarray(det.cls, dtype=np.int64),
             np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4),
             np.ascontiguousarray(det.gt, dtype=np.int64), vel, yaw, dt, pred, alt, has_alt,
             self.lp, self.li, self.rp, self.ri, counters,
         )  # fmt: skip
+        m = f.shape[0]
+        keep, match = np.empty(m, dtype=bool), np.empty(m, dtype=np.int64)
+        room = True
+        if m:
+            room = all(self.runner.map(step_associate, [
+                (lo, hi, store, f, side, margin, first, max_k, self.lp, self.rp, self.ri, keep,
+                 match) for lo, hi in row_blocks(n, self.runner.threads, _MIN_ROWS_PER_THREAD)
+            ]))  # fmt: skip
+        step_update(store, f, first, keep, match, room, self.lp, self.li, counters)
         lmap._next_id = int(counters[C_NEXT_ID])
         for name, k in zip(REASONS, counters[C_REJECT:].tolist(), strict=True):
             if k:

@@ -50,7 +50,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 from scipy.optimize import linear_sum_assignment
 
-from vgswarm.compiled import DEFAULT_KERNELS, Kernels, check_kernels
+from vgswarm.compiled import DEFAULT_KERNELS, Kernels, check_kernels, check_threads
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.ranging import Measurements, Ranger, kalman_predict, kalman_update
 from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, N_CLASSES, DetectionTable
@@ -278,10 +278,13 @@ class LocalMap:
         ranger: Ranger,
         config: LocalMapConfig | None = None,
         kernels: Kernels = DEFAULT_KERNELS,
+        threads: int = 1,
     ) -> None:
         """``kernels="compiled"`` runs :meth:`step` and :meth:`nearest_all` in Numba kernels
-        (:mod:`vgswarm.compiled.localmap`): the same map, to rounding."""
+        (:mod:`vgswarm.compiled.localmap`): the same map, to rounding; ``threads`` > 1 shares
+        their association step among threads (the same map for any number)."""
         self.kernels = check_kernels(kernels)
+        self.threads = check_threads(threads, self.kernels)
         self.rig, self.ranger = rig, ranger
         self.config = config or LocalMapConfig()
         c = self.config
@@ -303,7 +306,7 @@ class LocalMap:
         if self.kernels == "compiled":
             from vgswarm.compiled.localmap import CompiledLocalMap
 
-            self._compiled = CompiledLocalMap(self)
+            self._compiled = CompiledLocalMap(self, self.threads)
         self.reset(0)
 
     def reset(self, n_drones: int) -> None:

@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
+from vgswarm.compiled import DEFAULT_KERNELS, check_kernels, check_threads
 from vgswarm.geometry import norm
 from vgswarm.interface import Perception
 from vgswarm.perception.camera import DEFAULT_CAMERA_KIND, CameraKind, CameraModel, CameraRig
@@ -77,9 +77,13 @@ class VisionSensor:
         config: VisionConfig | None = None,
         ranging: RangingModel | None = None,
         kernels: str = DEFAULT_KERNELS,
+        threads: int = 1,
     ) -> None:
+        """``kernels`` picks the implementation of the chain (:mod:`vgswarm.compiled`);
+        ``threads`` > 1 (compiled kernels) shares the local map's association among threads."""
         self.config = config or VisionConfig()
         self.kernels = check_kernels(kernels)
+        self.threads = check_threads(threads, self.kernels)
         c = self.config
         self.rig = CameraRig(CameraModel(c.camera_model))
         if ranging is None:
@@ -92,7 +96,7 @@ class VisionSensor:
         self.detector = SyntheticDetector(self.rig, c.detector, kernels=self.kernels)
         self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure,
                              c.detector.shapes)  # fmt: skip
-        self.map = LocalMap(self.rig, self.ranger, c.local_map, kernels=self.kernels)
+        self.map = LocalMap(self.rig, self.ranger, c.local_map, self.kernels, self.threads)
         self.n_captors = 0
         self._rng: np.random.Generator | None = None
         self.last_detections = DetectionTable.empty()

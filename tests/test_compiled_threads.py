@@ -1,0 +1,108 @@
+"""Threads in the compiled chain: checked, and the same bits for any number of them."""
+
+import json
+import threading
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vgswarm.cli import app
+from vgswarm.compiled import BlockRunner, check_threads, row_blocks
+from vgswarm.errors import ConfigError
+from vgswarm.registry import make_controller, make_sensor
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+runner = CliRunner()
+
+
+def _swarm(captors: int, duration: float):
+    safe = max(4.0, 1.5 * captors / (2 * np.pi))
+    over = {"captors": captors, "safe_distance_m": safe, "d0": safe + 8.0,
+            "start_spread_deg": 360.0, "duration_s": duration}  # fmt: skip
+    return apply_overrides(builtin_scenario("swarm10"), over)
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, "2", True, None])
+def test_threads_must_be_a_whole_number_of_at_least_one(bad):
+    with pytest.raises(ConfigError, match="threads must be a whole number >= 1"):
+        check_threads(bad, "compiled")
+
+
+def test_threads_need_the_compiled_kernels():
+    spec = builtin_scenario("open")
+    with pytest.raises(ConfigError, match="threads > 1 need kernels 'compiled'"):
+        make_controller("vgrn", "numpy", 2)
+    with pytest.raises(ConfigError, match="threads > 1 need kernels 'compiled'"):
+        make_sensor("vision", spec, kernels="numpy", threads=2)
+    assert check_threads(1, "numpy") == 1
+    result = runner.invoke(app, ["run", "--threads", "2", "--duration", "0.1"])
+    assert result.exit_code == 2
+    assert "error: threads > 1 need kernels 'compiled'" in result.output
+    assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize(("n", "threads"), [(0, 2), (1, 4), (7, 2), (16, 2), (30, 3), (100, 8)])
+def test_row_blocks_cover_every_row_once_in_order(n, threads):
+    blocks = row_blocks(n, threads, 8)
+    assert blocks[0][0] == 0 and blocks[-1][1] == n
+    assert all(a[1] == b[0] for a, b in zip(blocks, blocks[1:], strict=False))
+    assert len(blocks) == min(threads, max(n // 8, 1))
+    assert len(blocks) == 1 or min(hi - lo for lo, hi in blocks) >= 8
+
+
+def test_block_runner_keeps_the_order_and_reraises():
+    run = BlockRunner(3, "test")
+    names = run.map(lambda k: (k, threading.current_thread().name), [(0,), (1,), (2,)])
+    assert [k for k, _ in names] == [0, 1, 2]
+    assert names[0][1] == threading.current_thread().name  # the caller takes the first block
+    assert all(name.startswith("vgswarm-test") for _, name in names[1:])
+
+    def fail(k):
+        if k == 2:
+            raise ValueError("block 2")
+        return k
+
+    with pytest.raises(ValueError, match="block 2"):
+        run.map(fail, [(0,), (1,), (2,)])
+
+
+def _episode(spec, threads: int):
+    return run_episode(
+        spec,
+        3,
+        make_controller("vgrn", "compiled", threads),
+        make_sensor("vision", spec, kernels="compiled", threads=threads),
+        kernels="compiled",
+    )
+
+
+def test_threads_and_small_buffers_give_the_same_episode_bit_for_bit(monkeypatch):
+    pytest.importorskip("numba")
+    import vgswarm.compiled.controller as compiled_controller
+
+    spec = _swarm(24, 2.0)  # 24 drones: three blocks of 8 with 3 threads
+    one = _episode(spec, 1)
+    assert one.state.max() > 0  # the drones did more than stand still
+    for threads in (2, 3):
+        many = _episode(spec, threads)
+        np.testing.assert_array_equal(many.position, one.position)
+        np.testing.assert_array_equal(many.state, one.state)
+    # a buffer for one row at a time: every row is its own fill / log / finish pass
+    monkeypatch.setattr(compiled_controller, "_ROWS_BUFFER_ENTRIES", 1)
+    small = _episode(spec, 2)
+    np.testing.assert_array_equal(small.position, one.position)
+    np.testing.assert_array_equal(small.state, one.state)
+
+
+def test_run_records_the_threads(tmp_path):
+    pytest.importorskip("numba")
+    out = tmp_path / "run"
+    result = runner.invoke(
+        app, ["run", "--kernels", "compiled", "--threads", "2", "--duration", "0.5", "--out",
+              str(out), "--no-progress"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    config = json.loads((out / "config.json").read_text())
+    assert (config["kernels"], config["threads"]) == ("compiled", 2)
