@@ -1,5 +1,6 @@
 """Threads in the compiled chain: checked, and the same bits for any number of them."""
 
+import itertools
 import json
 import threading
 
@@ -47,7 +48,7 @@ def test_threads_need_the_compiled_kernels():
 def test_row_blocks_cover_every_row_once_in_order(n, threads):
     blocks = row_blocks(n, threads, 8)
     assert blocks[0][0] == 0 and blocks[-1][1] == n
-    assert all(a[1] == b[0] for a, b in zip(blocks, blocks[1:], strict=False))
+    assert all(a[1] == b[0] for a, b in itertools.pairwise(blocks))
     assert len(blocks) == min(threads, max(n // 8, 1))
     assert len(blocks) == 1 or min(hi - lo for lo, hi in blocks) >= 8
 
@@ -106,3 +107,29 @@ def test_run_records_the_threads(tmp_path):
     assert result.exit_code == 0, result.output
     config = json.loads((out / "config.json").read_text())
     assert (config["kernels"], config["threads"]) == ("compiled", 2)
+
+
+@pytest.mark.parametrize("lens", ["equidistant", "pinhole"])
+def test_detector_threads_give_the_same_table_on_crowded_scenes(lens):
+    pytest.importorskip("numba")
+    from test_compiled_detector import random_scene
+    from vgswarm.perception.camera import CameraModel, CameraRig
+    from vgswarm.perception.synthetic import SyntheticDetector
+
+    rig = CameraRig(CameraModel(lens))
+    one, three = (SyntheticDetector(rig, kernels="compiled", threads=t) for t in (1, 3))
+    rng = np.random.default_rng(5)
+    n_cut = 0
+    for k in range(6):
+        # 40 observers in 3 blocks, bodies and pillars all round: many boxes cut by the border
+        scene = random_scene(rng, n=40, b=12, p=6)
+        rng_a, rng_b = np.random.default_rng(k), np.random.default_rng(k)
+        a, b = one.detect(scene, rng_a), three.detect(scene, rng_b)
+        for name in ("drone", "camera", "cls", "gt", "box"):
+            np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+        assert rng_b.bit_generator.state == rng_a.bit_generator.state
+        assert len(np.unique(a.drone)) > 30
+        edges = np.concatenate([a.box[:, :2] - a.box[:, 2:] / 2, a.box[:, :2] + a.box[:, 2:] / 2],
+                               axis=1)  # fmt: skip
+        n_cut += int(np.sum(np.isclose(edges[:, 0], 0.0) | np.isclose(edges[:, 2], 640.0)))
+    assert n_cut > 50  # the blocks' outlines were merged, not only their boxes

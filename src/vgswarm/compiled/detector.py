@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vgswarm.compiled import jit
+from vgswarm.compiled import BlockRunner, jit, row_blocks
 from vgswarm.compiled.summation import pairwise_sum
 from vgswarm.perception import synthetic
 from vgswarm.perception.camera import _THETA_LIMIT
@@ -587,25 +587,22 @@ def prepare_samples(
 
 @jit
 def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s,
-                       arc_in, obuf):  # fmt: skip
+                       arc_in, obuf, raw, seen):  # fmt: skip
     """Phase B of :func:`detect_geometry`: the candidates' sample boxes from
     :func:`prepare_samples`' samples and their angles off the axis, projected as
-    :func:`_lens` does; the cut ones listed, with the camera-frame points of their dense
-    outlines in ``obuf`` (rows as ``buf``'s; grown when too small).
+    :func:`_lens` does, into ``raw (n, C, M, 4)`` and ``seen (n, C, M)`` (zeros where no
+    candidate is); the cut ones listed, with the camera-frame points of their dense outlines
+    in ``obuf`` (rows as ``buf``'s; grown when too small).
 
-    Returns ``(raw, seen, cut, n_cut, outline_start, obuf)``: cut box ``j``'s outline
-    takes columns ``outline_start[j]`` to ``outline_start[j + 1]`` of ``obuf``."""
-    n, nb = basis.shape[0], basis.shape[1]
-    m = nb + pillars.shape[1]
-    nc = rot.shape[0]
+    Returns ``(cut, n_cut, outline_start, obuf)``: cut box ``j``'s outline takes columns
+    ``outline_start[j]`` to ``outline_start[j + 1]`` of ``obuf``."""
+    nb = basis.shape[1]
     w, h = prm[_W], prm[_H]
     cx, cy, fx, fy = prm[_CX], prm[_CY], prm[_FX], prm[_FY]
     f_theta = prm[_LENS] == 0.0
     corner_ray = prm[_CORNER_RAY] != 0.0
     top_az = top[0]
     top_last = top_az[top_az.shape[0] - 1]
-    raw = np.zeros((n, nc, m, 4))
-    seen = np.zeros((n, nc, m), dtype=np.bool_)
     longest = max(dense.shape[1], 2 * (line_s.shape[0] + arc_in.shape[0]))
     elev = np.empty(line_s.shape[0])
     z_up = np.empty(line_s.shape[0])
@@ -688,7 +685,7 @@ def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, den
         k = _cut_outline(i, c, mo, nb, basis, pillars, dense, line_s, arc_in, rot, obuf, s0,
                          elev, z_up)  # fmt: skip
         outline_start[j + 1] = s0 + k
-    return raw, seen, cut, n_cut, outline_start, obuf
+    return cut, n_cut, outline_start, obuf
 
 
 @jit
@@ -801,8 +798,25 @@ def _geometry_scalar_atan2(
         rel_pos, size, height, mask, pillars, pillar_mask, prm, rot, mount, samples, top, buf
     )
     _scalar_atan2(buf, n_cand * ks)
-    raw, seen, cut, n_cut, start, obuf = project_candidates(
-        buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s, arc_in, obuf
+    n, m = rel_pos.shape[0], rel_pos.shape[1] + pillars.shape[1]
+    raw = np.zeros((n, rot.shape[0], m, 4))
+    seen = np.zeros((n, rot.shape[0], m), dtype=np.bool_)
+    cut, n_cut, start, obuf = project_candidates(
+        buf,
+        cand,
+        n_cand,
+        ks,
+        basis,
+        pillars,
+        prm,
+        rot,
+        top,
+        dense,
+        line_s,
+        arc_in,
+        obuf,
+        raw,
+        seen,
     )
     _scalar_atan2(obuf, start[n_cut])
     kept = finish_boxes(raw, seen, cut, n_cut, start, obuf, depth, rel_pos.shape[1], cls, gt,
@@ -813,6 +827,9 @@ def _geometry_scalar_atan2(
 # detect_geometry takes the C library's atan2 inside one kernel call up to this many
 # (observer, camera, object) samples, NumPy's in passes between three calls beyond.
 SCALAR_ATAN2_MAX_SAMPLES = 1024
+# Below this many observers per thread, handing observers to another thread costs more than
+# it saves.
+MIN_OBSERVERS_PER_THREAD = 8
 
 
 class GeometryWork:
@@ -823,11 +840,19 @@ class GeometryWork:
         self.samples = np.empty((BUFFER_ROWS, 0))
         self.outlines = np.empty((BUFFER_ROWS, 256))
 
+        self._others: list[GeometryWork] = []
+
     def sample_buffer(self, need: int) -> np.ndarray:
         """The sample buffer, grown to at least ``need`` columns."""
         if self.samples.shape[1] < need:
             self.samples = np.empty((BUFFER_ROWS, need))
         return self.samples
+
+    def per_block(self, blocks: int) -> list[GeometryWork]:
+        """This one and work arrays of its own for each further block (thread)."""
+        while len(self._others) < blocks - 1:
+            self._others.append(GeometryWork())
+        return [self, *self._others[: blocks - 1]]
 
 
 def _numpy_atan2(rows: np.ndarray, used: int) -> None:
@@ -840,6 +865,7 @@ def detect_geometry(
     rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt,
     prm, rot, mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction,
     work: GeometryWork | None = None, numpy_atan2: bool | None = None,
+    runner: BlockRunner | None = None,
 ):  # fmt: skip
     """The boxes a noise-free detector keeps, in the NumPy path's order (observer, camera,
     object: bodies then pillars).
@@ -858,7 +884,8 @@ def detect_geometry(
     one, and the projected points then equal the NumPy path's bit for bit (same operations
     in the same order otherwise). ``numpy_atan2`` False (default: False up to
     ``SCALAR_ATAN2_MAX_SAMPLES`` samples) runs the kernels in one call with the C library's
-    atan2 instead, which is faster for a few samples.
+    atan2 instead, which is faster for a few samples. ``runner`` shares the projections
+    (phases A and B) among its threads, blocks of observers each; the result is the same.
 
     Returns ``(observer, camera, object, class, truth, clipped box, unclipped box)`` of the
     kept boxes, boxes as edges ``[u0, v0, u1, v1]``; the unclipped box has the edges that
@@ -866,28 +893,66 @@ def detect_geometry(
     """
     work = GeometryWork() if work is None else work
     ks = samples.shape[1]
-    need = rel_pos.shape[0] * rot.shape[0] * (rel_pos.shape[1] + pillars.shape[1]) * ks
-    buf = work.sample_buffer(need)
+    n, m, nc = rel_pos.shape[0], rel_pos.shape[1] + pillars.shape[1], rot.shape[0]
+    need = n * nc * m * ks
     if numpy_atan2 is None:
         numpy_atan2 = need > SCALAR_ATAN2_MAX_SAMPLES
     if not numpy_atan2:
         kept, work.outlines = _geometry_scalar_atan2(
             rel_pos, size, height, mask, cls, gt, pillars, pillar_mask, pillar_gt, prm, rot,
-            mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction, buf,
-            work.outlines,
+            mount, samples, top, dense, line_s, arc_in, min_box_px, occlusion_fraction,
+            work.sample_buffer(need), work.outlines,
         )  # fmt: skip
         return kept
-    depth, basis, cand, n_cand = prepare_samples(
-        rel_pos, size, height, mask, pillars, pillar_mask, prm, rot, mount, samples, top, buf
-    )
+    threads = 1 if runner is None else runner.threads
+    blocks = row_blocks(n, threads, MIN_OBSERVERS_PER_THREAD)
+    raw, seen = np.zeros((n, nc, m, 4)), np.zeros((n, nc, m), dtype=bool)
+    depth = np.empty((n, m))
+    jobs = [
+        (lo, hi, block_work, raw, seen, depth, rel_pos, size, height, mask, pillars,
+         pillar_mask, prm, rot, mount, samples, top, dense, line_s, arc_in)
+        for (lo, hi), block_work in zip(blocks, work.per_block(len(blocks)), strict=True)
+    ]  # fmt: skip
+    parts = [_project_block(*jobs[0])] if len(jobs) == 1 else runner.map(_project_block, jobs)
+    if len(parts) == 1:
+        cut, start, outlines = parts[0]
+    else:  # the blocks' cut boxes and outlines in observer order, as one block lists them
+        cut = np.concatenate([c for c, _, _ in parts])
+        ends = np.cumsum([0] + [int(st[-1]) for _, st, _ in parts])
+        start = np.concatenate([st[:-1] + e for (_, st, _), e in zip(parts, ends, strict=False)]
+                               + [ends[-1:]])  # fmt: skip
+        outlines = np.concatenate([o[:, : int(st[-1])] for _, st, o in parts], axis=1)
+    return finish_boxes(raw, seen, cut, cut.shape[0], start, np.ascontiguousarray(outlines),
+                        depth, rel_pos.shape[1], cls, gt, pillar_gt, prm, min_box_px,
+                        occlusion_fraction)  # fmt: skip
+
+
+def _project_block(
+    lo, hi, work, raw, seen, depth, rel_pos, size, height, mask, pillars, pillar_mask, prm, rot,
+    mount, samples, top, dense, line_s, arc_in,
+):  # fmt: skip
+    """Phases A and B of :func:`detect_geometry` for observers lo..hi-1, with NumPy's
+    ``arctan2`` passes; writes their rows of ``raw``, ``seen`` and ``depth``. Returns their
+    cut boxes (observer numbers of the whole scene), the outlines' starts and the outlines."""
+    ks = samples.shape[1]
+    need = (hi - lo) * rot.shape[0] * (rel_pos.shape[1] + pillars.shape[1]) * ks
+    buf = work.sample_buffer(need)
+    block_pillars = pillars[lo:hi]
+    block_depth, basis, cand, n_cand = prepare_samples(
+        rel_pos[lo:hi], size[lo:hi], height[lo:hi], mask[lo:hi], block_pillars,
+        pillar_mask[lo:hi], prm, rot, mount, samples, top, buf,
+    )  # fmt: skip
     _numpy_atan2(buf, n_cand * ks)
-    raw, seen, cut, n_cut, start, work.outlines = project_candidates(
-        buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s, arc_in,
-        work.outlines,
+    cut, n_cut, start, work.outlines = project_candidates(
+        buf, cand, n_cand, ks, basis, block_pillars, prm, rot, top, dense, line_s, arc_in,
+        work.outlines, raw[lo:hi], seen[lo:hi],
     )  # fmt: skip
     _numpy_atan2(work.outlines, int(start[n_cut]))
-    return finish_boxes(raw, seen, cut, n_cut, start, work.outlines, depth, rel_pos.shape[1],
-                        cls, gt, pillar_gt, prm, min_box_px, occlusion_fraction)  # fmt: skip
+    depth[lo:hi] = block_depth
+    cut = cut[:n_cut]
+    if lo:
+        cut[:, 0] += lo
+    return cut, start[: n_cut + 1], work.outlines
 
 
 @jit
@@ -1024,7 +1089,8 @@ class CompiledDetectorKernels:
     """The compiled :meth:`SyntheticDetector.detect` of one detector: its constants packed
     for the kernels (taken from the detector, so that both paths use the same tables)."""
 
-    def __init__(self, detector: SyntheticDetector) -> None:
+    def __init__(self, detector: SyntheticDetector, threads: int = 1) -> None:
+        self._runner = BlockRunner(threads, "detector") if threads > 1 else None
         model = detector.rig.model
         prm = np.zeros(_N_PARAMS)
         prm[_FX], prm[_FY], prm[_CX], prm[_CY] = model.fx, model.fy, model.cx, model.cy
@@ -1064,7 +1130,7 @@ class CompiledDetectorKernels:
             c(scene.pillar_mask, flag), c(scene.pillar_gt, i64), self._prm, self._rot,
             self._mount, self._samples, self._top, self._dense, self._line_s, self._arc_in,
             float(config.noise.min_box_px), float(config.occlusion_drop_fraction), self._work,
-            numpy_atan2,
+            numpy_atan2, self._runner,
         )  # fmt: skip
 
     def detect(

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from vgswarm.compiled import Kernels, check_kernels
+from vgswarm.compiled import Kernels, check_kernels, check_threads
 from vgswarm.geometry import norm
 from vgswarm.perception.border import visible_outline_box
 from vgswarm.perception.camera import CameraRig
@@ -300,10 +300,13 @@ class SyntheticDetector:
         rig: CameraRig | None = None,
         config: DetectorConfig | None = None,
         kernels: Kernels = "numpy",
+        threads: int = 1,
     ) -> None:
         """``kernels="compiled"`` runs :meth:`detect`'s geometry in Numba kernels
-        (:mod:`vgswarm.compiled.detector`; same detections, same random draws)."""
+        (:mod:`vgswarm.compiled.detector`; same detections, same random draws); ``threads``
+        > 1 shares their projections among threads (the same detections for any number)."""
         self.kernels = check_kernels(kernels)
+        self.threads = check_threads(threads, self.kernels)
         self.rig = rig or CameraRig()
         self.config = config or DetectorConfig()
         self._noise_seen: DetectorNoise | None = None
@@ -358,7 +361,7 @@ class SyntheticDetector:
         if self.kernels == "compiled":
             from vgswarm.compiled.detector import CompiledDetectorKernels
 
-            self._compiled = CompiledDetectorKernels(self)
+            self._compiled = CompiledDetectorKernels(self, self.threads)
 
     # -- geometry -------------------------------------------------------------------------
     def _ellipsoid_basis(self, scene: Scene) -> tuple[np.ndarray, ...]:

@@ -80,7 +80,8 @@ class VisionSensor:
         threads: int = 1,
     ) -> None:
         """``kernels`` picks the implementation of the chain (:mod:`vgswarm.compiled`);
-        ``threads`` > 1 (compiled kernels) shares the local map's association among threads."""
+        ``threads`` > 1 (compiled kernels) shares the detector's projections and the local
+        map's association among threads (the same perception for any number)."""
         self.config = config or VisionConfig()
         self.kernels = check_kernels(kernels)
         self.threads = check_threads(threads, self.kernels)
@@ -93,7 +94,7 @@ class VisionSensor:
                 else RangingModel.default(c.camera_model)
             )
         self.ranging = ranging
-        self.detector = SyntheticDetector(self.rig, c.detector, kernels=self.kernels)
+        self.detector = SyntheticDetector(self.rig, c.detector, self.kernels, self.threads)
         self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure,
                              c.detector.shapes)  # fmt: skip
         self.map = LocalMap(self.rig, self.ranger, c.local_map, self.kernels, self.threads)
