@@ -82,8 +82,10 @@ def _kernel_choices() -> list[str]:
     return ["numpy", "compiled"] if compiled_available() else ["numpy"]
 
 
-def _rtf(spec, perception: str, repeats: int, kernels: str = "numpy") -> dict:
-    """Median real-time factor over ``repeats`` runs, and the cost per drone-tick by stage."""
+def _rtf(spec, perception: str, repeats: int, kernels: str = "numpy", threads: int = 1) -> dict:
+    """Median real-time factor over ``repeats`` runs, and the cost per drone-tick by stage
+    (wall time: with ``threads`` > 1, a drone-tick costs the machine up to that many times
+    more core time)."""
     if kernels != "numpy":
         # JIT compilation (or loading it from the cache) is start-up, not the figure
         warm = apply_overrides(spec, {"duration_s": 0.5})
@@ -91,8 +93,8 @@ def _rtf(spec, perception: str, repeats: int, kernels: str = "numpy") -> dict:
                     make_sensor(perception, warm, kernels=kernels), kernels=kernels)  # fmt: skip
     rows = []
     for seed in range(repeats):
-        sensor = _TimedSensor(make_sensor(perception, spec, kernels=kernels))
-        controller = _TimedController(make_controller("vgrn", kernels))
+        sensor = _TimedSensor(make_sensor(perception, spec, kernels=kernels, threads=threads))
+        controller = _TimedController(make_controller("vgrn", kernels, threads))
         t0 = time.perf_counter()
         ep = run_episode(spec, seed, controller, sensor, kernels=kernels)
         wall = time.perf_counter() - t0
@@ -118,7 +120,8 @@ def _suffix(kernels: str) -> str:
 @benchmark
 def realtime(quick: bool) -> list[dict]:
     """Real-time factor of the full pipeline at 20 Hz, one core, as the swarm grows; with each
-    kernel implementation installed (``_compiled`` rows: ``--kernels compiled``)."""
+    kernel implementation installed (``_compiled`` rows: ``--kernels compiled``), and for 30
+    and 100 captors also on two cores (``_compiled_2threads``: ``--threads 2``)."""
     out = []
     perception = _perception()
     duration = 10.0 if quick else 20.0
@@ -149,6 +152,12 @@ def realtime(quick: bool) -> list[dict]:
             out.append({"name": f"rtf_captors_{n}{_suffix(kernels)}", "value": r.pop("rtf"),
                         "unit": "x real time", "perception": perception, "kernels": kernels,
                         **r})  # fmt: skip
+        if "compiled" in _kernel_choices() and n >= 16 and (os.cpu_count() or 1) >= 2:
+            # --threads 2: the drones' rows shared between two cores (blocks of >= 8 drones)
+            r = _rtf(spec, perception, 1, "compiled", threads=2)
+            out.append({"name": f"rtf_captors_{n}_compiled_2threads", "value": r.pop("rtf"),
+                        "unit": "x real time", "perception": perception, "kernels": "compiled",
+                        "threads": 2, **r})  # fmt: skip
     return out
 
 

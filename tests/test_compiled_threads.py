@@ -79,12 +79,22 @@ def _episode(spec, threads: int):
     )
 
 
+def _small_blocks(monkeypatch) -> None:
+    """Blocks of 8 rows in every stage (the detector and the map hand out 24 by default)."""
+    import vgswarm.compiled.detector as compiled_detector
+    import vgswarm.compiled.localmap as compiled_localmap
+
+    monkeypatch.setattr(compiled_detector, "MIN_OBSERVERS_PER_THREAD", 8)
+    monkeypatch.setattr(compiled_localmap, "_MIN_ROWS_PER_THREAD", 8)
+
+
 def test_threads_and_small_buffers_give_the_same_episode_bit_for_bit(monkeypatch):
     pytest.importorskip("numba")
     import vgswarm.compiled.controller as compiled_controller
 
     spec = _swarm(24, 2.0)  # 24 drones: three blocks of 8 with 3 threads
     one = _episode(spec, 1)
+    _small_blocks(monkeypatch)
     assert one.state.max() > 0  # the drones did more than stand still
     for threads in (2, 3):
         many = _episode(spec, threads)
@@ -110,12 +120,13 @@ def test_run_records_the_threads(tmp_path):
 
 
 @pytest.mark.parametrize("lens", ["equidistant", "pinhole"])
-def test_detector_threads_give_the_same_table_on_crowded_scenes(lens):
+def test_detector_threads_give_the_same_table_on_crowded_scenes(lens, monkeypatch):
     pytest.importorskip("numba")
     from test_compiled_detector import random_scene
     from vgswarm.perception.camera import CameraModel, CameraRig
     from vgswarm.perception.synthetic import SyntheticDetector
 
+    _small_blocks(monkeypatch)
     rig = CameraRig(CameraModel(lens))
     one, three = (SyntheticDetector(rig, kernels="compiled", threads=t) for t in (1, 3))
     rng = np.random.default_rng(5)

@@ -828,8 +828,9 @@ def _geometry_scalar_atan2(
 # (observer, camera, object) samples, NumPy's in passes between three calls beyond.
 SCALAR_ATAN2_MAX_SAMPLES = 1024
 # Below this many observers per thread, handing observers to another thread costs more than
-# it saves.
-MIN_OBSERVERS_PER_THREAD = 8
+# it saves (measured on 2 cores: 15 observers a thread made the projections 40 % slower, 30
+# and 50 a thread 5-15 % faster).
+MIN_OBSERVERS_PER_THREAD = 24
 
 
 class GeometryWork:

@@ -718,8 +718,9 @@ def _drop_duplicate_pillars(store, i, lp, az, drop):
             st[s, ID] = -1.0
 
 
-# Below this many drones per thread, handing drones to another thread costs more than it saves.
-_MIN_ROWS_PER_THREAD = 8
+# Below this many drones per thread, handing drones to another thread costs more than it saves
+# (measured on 2 cores: nothing gained at 15 drones a thread, ~8 % of the step at 50).
+_MIN_ROWS_PER_THREAD = 24
 
 
 # -- one tick --------------------------------------------------------------------------------
