@@ -8,6 +8,10 @@ SIMD routines whose last bit differs from the C library's that compiled code cal
 be taken in another order. Randomness is always drawn in NumPy, in the same order, so both
 kernels consume the same random streams.
 
+``threads`` > 1 (``--threads N``) runs the parts of a compiled tick where each drone reads and
+writes its own rows only on blocks of drones, one block a thread (:class:`BlockRunner`): the
+same bits for any number of threads.
+
 Modules in this package import Numba at import time; import them only after
 :func:`check_kernels` accepted ``"compiled"``.
 """
