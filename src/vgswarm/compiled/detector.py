@@ -324,7 +324,25 @@ def _dense_coverage(grp, cnt, s, terms, slots):
 @jit
 def occlusion_free(box, present, depth, fraction):
     """SyntheticDetector._occlusion_free: False where the nearer present boxes of the same
-    (observer, camera) cover ``fraction`` of a present box ``box (n, C, M, 4)``.
+    (observer, camera) cover ``fraction`` of a present box ``box (n, C, M, 4)``
+    (:func:`occlusion_free_listed` of every present box)."""
+    n, nc, m = present.shape
+    listed = np.empty((n * nc * m, 3), dtype=np.int64)
+    n_listed = 0
+    for i in range(n):
+        for c in range(nc):
+            for mo in range(m):
+                if present[i, c, mo]:
+                    listed[n_listed, 0], listed[n_listed, 1], listed[n_listed, 2] = i, c, mo
+                    n_listed += 1
+    return occlusion_free_listed(box, present, depth, fraction, listed, n_listed)
+
+
+@jit
+def occlusion_free_listed(box, present, depth, fraction, listed, n_listed):
+    """:func:`occlusion_free` with the (observer, camera, object) slots to look at listed in
+    that order, every present one among them (the detector's candidates): the boxes of the
+    other slots are never read.
 
     The decision is the one the dense sum the NumPy path takes near the threshold gives
     (:func:`_dense_coverage`), so decisions agree even on exact ties. That sum is taken only
@@ -334,75 +352,77 @@ def occlusion_free(box, present, depth, fraction):
     it, so it lies on the same side of the threshold."""
     n, nc, m = present.shape
     free = np.ones((n, nc, m), dtype=np.bool_)
+    # the dense sums are padded to the largest group of present boxes, as in the NumPy path
     slots = 0
     n_present = 0
-    for i in range(n):
-        for c in range(nc):
-            cnt = 0
-            for mo in range(m):
-                if present[i, c, mo]:
-                    cnt += 1
-            slots = max(slots, cnt)
-            n_present += cnt
+    j = 0
+    while j < n_listed:
+        i, c = listed[j, 0], listed[j, 1]
+        cnt = 0
+        while j < n_listed and listed[j, 0] == i and listed[j, 1] == c:
+            cnt += present[i, c, listed[j, 2]]
+            j += 1
+        slots = max(slots, cnt)
+        n_present += cnt
     if n_present < 2:
         return free
     members = np.empty(m, dtype=np.int64)
-    order = np.empty(m, dtype=np.int64)
+    left = np.empty(m)
     grp = np.empty((m, 5))  # the group's boxes (u0, v0, u1, v1) and depths, in object order
     covered = np.empty(m)
     terms = np.zeros(slots)
-    for i in range(n):
-        for c in range(nc):
-            cnt = 0
-            finite = True
-            for mo in range(m):
-                if present[i, c, mo]:
-                    members[cnt] = mo
-                    for e in range(4):
-                        grp[cnt, e] = box[i, c, mo, e]
-                        finite &= math.isfinite(grp[cnt, e])
-                    grp[cnt, 4] = depth[i, mo]
-                    finite &= not math.isnan(grp[cnt, 4])
-                    covered[cnt] = 0.0
-                    cnt += 1
-            if not finite:  # the sweep's order needs numbers: the dense sums
-                for s in range(cnt):
-                    area = (grp[s, 2] - grp[s, 0]) * (grp[s, 3] - grp[s, 1])
-                    limit = fraction * max(area, 1e-300)
-                    free[i, c, members[s]] = _dense_coverage(grp, cnt, s, terms, slots) < limit
-                continue
-            # insertion sort of the group by left edge
-            for s in range(cnt):
-                key = grp[s, 0]
-                t = s
-                while t > 0 and grp[order[t - 1], 0] > key:
-                    order[t] = order[t - 1]
-                    t -= 1
-                order[t] = s
-            for p in range(cnt):
-                a = order[p]
-                a0, a1, a2, a3, da = grp[a, 0], grp[a, 1], grp[a, 2], grp[a, 3], grp[a, 4]
-                for q in range(p + 1, cnt):
-                    b = order[q]
-                    if not grp[b, 0] < a2:
-                        break  # this box and all after it start right of a's end
-                    db = grp[b, 4]
-                    if da == db:
-                        continue
-                    iw = min(a2, grp[b, 2]) - max(a0, grp[b, 0])
-                    ih = min(a3, grp[b, 3]) - max(a1, grp[b, 1])
-                    inter = max(iw, 0.0) * max(ih, 0.0)
-                    if da < db:
-                        covered[b] += inter
-                    else:
-                        covered[a] += inter
+    j = 0
+    while j < n_listed:
+        i, c = listed[j, 0], listed[j, 1]
+        cnt = 0
+        finite = True
+        while j < n_listed and listed[j, 0] == i and listed[j, 1] == c:
+            mo = listed[j, 2]
+            j += 1
+            if present[i, c, mo]:
+                members[cnt] = mo
+                for e in range(4):
+                    grp[cnt, e] = box[i, c, mo, e]
+                    finite &= math.isfinite(grp[cnt, e])
+                grp[cnt, 4] = depth[i, mo]
+                finite &= not math.isnan(grp[cnt, 4])
+                covered[cnt] = 0.0
+                cnt += 1
+        if not finite:  # the sweep's order needs numbers: the dense sums
             for s in range(cnt):
                 area = (grp[s, 2] - grp[s, 0]) * (grp[s, 3] - grp[s, 1])
                 limit = fraction * max(area, 1e-300)
-                cov = covered[s]
-                if abs(cov - limit) <= 1e-9 * max(cov, limit):
-                    cov = _dense_coverage(grp, cnt, s, terms, slots)
-                free[i, c, members[s]] = cov < limit
+                free[i, c, members[s]] = _dense_coverage(grp, cnt, s, terms, slots) < limit
+            continue
+        # the group by left edge, ties in object order (a stable sort: an insertion sort,
+        # the same order, moved ~270,000 boxes a tick at 100 captors)
+        for s in range(cnt):
+            left[s] = grp[s, 0]
+        order = np.argsort(left[:cnt], kind="mergesort")
+        for p in range(cnt):
+            a = order[p]
+            a0, a1, a2, a3, da = grp[a, 0], grp[a, 1], grp[a, 2], grp[a, 3], grp[a, 4]
+            for q in range(p + 1, cnt):
+                b = order[q]
+                if not grp[b, 0] < a2:
+                    break  # this box and all after it start right of a's end
+                db = grp[b, 4]
+                if da == db:
+                    continue
+                iw = min(a2, grp[b, 2]) - max(a0, grp[b, 0])
+                ih = min(a3, grp[b, 3]) - max(a1, grp[b, 1])
+                inter = max(iw, 0.0) * max(ih, 0.0)
+                if da < db:
+                    covered[b] += inter
+                else:
+                    covered[a] += inter
+        for s in range(cnt):
+            area = (grp[s, 2] - grp[s, 0]) * (grp[s, 3] - grp[s, 1])
+            limit = fraction * max(area, 1e-300)
+            cov = covered[s]
+            if abs(cov - limit) <= 1e-9 * max(cov, limit):
+                cov = _dense_coverage(grp, cnt, s, terms, slots)
+            free[i, c, members[s]] = cov < limit
     return free
 
 
@@ -689,11 +709,14 @@ def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, den
 
 
 @jit
-def finish_boxes(raw, seen, cut, n_cut, outline_start, obuf, depth, nb, cls, gt, pillar_gt,
-                 prm, min_box_px, occlusion_fraction):  # fmt: skip
+def finish_boxes(raw, seen, cand, n_cand, cut, n_cut, outline_start, obuf, depth, nb, cls, gt,
+                 pillar_gt, prm, min_box_px, occlusion_fraction):  # fmt: skip
     """Phase C of :func:`detect_geometry`: the cut boxes trimmed to their outlines in view
     (``obuf`` with the outline points' angles off the axis), the occlusion rule and the
-    boxes kept."""
+    boxes kept.
+
+    Only the candidates ``cand[:n_cand]`` (in (observer, camera, object) order) can be seen:
+    the other slots of ``raw`` and ``seen`` are zeros and False, and are not looked at."""
     n, nc, m = seen.shape
     w, h = prm[_W], prm[_H]
     corner_ray = prm[_CORNER_RAY] != 0.0
@@ -712,13 +735,12 @@ def finish_boxes(raw, seen, cut, n_cut, outline_start, obuf, depth, nb, cls, gt,
                 beyond[batch, 1] = True
 
     # -- clip to the image; trim the cut boxes to the part of the object in view
-    clipped = np.empty((n, nc, m, 4))
+    clipped = np.empty((n, nc, m, 4))  # read at candidates only
     hi = (w, h, w, h)
-    for i in range(n):
-        for c in range(nc):
-            for mo in range(m):
-                for e in range(4):
-                    clipped[i, c, mo, e] = min(max(raw[i, c, mo, e], 0.0), hi[e])
+    for j in range(n_cand):
+        i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
+        for e in range(4):
+            clipped[i, c, mo, e] = min(max(raw[i, c, mo, e], 0.0), hi[e])
     vis = np.empty(4)
     for j in range(n_cut):
         i, c, mo = cut[j, 0], cut[j, 1], cut[j, 2]
@@ -735,30 +757,28 @@ def finish_boxes(raw, seen, cut, n_cut, outline_start, obuf, depth, nb, cls, gt,
     # -- present boxes, minimum size, occlusion
     present = np.zeros((n, nc, m), dtype=np.bool_)
     n_present = 0
-    for i in range(n):
-        for c in range(nc):
-            for mo in range(m):
-                bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
-                bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
-                if seen[i, c, mo] and bw > 0 and bh > 0:
-                    present[i, c, mo] = True
-                    n_present += 1
+    for j in range(n_cand):
+        i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
+        bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
+        bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
+        if seen[i, c, mo] and bw > 0 and bh > 0:
+            present[i, c, mo] = True
+            n_present += 1
     if m > 1:
-        free = occlusion_free(clipped, present, depth, occlusion_fraction)
+        free = occlusion_free_listed(clipped, present, depth, occlusion_fraction, cand, n_cand)
     else:
         free = np.ones((n, nc, m), dtype=np.bool_)
     out_i = np.empty(n_present, dtype=np.int64)
     out_c = np.empty(n_present, dtype=np.int64)
     out_m = np.empty(n_present, dtype=np.int64)
     n_keep = 0
-    for i in range(n):
-        for c in range(nc):
-            for mo in range(m):
-                bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
-                bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
-                if present[i, c, mo] and bw >= min_box_px and bh >= min_box_px and free[i, c, mo]:
-                    out_i[n_keep], out_c[n_keep], out_m[n_keep] = i, c, mo
-                    n_keep += 1
+    for j in range(n_cand):
+        i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
+        bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
+        bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
+        if present[i, c, mo] and bw >= min_box_px and bh >= min_box_px and free[i, c, mo]:
+            out_i[n_keep], out_c[n_keep], out_m[n_keep] = i, c, mo
+            n_keep += 1
 
     kept_cls = np.empty(n_keep, dtype=np.int64)
     kept_gt = np.empty(n_keep, dtype=np.int64)
@@ -819,8 +839,9 @@ def _geometry_scalar_atan2(
         seen,
     )
     _scalar_atan2(obuf, start[n_cut])
-    kept = finish_boxes(raw, seen, cut, n_cut, start, obuf, depth, rel_pos.shape[1], cls, gt,
-                        pillar_gt, prm, min_box_px, occlusion_fraction)  # fmt: skip
+    kept = finish_boxes(raw, seen, cand, n_cand, cut, n_cut, start, obuf, depth,
+                        rel_pos.shape[1], cls, gt, pillar_gt, prm, min_box_px,
+                        occlusion_fraction)  # fmt: skip
     return kept, obuf
 
 
@@ -916,16 +937,17 @@ def detect_geometry(
     ]  # fmt: skip
     parts = [_project_block(*jobs[0])] if len(jobs) == 1 else runner.map(_project_block, jobs)
     if len(parts) == 1:
-        cut, start, outlines = parts[0]
-    else:  # the blocks' cut boxes and outlines in observer order, as one block lists them
-        cut = np.concatenate([c for c, _, _ in parts])
-        ends = np.cumsum([0] + [int(st[-1]) for _, st, _ in parts])
-        start = np.concatenate([st[:-1] + e for (_, st, _), e in zip(parts, ends, strict=False)]
+        cand, cut, start, outlines = parts[0]
+    else:  # the blocks' lists in observer order, as one block lists them
+        cand = np.concatenate([p[0] for p in parts])
+        cut = np.concatenate([p[1] for p in parts])
+        ends = np.cumsum([0] + [int(p[2][-1]) for p in parts])
+        start = np.concatenate([p[2][:-1] + e for p, e in zip(parts, ends, strict=False)]
                                + [ends[-1:]])  # fmt: skip
-        outlines = np.concatenate([o[:, : int(st[-1])] for _, st, o in parts], axis=1)
-    return finish_boxes(raw, seen, cut, cut.shape[0], start, np.ascontiguousarray(outlines),
-                        depth, rel_pos.shape[1], cls, gt, pillar_gt, prm, min_box_px,
-                        occlusion_fraction)  # fmt: skip
+        outlines = np.concatenate([p[3][:, : int(p[2][-1])] for p in parts], axis=1)
+    return finish_boxes(raw, seen, cand, cand.shape[0], cut, cut.shape[0], start,
+                        np.ascontiguousarray(outlines), depth, rel_pos.shape[1], cls, gt,
+                        pillar_gt, prm, min_box_px, occlusion_fraction)  # fmt: skip
 
 
 def _project_block(
@@ -934,7 +956,8 @@ def _project_block(
 ):  # fmt: skip
     """Phases A and B of :func:`detect_geometry` for observers lo..hi-1, with NumPy's
     ``arctan2`` passes; writes their rows of ``raw``, ``seen`` and ``depth``. Returns their
-    cut boxes (observer numbers of the whole scene), the outlines' starts and the outlines."""
+    candidates and cut boxes (observer numbers of the whole scene), the outlines' starts and
+    the outlines."""
     ks = samples.shape[1]
     need = (hi - lo) * rot.shape[0] * (rel_pos.shape[1] + pillars.shape[1]) * ks
     buf = work.sample_buffer(need)
@@ -950,10 +973,11 @@ def _project_block(
     )  # fmt: skip
     _numpy_atan2(work.outlines, int(start[n_cut]))
     depth[lo:hi] = block_depth
-    cut = cut[:n_cut]
+    cand, cut = cand[:n_cand], cut[:n_cut]
     if lo:
+        cand[:, 0] += lo
         cut[:, 0] += lo
-    return cut, start[: n_cut + 1], work.outlines
+    return cand, cut, start[: n_cut + 1], work.outlines
 
 
 @jit
