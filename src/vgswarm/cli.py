@@ -70,8 +70,9 @@ def run_cmd(
     threads: Annotated[
         int,
         typer.Option(
-            help="Threads that share each tick of the compiled V-GRN controller and local "
-            "map (with --kernels compiled); the same result for any number."
+            help="Threads that share each tick of the compiled chain (detector, local map, "
+            "V-GRN controller) by blocks of drones, with --kernels compiled; pays from about "
+            "30 drones. The same result for any number."
         ),
     ] = 1,
     out: Annotated[

@@ -394,8 +394,7 @@ def occlusion_free_listed(box, present, depth, fraction, listed, n_listed):
                 limit = fraction * max(area, 1e-300)
                 free[i, c, members[s]] = _dense_coverage(grp, cnt, s, terms, slots) < limit
             continue
-        # the group by left edge, ties in object order (a stable sort: an insertion sort,
-        # the same order, moved ~270,000 boxes a tick at 100 captors)
+        # the group by left edge, ties in object order (any stable sort gives this order)
         for s in range(cnt):
             left[s] = grp[s, 0]
         order = np.argsort(left[:cnt], kind="mergesort")
@@ -822,22 +821,9 @@ def _geometry_scalar_atan2(
     raw = np.zeros((n, rot.shape[0], m, 4))
     seen = np.zeros((n, rot.shape[0], m), dtype=np.bool_)
     cut, n_cut, start, obuf = project_candidates(
-        buf,
-        cand,
-        n_cand,
-        ks,
-        basis,
-        pillars,
-        prm,
-        rot,
-        top,
-        dense,
-        line_s,
-        arc_in,
-        obuf,
-        raw,
+        buf, cand, n_cand, ks, basis, pillars, prm, rot, top, dense, line_s, arc_in, obuf, raw,
         seen,
-    )
+    )  # fmt: skip
     _scalar_atan2(obuf, start[n_cut])
     kept = finish_boxes(raw, seen, cand, n_cand, cut, n_cut, start, obuf, depth,
                         rel_pos.shape[1], cls, gt, pillar_gt, prm, min_box_px,
