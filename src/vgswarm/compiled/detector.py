@@ -21,6 +21,7 @@ Import this module only after ``check_kernels("compiled")`` accepted the choice:
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import TYPE_CHECKING
 
@@ -335,26 +336,17 @@ def occlusion_free(box, present, depth, fraction):
                 if present[i, c, mo]:
                     listed[n_listed, 0], listed[n_listed, 1], listed[n_listed, 2] = i, c, mo
                     n_listed += 1
-    return occlusion_free_listed(box, present, depth, fraction, listed, n_listed)
+    slots, n_present = present_slots(present, listed, n_listed)
+    return occlusion_free_listed(box, present, depth, fraction, listed, n_listed, slots,
+                                 n_present)  # fmt: skip
 
 
 @jit
-def occlusion_free_listed(box, present, depth, fraction, listed, n_listed):
-    """:func:`occlusion_free` with the (observer, camera, object) slots to look at listed in
-    that order, every present one among them (the detector's candidates): the boxes of the
-    other slots are never read.
-
-    The decision is the one the dense sum the NumPy path takes near the threshold gives
-    (:func:`_dense_coverage`), so decisions agree even on exact ties. That sum is taken only
-    near the threshold: elsewhere the overlaps are found by a sweep over the group's boxes
-    sorted by left edge (a pair that does not overlap horizontally adds nothing) and summed
-    in another order, which changes a sum of c non-negative terms by under ``2 c eps`` of
-    it, so it lies on the same side of the threshold."""
-    n, nc, m = present.shape
-    free = np.ones((n, nc, m), dtype=np.bool_)
-    # the dense sums are padded to the largest group of present boxes, as in the NumPy path
-    slots = 0
-    n_present = 0
+def present_slots(present, listed, n_listed):
+    """The most present boxes of one (observer, camera) among the listed slots (sorted by
+    observer and camera), the length the NumPy path pads every group's dense sums to; and
+    the number of present boxes."""
+    slots = n_present = 0
     j = 0
     while j < n_listed:
         i, c = listed[j, 0], listed[j, 1]
@@ -364,7 +356,25 @@ def occlusion_free_listed(box, present, depth, fraction, listed, n_listed):
             j += 1
         slots = max(slots, cnt)
         n_present += cnt
-    if n_present < 2:
+    return slots, n_present
+
+
+@jit
+def occlusion_free_listed(box, present, depth, fraction, listed, n_listed, slots, n_present):
+    """:func:`occlusion_free` with the (observer, camera, object) slots to look at listed in
+    that order, every present one among them (the detector's candidates): the boxes of the
+    other slots are never read. ``slots``, ``n_present``: :func:`present_slots` of the
+    whole scene, which may list more groups than this call.
+
+    The decision is the one the dense sum the NumPy path takes near the threshold gives
+    (:func:`_dense_coverage`), so decisions agree even on exact ties. That sum is taken only
+    near the threshold: elsewhere the overlaps are found by a sweep over the group's boxes
+    sorted by left edge (a pair that does not overlap horizontally adds nothing) and summed
+    in another order, which changes a sum of c non-negative terms by under ``2 c eps`` of
+    it, so it lies on the same side of the threshold."""
+    n, nc, m = present.shape
+    free = np.ones((n, nc, m), dtype=np.bool_)
+    if n_present < 2:  # as the NumPy path: nothing to compare
         return free
     members = np.empty(m, dtype=np.int64)
     left = np.empty(m)
@@ -710,12 +720,23 @@ def project_candidates(buf, cand, n_cand, ks, basis, pillars, prm, rot, top, den
 @jit
 def finish_boxes(raw, seen, cand, n_cand, cut, n_cut, outline_start, obuf, depth, nb, cls, gt,
                  pillar_gt, prm, min_box_px, occlusion_fraction):  # fmt: skip
-    """Phase C of :func:`detect_geometry`: the cut boxes trimmed to their outlines in view
-    (``obuf`` with the outline points' angles off the axis), the occlusion rule and the
-    boxes kept.
+    """Phase C of :func:`detect_geometry`: :func:`trim_boxes`, then :func:`keep_boxes` of all
+    candidates."""
+    clipped, present, slots, n_present = trim_boxes(raw, seen, cand, n_cand, cut, n_cut,
+                                                    outline_start, obuf, nb, prm)  # fmt: skip
+    return keep_boxes(0, n_cand, raw, clipped, present, depth, cand, slots, n_present, nb, cls,
+                      gt, pillar_gt, min_box_px, occlusion_fraction)  # fmt: skip
+
+
+@jit
+def trim_boxes(raw, seen, cand, n_cand, cut, n_cut, outline_start, obuf, nb, prm):
+    """The cut boxes trimmed to their outlines in view (``obuf`` with the outline points'
+    angles off the axis), every box clipped to the image, and the present ones.
 
     Only the candidates ``cand[:n_cand]`` (in (observer, camera, object) order) can be seen:
-    the other slots of ``raw`` and ``seen`` are zeros and False, and are not looked at."""
+    the other slots of ``raw`` and ``seen`` are zeros and False, and are not looked at.
+    Returns ``(clipped, present, slots, n_present)``: the clipped boxes (set at candidates
+    only), which are present, and :func:`present_slots`."""
     n, nc, m = seen.shape
     w, h = prm[_W], prm[_H]
     corner_ray = prm[_CORNER_RAY] != 0.0
@@ -734,7 +755,7 @@ def finish_boxes(raw, seen, cand, n_cand, cut, n_cut, outline_start, obuf, depth
                 beyond[batch, 1] = True
 
     # -- clip to the image; trim the cut boxes to the part of the object in view
-    clipped = np.empty((n, nc, m, 4))  # read at candidates only
+    clipped = np.empty((n, nc, m, 4))
     hi = (w, h, w, h)
     for j in range(n_cand):
         i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
@@ -753,26 +774,36 @@ def finish_boxes(raw, seen, cand, n_cand, cut, n_cut, outline_start, obuf, depth
                 raw[i, c, mo, e] = vis[e]
             clipped[i, c, mo, e] = vis[e]
 
-    # -- present boxes, minimum size, occlusion
+    # -- present boxes
     present = np.zeros((n, nc, m), dtype=np.bool_)
-    n_present = 0
     for j in range(n_cand):
         i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
         bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
         bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
-        if seen[i, c, mo] and bw > 0 and bh > 0:
-            present[i, c, mo] = True
-            n_present += 1
+        present[i, c, mo] = seen[i, c, mo] and bw > 0 and bh > 0
+    slots, n_present = present_slots(present, cand, n_cand)
+    return clipped, present, slots, n_present
+
+
+@jit
+def keep_boxes(lo, hi, raw, clipped, present, depth, cand, slots, n_present, nb, cls, gt,
+               pillar_gt, min_box_px, occlusion_fraction):  # fmt: skip
+    """The minimum size and the occlusion rule for candidates lo..hi-1 (whole observers), and
+    the boxes kept: ``(observer, camera, object, class, truth, clipped box, unclipped box)``
+    in candidate order."""
+    n, nc, m = present.shape
+    listed = cand[lo:hi]
     if m > 1:
-        free = occlusion_free_listed(clipped, present, depth, occlusion_fraction, cand, n_cand)
+        free = occlusion_free_listed(clipped, present, depth, occlusion_fraction, listed,
+                                     hi - lo, slots, n_present)  # fmt: skip
     else:
         free = np.ones((n, nc, m), dtype=np.bool_)
-    out_i = np.empty(n_present, dtype=np.int64)
-    out_c = np.empty(n_present, dtype=np.int64)
-    out_m = np.empty(n_present, dtype=np.int64)
+    out_i = np.empty(hi - lo, dtype=np.int64)
+    out_c = np.empty(hi - lo, dtype=np.int64)
+    out_m = np.empty(hi - lo, dtype=np.int64)
     n_keep = 0
-    for j in range(n_cand):
-        i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
+    for j in range(hi - lo):
+        i, c, mo = listed[j, 0], listed[j, 1], listed[j, 2]
         bw = clipped[i, c, mo, 2] - clipped[i, c, mo, 0]
         bh = clipped[i, c, mo, 3] - clipped[i, c, mo, 1]
         if present[i, c, mo] and bw >= min_box_px and bh >= min_box_px and free[i, c, mo]:
@@ -924,16 +955,27 @@ def detect_geometry(
     parts = [_project_block(*jobs[0])] if len(jobs) == 1 else runner.map(_project_block, jobs)
     if len(parts) == 1:
         cand, cut, start, outlines = parts[0]
-    else:  # the blocks' lists in observer order, as one block lists them
-        cand = np.concatenate([p[0] for p in parts])
-        cut = np.concatenate([p[1] for p in parts])
-        ends = np.cumsum([0] + [int(p[2][-1]) for p in parts])
-        start = np.concatenate([p[2][:-1] + e for p, e in zip(parts, ends, strict=False)]
-                               + [ends[-1:]])  # fmt: skip
-        outlines = np.concatenate([p[3][:, : int(p[2][-1])] for p in parts], axis=1)
-    return finish_boxes(raw, seen, cand, cand.shape[0], cut, cut.shape[0], start,
-                        np.ascontiguousarray(outlines), depth, rel_pos.shape[1], cls, gt,
-                        pillar_gt, prm, min_box_px, occlusion_fraction)  # fmt: skip
+        return finish_boxes(raw, seen, cand, cand.shape[0], cut, cut.shape[0], start, outlines,
+                            depth, rel_pos.shape[1], cls, gt, pillar_gt, prm, min_box_px,
+                            occlusion_fraction)  # fmt: skip
+    # the blocks' lists in observer order, as one block lists them
+    cand = np.concatenate([p[0] for p in parts])
+    cut = np.concatenate([p[1] for p in parts])
+    ends = np.cumsum([0] + [int(p[2][-1]) for p in parts])
+    start = np.concatenate([p[2][:-1] + e for p, e in zip(parts, ends, strict=False)]
+                           + [ends[-1:]])  # fmt: skip
+    outlines = np.concatenate([p[3][:, : int(p[2][-1])] for p in parts], axis=1)
+    # trimming decides for all observers at once; the occlusion and the boxes kept go by block
+    clipped, present, slots, n_present = trim_boxes(
+        raw, seen, cand, cand.shape[0], cut, cut.shape[0], start, outlines, rel_pos.shape[1], prm
+    )
+    firsts = np.cumsum([0] + [p[0].shape[0] for p in parts])
+    kept = runner.map(keep_boxes, [
+        (lo, hi, raw, clipped, present, depth, cand, slots, n_present, rel_pos.shape[1], cls,
+         gt, pillar_gt, min_box_px, occlusion_fraction)
+        for lo, hi in itertools.pairwise(firsts.tolist())
+    ])  # fmt: skip
+    return tuple(np.concatenate(columns) for columns in zip(*kept, strict=True))
 
 
 def _project_block(
