@@ -169,11 +169,12 @@ def _validate(drone, cam, cls, box, n, nc, w_img, h_img, tol, counters):
 
 # -- own motion ------------------------------------------------------------------------------
 @jit
-def _propagate(store, vel, yaw, dt, pred, accel, rp, kind, b2c):
-    """:meth:`LocalMap._propagate` of every live record, and its miss counted."""
-    n, t_max = store.shape[0], store.shape[1] - 1
+def _propagate(store, vel, yaw, dt, pred, accel, rp, kind, b2c, lo, hi):
+    """:meth:`LocalMap._propagate` of every live record of drones lo..hi-1, and its miss
+    counted."""
+    t_max = store.shape[1] - 1
     kf = np.empty(5)
-    for i in range(n):
+    for i in range(lo, hi):
         dpsi = yaw[i] * dt
         cs, sn = math.cos(dpsi), math.sin(dpsi)
         for t in range(t_max):
@@ -724,38 +725,62 @@ _MIN_ROWS_PER_THREAD = 24
 
 
 # -- one tick --------------------------------------------------------------------------------
-# LocalMap.step in three kernels: measure (all drones), associate (any block of drones: each
-# drone's boxes and tracks only, so blocks may run in threads), update (all drones: new
-# tracks take ids in drone order, and room for them is decided for the whole swarm at once).
+# LocalMap.step in three kernels: checks (all drones), then one call per block of drones
+# (propagation, ranging, de-duplication and association: each drone's boxes and tracks only,
+# so blocks may run in threads), then updates (all drones: new tracks take ids in drone order,
+# and room for them is decided for the whole swarm at once).
 @jit
-def step_measure(
-    store, drone_in, cam_in, cls_in, box_in, gt_in, vel, yaw, dt, pred, altitude, has_altitude,
-    lp, li, rp, ri, counters,
-):  # fmt: skip
-    """Checks, propagation and ranging of :meth:`LocalMap.step` for all drones; ``counters``
-    holds the next track id and the rejection counts (updated).
+def step_validate(n, drone_in, cam_in, cls_in, box_in, lp, rp, ri, counters):
+    """The checks of :meth:`LocalMap.step` (rejections counted in ``counters``).
 
-    Returns ``(f, side, margin, first, max_k)``: the feature rows of the boxes kept (drone
-    ``i``'s are ``first[i]:first[i + 1]``), their de-duplication keys, and the most boxes of
-    one drone (at least 2). ``f`` has no rows when no box was kept.
+    Returns ``(src, box, first, max_k)``: the input row of each box kept and the box (drone
+    ``i``'s are ``first[i]:first[i + 1]``), and the most boxes of one drone (at least 2).
     """
-    n = store.shape[0]
-    w_img, h_img, cx, cy = rp[RP_W], rp[RP_H], rp[RP_CX], rp[RP_CY]
-    src, box_all, m = _validate(drone_in, cam_in, cls_in, box_in, n, ri[RI_NCAM], w_img, h_img,
-                            lp[LP_BORDER_TOL], counters)  # fmt: skip
-    _propagate(store, vel, yaw, dt, pred, lp[LP_ACCEL : LP_ACCEL + 3], rp, ri[RI_KIND], ri[RI_B2C])
-    f = np.empty((m, NF))
-    side = np.empty(m)
-    margin = np.empty(m)
+    src, box_all, m = _validate(drone_in, cam_in, cls_in, box_in, n, ri[RI_NCAM], rp[RP_W],
+                                rp[RP_H], lp[LP_BORDER_TOL], counters)  # fmt: skip
     first = np.zeros(n + 1, dtype=np.int64)
-    if m == 0:
-        return f, side, margin, first, 2
-    box = box_all[:m]
+    for r in range(m):
+        first[drone_in[src[r]] + 1] += 1
+    for i in range(n):
+        first[i + 1] += first[i]
+    max_k = 2
+    for i in range(n):
+        max_k = max(max_k, first[i + 1] - first[i])
+    return src[:m].copy(), box_all[:m].copy(), first, max_k
+
+
+@jit
+def step_block(
+    lo, hi, store, src, box_all, first, max_k, drone_in, cam_in, cls_in, gt_in, vel, yaw, dt,
+    pred, altitude, has_altitude, lp, rp, ri, f, side, margin, keep, match,
+) -> bool:  # fmt: skip
+    """Propagation, ranging (the feature rows ``f`` and de-duplication keys of their boxes),
+    de-duplication and association of drones lo..hi-1. Returns whether every one of them has
+    a free slot for each of its new objects."""
+    _propagate(store, vel, yaw, dt, pred, lp[LP_ACCEL : LP_ACCEL + 3], rp, ri[RI_KIND],
+               ri[RI_B2C], lo, hi)  # fmt: skip
+    r0, r1 = first[lo], first[hi]
+    if r1 == r0:
+        return True  # no box: nothing new to make room for
+    _features(r0, r1, src, box_all, drone_in, cam_in, cls_in, gt_in, altitude, has_altitude,
+              rp, ri, f, side, margin)  # fmt: skip
+    return step_associate(lo, hi, store, f, side, margin, first, max_k, lp, rp, ri, keep, match)
+
+
+@jit
+def _features(r0, r1, src, box_all, drone_in, cam_in, cls_in, gt_in, altitude, has_altitude,
+              rp, ri, f, side, margin) -> None:  # fmt: skip
+    """:meth:`Ranger.measure` of kept boxes r0..r1-1, into their rows of ``f``, and their
+    de-duplication keys."""
+    w_img, cx, cy = rp[RP_W], rp[RP_CX], rp[RP_CY]
+    m = r1 - r0
+    box = box_all[r0:r1]
     drone = np.empty(m, dtype=np.int64)
     cam = np.empty(m, dtype=np.int64)
     cls = np.empty(m, dtype=np.int64)
-    for r in range(m):
-        drone[r], cam[r], cls[r] = drone_in[src[r]], cam_in[src[r]], cls_in[src[r]]
+    for k in range(m):
+        r = src[r0 + k]
+        drone[k], cam[k], cls[k] = drone_in[r], cam_in[r], cls_in[r]
     pos, bearing, edge_az = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
     dist, radius, sin_half = np.empty(m), np.empty(m), np.empty(m)
     reliable = np.empty(m, dtype=np.bool_)
@@ -763,28 +788,21 @@ def step_measure(
     edge_cut = np.empty((m, 2), dtype=np.bool_)
     measure_rows(box, cls, cam, drone, altitude, has_altitude, rp, ri, pos, dist, bearing,
                  reliable, radius, grounded, sin_half, edge_az, edge_cut)  # fmt: skip
-    for r in range(m):
+    for k in range(m):
+        r = r0 + k
         for j in range(4):
-            f[r, FBOX + j] = box[r, j]
+            f[r, FBOX + j] = box[k, j]
         for j in range(3):
-            f[r, FPOS + j] = pos[r, j]
-            f[r, FBEAR + j] = bearing[r, j]
-        f[r, FDIST], f[r, FCLS], f[r, FCAM] = dist[r], cls[r], cam[r]
-        f[r, FREL], f[r, FRAD], f[r, FGT] = reliable[r], radius[r], gt_in[src[r]]
-        f[r, FGROUND], f[r, FSIN] = grounded[r], sin_half[r]
-        f[r, FAZ], f[r, FAZ + 1] = edge_az[r, 0], edge_az[r, 1]
-        f[r, FCUT], f[r, FCUT + 1] = edge_cut[r, 0], edge_cut[r, 1]
-        side[r] = abs(box[r, 0] - cx) + box[r, 2] / 2
-        margin[r] = fmin(w_img / 2 - side[r], cy - abs(box[r, 1] - cy) - box[r, 3] / 2) + (
-            1e4 if reliable[r] else 0.0)  # fmt: skip
-    for r in range(m):
-        first[drone[r] + 1] += 1
-    for i in range(n):
-        first[i + 1] += first[i]
-    max_k = 2
-    for i in range(n):
-        max_k = max(max_k, first[i + 1] - first[i])
-    return f, side, margin, first, max_k
+            f[r, FPOS + j] = pos[k, j]
+            f[r, FBEAR + j] = bearing[k, j]
+        f[r, FDIST], f[r, FCLS], f[r, FCAM] = dist[k], cls[k], cam[k]
+        f[r, FREL], f[r, FRAD], f[r, FGT] = reliable[k], radius[k], gt_in[src[r]]
+        f[r, FGROUND], f[r, FSIN] = grounded[k], sin_half[k]
+        f[r, FAZ], f[r, FAZ + 1] = edge_az[k, 0], edge_az[k, 1]
+        f[r, FCUT], f[r, FCUT + 1] = edge_cut[k, 0], edge_cut[k, 1]
+        side[r] = abs(box[k, 0] - cx) + box[k, 2] / 2
+        margin[r] = fmin(w_img / 2 - side[r], cy - abs(box[k, 1] - cy) - box[k, 3] / 2) + (
+            1e4 if reliable[k] else 0.0)  # fmt: skip
 
 
 @jit
@@ -996,22 +1014,21 @@ class CompiledLocalMap:
         rej = lmap.rejections
         counters = np.array([lmap._next_id, 0, 0, 0, 0], dtype=np.int64)
         store = lmap._store
-        f, side, margin, first, max_k = step_measure(
-            store, np.ascontiguousarray(det.drone, dtype=np.int64),
-            np.ascontiguousarray(det.camera, dtype=np.int64),
-            np.ascontiguousarray(det.cls, dtype=np.int64),
-            np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4),
-            np.ascontiguousarray(det.gt, dtype=np.int64), vel, yaw, dt, pred, alt, has_alt,
-            self.lp, self.li, self.rp, self.ri, counters,
+        i64 = np.int64
+        drone, cam = np.ascontiguousarray(det.drone, i64), np.ascontiguousarray(det.camera, i64)
+        cls, gt = np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.gt, i64)
+        src, box, first, max_k = step_validate(
+            n, drone, cam, cls, np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4),
+            self.lp, self.rp, self.ri, counters,
         )  # fmt: skip
-        m = f.shape[0]
-        keep, match = np.empty(m, dtype=bool), np.empty(m, dtype=np.int64)
-        room = True
-        if m:
-            room = all(self.runner.map(step_associate, [
-                (lo, hi, store, f, side, margin, first, max_k, self.lp, self.rp, self.ri, keep,
-                 match) for lo, hi in row_blocks(n, self.runner.threads, _MIN_ROWS_PER_THREAD)
-            ]))  # fmt: skip
+        m = src.shape[0]
+        f, side, margin = np.empty((m, NF)), np.empty(m), np.empty(m)
+        keep, match = np.empty(m, dtype=bool), np.empty(m, dtype=i64)
+        room = all(self.runner.map(step_block, [
+            (lo, hi, store, src, box, first, max_k, drone, cam, cls, gt, vel, yaw, dt, pred,
+             alt, has_alt, self.lp, self.rp, self.ri, f, side, margin, keep, match)
+            for lo, hi in row_blocks(n, self.runner.threads, _MIN_ROWS_PER_THREAD)
+        ]))  # fmt: skip
         step_update(store, f, first, keep, match, room, self.lp, self.li, counters)
         lmap._next_id = int(counters[C_NEXT_ID])
         for name, k in zip(REASONS, counters[C_REJECT:].tolist(), strict=True):
