@@ -1143,7 +1143,7 @@ class CompiledDetectorKernels:
     for the kernels (taken from the detector, so that both paths use the same tables)."""
 
     def __init__(self, detector: SyntheticDetector, threads: int = 1) -> None:
-        self._runner = BlockRunner(threads, "detector") if threads > 1 else None
+        self._runner = BlockRunner(threads, "detector")
         model = detector.rig.model
         prm = np.zeros(_N_PARAMS)
         prm[_FX], prm[_FY], prm[_CX], prm[_CY] = model.fx, model.fy, model.cx, model.cy
