@@ -101,8 +101,13 @@ def test_first_compile_is_announced_once_before_the_work(tmp_path, monkeypatch):
     assert not compiled.first_compile_pending()
     from vgswarm.compiled import detector
 
-    # the detector's route for large scenes (NumPy arctan2 between three kernels) included
-    big_route = (detector.prepare_samples, detector.project_candidates, detector.finish_boxes)
+    # the detector's route for large scenes (NumPy arctan2 between its kernels) included
+    big_route = (
+        detector.prepare_samples,
+        detector.project_candidates,
+        detector.trim_boxes,
+        detector.keep_boxes,
+    )
     assert all(kernel.signatures for kernel in big_route)
     calls = []
     monkeypatch.setattr(compiled, "first_compile_pending", lambda: True)

@@ -476,7 +476,7 @@ def fill_r2(
     budget = r2_buf.size
     ptr = 0
     for i in range(lo, stop):
-        n_probed, n_streamed = 0, 0
+        n_probed = 0
         for j in range(k1):
             if tm[i, j]:
                 n_probed += 1

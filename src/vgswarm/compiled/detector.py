@@ -917,14 +917,16 @@ def detect_geometry(
     work arrays to reuse (new ones when None).
 
     Every projected point's angle off the camera axis, ``atan2(hypot(x, y), z)``, is taken
-    between the kernels (:func:`prepare_samples`, :func:`project_candidates`,
-    :func:`finish_boxes`) in one NumPy pass over all silhouette samples and one over all
-    cut-box outline points: NumPy's vectorised ``arctan2`` costs a fraction of the scalar
-    one, and the projected points then equal the NumPy path's bit for bit (same operations
-    in the same order otherwise). ``numpy_atan2`` False (default: False up to
-    ``SCALAR_ATAN2_MAX_SAMPLES`` samples) runs the kernels in one call with the C library's
-    atan2 instead, which is faster for a few samples. ``runner`` shares the projections
-    (phases A and B) among its threads, blocks of observers each; the result is the same.
+    between the kernels (:func:`prepare_samples`, :func:`project_candidates`, then
+    :func:`trim_boxes` and :func:`keep_boxes`) in one NumPy pass over all silhouette samples
+    and one over all cut-box outline points (a pass of each per block of observers):
+    NumPy's vectorised ``arctan2`` costs a fraction of the scalar one, and the projected
+    points then equal the NumPy path's bit for bit (same operations in the same order
+    otherwise). ``numpy_atan2`` False (default: False up to ``SCALAR_ATAN2_MAX_SAMPLES``
+    samples) runs the kernels in one call with the C library's atan2 instead, which is
+    faster for a few samples. ``runner`` shares the projections, the occlusion and the
+    choice of the boxes kept among its threads, blocks of observers each (the trimming
+    decides for all observers at once); the result is the same for any number of threads.
 
     Returns ``(observer, camera, object, class, truth, clipped box, unclipped box)`` of the
     kept boxes, boxes as edges ``[u0, v0, u1, v1]``; the unclipped box has the edges that
@@ -943,8 +945,8 @@ def detect_geometry(
             work.sample_buffer(need), work.outlines,
         )  # fmt: skip
         return kept
-    threads = 1 if runner is None else runner.threads
-    blocks = row_blocks(n, threads, MIN_OBSERVERS_PER_THREAD)
+    runner = BlockRunner(1, "detector") if runner is None else runner
+    blocks = row_blocks(n, runner.threads, MIN_OBSERVERS_PER_THREAD)
     raw, seen = np.zeros((n, nc, m, 4)), np.zeros((n, nc, m), dtype=bool)
     depth = np.empty((n, m))
     jobs = [
@@ -952,19 +954,16 @@ def detect_geometry(
          pillar_mask, prm, rot, mount, samples, top, dense, line_s, arc_in)
         for (lo, hi), block_work in zip(blocks, work.per_block(len(blocks)), strict=True)
     ]  # fmt: skip
-    parts = [_project_block(*jobs[0])] if len(jobs) == 1 else runner.map(_project_block, jobs)
+    parts = runner.map(_project_block, jobs)
     if len(parts) == 1:
         cand, cut, start, outlines = parts[0]
-        return finish_boxes(raw, seen, cand, cand.shape[0], cut, cut.shape[0], start, outlines,
-                            depth, rel_pos.shape[1], cls, gt, pillar_gt, prm, min_box_px,
-                            occlusion_fraction)  # fmt: skip
-    # the blocks' lists in observer order, as one block lists them
-    cand = np.concatenate([p[0] for p in parts])
-    cut = np.concatenate([p[1] for p in parts])
-    ends = np.cumsum([0] + [int(p[2][-1]) for p in parts])
-    start = np.concatenate([p[2][:-1] + e for p, e in zip(parts, ends, strict=False)]
-                           + [ends[-1:]])  # fmt: skip
-    outlines = np.concatenate([p[3][:, : int(p[2][-1])] for p in parts], axis=1)
+    else:  # the blocks' lists in observer order, as one block lists them
+        cand = np.concatenate([p[0] for p in parts])
+        cut = np.concatenate([p[1] for p in parts])
+        ends = np.cumsum([0] + [int(p[2][-1]) for p in parts])
+        start = np.concatenate([p[2][:-1] + e for p, e in zip(parts, ends, strict=False)]
+                               + [ends[-1:]])  # fmt: skip
+        outlines = np.concatenate([p[3][:, : int(p[2][-1])] for p in parts], axis=1)
     # trimming decides for all observers at once; the occlusion and the boxes kept go by block
     clipped, present, slots, n_present = trim_boxes(
         raw, seen, cand, cand.shape[0], cut, cut.shape[0], start, outlines, rel_pos.shape[1], prm
@@ -975,6 +974,8 @@ def detect_geometry(
          gt, pillar_gt, min_box_px, occlusion_fraction)
         for lo, hi in itertools.pairwise(firsts.tolist())
     ])  # fmt: skip
+    if len(kept) == 1:
+        return kept[0]
     return tuple(np.concatenate(columns) for columns in zip(*kept, strict=True))
 
 
