@@ -58,7 +58,7 @@ def check_kernels(kernels: str) -> Kernels:
     return kernels  # type: ignore[return-value]
 
 
-def check_threads(threads: int, kernels: str) -> int:
+def check_threads(threads: int, kernels: str = "compiled") -> int:
     """``threads`` if it is a whole number >= 1 that ``kernels`` can use, else ConfigError.
 
     Only the compiled kernels share a tick among threads (they release the GIL); the NumPy
