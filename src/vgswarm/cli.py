@@ -60,19 +60,11 @@ def run_cmd(
             "(shipped ranging coefficients for each; --ranging must match the lens)."
         ),
     ] = None,
-    kernels: Annotated[
-        str,
-        typer.Option(
-            help="numpy (default) or compiled: the same chain as Numba kernels, several times "
-            "faster, equal to rounding (needs the fast extra)."
-        ),
-    ] = "numpy",
     threads: Annotated[
         int,
         typer.Option(
-            help="Threads that share each tick of the compiled chain (detector, local map, "
-            "V-GRN controller) by blocks of drones, with --kernels compiled; pays from about "
-            "30 drones. The same result for any number."
+            help="Threads that share each tick (detector, local map, V-GRN controller) by "
+            "blocks of drones; pays from about 30 drones. The same result for any number."
         ),
     ] = 1,
     out: Annotated[
@@ -106,13 +98,12 @@ def run_cmd(
         spec = resolve_scenario(scenario, scenario_file, set_ or [])
         if duration is not None:
             spec = apply_overrides(spec, {"duration_s": duration})
-        ctrl = make_controller(controller or DEFAULT_CONTROLLER, kernels, threads)
+        ctrl = make_controller(controller or DEFAULT_CONTROLLER, threads=threads)
         sensor = make_sensor(
             perception or DEFAULT_PERCEPTION,
             spec,
             None if ranging is None else str(ranging),
             camera_model=camera_model,
-            kernels=kernels,
             threads=threads,
         )
         out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
@@ -126,20 +117,15 @@ def run_cmd(
             if importlib.util.find_spec("rerun") is None:
                 _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
             ensure_writable_dir(record.parent)
-        if kernels == "compiled":
-            from vgswarm.compiled import compile_once
+        from importlib.metadata import version
 
-            compile_once(lambda message: typer.echo(message, err=True))
-        episode = run_episode(
-            spec, seed, ctrl, sensor, progress=progress and not json_, kernels=kernels
-        )
-        extra = _sensor_config(sensor)
-        if kernels == "compiled":
-            from importlib.metadata import version
+        from vgswarm.compiled import compile_once
 
-            extra = {**(extra or {}), "kernels": kernels, "numba": version("numba")}
-            if threads > 1:
-                extra["threads"] = threads
+        compile_once(lambda message: typer.echo(message, err=True))
+        episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
+        extra = {**(_sensor_config(sensor) or {}), "numba": version("numba")}
+        if threads > 1:
+            extra["threads"] = threads
         if record is not None:
             try:
                 from vgswarm.viz.rerun_replay import record_episode

@@ -4,30 +4,29 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels, check_threads
+from vgswarm.compiled import check_threads
 from vgswarm.config import ScenarioSpec
 from vgswarm.errors import ConfigError, first_validation_error
 from vgswarm.interface import Controller
 from vgswarm.sim.engine import Sensor
 
 
-def _baseline(kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
+def _baseline(threads: int = 1) -> Controller:
     from vgswarm.baseline import BaselineController
 
     return BaselineController()  # a few NumPy calls a tick: nothing to compile
 
 
-def _vgrn(kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
+def _vgrn(threads: int = 1) -> Controller:
     from vgswarm.agent import VgrnController
 
-    return VgrnController(kernels=kernels, threads=threads)
+    return VgrnController(threads=threads)
 
 
 def _oracle(
     spec: ScenarioSpec,
     ranging: str | None = None,
     noise: dict | None = None,
-    kernels: str = DEFAULT_KERNELS,
     threads: int = 1,
 ) -> Sensor:
     from vgswarm.perception.oracle import OracleSensor
@@ -40,7 +39,6 @@ def _vision(
     ranging: str | None = None,
     noise: dict | None = None,
     camera_model: str | None = None,
-    kernels: str = DEFAULT_KERNELS,
     threads: int = 1,
 ) -> Sensor:
     from pydantic import ValidationError
@@ -62,7 +60,7 @@ def _vision(
         except ValidationError as err:
             raise ConfigError(f"detector noise {first_validation_error(err)}") from None
     try:
-        sensor = VisionSensor(config, kernels=kernels, threads=threads)
+        sensor = VisionSensor(config, threads=threads)
     except (RangingModelError, OSError) as err:
         raise ConfigError(f"ranging file {ranging!r}: {err}") from None
     return RangeGatedSensor(sensor, spec.sensing_range_m)
@@ -72,7 +70,6 @@ def _rendered(
     spec: ScenarioSpec,
     ranging: str | None = None,
     noise: dict | None = None,
-    kernels: str = DEFAULT_KERNELS,
     threads: int = 1,
 ) -> Sensor:
     try:
@@ -96,14 +93,12 @@ DEFAULT_CONTROLLER = "vgrn"
 DEFAULT_PERCEPTION = "vision"
 
 
-def make_controller(name: str, kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
-    """The controller ``name``; ``kernels`` picks its implementation where it has a compiled
-    one (:mod:`vgswarm.compiled`), and ``threads`` how many threads share its compiled tick
-    (the same result for any number)."""
+def make_controller(name: str, threads: int = 1) -> Controller:
+    """The controller ``name``; ``threads`` is how many threads share its tick (the same
+    result for any number)."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    kernels = check_kernels(kernels)
-    return CONTROLLERS[name](kernels, check_threads(threads, kernels))
+    return CONTROLLERS[name](check_threads(threads))
 
 
 def make_sensor(
@@ -112,7 +107,6 @@ def make_sensor(
     ranging: str | None = None,
     noise: dict | None = None,
     camera_model: str | None = None,
-    kernels: str = DEFAULT_KERNELS,
     threads: int = 1,
 ) -> Sensor:
     """The sensor ``name`` for ``spec``.
@@ -121,11 +115,10 @@ def make_sensor(
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only);
     ``camera_model`` picks the lens of ``vision`` perception (default: equidistant; shipped
     ranging coefficients exist for each lens, and a ``ranging`` file must match the lens);
-    ``kernels`` picks the implementation of the vision chain (:mod:`vgswarm.compiled`), and
-    ``threads`` how many threads share its compiled local map (the same result for any number).
+    ``threads`` is how many threads share the vision chain's tick (the same result for any
+    number).
     """
-    kernels = check_kernels(kernels)
-    threads = check_threads(threads, kernels)
+    threads = check_threads(threads)
     if name not in SENSORS:
         raise ConfigError(f"unknown perception {name!r}; known: {', '.join(SENSORS)}")
     if (ranging is not None or noise) and name == "oracle":
@@ -133,7 +126,5 @@ def make_sensor(
     if camera_model is not None:
         if name != "vision":
             raise ConfigError(f"--camera-model applies to --perception vision, not {name!r}")
-        return SENSORS[name](
-            spec, ranging, noise, camera_model=camera_model, kernels=kernels, threads=threads
-        )
-    return SENSORS[name](spec, ranging, noise, kernels=kernels, threads=threads)
+        return SENSORS[name](spec, ranging, noise, camera_model=camera_model, threads=threads)
+    return SENSORS[name](spec, ranging, noise, threads=threads)

@@ -20,9 +20,6 @@ DaskAddressOption = Annotated[
     str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
 ]
 ProgressOption = Annotated[bool, typer.Option(help="Show a progress bar.")]
-KernelsOption = Annotated[
-    str, typer.Option(help="numpy (default) or compiled (Numba; the fast extra).")
-]
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -80,7 +77,6 @@ def table1_cmd(
         float, typer.Option(help="Episode length (s); 15 s covers the 14 s horizon.")
     ] = 15.0,
     out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
-    kernels: KernelsOption = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -128,7 +124,6 @@ def table1_cmd(
             workers=workers,
             dask_address=dask_address,
             progress=progress,
-            kernels=kernels,
         ),
     )
     typer.echo(table1_csv(result.rows), nl=False)
@@ -198,7 +193,6 @@ def suite_cmd(
     duration: Annotated[
         float | None, typer.Option(help="Override every episode's length (s).")
     ] = None,
-    kernels: KernelsOption = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -223,7 +217,7 @@ def suite_cmd(
     command = _command_line(
         "suite",
         {"out": out, "seeds": seeds, "root-seed": root_seed or None, "scenarios": scenarios,
-         "duration": duration, "kernels": kernels if kernels != "numpy" else None},
+         "duration": duration},
     )  # fmt: skip
     result = _resumable(
         out,
@@ -238,7 +232,6 @@ def suite_cmd(
             dask_address=dask_address,
             progress=progress,
             command=command,
-            kernels=kernels,
         ),
     )
     s = result.settings
@@ -261,7 +254,6 @@ def robustness_cmd(
         ),
     ] = None,
     duration: Annotated[float, typer.Option(help="Episode length (s).")] = 20.0,
-    kernels: KernelsOption = "numpy",
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -286,8 +278,7 @@ def robustness_cmd(
     command = _command_line(
         "robustness",
         {"out": out, "seeds": seeds, "root-seed": root_seed or None, "factors": factors,
-         "duration": duration if duration != 20.0 else None,
-         "kernels": kernels if kernels != "numpy" else None},
+         "duration": duration if duration != 20.0 else None},
     )  # fmt: skip
     result = _resumable(
         out,
@@ -302,7 +293,6 @@ def robustness_cmd(
             dask_address=dask_address,
             progress=progress,
             command=command,
-            kernels=kernels,
         ),
     )
     typer.echo(robustness_csv(result.rows), nl=False)

@@ -39,7 +39,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from vgswarm.atomic import ensure_writable_dir, write_files_atomically
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import (
@@ -303,7 +302,6 @@ def run_robustness(
     dask_address: str | None = None,
     progress: bool = True,
     command: str | None = None,
-    kernels: str = DEFAULT_KERNELS,
 ) -> Robustness:
     """Run (or resume) the robustness sweep into ``out_dir``; write CSV, Markdown and plot."""
     if seeds < 1:
@@ -314,9 +312,6 @@ def run_robustness(
     if len(set(names)) != len(names):
         raise ConfigError(f"factors must be distinct, got {names}")
     planned = plan(names, levels, duration_s)
-    if kernels != DEFAULT_KERNELS:
-        kernels = check_kernels(kernels)
-        planned = [(f, lv, c.model_copy(update={"kernels": kernels})) for f, lv, c in planned]
     workers = resolve_workers(workers)
     out_dir = ensure_writable_dir(Path(out_dir))
     seed_list = trial_seeds(root_seed, seeds)
@@ -330,8 +325,6 @@ def run_robustness(
         "factors": {n: [lv for f, lv, _ in planned if f.name == n] for n in names},
         "command": command or f"vgswarm robustness --out {out_dir} --seeds {seeds}",
     }
-    if kernels != DEFAULT_KERNELS:  # settings of numpy runs read as they did before the option
-        settings["kernels"] = kernels
     configs = [c for _, _, c in planned]
     records = run_recorded_sweep(
         configs,

@@ -314,11 +314,10 @@ def run_sweep(
     )
 
     if todo:
-        if any(t.config.kernels == "compiled" for t in todo):
-            from vgswarm.compiled import compile_once
+        from vgswarm.compiled import compile_once
 
-            # here, once, rather than in every worker at the same time
-            compile_once((lambda m: print(m, file=sys.stderr)) if progress else None)
+        # here, once, rather than in every worker at the same time
+        compile_once((lambda m: print(m, file=sys.stderr)) if progress else None)
         bar = tqdm(
             total=len(trials),
             initial=len(trials) - len(todo),

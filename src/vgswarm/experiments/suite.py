@@ -39,7 +39,6 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from vgswarm.atomic import ensure_writable_dir, write_files_atomically
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import (
@@ -124,7 +123,6 @@ def suite_configs(
     scenarios: Sequence[str],
     methods: Sequence[Method],
     duration_s: float | None = None,
-    kernels: str = DEFAULT_KERNELS,
 ) -> list[TrialConfig]:
     """One config per (scenario, method), scenario-major."""
     return [
@@ -133,7 +131,6 @@ def suite_configs(
             overrides=_overrides(duration_s),
             controller=m.controller,
             perception=m.perception,
-            kernels=kernels,
         )
         for s in scenarios
         for m in methods
@@ -171,7 +168,6 @@ def summarize_suite(
     methods: Sequence[Method],
     seeds: Sequence[int],
     duration_s: float | None = None,
-    kernels: str = DEFAULT_KERNELS,
 ) -> list[dict[str, Any]]:
     """One row per (scenario, method) with :data:`CSV_COLUMNS`; rows picked by trial key."""
     rows = []
@@ -182,7 +178,6 @@ def summarize_suite(
                 overrides=_overrides(duration_s),
                 controller=m.controller,
                 perception=m.perception,
-                kernels=kernels,
             )
             spec = config.resolve()
             keys = [trial_key(config, seed, spec) for seed in seeds]
@@ -458,11 +453,8 @@ def run_suite(
     dask_address: str | None = None,
     progress: bool = True,
     command: str | None = None,
-    kernels: str = DEFAULT_KERNELS,
 ) -> Suite:
-    """Run (or resume) the suite into ``out_dir`` and write the report (module docstring).
-
-    ``kernels`` applies to the sweep's trials; the few figure episodes use the default."""
+    """Run (or resume) the suite into ``out_dir`` and write the report (module docstring)."""
     from vgswarm.sim.scenarios import builtin_scenario, scenario_names
 
     if seeds < 1:
@@ -489,9 +481,7 @@ def run_suite(
         "figure_seed": seed_list[0],
         "command": command or f"vgswarm suite --out {out_dir} --seeds {seeds}",
     }
-    if kernels != DEFAULT_KERNELS:  # settings of numpy runs read as they did before the option
-        settings["kernels"] = check_kernels(kernels)
-    configs = suite_configs(names, methods, duration_s, kernels)
+    configs = suite_configs(names, methods, duration_s)
     records = run_recorded_sweep(
         configs,
         seed_list,
@@ -519,7 +509,7 @@ def run_suite(
     figures = draw_suite_figures(episode_dirs, out_dir / FIGURES_DIR)
     settings["figures_wall_s"] = time.perf_counter() - t0
 
-    rows = summarize_suite(records, names, methods, seed_list, duration_s, kernels)
+    rows = summarize_suite(records, names, methods, seed_list, duration_s)
     report = out_dir / REPORT_FILE
     write_files_atomically(
         out_dir,

@@ -34,7 +34,6 @@ import pyarrow as pa
 
 from vgswarm import metrics
 from vgswarm.atomic import write_files_atomically
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.errors import ConfigError
 from vgswarm.experiments.runner import Backend, run_sweep, trial_seeds
 from vgswarm.experiments.trial import TrialConfig
@@ -89,7 +88,6 @@ def table1_configs(
     controller: str,
     perception: str,
     duration_s: float = DEFAULT_DURATION_S,
-    kernels: str = DEFAULT_KERNELS,
 ) -> list[TrialConfig]:
     """One trial config per initial distance (scenario ``open``, ``d0`` and duration set)."""
     return [
@@ -98,7 +96,6 @@ def table1_configs(
             overrides={"d0": float(d), "duration_s": float(duration_s)},
             controller=controller,
             perception=perception,
-            kernels=kernels,
         )
         for d in distances
     ]
@@ -280,7 +277,6 @@ def run_table1(
     workers: int | None = None,
     dask_address: str | None = None,
     progress: bool = True,
-    kernels: str = DEFAULT_KERNELS,
 ) -> Table1:
     """Run (or resume) the Table 1 sweep into ``out_dir`` and write CSV, Markdown and plot."""
     from vgswarm.registry import DEFAULT_CONTROLLER, DEFAULT_PERCEPTION
@@ -304,11 +300,7 @@ def run_table1(
         "root_seed": root_seed,
         "duration_s": float(duration_s),
     }
-    if kernels != DEFAULT_KERNELS:  # settings of numpy runs read as they did before the option
-        settings["kernels"] = check_kernels(kernels)
-    configs = table1_configs(
-        distances, settings["controller"], settings["perception"], duration_s, kernels
-    )
+    configs = table1_configs(distances, settings["controller"], settings["perception"], duration_s)
     records = run_sweep(
         configs,
         trial_seeds(root_seed, runs),

@@ -16,7 +16,6 @@ import pyarrow as pa
 from pydantic import BaseModel, ConfigDict, Field
 
 from vgswarm import __version__, metrics
-from vgswarm.compiled import DEFAULT_KERNELS, Kernels
 from vgswarm.config import ScenarioSpec
 from vgswarm.registry import DEFAULT_CONTROLLER, DEFAULT_PERCEPTION
 
@@ -31,8 +30,6 @@ class TrialConfig(BaseModel):
     top (``{"d0": 14, "captor.max_speed_mps": 3}``). ``perception_noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only:
     ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``); empty means the default detector.
-    ``kernels`` picks the implementation (:mod:`vgswarm.compiled`): ``"compiled"`` runs the
-    same computation as Numba kernels, equal to rounding, not bit for bit.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -42,7 +39,6 @@ class TrialConfig(BaseModel):
     controller: str = DEFAULT_CONTROLLER
     perception: str = DEFAULT_PERCEPTION
     perception_noise: dict[str, float] = Field(default_factory=dict)
-    kernels: Kernels = DEFAULT_KERNELS
 
     def resolve(self) -> ScenarioSpec:
         """The validated scenario this trial simulates (raises ScenarioError if invalid)."""
@@ -60,9 +56,8 @@ class TrialConfig(BaseModel):
         from vgswarm.registry import make_controller, make_sensor
 
         spec = self.resolve()
-        make_controller(self.controller, self.kernels)
-        make_sensor(self.perception, spec, noise=self.perception_noise or None,
-                    kernels=self.kernels)  # fmt: skip
+        make_controller(self.controller)
+        make_sensor(self.perception, spec, noise=self.perception_noise or None)
         return spec
 
 
@@ -73,7 +68,7 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
     a changed built-in default does not silently reuse stale ones. It does not include the
     package version: a rerun after a code change resumes; delete the results to recompute.
     ``perception_noise`` enters the hash only when it is not empty, so keys of trials without
-    it are the same as before the field existed; so does ``kernels`` when not ``"numpy"``.
+    it are the same as before the field existed.
     """
     spec = config.resolve() if spec is None else spec
     payload = {
@@ -84,8 +79,6 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
     }
     if config.perception_noise:
         payload["perception_noise"] = {k: float(v) for k, v in config.perception_noise.items()}
-    if config.kernels != DEFAULT_KERNELS:
-        payload["kernels"] = config.kernels
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -147,11 +140,8 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
     episode = run_episode(
         spec,
         int(seed),
-        make_controller(config.controller, config.kernels),
-        make_sensor(
-            config.perception, spec, noise=config.perception_noise or None, kernels=config.kernels
-        ),
-        kernels=config.kernels,
+        make_controller(config.controller),
+        make_sensor(config.perception, spec, noise=config.perception_noise or None),
     )
     summary = summarize(episode)
     n = episode.n_captors

@@ -35,7 +35,6 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from vgswarm.compiled import DEFAULT_KERNELS
 from vgswarm.config import ScenarioSpec
 from vgswarm.interface import Behaviour, Mission
 from vgswarm.registry import make_sensor
@@ -77,7 +76,6 @@ class VgSwarmParallelEnv(ParallelEnv):
         reward: RewardConfig | None = None,
         terminate_on_success: bool = False,
         render_mode: str | None = None,
-        kernels: str = DEFAULT_KERNELS,
     ) -> None:
         if render_mode is not None:
             raise ValueError(
@@ -86,15 +84,14 @@ class VgSwarmParallelEnv(ParallelEnv):
             )
         self.render_mode = None
         self.spec: ScenarioSpec = resolve_spec(scenario, overrides)
-        # kernels: the simulator's and a named sensor's implementation (vgswarm.compiled)
         if isinstance(perception, str):
-            sensor = make_sensor(perception, self.spec, kernels=kernels)
+            sensor = make_sensor(perception, self.spec)
         else:
             sensor = perception
         self.layout = layout or ObservationLayout.for_scenario(self.spec)
         self.reward_config = reward or RewardConfig()
         self.terminate_on_success = terminate_on_success
-        self.stepper = SwarmStepper(self.spec, sensor, kernels=kernels)
+        self.stepper = SwarmStepper(self.spec, sensor)
         n = self.spec.captors
         self.possible_agents = [f"captor_{i}" for i in range(n)]
         self.agents: list[str] = []

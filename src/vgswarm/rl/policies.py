@@ -24,7 +24,6 @@ from typing import Any, Protocol
 import numpy as np
 
 from vgswarm.agent import VgrnController, VgrnParams
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
 from vgswarm.interface import Mission
 from vgswarm.rl.observation import ObservationLayout
 from vgswarm.sim.engine import Episode
@@ -75,10 +74,8 @@ class VgrnPolicy:
 
     name = "vgrn"
 
-    def __init__(self, params: VgrnParams | None = None, kernels: str = DEFAULT_KERNELS) -> None:
-        """``kernels`` picks the controller's implementation (:mod:`vgswarm.compiled`)."""
+    def __init__(self, params: VgrnParams | None = None) -> None:
         self.params = params
-        self.kernels = check_kernels(kernels)
 
     def reset(
         self,
@@ -91,7 +88,7 @@ class VgrnPolicy:
         self._index = {a: i for i, a in enumerate(self.agents)}
         self.mission = mission
         self.layout = layout
-        self.controller = VgrnController(self.params, self.kernels)
+        self.controller = VgrnController(self.params)
         self.controller.reset(len(self.agents), mission, rng)
         self._tick = 0
         self._last: tuple[dict[str, int], dict[str, dict[str, float]]] = ({}, {})

@@ -16,7 +16,6 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from vgswarm.compiled import DEFAULT_KERNELS
 from vgswarm.config import ScenarioSpec
 from vgswarm.rl.env import VgSwarmParallelEnv
 from vgswarm.rl.observation import ObservationLayout
@@ -47,7 +46,6 @@ class EntrapEnv(gym.Env):
         others: Policy | None = None,
         terminate_on_success: bool = False,
         render_mode: str | None = None,
-        kernels: str = DEFAULT_KERNELS,
     ) -> None:
         self.parallel = VgSwarmParallelEnv(
             scenario,
@@ -57,7 +55,6 @@ class EntrapEnv(gym.Env):
             reward=reward,
             terminate_on_success=terminate_on_success,
             render_mode=render_mode,
-            kernels=kernels,
         )
         if not 0 <= captor < len(self.parallel.possible_agents):
             raise ValueError(
@@ -66,7 +63,7 @@ class EntrapEnv(gym.Env):
             )
         self.render_mode = None
         self.agent = self.parallel.possible_agents[captor]
-        self.others = others or VgrnPolicy(kernels=kernels)
+        self.others = others or VgrnPolicy()
         self.observation_space = self.parallel.observation_space(self.agent)
         self.action_space = self.parallel.action_space(self.agent)
         self._observations: dict[str, np.ndarray] = {}
