@@ -76,27 +76,19 @@ class _TimedController:
         return cmd
 
 
-def _kernel_choices() -> list[str]:
-    from vgswarm.compiled import compiled_available
-
-    return ["numpy", "compiled"] if compiled_available() else ["numpy"]
-
-
-def _rtf(spec, perception: str, repeats: int, kernels: str = "numpy", threads: int = 1) -> dict:
+def _rtf(spec, perception: str, repeats: int, threads: int = 1) -> dict:
     """Median real-time factor over ``repeats`` runs, and the cost per drone-tick by stage
     (wall time: with ``threads`` > 1, a drone-tick costs the machine up to that many times
     more core time)."""
-    if kernels != "numpy":
-        # JIT compilation (or loading it from the cache) is start-up, not the figure
-        warm = apply_overrides(spec, {"duration_s": 0.5})
-        run_episode(warm, 0, make_controller("vgrn", kernels),
-                    make_sensor(perception, warm, kernels=kernels), kernels=kernels)  # fmt: skip
+    # JIT compilation (or loading it from the cache) is start-up, not the figure
+    warm = apply_overrides(spec, {"duration_s": 0.5})
+    run_episode(warm, 0, make_controller("vgrn"), make_sensor(perception, warm))
     rows = []
     for seed in range(repeats):
-        sensor = _TimedSensor(make_sensor(perception, spec, kernels=kernels, threads=threads))
-        controller = _TimedController(make_controller("vgrn", kernels, threads))
+        sensor = _TimedSensor(make_sensor(perception, spec, threads=threads))
+        controller = _TimedController(make_controller("vgrn", threads))
         t0 = time.perf_counter()
-        ep = run_episode(spec, seed, controller, sensor, kernels=kernels)
+        ep = run_episode(spec, seed, controller, sensor)
         wall = time.perf_counter() - t0
         drone_ticks = (len(ep.time_s) - 1) * spec.captors
         rows.append(
@@ -113,26 +105,19 @@ def _rtf(spec, perception: str, repeats: int, kernels: str = "numpy", threads: i
     return {k: round(v, 2 if k == "rtf" else 1) for k, v in best.items()}
 
 
-def _suffix(kernels: str) -> str:
-    return "" if kernels == "numpy" else f"_{kernels}"
-
-
 @benchmark
 def realtime(quick: bool) -> list[dict]:
-    """Real-time factor of the full pipeline at 20 Hz, one core, as the swarm grows; with each
-    kernel implementation installed (``_compiled`` rows: ``--kernels compiled``), and for 30
-    and 100 captors also on two cores (``_compiled_2threads``: ``--threads 2``)."""
+    """Real-time factor of the full pipeline at 20 Hz, one core, as the swarm grows; for 30 and
+    100 captors also on two cores (``_2threads``: ``--threads 2``)."""
     out = []
     perception = _perception()
     duration = 10.0 if quick else 20.0
     spec = apply_overrides(builtin_scenario("open"), {"duration_s": duration})
-    for kernels in _kernel_choices():
-        for sensor_name in dict.fromkeys([perception, "oracle"]):
-            r = _rtf(spec, sensor_name, 1 if quick else 3, kernels)
-            name = "rtf_open_4" if sensor_name == perception else f"rtf_open_4_{sensor_name}"
-            out.append({"name": name + _suffix(kernels), "value": r.pop("rtf"),
-                        "unit": "x real time", "perception": sensor_name, "kernels": kernels,
-                        **r})  # fmt: skip
+    for sensor_name in dict.fromkeys([perception, "oracle"]):
+        r = _rtf(spec, sensor_name, 1 if quick else 3)
+        name = "rtf_open_4" if sensor_name == perception else f"rtf_open_4_{sensor_name}"
+        out.append({"name": name, "value": r.pop("rtf"), "unit": "x real time",
+                    "perception": sensor_name, **r})  # fmt: skip
     for n in (10, 30, 100):
         # The ring must fit the swarm: about 1.5 m of arc per captor.
         safe = max(4.0, 1.5 * n / (2 * np.pi))
@@ -147,33 +132,71 @@ def realtime(quick: bool) -> list[dict]:
                 "duration_s": (2.0 if n >= 100 else 5.0) if quick else 10.0,
             },
         )
-        for kernels in _kernel_choices():
-            r = _rtf(spec, perception, 1, kernels)
-            out.append({"name": f"rtf_captors_{n}{_suffix(kernels)}", "value": r.pop("rtf"),
-                        "unit": "x real time", "perception": perception, "kernels": kernels,
-                        **r})  # fmt: skip
-        if "compiled" in _kernel_choices() and n >= 16 and (os.cpu_count() or 1) >= 2:
+        r = _rtf(spec, perception, 1)
+        out.append({"name": f"rtf_captors_{n}", "value": r.pop("rtf"), "unit": "x real time",
+                    "perception": perception, **r})  # fmt: skip
+        if n >= 16 and (os.cpu_count() or 1) >= 2:
             # --threads 2: the drones' rows shared between two cores (blocks of >= 8 drones)
-            r = _rtf(spec, perception, 1, "compiled", threads=2)
-            out.append({"name": f"rtf_captors_{n}_compiled_2threads", "value": r.pop("rtf"),
-                        "unit": "x real time", "perception": perception, "kernels": "compiled",
-                        "threads": 2, **r})  # fmt: skip
+            r = _rtf(spec, perception, 1, threads=2)
+            out.append({"name": f"rtf_captors_{n}_2threads", "value": r.pop("rtf"),
+                        "unit": "x real time", "perception": perception, "threads": 2,
+                        **r})  # fmt: skip
+    return out
+
+
+# One process per swarm size: its peak RSS is that size's alone.
+_SCALING_CHILD = """
+import json, resource, sys, time
+import numpy as np
+from vgswarm.registry import make_controller, make_sensor
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+n, perception = int(sys.argv[1]), sys.argv[2]
+def spec(duration):
+    arc = n / (2 * np.pi)  # the ring grows with the swarm: each drone sees about as many others
+    return apply_overrides(builtin_scenario("swarm10"), {
+        "captors": n, "safe_distance_m": 1.5 * arc, "d0": 3.5 * arc,
+        "start_spread_deg": 360.0, "duration_s": duration})
+def wall(duration):
+    s = spec(duration)
+    t0 = time.perf_counter()
+    ep = run_episode(s, 0, make_controller("vgrn"), make_sensor(perception, s))
+    return time.perf_counter() - t0, len(ep.time_s) - 1
+run_episode(spec(0.1), 0, make_controller("vgrn"), make_sensor(perception, spec(0.1)))
+(short, t_short), (long, t_long) = wall(1.0), wall(4.0)
+us = 1e6 * (long - short) / ((t_long - t_short) * n)
+print(json.dumps({"us_per_drone_tick": round(us, 1), "rtf": round(4.0 / long, 2),
+                  "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)}))
+"""
+
+
+@benchmark
+def scaling(quick: bool) -> list[dict]:
+    """Marginal cost per drone-tick (a 4 s run minus a 1 s run) and peak memory as the swarm
+    grows on a ring with 3.5 m of arc a captor, so that each drone sees about as many others
+    (one core, one process per size)."""
+    out = []
+    for n in (100, 300) if quick else (100, 300, 1000):
+        done = subprocess.run(
+            [sys.executable, "-c", _SCALING_CHILD, str(n), _perception()],
+            check=True, capture_output=True, text=True,
+        )  # fmt: skip
+        row = json.loads(done.stdout.strip().splitlines()[-1])
+        out.append({"name": f"scaling_captors_{n}", "value": row.pop("us_per_drone_tick"),
+                    "unit": "us per drone-tick (marginal)", **row})  # fmt: skip
     return out
 
 
 @benchmark
 def jit(quick: bool) -> list[dict]:
-    """Start-up of ``--kernels compiled``: a one-tick episode in a fresh process, with Numba's
-    cache empty (compiling every kernel) and then filled (loading them)."""
-    if "compiled" not in _kernel_choices():
-        return []
+    """Start-up: a one-tick episode in a fresh process, with Numba's cache empty (compiling
+    every kernel) and then filled (loading them)."""
     code = (
         "from vgswarm.registry import make_controller, make_sensor;"
         "from vgswarm.sim.engine import run_episode;"
         "from vgswarm.sim.scenarios import apply_overrides, builtin_scenario;"
         "s = apply_overrides(builtin_scenario('open'), {'duration_s': 0.05});"
-        f"run_episode(s, 0, make_controller('vgrn', 'compiled'), make_sensor({_perception()!r},"
-        " s, kernels='compiled'), kernels='compiled')"
+        f"run_episode(s, 0, make_controller('vgrn'), make_sensor({_perception()!r}, s))"
     )
     out = []
     with tempfile.TemporaryDirectory() as cache:
@@ -235,25 +258,21 @@ def table1(quick: bool) -> list[dict]:
     """Wall time of the default ``vgswarm table1`` (3 distances x 20 runs) on all cores."""
     runs = 4 if quick else 20
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS",)}
-    out = []
-    for kernels in _kernel_choices():
-        with tempfile.TemporaryDirectory() as folder:
-            cmd = [sys.executable, "-m", "vgswarm.cli", "table1", "--runs", str(runs)]
-            cmd += ["--kernels", kernels, "--out", folder, "--no-progress"]
-            t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
-            wall = time.perf_counter() - t0
-        out.append(
-            {
-                "name": "table1_wall_s" + _suffix(kernels),
-                "value": round(wall, 1),
-                "unit": "s wall (whole command, incl. start-up)",
-                "runs_per_distance": runs,
-                "workers": os.cpu_count(),
-                "kernels": kernels,
-            }
-        )
-    return out
+    with tempfile.TemporaryDirectory() as folder:
+        cmd = [sys.executable, "-m", "vgswarm.cli", "table1", "--runs", str(runs)]
+        cmd += ["--out", folder, "--no-progress"]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+    return [
+        {
+            "name": "table1_wall_s",
+            "value": round(wall, 1),
+            "unit": "s wall (whole command, incl. start-up)",
+            "runs_per_distance": runs,
+            "workers": os.cpu_count(),
+        }
+    ]
 
 
 def _stitched_frame() -> tuple[np.ndarray, str]:
