@@ -28,19 +28,18 @@ def _swarm(captors: int, duration: float):
 @pytest.mark.parametrize("bad", [0, -2, 1.5, "2", True, None])
 def test_threads_must_be_a_whole_number_of_at_least_one(bad):
     with pytest.raises(ConfigError, match="threads must be a whole number >= 1"):
-        check_threads(bad, "compiled")
+        check_threads(bad)
 
 
-def test_threads_need_the_compiled_kernels():
+def test_bad_threads_are_a_one_line_error_everywhere():
     spec = builtin_scenario("open")
-    with pytest.raises(ConfigError, match="threads > 1 need kernels 'compiled'"):
-        make_controller("vgrn", "numpy", 2)
-    with pytest.raises(ConfigError, match="threads > 1 need kernels 'compiled'"):
-        make_sensor("vision", spec, kernels="numpy", threads=2)
-    assert check_threads(1, "numpy") == 1
-    result = runner.invoke(app, ["run", "--threads", "2", "--duration", "0.1"])
+    with pytest.raises(ConfigError, match="threads must be a whole number >= 1"):
+        make_controller("vgrn", 0)
+    with pytest.raises(ConfigError, match="threads must be a whole number >= 1"):
+        make_sensor("vision", spec, threads=-1)
+    result = runner.invoke(app, ["run", "--threads", "0", "--duration", "0.1"])
     assert result.exit_code == 2
-    assert "error: threads > 1 need kernels 'compiled'" in result.output
+    assert "error: threads must be a whole number >= 1" in result.output
     assert "Traceback" not in result.output
 
 
@@ -73,9 +72,8 @@ def _episode(spec, threads: int):
     return run_episode(
         spec,
         3,
-        make_controller("vgrn", "compiled", threads),
-        make_sensor("vision", spec, kernels="compiled", threads=threads),
-        kernels="compiled",
+        make_controller("vgrn", threads),
+        make_sensor("vision", spec, threads=threads),
     )
 
 
@@ -89,7 +87,6 @@ def _small_blocks(monkeypatch) -> None:
 
 
 def test_threads_and_small_buffers_give_the_same_episode_bit_for_bit(monkeypatch):
-    pytest.importorskip("numba")
     import vgswarm.compiled.controller as compiled_controller
 
     spec = _swarm(24, 2.0)  # 24 drones: three blocks of 8 with 3 threads
@@ -108,27 +105,24 @@ def test_threads_and_small_buffers_give_the_same_episode_bit_for_bit(monkeypatch
 
 
 def test_run_records_the_threads(tmp_path):
-    pytest.importorskip("numba")
     out = tmp_path / "run"
     result = runner.invoke(
-        app, ["run", "--kernels", "compiled", "--threads", "2", "--duration", "0.5", "--out",
-              str(out), "--no-progress"],
-    )  # fmt: skip
+        app, ["run", "--threads", "2", "--duration", "0.5", "--out", str(out), "--no-progress"]
+    )
     assert result.exit_code == 0, result.output
     config = json.loads((out / "config.json").read_text())
-    assert (config["kernels"], config["threads"]) == ("compiled", 2)
+    assert config["threads"] == 2
 
 
 @pytest.mark.parametrize("lens", ["equidistant", "pinhole"])
 def test_detector_threads_give_the_same_table_on_crowded_scenes(lens, monkeypatch):
-    pytest.importorskip("numba")
     from test_compiled_detector import random_scene
     from vgswarm.perception.camera import CameraModel, CameraRig
     from vgswarm.perception.synthetic import SyntheticDetector
 
     _small_blocks(monkeypatch)
     rig = CameraRig(CameraModel(lens))
-    one, three = (SyntheticDetector(rig, kernels="compiled", threads=t) for t in (1, 3))
+    one, three = (SyntheticDetector(rig, threads=t) for t in (1, 3))
     rng = np.random.default_rng(5)
     n_cut = 0
     for k in range(6):

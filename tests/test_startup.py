@@ -1,0 +1,58 @@
+"""Start-up of the compiled chain: announced once before the work, recorded with results; the
+removed ``--kernels`` option is refused with a one-line error."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+import vgswarm.compiled as compiled
+from vgswarm.cli import app
+from vgswarm.experiments.trial import TrialConfig, trial_key
+
+runner = CliRunner()
+
+
+def test_trial_keys_do_not_depend_on_an_implementation():
+    # the key of the default trial: the same as before the kernels were chosen per run
+    assert trial_key(TrialConfig(), 0) == "ef83d8f00e4c740a"
+
+
+def test_a_trial_config_naming_kernels_is_refused():
+    with pytest.raises(ValueError, match="kernels"):
+        TrialConfig(kernels="compiled")
+
+
+def test_the_kernels_option_is_gone():
+    result = runner.invoke(app, ["run", "--kernels", "compiled", "--duration", "0.1"])
+    assert result.exit_code == 2
+    assert "No such option" in result.output and "Traceback" not in result.output
+
+
+def test_run_records_the_numba_version(tmp_path):
+    from importlib.metadata import version
+
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", "--duration", "0.3", "--out", str(out), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    config = json.loads((out / "config.json").read_text())
+    assert config["numba"] == version("numba") and "kernels" not in config
+
+
+def test_first_compile_is_announced_once_before_the_work(tmp_path, monkeypatch):
+    compiled.warm_up()  # every kernel, from the cache or compiled now
+    assert not compiled.first_compile_pending()
+    calls = []
+    monkeypatch.setattr(compiled, "first_compile_pending", lambda: True)
+    monkeypatch.setattr(compiled, "warm_up", lambda: calls.append("warm"))
+    result = runner.invoke(
+        app, ["run", "--duration", "0.2", "--out", str(tmp_path / "r"), "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "compiling the kernels once" in result.output and calls == ["warm"]
+    result = runner.invoke(
+        app, ["table1", "--runs", "1", "--distances", "6", "--duration", "0.2",
+              "--backend", "serial", "--out", str(tmp_path / "t")],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert calls == ["warm", "warm"]
