@@ -23,50 +23,33 @@ Every state adds ``w_spread * N_spread`` (neighbour concentration with a long di
 length, which spreads drones along the pattern) and ``w_hazard * H`` (short-range concentration
 of neighbours and pillar surfaces, plus a hard penalty inside the clearance), which keeps drones
 apart. Eq. 8's fused M is what sets the pattern and the FSM; the neighbour terms act on motion
-only (DESIGN §3), which is why they are separate terms here rather than inside M.
+only (docs/vgrn.md), which is why they are separate terms here rather than inside M.
+
+Each step runs in Numba kernels (:mod:`vgswarm.compiled.controller`); ``tests/reference``
+holds the same tick in plain NumPy.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, is_dataclass, replace
 from dataclasses import field as dc_field
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
+import scipy.special
 
-from vgswarm.behavior import (
-    APPROACHING,
-    DEPARTING,
-    KEEPING,
-    SEARCHING,
-    FsmParams,
-    next_state,
-)
-from vgswarm.compiled import check_kernels, check_threads
+from vgswarm.behavior import FsmParams
+from vgswarm.compiled import BlockRunner, check_threads, row_blocks
+from vgswarm.compiled import controller as kernels
+from vgswarm.compiled.field import k0_offset, sig
 from vgswarm.errors import ConfigError
-from vgswarm.geometry import norm
-from vgswarm.grn.field import (
-    FieldParams,
-    PreparedSources,
-    prepare_lengths,
-    prepare_sources,
-    source_sum,
-    sum_prepared,
-    sum_prepared_many,
-)
-from vgswarm.grn.motion import SamplingParams, best_direction, eq10_velocity, sample_points
-from vgswarm.grn.pattern import (
-    PatternParams,
-    pattern_params_for,
-    pattern_sources,
-    prepared_pattern_field,
-)
-from vgswarm.grn.pattern_cache import PatternLevelCache
-from vgswarm.grn.safety import safety_filter
+from vgswarm.grn.field import FieldParams
+from vgswarm.grn.motion import SamplingParams, sample_points
+from vgswarm.grn.pattern import PatternParams, pattern_params_for
 from vgswarm.interface import Behaviour, Command, Mission, Perception
-from vgswarm.percepts import compact, sanitised, within
 
-_TRACKING = (APPROACHING, DEPARTING, KEEPING)
+# Below this many rows per thread, handing rows to another thread costs more than it saves.
+_MIN_ROWS_PER_THREAD = 8
 
 
 @dataclass(frozen=True)
@@ -139,334 +122,260 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
     return params
 
 
-class _UpperLayer(NamedTuple):
-    """What the upper layer hands to the FSM and the lower layer, per drone."""
+def _settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
+    """The kernels' constants for this mission."""
+    fp, mp, fsm = params.field, params.motion, params.fsm
+    reach_max = float(params.sampling.radii[-1])
 
-    targets: np.ndarray  # (n, K, 3) map targets (seen, plus the remembered one)
-    pattern_mask: np.ndarray  # (n, K) the targets the pattern is built around
-    obstacles: np.ndarray  # (n, Ko, 3) pillars that shape the pattern
-    obstacle_radius: np.ndarray
-    obstacle_mask: np.ndarray
-    c_c: np.ndarray  # (n,) M at the drone
-    c_p: np.ndarray  # (n,) pattern level, NaN when not tracking
-    grad: np.ndarray  # (n, 2) grad M at the drone
-    g: np.ndarray  # (n,) |grad M|
-    offset: np.ndarray  # (n,) metres to the contour, positive outside
-    target_sources: PreparedSources  # the pattern's targets, prepared for the lower layer
+    def weight(radius: float, length: float) -> float:
+        return 1.0 / float(scipy.special.k0(radius / length))
+
+    values = dict(
+        dt=mission.control_dt,
+        sqrt_dt=np.sqrt(mission.control_dt),
+        max_dz=mp.neighbour_max_dz_m,
+        lost_timeout=fsm.lost_timeout_s,
+        reached=mp.reached_m,
+        reach_target=mp.obstacle_reach_target_m,
+        reuse=mp.pattern_reuse_m,
+        min_pillar=kernels.MIN_PILLAR_RADIUS_M,
+        theta=fp.theta,
+        ksig=fp.k,
+        sig0=sig(0.0, fp.theta, fp.k),
+        rad2_t=fp.target_radius_m * fp.target_radius_m,
+        w_t=weight(fp.target_radius_m, fp.target_length_m),
+        off_t=k0_offset(fp.target_length_m),
+        off_o=k0_offset(fp.obstacle_length_m),
+        rad2_n=fp.neighbour_radius_m * fp.neighbour_radius_m,
+        w_s=weight(fp.neighbour_radius_m, mp.spread_length_m),
+        off_s=k0_offset(mp.spread_length_m),
+        w_h=weight(fp.neighbour_radius_m, mp.hazard_length_m),
+        off_h=k0_offset(mp.hazard_length_m),
+        h2=2 * mp.gradient_step_m,
+        keep_enter=fsm.keep_enter_m,
+        keep_exit=fsm.keep_exit_m,
+        sample_reach=reach_max + mp.sample_obstacle_reach_m,
+        nb_close_reach=reach_max + mp.neighbour_clearance_m,
+        nb_clear2=mp.neighbour_clearance_m * mp.neighbour_clearance_m,
+        ob_hazard_reach=reach_max + 4.0 * mp.hazard_length_m,
+        ob_clear=mp.obstacle_clearance_m,
+        forbidden=mp.forbidden_cost,
+        w_spread=mp.w_spread,
+        w_hazard=mp.w_hazard,
+        leg_s=mp.search_leg_s,
+        max_turn=mp.search_max_turn_rad,
+        speed_gain=mp.speed_gain,
+        brake2=2.0 * mp.brake_decel,
+        brake_margin=mp.brake_margin_m,
+        half_gain=0.5 * mp.speed_gain,
+        min_speed=mission.min_speed,
+        max_speed=mission.max_speed,
+        keep_gain=mp.keep_gain,
+        keep_max=mp.keep_max_speed,
+        keep_deadband=mp.keep_deadband_mps,
+        search_speed=min(mp.search_speed, mission.max_speed),
+        vertical_gain=mp.vertical_gain,
+        k10=mp.k,
+        settle_bias=mp.settle_bias_m,
+        settle_deadband=mp.settle_deadband_m,
+        settle_gain=mp.settle_gain,
+        approach_spread=mp.approach_spread_m,
+        safety_radius=mp.safety_radius_m,
+        ob_safety=mp.obstacle_safety_m,
+        safety_gain=mp.safety_gain,
+    )
+    # one type per field: an int where a float was would compile the kernels anew
+    return kernels.Settings(**{k: float(v) for k, v in values.items()})
+
+
+def _pattern_search(pp: PatternParams) -> kernels.PatternSearch:
+    """The level search's settings and sample offsets, as grn.pattern computes them."""
+    n = pp.n_safe_samples
+    ang = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    fr = np.linspace(0.0, 1.0, 16, endpoint=False)
+    ang_d = ang[:: max(n // 90, 1)]
+    unit = np.stack([np.cos(ang_d), np.sin(ang_d)], axis=-1)[None]
+    ray_angles = np.linspace(0.0, 2.0 * np.pi, pp.n_rays, endpoint=False)
+    return kernels.PatternSearch(
+        safe=float(pp.safe_distance_m),
+        max_r=float(pp.max_radius_m),
+        step=float(pp.radial_step_m),
+        margin=float(pp.level_margin),
+        bal_tol=float(pp.balance_tolerance),
+        bal_step=float(pp.balance_level_step),
+        merge=float(pp.merge_factor * pp.safe_distance_m),
+        refine=int(pp.refine_iterations),
+        bal_steps=int(pp.balance_steps),
+        far=int(max(round(pp.far_step_m / pp.radial_step_m), 1)),
+        big_j=int(np.ceil(pp.max_radius_m / pp.radial_step_m - 1e-9)),
+        ring=pp.safe_distance_m * np.stack([np.cos(ang), np.sin(ang)], axis=-1),
+        disc=np.ascontiguousarray((pp.safe_distance_m * fr[:, None, None] * unit).reshape(-1, 2)),
+        dirs=np.stack([np.cos(ray_angles), np.sin(ray_angles)], axis=-1),
+        line=np.linspace(0.0, 1.0, 32),
+    )
 
 
 class VgrnController:
-    """The V-GRN controller of every captor; row ``i`` uses drone ``i``'s perception only."""
+    """The V-GRN controller of every captor; row ``i`` uses drone ``i``'s perception only.
+
+    ``threads`` > 1 shares the drones' rows of a tick among that many threads; the result is
+    the same bit for bit.
+    """
 
     name = "vgrn"
 
-    def __init__(
-        self, params: VgrnParams | None = None, kernels: str = "numpy", threads: int = 1
-    ) -> None:
-        """``kernels="compiled"`` runs each tick in Numba kernels (the same computation, to
-        rounding; :mod:`vgswarm.compiled.controller`); ``"numpy"`` needs no extra install.
-        ``threads`` > 1 (compiled kernels only) shares the drones' rows of a tick among that
-        many threads; the result is the same bit for bit."""
+    def __init__(self, params: VgrnParams | None = None, threads: int = 1) -> None:
         self.params = params or VgrnParams()
-        self.kernels = check_kernels(kernels)
-        self.threads = check_threads(threads, self.kernels)
-        self._samples = sample_points(self.params.sampling)
-        h = self.params.motion.gradient_step_m
-        # C_C and the two central differences of the gradient, in one field evaluation.
-        self._probe = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
-        self._compiled = None
-        if self.kernels == "compiled":
-            from vgswarm.compiled.controller import CompiledTick  # needs numba: import late
-
-            self._compiled = CompiledTick(self)
+        self.threads = check_threads(threads)
+        fp, mp = self.params.field, self.params.motion
+        for radius, length, what in (
+            (fp.target_radius_m, fp.target_length_m, "target"),
+            (fp.neighbour_radius_m, mp.spread_length_m, "spreading"),
+            (fp.neighbour_radius_m, mp.hazard_length_m, "hazard"),
+            (kernels.MIN_PILLAR_RADIUS_M, fp.obstacle_length_m, "obstacle"),
+            (kernels.MIN_PILLAR_RADIUS_M, mp.hazard_length_m, "pillar hazard"),
+        ):
+            if min(radius, 1.0) / length < 1e-6:  # below the K0 table
+                raise ConfigError(f"{what} sources must be at least 1e-6 diffusion lengths")
+        sampling, h = self.params.sampling, mp.gradient_step_m
+        angles = sampling.angles
+        self._samples = kernels.Samples(
+            # x and y of the motion samples as two contiguous rows, for the per-source loops
+            xy=np.ascontiguousarray(sample_points(sampling).T),
+            # C_C and the two central differences of the gradient
+            probe=np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]]),
+            # NumPy's own sin and cos of the direction angles (what the reference uses)
+            sin_dir=np.sin(angles),
+            cos_dir=np.cos(angles),
+            n_circles=int(sampling.n_circles),
+        )
+        self._runner = BlockRunner(self.threads, "vgrn")
 
     def reset(self, n_drones: int, mission: Mission, rng: np.random.Generator) -> None:
         self.mission = mission
         self.rng = rng
         self.pattern_params = pattern_params_for(mission.safe_distance, self.params.pattern)
-        self.state = np.full(n_drones, Behaviour.INIT, dtype=np.int8)
-        self.memory = np.zeros((n_drones, 3))
-        self.ever_seen = np.zeros(n_drones, dtype=bool)
-        self.lost_time = np.full(n_drones, np.inf)
-        self.heading = np.zeros(n_drones)  # search heading wander around the leg (rad)
-        self.search_leg = np.zeros(n_drones)  # leg direction from the nose (rad)
-        self.search_time = np.zeros(n_drones)
-        self.goto_memory = np.zeros(n_drones, dtype=bool)
-        self._levels = PatternLevelCache(self.params.motion.pattern_reuse_m)
-        if self._compiled is not None:
-            self._compiled.reset(self, n_drones)
+        self._settings = _settings(self.params, mission)
+        self._search = _pattern_search(self.pattern_params)
+        track = kernels.Track(
+            memory=np.zeros((n_drones, 3)),
+            ever_seen=np.zeros(n_drones, dtype=bool),
+            lost_time=np.full(n_drones, np.inf),
+            goto_memory=np.zeros(n_drones, dtype=bool),
+            state=np.full(n_drones, Behaviour.INIT, dtype=np.int8),
+            heading=np.zeros(n_drones),
+            search_leg=np.zeros(n_drones),
+            search_time=np.zeros(n_drones),
+        )
+        # the kernels update these arrays in place
+        self._track = track
+        (self.memory, self.ever_seen, self.lost_time, self.goto_memory, self.state,
+         self.heading, self.search_leg, self.search_time) = track  # fmt: skip
+        self._cache = kernels.grown_cache(None, n_drones, 0, 0)
+        self._cache_widths = (-1, -1)  # no cached row yet
+        self._shape: tuple[int, ...] = ()
+        self._no_yaw = np.zeros(n_drones)
 
     def act(self, perception: Perception, active: np.ndarray) -> Command:
-        if self._compiled is not None:
-            return self._compiled.act(self, perception, active)
         n = perception.n_drones
-        perception = sanitised(perception)
-        # Neighbours far above or below (one that has landed) neither hold a place on the
-        # pattern nor block this drone's way at its own height: spacing around them would
-        # leave a sector empty. Collisions are checked in 3D by the simulator regardless.
-        level = np.abs(perception.neighbours[..., 2]) < self.params.motion.neighbour_max_dz_m
-        perception = replace(perception, neighbour_mask=perception.neighbour_mask & level)
-        tracking, seen = self._track(perception)
-        up = self._upper_layer(perception, tracking, seen)
-        # Neighbours act through two kernels (spreading, hazard), sampled at the motion samples
-        # and, for spreading, at the gradient probe: prepare them once.
-        neighbour_sources = prepare_lengths(
-            perception.neighbours,
-            perception.neighbour_mask,
-            (self.params.motion.spread_length_m, self.params.motion.hazard_length_m),
-            self.params.field.neighbour_radius_m,
-        )
-        started = np.asarray(active, dtype=bool)
-        self.state = next_state(
-            self.state, tracking, up.offset, started, np.zeros(n, bool), self.params.fsm
-        )
-        state = self.state
-        theta = self._direction(perception, up, neighbour_sources, state, started)
-        velocity = self._velocity(perception, up, neighbour_sources[0], state, theta, tracking)
-        velocity = np.where(started[:, None], velocity, 0.0)
+        # the tick's only draw; drawing first keeps the stream's order whatever runs
+        turn = self.rng.normal(0.0, self.params.motion.search_turn_sigma, n)
+        raw = self._raw(perception)
+        self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
+        s, w, track = self._settings, self._work, self._track
+        big_k, width_n, width_o = kernels.sanitise(raw, s, w)
+        kernels.track_targets(raw, s, w, track, big_k)
+        width_p = kernels.select_pattern_obstacles(s, w, track, width_o)
+        widths = kernels.Widths(big_k + 1, width_n, width_o)
+        fresh = self._cache_widths != (widths.k1, width_p)
+        self._cache_widths = (widths.k1, width_p)
+        if kernels.check_level_cache(s, w, self._cache, widths.k1, width_p, fresh):
+            pattern_map = kernels.PatternMap(w.tg, w.tm, w.ob, w.orad, w.w_pat, w.in_pattern)
+            kernels.pattern_levels(pattern_map, widths.k1, width_o, w.miss, s, self._search,
+                                   self._cache.level, self._cache.enclosed)  # fmt: skip
+        out = (np.empty((n, 3)), np.empty((3, n)))
+        active = np.ascontiguousarray(active, dtype=bool)
+        # Rows are independent from here on (each writes its own row of every array), so
+        # the threads' blocks give the same bits as one pass over all rows.
+        blocks = row_blocks(n, self.threads, _MIN_ROWS_PER_THREAD)
+        self._runner.map(
+            self._finish_rows,
+            [(lo, hi, buf, widths, turn, active, out)
+             for (lo, hi), buf in zip(blocks, self._r2, strict=False)],
+        )  # fmt: skip
+        velocity, extras = out
         return Command(
             velocity=velocity,
             yaw_rate=np.zeros(n),
-            state=state.copy(),
-            extras={
-                "c_c": up.c_c,
-                "c_p": up.c_p,
-                "pattern_offset_m": np.where(tracking, up.offset, np.nan),
-            },
+            state=track.state.copy(),
+            extras={"c_c": extras[0], "c_p": extras[1], "pattern_offset_m": extras[2]},
         )
 
-    # ------------------------------------------------------------------ memory
-    def _track(self, perception: Perception) -> tuple[np.ndarray, np.ndarray]:
-        """Update the target memory; return who tracks a target and who sees one now."""
-        mp, dt = self.params.motion, self.mission.control_dt
-        self._propagate_memory(perception)
-        targets, tmask = perception.targets, perception.target_mask
-        n = perception.n_drones
-        seen = tmask.any(axis=1)
-        dist = np.where(tmask, norm(targets[..., :2], axis=-1), np.inf)
-        nearest = targets[np.arange(n), np.argmin(dist, axis=1)]
-        self.memory = np.where(seen[:, None], nearest, self.memory)
-        was_tracking = self.ever_seen & ~seen
-        self.lost_time = np.where(seen, 0.0, self.lost_time + dt)
-        self.ever_seen |= seen
-        tracking = seen | (self.ever_seen & (self.lost_time <= self.params.fsm.lost_timeout_s))
-        # Lost too long: first fly to where the target was last seen, then search at random.
-        lost_now = was_tracking & ~tracking & _is_tracking_state(self.state)
-        self.goto_memory = (self.goto_memory | lost_now) & ~seen
-        reached = norm(self.memory[:, :2], axis=1) < mp.reached_m
-        self.goto_memory &= ~reached
-        return tracking, seen
+    def _raw(self, p: Perception) -> kernels.Raw:
+        """The perception in one dtype and layout per array (each other one would compile the
+        kernels anew), with SciPy's exact K0 of the seen pillars' radii."""
+        f64, contiguous = np.float64, np.ascontiguousarray
+        radius = contiguous(p.obstacle_radius, dtype=f64)
+        obstacle_mask = contiguous(p.obstacle_mask, dtype=bool)
+        k0_pattern, k0_hazard = np.ones(radius.shape), np.ones(radius.shape)
+        if obstacle_mask.any():
+            r = np.maximum(radius[obstacle_mask], kernels.MIN_PILLAR_RADIUS_M)
+            k0_pattern[obstacle_mask] = scipy.special.k0(r / self.params.field.obstacle_length_m)
+            k0_hazard[obstacle_mask] = scipy.special.k0(r / self.params.motion.hazard_length_m)
+        yaw = p.own_yaw_rate
+        return kernels.Raw(
+            contiguous(p.targets, dtype=f64), contiguous(p.target_mask, dtype=bool),
+            contiguous(p.neighbours, dtype=f64), contiguous(p.neighbour_mask, dtype=bool),
+            contiguous(p.obstacles, dtype=f64), radius, obstacle_mask, k0_pattern, k0_hazard,
+            contiguous(p.own_velocity, dtype=f64),
+            self._no_yaw if yaw is None else contiguous(yaw, dtype=f64), yaw is not None,
+        )  # fmt: skip
 
-    def _propagate_memory(self, perception: Perception) -> None:
-        dt = self.mission.control_dt
-        moved = self.memory - perception.own_velocity * dt
-        if perception.own_yaw_rate is not None:
-            # The body frame turned by w*dt counter-clockwise: world-fixed points turn back.
-            a = -perception.own_yaw_rate * dt
-            c, s = np.cos(a), np.sin(a)
-            x, y = moved[:, 0].copy(), moved[:, 1].copy()
-            moved[:, 0] = c * x - s * y
-            moved[:, 1] = s * x + c * y
-        self.memory = moved
+    def _buffers(self, n: int, kt: int, kn: int, ko: int) -> None:
+        """Work arrays for this many columns; the cache grows to them, keeping its rows."""
+        if (n, kt, kn, ko) == self._shape:
+            return
+        self._work, self._r2 = kernels.work_buffers(n, kt, kn, ko, self._samples, self.threads)
+        k1, ck1, cko = max(kt, 1) + 1, self._cache.key_t.shape[1], self._cache.key_r.shape[1]
+        if k1 > ck1 or ko > cko:
+            self._cache = kernels.grown_cache(self._cache, n, max(k1, ck1), max(ko, cko))
+        self._shape = (n, kt, kn, ko)
 
-    # ------------------------------------------------------------------ upper layer
-    def _upper_layer(self, perception: Perception, tracking, seen) -> _UpperLayer:
-        prm, mp = self.params, self.params.motion
-        # Map used by the upper layer: what is seen, else the remembered target.
-        remembered = tracking & ~seen
-        targets = np.concatenate([perception.targets, self.memory[:, None, :]], axis=1)
-        mask = np.concatenate([perception.target_mask, remembered[:, None]], axis=1)
-        obstacles, oradius, omask = self._pattern_obstacles(perception, tracking)
-        level, enclosed = self._levels.level(
-            targets, mask, obstacles, oradius, omask, prm.field, self.pattern_params
-        )
-        # C_C on the same field as C_P: only the target group the pattern is built around.
-        pattern_mask = mask & enclosed
-        target_sources, obstacle_sources = pattern_sources(
-            targets, pattern_mask, obstacles, oradius, omask, prm.field
-        )
-        probe = prepared_pattern_field(self._probe, target_sources, obstacle_sources, prm.field)
-        c_c = probe[:, 0]
-        grad = _central_gradient(probe, mp.gradient_step_m)
-        g = np.maximum(norm(grad, axis=1), 1e-12)
-        c_p = np.where(tracking, level, np.nan)
-        offset = np.where(tracking, (c_c - np.nan_to_num(c_p)) / g, 0.0)
-        return _UpperLayer(
-            targets,
-            pattern_mask,
-            obstacles,
-            oradius,
-            omask,
-            c_c,
-            c_p,
-            grad,
-            g,
-            offset,
-            target_sources,
-        )
+    def _finish_rows(self, lo, stop, buffer, widths, turn, active, out) -> None:
+        """Rows lo..stop-1, a buffer's worth of rows at a time: their squared distances,
+        NumPy's log of them (one SIMD pass), then the rest of the tick."""
+        w, s, geo = self._work, self._settings, self._samples
+        while lo < stop:
+            hi, used = kernels.list_distances(lo, stop, w, widths, active, geo, s, buffer)
+            logs = buffer[:used]
+            np.log(logs, out=logs)
+            kernels.finish_rows(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
+                                s, logs, out)  # fmt: skip
+            lo = hi
 
-    def _pattern_obstacles(self, perception: Perception, tracking: np.ndarray):
-        """Pillars close enough to the tracked target to shape its pattern.
-
-        Beyond ``obstacle_reach_target_m`` a pillar changes the field near the target by less
-        than 1e-3; dropping it saves most of the work in long lanes, and keeps the set (hence
-        the cached C_P) stable while the drone flies.
-        """
-        mp = self.params.motion
-        obs, rad, mask = perception.obstacles, perception.obstacle_radius, perception.obstacle_mask
-        if obs.shape[1] == 0:
-            return obs, rad, mask
-        surface_target = norm(obs[..., :2] - self.memory[:, None, :2], axis=-1) - rad
-        keep = mask & tracking[:, None] & (surface_target < mp.obstacle_reach_target_m)
-        return compact(keep, obs, rad)
-
-    # ------------------------------------------------------------------ lower layer
-    def _direction(
+    def pattern_levels(
         self,
-        perception: Perception,
-        up: _UpperLayer,
-        neighbour_sources: list[PreparedSources],
-        state,
-        started,
-    ) -> np.ndarray:
-        """The sampled direction (angle from the nose) with the lowest summed cost."""
-        prm, mp = self.params, self.params.motion
-        pts = self._samples
-        # Pillars far from the drone add a constant below 1e-6 over the few metres sampled.
-        reach = prm.sampling.radii[-1] + mp.sample_obstacle_reach_m
-        near = up.obstacle_mask & (
-            norm(up.obstacles[..., :2], axis=-1) - up.obstacle_radius < reach
-        )
-        s_obs, s_rad, s_mask = compact(near, up.obstacles, up.obstacle_radius)
-        near_sources = None
-        if s_obs.shape[1]:
-            near_sources = prepare_sources(s_obs, s_mask, prm.field.obstacle_length_m, s_rad)
-        m_pat = prepared_pattern_field(pts, up.target_sources, near_sources, prm.field)
-        g = up.g[:, None]
-        rel = (m_pat - up.c_c[:, None]) / g
-        cost = np.where(
-            (state == APPROACHING)[:, None],
-            rel,
-            np.where(
-                (state == DEPARTING)[:, None],
-                -rel,
-                np.abs(m_pat - np.nan_to_num(up.c_p)[:, None]) / g,
-            ),
-        )
-        searching = state == SEARCHING
-        search_dir = self._search_direction(searching & started)
-        search_cost = -(pts @ search_dir.T).T  # (n, P): progress along the search heading
-        cost = np.where(searching[:, None], search_cost, cost)
-        hazard, spreading, forbidden = self._neighbour_and_obstacle_terms(
-            perception, neighbour_sources, pts
-        )
-        cost = cost + mp.w_spread * spreading + mp.w_hazard * hazard + forbidden
-        idx, _ = best_direction(cost, prm.sampling)
-        return prm.sampling.angles[idx]
-
-    def _velocity(
-        self, perception: Perception, up: _UpperLayer, spread: PreparedSources, state, theta,
-        tracking,
-    ):  # fmt: skip
-        """Eq. 10 with the dynamic step, plus the keeping and spreading terms, made safe."""
-        mp, m = self.params.motion, self.mission
-        # Dynamic step s: far from the pattern fast, on it slow, braking so as not to overshoot.
-        distance = np.abs(up.offset)
-        # Brake for the distance left after the vehicle's response lag, not the raw distance.
-        # Close to the pattern the P-law alone acts (at half gain), so no drone stalls short.
-        braking = np.sqrt(2.0 * mp.brake_decel * np.maximum(distance - mp.brake_margin_m, 0.0))
-        step = np.minimum(
-            mp.speed_gain * distance, np.maximum(braking, 0.5 * mp.speed_gain * distance)
-        )
-        step = np.clip(step, m.min_speed, m.max_speed)
-        # Keeping: step from the spreading pressure, the neighbour-field gradient along the
-        # contour; it vanishes when neighbours are evenly spaced on the pattern.
-        normal = up.grad / up.g[:, None]
-        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
-        spread_grad = _central_gradient(sum_prepared(self._probe, spread), mp.gradient_step_m)
-        along = mp.w_spread * np.einsum("ij,ij->i", spread_grad, tangent)
-        keep_step = np.clip(mp.keep_gain * np.abs(along), 0.0, mp.keep_max_speed)
-        keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
-        keeping = state == KEEPING
-        step = np.where(keeping, keep_step, step)
-        step = np.where(state == SEARCHING, min(mp.search_speed, m.max_speed), step)
-        dh = np.where(tracking, self.memory[:, 2], 0.0)
-        velocity = eq10_velocity(theta, step, mp.vertical_gain * dh, mp.k)
-        # Keeping: the sampled direction moves drones along the contour (the five circles favour
-        # chords of it); the remaining offset is closed along the field gradient, normal to it.
-        settle_error = up.offset - mp.settle_bias_m
-        settle = np.where(
-            np.abs(settle_error) > mp.settle_deadband_m, -mp.settle_gain * settle_error, 0.0
-        )
-        velocity[:, :2] += np.where(keeping, settle, 0.0)[:, None] * normal
-        # Approaching near the pattern (a target that runs keeps drones approaching): spread
-        # along the contour already, so the swarm closes around it rather than trailing it.
-        near = (state == APPROACHING) & (up.offset < mp.approach_spread_m)
-        closeness = np.clip(1.0 - up.offset / mp.approach_spread_m, 0.0, 1.0)
-        slide = np.clip(-mp.keep_gain * along, -mp.keep_max_speed, mp.keep_max_speed)
-        velocity[:, :2] += np.where(near, slide * closeness, 0.0)[:, None] * tangent
-        velocity[:, :2] = safety_filter(
-            velocity[:, :2], perception, mp.safety_radius_m, mp.obstacle_safety_m, mp.safety_gain
-        )
-        speed = norm(velocity, axis=1)
-        return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
-
-    def _search_direction(self, searching: np.ndarray) -> np.ndarray:
-        """Unit search direction (n, 2) in the body frame: a slowly wandering heading along a
-        leg that reverses every ``search_leg_s``, or the remembered target position after a
-        loss."""
-        mp = self.params.motion
-        dt = self.mission.control_dt
-        self.search_time = np.where(searching, self.search_time + dt, 0.0)
-        sweep_back = self.search_time > mp.search_leg_s
-        self.search_leg = np.where(sweep_back, self.search_leg + np.pi, self.search_leg)
-        self.search_time = np.where(sweep_back, 0.0, self.search_time)
-        turn = self.rng.normal(0.0, mp.search_turn_sigma, len(searching)) * np.sqrt(dt)
-        self.heading = np.clip(self.heading + turn, -mp.search_max_turn_rad, mp.search_max_turn_rad)
-        heading = self.heading + self.search_leg
-        wander = np.column_stack([np.sin(heading), np.cos(heading)])
-        to_memory = self.memory[:, :2] / np.maximum(
-            norm(self.memory[:, :2], axis=1, keepdims=True), 1e-9
-        )
-        return np.where(self.goto_memory[:, None], to_memory, wander)
-
-    def _neighbour_and_obstacle_terms(
-        self, perception: Perception, neighbour_sources: list[PreparedSources], pts: np.ndarray
-    ):
-        """Spreading, hazard and forbidden-sample terms of the motion cost at ``pts``."""
-        mp = self.params.motion
-        reach_max = float(self.params.sampling.radii[-1])
-        # the spreading and hazard kernels share the neighbours' distances to the samples
-        spreading, hazard = sum_prepared_many(pts, neighbour_sources)
-        nb, nmask = perception.neighbours, perception.neighbour_mask
-        forbidden = np.zeros_like(hazard)
-        if nb.shape[1]:
-            # Only a neighbour within the clearance of the outermost circle can forbid a sample.
-            close_by = nmask & (norm(nb[..., :2], axis=-1) < reach_max + mp.neighbour_clearance_m)
-            if close_by.any():
-                c_nb, _, c_mask = compact(close_by, nb, close_by.astype(float))
-                close = within(pts, c_nb, np.where(c_mask, mp.neighbour_clearance_m, -1.0))
-                forbidden += close * mp.forbidden_cost
-        obs, orad = perception.obstacles, perception.obstacle_radius
-        # Only pillars within reach of the samples can matter for hazard and clearance.
-        reach = reach_max + 4.0 * mp.hazard_length_m
-        near = perception.obstacle_mask & (norm(obs[..., :2], axis=-1) - orad < reach)
-        obs, orad, omask = compact(near, obs, orad)
-        if obs.shape[1]:
-            hazard = hazard + source_sum(pts, obs, omask, mp.hazard_length_m, orad)
-            close = within(pts, obs, np.where(omask, orad + mp.obstacle_clearance_m, -1.0))
-            forbidden += close * mp.forbidden_cost
-        return hazard, spreading, forbidden
-
-
-def _is_tracking_state(state: np.ndarray) -> np.ndarray:
-    """``np.isin(state, _TRACKING)`` without its set-up cost (it runs every tick)."""
-    out = state == _TRACKING[0]
-    for code in _TRACKING[1:]:
-        out |= state == code
-    return out
-
-
-def _central_gradient(probe: np.ndarray, h: float) -> np.ndarray:
-    """Gradient (B, 2) from a field sampled at the probe points [0, +x, -x, +y, -y]."""
-    return np.column_stack([probe[:, 1] - probe[:, 2], probe[:, 3] - probe[:, 4]]) / (2 * h)
+        targets: np.ndarray,
+        target_mask: np.ndarray,
+        obstacles: np.ndarray,
+        radius: np.ndarray,
+        obstacle_mask: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """C_P ``(B,)`` and the enclosed targets ``(B, K)`` of maps by the tick's level search
+        (``entrapping_pattern(...).level`` and ``.enclosed``; NaN without a target; after
+        :meth:`reset`, radii > 0 where masked in)."""
+        obstacle_mask = np.ascontiguousarray(obstacle_mask, dtype=bool)
+        radius = np.broadcast_to(radius, obstacle_mask.shape)
+        safe_radius = np.ascontiguousarray(np.where(obstacle_mask, radius, 1.0), np.float64)
+        weight = 1.0 / scipy.special.k0(safe_radius / self.params.field.obstacle_length_m)
+        target_mask = np.ascontiguousarray(target_mask, dtype=bool)
+        pattern_map = kernels.PatternMap(
+            np.ascontiguousarray(targets, dtype=np.float64), target_mask,
+            np.ascontiguousarray(obstacles, dtype=np.float64), safe_radius,
+            np.where(obstacle_mask, weight, 0.0), obstacle_mask,
+        )  # fmt: skip
+        level, enclosed = np.full(len(target_mask), np.nan), np.zeros(target_mask.shape, bool)
+        kernels.pattern_levels(pattern_map, target_mask.shape[1], obstacle_mask.shape[1],
+                               target_mask.any(axis=1), self._settings, self._search, level,
+                               enclosed)  # fmt: skip
+        return level, enclosed

@@ -20,7 +20,7 @@ def _baseline(kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
 def _vgrn(kernels: str = DEFAULT_KERNELS, threads: int = 1) -> Controller:
     from vgswarm.agent import VgrnController
 
-    return VgrnController(kernels=kernels, threads=threads)
+    return VgrnController(threads=threads)
 
 
 def _oracle(

@@ -2,7 +2,7 @@
 
 The same K0 table and interpolation formula as the NumPy code, evaluated one (point, source)
 pair at a time inside the controller's kernels, and the sigmoid of eq. 9 with the arithmetic of
-``scipy.special.expit``. Import only after ``check_kernels("compiled")`` accepted (needs Numba).
+``scipy.special.expit``.
 """
 
 from __future__ import annotations
@@ -12,19 +12,19 @@ import math
 import numpy as np
 
 from vgswarm.compiled import jit
-from vgswarm.grn.field import _DTAB, _H_TAB, _S_LO, _TAB, _U_MAX
+from vgswarm.grn.field import K0_DTAB, K0_S_LO, K0_STEP, K0_TAB, K0_U_MAX
 
 # Module constants are frozen into the compiled code (the table is 128 KiB, cached with it).
-_TABLE = np.ascontiguousarray(_TAB, dtype=np.float64)
-_DTABLE = np.ascontiguousarray(_DTAB, dtype=np.float64)
-_UMAX = float(_U_MAX)
+_TABLE = np.ascontiguousarray(K0_TAB, dtype=np.float64)
+_DTABLE = np.ascontiguousarray(K0_DTAB, dtype=np.float64)
+_UMAX = float(K0_U_MAX)
 # ``u = log(r^2) * (0.5 / h) - (s_lo + log(length)) / h``: the NumPy code's two factors
-_U_SCALE = 0.5 / _H_TAB
+_U_SCALE = 0.5 / K0_STEP
 
 
 def k0_offset(length: float) -> float:
     """The length-dependent term of the table index, computed as the NumPy code does."""
-    return float((_S_LO + np.log(length)) / _H_TAB)
+    return float((K0_S_LO + np.log(length)) / K0_STEP)
 
 
 @jit

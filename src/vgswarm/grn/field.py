@@ -109,29 +109,29 @@ class FieldSample:
 # scipy's k0 costs ~30 ns per value, which dominates the controller's hot path. K0 is smooth in
 # s = ln(x) (linear near 0, where K0 ~ -ln x), so a uniform table in s with linear interpolation
 # is accurate to ~1e-7 absolute and roughly twice as fast. Beyond the table K0 < 1e-40: use 0.
-_S_LO = np.log(1e-6)
-_S_HI = np.log(100.0)
-_N_TAB = 8192
-_H_TAB = (_S_HI - _S_LO) / (_N_TAB - 1)
-_TAB = scipy.special.k0(np.exp(np.linspace(_S_LO, _S_HI, _N_TAB)))
-_TAB[-1] = 0.0
-_DTAB = np.append(np.diff(_TAB), 0.0)
-_U_MAX = float(_N_TAB - 1)
+K0_S_LO = np.log(1e-6)
+K0_S_HI = np.log(100.0)
+K0_N_TAB = 8192
+K0_STEP = (K0_S_HI - K0_S_LO) / (K0_N_TAB - 1)
+K0_TAB = scipy.special.k0(np.exp(np.linspace(K0_S_LO, K0_S_HI, K0_N_TAB)))
+K0_TAB[-1] = 0.0
+K0_DTAB = np.append(np.diff(K0_TAB), 0.0)
+K0_U_MAX = float(K0_N_TAB - 1)
 
 
 def _k0_of_log(s: np.ndarray) -> np.ndarray:
     """K0(exp(s)) from the table; requires s >= ln(1e-6) (checked by the callers)."""
-    return _lookup((s - _S_LO) * (1.0 / _H_TAB))
+    return _lookup((s - K0_S_LO) * (1.0 / K0_STEP))
 
 
 def _lookup(u: np.ndarray) -> np.ndarray:
     """Linear interpolation in the table at fractional indices ``u`` (overwritten)."""
-    np.minimum(u, _U_MAX, out=u)
+    np.minimum(u, K0_U_MAX, out=u)
     i = u.astype(np.intp)
     u -= i
     # mode="clip" keeps a NaN point from raising; its NaN weight still propagates to the result
-    u *= np.take(_DTAB, i, mode="clip")
-    u += np.take(_TAB, i, mode="clip")
+    u *= np.take(K0_DTAB, i, mode="clip")
+    u += np.take(K0_TAB, i, mode="clip")
     return u
 
 
@@ -140,8 +140,8 @@ def k0_fast(x: np.ndarray | float) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     with np.errstate(divide="ignore"):
         s = np.log(x)
-    small = s < _S_LO
-    out = _k0_of_log(np.where(small, _S_LO, s))
+    small = s < K0_S_LO
+    out = _k0_of_log(np.where(small, K0_S_LO, s))
     if np.any(small):
         out = np.where(small, scipy.special.k0(x), out)
     return out
@@ -251,16 +251,16 @@ def _sum_block(points: np.ndarray, xy: np.ndarray, rad2: np.ndarray, weights, le
         else:
             if log_r2 is None:
                 log_r2 = np.log(r2)
-            k0 = _k0_of_log_r2(log_r2, length)
+            k0 = k0_of_log_r2(log_r2, length)
         # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
         out.append(np.matmul(k0, weight[..., :, None])[..., 0])
     return out
 
 
-def _k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
+def k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
     """K0(sqrt(r2) / length) from ln(r2) (``log_r2`` is left intact)."""
-    u = log_r2 * (0.5 / _H_TAB)
-    u -= (_S_LO + np.log(length)) / _H_TAB
+    u = log_r2 * (0.5 / K0_STEP)
+    u -= (K0_S_LO + np.log(length)) / K0_STEP
     return _lookup(u)
 
 
