@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
+from reference.controller import best_direction, eq10_velocity
 from vgswarm.agent import VgrnController, override_params
 from vgswarm.errors import ConfigError
-from vgswarm.grn.motion import SamplingParams, best_direction, eq10_velocity, sample_points
+from vgswarm.grn.motion import SamplingParams, sample_points
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.perception.oracle import OracleSensor
 from vgswarm.results import success_series, summarize
@@ -64,8 +65,7 @@ def test_sampling_geometry_follows_the_paper():
     assert np.allclose(pts[0, 0], [0.0, 0.5]) and np.allclose(pts[45, 0], [0.5, 0.0])
     cost = np.ones((1, 900))
     cost[0, 10 * 5 : (10 + 1) * 5] = 0.0
-    idx, _ = best_direction(cost, sp)
-    assert idx[0] == 10
+    assert best_direction(cost, sp)[0] == 10
     v = eq10_velocity(np.array([np.pi / 2]), np.array([2.0]), np.array([0.5]), 1.0)
     assert np.allclose(v, [[2.0, 0.0, 0.5]])
 

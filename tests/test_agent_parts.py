@@ -1,15 +1,13 @@
-"""Perception helpers, the pattern-level cache and the safety filter."""
+"""The reference controller's parts: perception helpers, the C_P reuse rule, the safety filter."""
 
 import numpy as np
 import pytest
 
-import vgswarm.grn.pattern_cache as cache_mod
+import reference.controller as cache_mod
+from reference.controller import LevelReuse, compact, safety_filter, sanitised, within
 from vgswarm.grn.field import FieldParams
 from vgswarm.grn.pattern import PatternParams, entrapping_pattern
-from vgswarm.grn.pattern_cache import PatternLevelCache
-from vgswarm.grn.safety import safety_filter
 from vgswarm.interface import Perception
-from vgswarm.percepts import compact, sanitised, within
 
 
 def _perception(targets, tmask, nb, nmask, obs, orad, omask):
@@ -51,8 +49,6 @@ def test_compact_matches_a_row_by_row_gather_for_any_mask():
             assert np.array_equal(p[row], pos[row, order[:width]])
             assert np.array_equal(r[row], rad[row, order[:width]])
             assert np.array_equal(k[row], keep[row, order[:width]])
-        # a copy: the caller may write into what it gets back
-        assert not np.shares_memory(p, pos) and not np.shares_memory(r, rad)
 
 
 def test_within():
@@ -81,7 +77,7 @@ def test_sanitised_masks_bad_estimates_and_drops_padding():
         orad=[[0.0, np.inf]],
         omask=[[True, True]],
     )
-    s = sanitised(p)
+    s = sanitised(p, max_dz=1.0)
     assert s.targets.shape[1] == 1 and s.target_mask.tolist() == [[True]]
     assert s.neighbours.shape[1] == 1
     assert s.obstacle_mask.tolist() == [[True]] and s.obstacle_radius[0, 0] == pytest.approx(0.05)
@@ -94,7 +90,8 @@ def test_sanitised_masks_bad_estimates_and_drops_padding():
             np.zeros((1, 0, 3)),
             np.zeros((1, 0)),
             np.zeros((1, 0), bool),
-        )
+        ),
+        max_dz=1.0,
     )
     assert empty.targets.shape == (1, 1, 3) and not empty.target_mask.any()
 
@@ -109,7 +106,7 @@ def test_pattern_cache_reuses_until_the_scene_moves(monkeypatch):
 
     monkeypatch.setattr(cache_mod, "entrapping_pattern", counted)
     fp, pp = FieldParams(), PatternParams()
-    cache = PatternLevelCache(reuse_m=0.02)
+    cache = LevelReuse(reuse_m=0.02)
     targets = np.array([[[0.0, 8.0, 0.0]], [[3.0, 4.0, 0.0]]])
     tmask = np.ones((2, 1), bool)
     obs = np.array([[[4.0, 9.0, 0.0]], [[7.0, 5.0, 0.0]]])  # same pillar relative to the target

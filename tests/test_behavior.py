@@ -1,9 +1,12 @@
-"""Every transition of the behaviour FSM (paper Fig. 6)."""
+"""Every transition of the behaviour FSM (paper Fig. 6), in the reference and the kernel."""
 
 import numpy as np
 import pytest
 
-from vgswarm.behavior import FsmParams, next_state
+from reference.controller import next_state
+from vgswarm.agent import VgrnParams, kernel_settings
+from vgswarm.behavior import FsmParams
+from vgswarm.compiled import controller as kernels
 from vgswarm.interface import Behaviour as B
 
 P = FsmParams(keep_enter_m=0.3, keep_exit_m=0.8)
@@ -66,3 +69,20 @@ def test_vectorised_over_drones():
 def test_band_must_be_ordered():
     with pytest.raises(ValueError, match="hysteresis"):
         FsmParams(keep_enter_m=1.0, keep_exit_m=0.5)
+
+
+def test_the_kernel_makes_every_transition_of_the_reference():
+    from dataclasses import replace
+
+    from vgswarm.interface import Mission
+
+    mission = Mission(control_dt=0.05, max_speed=5.0, min_speed=0.0, safe_distance=3.0,
+                      altitude=2.0, sensing_range=20.0)  # fmt: skip
+    s = kernel_settings(replace(VgrnParams(), fsm=P), mission)
+    for prev in B:
+        for tracking in (False, True):
+            for started in (False, True):
+                for offset in (-1.0, -0.5, -0.3, 0.0, 0.29, 0.31, 0.8, 0.81, 5.0):
+                    expected = step(prev, tracking=tracking, offset=offset, started=started)
+                    got = kernels.next_state(int(prev), tracking, offset, started, s)
+                    assert got == expected, (prev, tracking, offset, started)

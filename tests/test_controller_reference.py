@@ -5,8 +5,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from reference.controller import ReferenceController
 
+from reference.controller import ReferenceController
 from vgswarm.agent import VgrnController, VgrnParams
 from vgswarm.errors import ConfigError
 from vgswarm.grn.field import FieldParams

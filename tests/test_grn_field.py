@@ -10,13 +10,11 @@ from vgswarm.grn.field import (
     evaluate_field,
     fuse,
     k0_fast,
-    prepare_lengths,
     prepare_sources,
     sig,
     solve_grid_steady_state,
     source_sum,
     sum_prepared,
-    sum_prepared_many,
 )
 
 RNG = np.random.default_rng(7)
@@ -143,23 +141,6 @@ def test_scalar_radius_preparation_equals_per_source_radii():
         prepare_sources(sources, mask, 1.0, 0.0)
     # a bad radius on sources nobody sees is no error (they contribute nothing)
     assert not prepare_sources(sources, np.zeros((3, 6), bool), 1.0, 0.0).weight.any()
-
-
-@pytest.mark.parametrize("points_shape", [(40, 2), (3, 4000, 2)])
-def test_shared_distances_give_the_same_sums_as_separate_calls(points_shape):
-    # one pass for two kernel lengths must be bit-identical to two passes, blocks included
-    sources = RNG.normal(scale=5.0, size=(3, 16, 2))
-    mask = RNG.random((3, 16)) < 0.8
-    points = RNG.normal(scale=5.0, size=points_shape)
-    prepared = prepare_lengths(sources, mask, (4.0, 0.5), 0.2)
-    assert prepared[1].xy is prepared[0].xy and prepared[1].rad2 is prepared[0].rad2
-    together = sum_prepared_many(points, prepared)
-    for got, length in zip(together, (4.0, 0.5), strict=True):
-        assert np.array_equal(got, source_sum(points, sources, mask, length, 0.2))
-    # sources that do not share their distances are simply summed one by one
-    apart = [prepare_sources(sources, mask, 4.0, 0.2), prepare_sources(sources, mask, 0.5, 0.2)]
-    for a, b in zip(sum_prepared_many(points, apart), together, strict=True):
-        assert np.array_equal(a, b)
 
 
 def test_sig_is_eq9_and_does_not_overflow():

@@ -122,7 +122,7 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
     return params
 
 
-def _settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
+def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
     """The kernels' constants for this mission."""
     fp, mp, fsm = params.field, params.motion, params.fsm
     reach_max = float(params.sampling.radii[-1])
@@ -188,7 +188,7 @@ def _settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
     return kernels.Settings(**{k: float(v) for k, v in values.items()})
 
 
-def _pattern_search(pp: PatternParams) -> kernels.PatternSearch:
+def pattern_search(pp: PatternParams) -> kernels.PatternSearch:
     """The level search's settings and sample offsets, as grn.pattern computes them."""
     n = pp.n_safe_samples
     ang = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
@@ -255,8 +255,8 @@ class VgrnController:
         self.mission = mission
         self.rng = rng
         self.pattern_params = pattern_params_for(mission.safe_distance, self.params.pattern)
-        self._settings = _settings(self.params, mission)
-        self._search = _pattern_search(self.pattern_params)
+        self._settings = kernel_settings(self.params, mission)
+        self._search = pattern_search(self.pattern_params)
         track = kernels.Track(
             memory=np.zeros((n_drones, 3)),
             ever_seen=np.zeros(n_drones, dtype=bool),

@@ -194,7 +194,7 @@ class ReferenceController:
         self.levels = LevelReuse(self.params.motion.pattern_reuse_m)
 
     def act(self, perception: Perception, active: np.ndarray) -> Command:
-        mp, fp = self.params.motion, self.params.field
+        mp = self.params.motion
         n = perception.n_drones
         turn = self.rng.normal(0.0, mp.search_turn_sigma, n)
         p = sanitised(perception, mp.neighbour_max_dz_m)
@@ -298,8 +298,12 @@ class ReferenceController:
         cost = np.where((state == SEARCHING)[:, None], -(direction @ pts.T), cost)
         nb = prepare_sources(p.neighbours, p.neighbour_mask, mp.spread_length_m,
                              fp.neighbour_radius_m)  # fmt: skip
-        hazard = sum_prepared(pts, prepare_sources(p.neighbours, p.neighbour_mask,
-                                                   mp.hazard_length_m, fp.neighbour_radius_m))
+        hazard = sum_prepared(
+            pts,
+            prepare_sources(
+                p.neighbours, p.neighbour_mask, mp.hazard_length_m, fp.neighbour_radius_m
+            ),
+        )
         near = p.obstacle_mask & (
             norm(p.obstacles[..., :2]) - p.obstacle_radius < reach_max + 4.0 * mp.hazard_length_m
         )

@@ -14,8 +14,9 @@
    direction, eq. 10, the safety filter and the speed clip.
 
 Parameters and work arrays travel in named tuples (:class:`Settings`, :class:`Work`, ...), built
-by the controller. Why the arithmetic is laid out as it is (the order of the sums, the SIMD log
-pass, the per-source loops) is told in docs/vgrn.md.
+by the controller. docs/vgrn.md (section 4) tells why the arithmetic is laid out as it is (the
+SIMD log pass, the per-source loops, the order of the sums); ``tests/reference/controller.py``
+is the same tick in plain NumPy.
 """
 
 from __future__ import annotations

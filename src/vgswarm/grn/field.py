@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
@@ -220,41 +220,24 @@ def prepare_sources(
     return PreparedSources(xy, radius * radius, weight, float(length), exact)
 
 
-def prepare_lengths(
-    sources: np.ndarray, mask: np.ndarray | None, lengths: Sequence[float], radius: float
-) -> list[PreparedSources]:
-    """The same sources prepared for several diffusion lengths, sharing positions and radii
-    so that :func:`sum_prepared_many` computes their distances once."""
-    first = prepare_sources(sources, mask, lengths[0], radius)
-    rest = [prepare_sources(sources, mask, length, radius) for length in lengths[1:]]
-    return [first] + [replace(p, xy=first.xy, rad2=first.rad2) for p in rest]
-
-
 # Work in blocks of about this many (point, source) pairs: the ~15 temporaries of a block then
 # stay in cache and are recycled by the allocator, which measured 2-3x faster than whole arrays.
 _BLOCK = 8192
 
 
-def _sum_block(points: np.ndarray, xy: np.ndarray, rad2: np.ndarray, weights, lengths) -> list:
-    """Sums at ``points`` of sources at ``xy`` for each (weight, length): the geometry and the
-    logarithm are shared by all lengths (a negative length flags scipy's exact K0)."""
-    dx = points[..., :, None, 0] - xy[..., None, :, 0]
-    dy = points[..., :, None, 1] - xy[..., None, :, 1]
+def _sum_block(points: np.ndarray, src: PreparedSources) -> np.ndarray:
+    """:func:`sum_prepared` on one block."""
+    dx = points[..., :, None, 0] - src.xy[..., None, :, 0]
+    dy = points[..., :, None, 1] - src.xy[..., None, :, 1]
     r2 = np.multiply(dx, dx, out=dx)
     r2 += np.multiply(dy, dy, out=dy)
-    np.maximum(r2, rad2[..., None, :], out=r2)
-    log_r2 = None
-    out = []
-    for weight, length in zip(weights, lengths, strict=True):
-        if length < 0:
-            k0 = scipy.special.k0(np.sqrt(r2) / -length)
-        else:
-            if log_r2 is None:
-                log_r2 = np.log(r2)
-            k0 = k0_of_log_r2(log_r2, length)
-        # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
-        out.append(np.matmul(k0, weight[..., :, None])[..., 0])
-    return out
+    np.maximum(r2, src.rad2[..., None, :], out=r2)
+    if src.exact:
+        k0 = scipy.special.k0(np.sqrt(r2) / src.length)
+    else:
+        k0 = k0_of_log_r2(np.log(r2), src.length)
+    # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
+    return np.matmul(k0, src.weight[..., :, None])[..., 0]
 
 
 def k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
@@ -266,45 +249,33 @@ def k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
 
 def sum_prepared(points: np.ndarray, src: PreparedSources) -> np.ndarray:
     """:func:`source_sum` for prepared sources: ``points (..., P, 2)`` -> ``(..., P)``."""
-    return sum_prepared_many(points, [src])[0]
-
-
-def sum_prepared_many(points: np.ndarray, sources: Sequence[PreparedSources]) -> list[np.ndarray]:
-    """:func:`sum_prepared` for several preparations of the same sources at different lengths
-    (the same ``xy`` and ``rad2``, as for a drone's neighbours seen through two kernels): the
-    distances are computed once."""
-    first = sources[0]
-    if any(s.xy is not first.xy or s.rad2 is not first.rad2 for s in sources[1:]):
-        return [sum_prepared(points, s) for s in sources]
     points = np.asarray(points, dtype=float)[..., :2]
-    lengths = [-s.length if s.exact else s.length for s in sources]
-    P, K = points.shape[-2], first.xy.shape[-2]
-    batch = np.broadcast_shapes(points.shape[:-2], first.xy.shape[:-2])
-    weights = [s.weight for s in sources]
+    P, K = points.shape[-2], src.xy.shape[-2]
+    batch = np.broadcast_shapes(points.shape[:-2], src.xy.shape[:-2])
     nb = math.prod(batch)
     if nb * P * K <= 2 * _BLOCK:
-        return _sum_block(points, first.xy, first.rad2, weights, lengths)
+        return _sum_block(points, src)
     pts = np.broadcast_to(points, (*batch, P, 2)).reshape(nb, P, 2)
-    xy = np.broadcast_to(first.xy, (*batch, K, 2)).reshape(nb, K, 2)
-    rad2 = np.broadcast_to(first.rad2, (*batch, K)).reshape(nb, K)
-    weights = [np.broadcast_to(w, (*batch, K)).reshape(nb, K) for w in weights]
-    outs = [np.empty((nb, P)) for _ in sources]
+    flat = PreparedSources(
+        np.broadcast_to(src.xy, (*batch, K, 2)).reshape(nb, K, 2),
+        np.broadcast_to(src.rad2, (*batch, K)).reshape(nb, K),
+        np.broadcast_to(src.weight, (*batch, K)).reshape(nb, K),
+        src.length,
+        src.exact,
+    )
+    out = np.empty((nb, P))
     if P * K >= _BLOCK:
         step = max(_BLOCK // max(K, 1), 1)
         for b in range(nb):
             for p0 in range(0, P, step):
                 sl = slice(p0, p0 + step)
-                parts = _sum_block(pts[b, sl], xy[b], rad2[b], [w[b] for w in weights], lengths)
-                for o, part in zip(outs, parts, strict=True):
-                    o[b, sl] = part
+                out[b, sl] = _sum_block(pts[b, sl], flat.rows(b))
     else:
         step = max(_BLOCK // (P * K), 1)
         for b0 in range(0, nb, step):
             sl = slice(b0, b0 + step)
-            parts = _sum_block(pts[sl], xy[sl], rad2[sl], [w[sl] for w in weights], lengths)
-            for o, part in zip(outs, parts, strict=True):
-                o[sl] = part
-    return [o.reshape(*batch, P) for o in outs]
+            out[sl] = _sum_block(pts[sl], flat.rows(sl))
+    return out.reshape(*batch, P)
 
 
 def source_sum(

@@ -43,18 +43,3 @@ def sample_points(params: SamplingParams) -> np.ndarray:
     r = params.radii[None, :]
     pts = np.stack([r * np.sin(theta), r * np.cos(theta)], axis=-1)  # (D, C, 2)
     return pts.reshape(-1, 2)
-
-
-def best_direction(cost: np.ndarray, params: SamplingParams) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the direction with the lowest summed cost, and that sum.
-
-    ``cost`` is ``(B, D * C)`` in :func:`sample_points` order; ties go to the lowest index.
-    """
-    summed = cost.reshape(cost.shape[0], params.n_directions, params.n_circles).sum(axis=2)
-    idx = np.argmin(summed, axis=1)
-    return idx, summed[np.arange(len(idx)), idx]
-
-
-def eq10_velocity(theta: np.ndarray, step: np.ndarray, dh: np.ndarray, k: float) -> np.ndarray:
-    """Paper eq. 10: body-frame velocity ``(B, 3)`` from direction, step and height difference."""
-    return np.column_stack([k * step * np.sin(theta), k * step * np.cos(theta), k * dh])

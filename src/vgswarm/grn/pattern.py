@@ -6,7 +6,7 @@ The pattern is the contour of the *pattern field* closest to the target(s) that
 (b) keeps at least ``safe_distance_m`` from every visible target everywhere, and
 (c) is approximately balanced around the target (see *Balance* below).
 
-Decisions (DESIGN.md §3-4), where the paper is silent:
+Decisions where the paper is silent (docs/vgrn.md tells why):
 
 * **Pattern field.** M from the enclosed targets and the obstacles only
   (``include_neighbours=False``). Neighbours shape motion, not the pattern, so drones that see the
