@@ -288,6 +288,19 @@ def _layout(valid, dest) -> int:
 
 
 @jit
+def _fill3(dst, i, j, value) -> None:
+    for c in range(3):
+        dst[i, j, c] = value
+
+
+@jit
+def _copy3(dst, i, j, src, k) -> None:
+    """``dst[i, j] = src[i, k]`` for positions (x, y, z)."""
+    for c in range(3):
+        dst[i, j, c] = src[i, k, c]
+
+
+@jit
 def _valid_layout(mask, positions, radius):
     """Where each finite, masked-in object goes (:func:`_layout`), and the width."""
     n, kk = mask.shape
@@ -313,31 +326,31 @@ def sanitise(raw, s, w):
     for i in range(n):
         for j in range(big_k + 1):
             w.tm[i, j] = False
-            w.tg[i, j, :] = 0.0
+            _fill3(w.tg, i, j, 0.0)
         for k in range(kt):
             j = dest_t[i, k]
             if j >= 0:
                 w.tm[i, j] = True
-                w.tg[i, j, :] = raw.targets[i, k, :]
+                _copy3(w.tg, i, j, raw.targets, k)
         for j in range(width_n):
             w.nm[i, j] = False
-            w.nb[i, j, :] = 0.0
+            _fill3(w.nb, i, j, 0.0)
         for k in range(raw.neighbour_mask.shape[1]):
             j = dest_n[i, k]
             if j >= 0:
-                w.nb[i, j, :] = raw.neighbours[i, k, :]
+                _copy3(w.nb, i, j, raw.neighbours, k)
                 w.nm[i, j] = abs(raw.neighbours[i, k, 2]) < s.max_dz
         for j in range(width_o):
             w.om[i, j] = False
             w.orad[i, j] = 1.0
             w.w_pat[i, j] = 0.0
             w.w_haz[i, j] = 0.0
-            w.ob[i, j, :] = 0.0
+            _fill3(w.ob, i, j, 0.0)
         for k in range(raw.obstacle_mask.shape[1]):
             j = dest_o[i, k]
             if j >= 0:
                 w.om[i, j] = True
-                w.ob[i, j, :] = raw.obstacles[i, k, :]
+                _copy3(w.ob, i, j, raw.obstacles, k)
                 w.orad[i, j] = max(raw.obstacle_radius[i, k], s.min_pillar)
                 w.w_pat[i, j] = 1.0 / raw.k0_pattern[i, k]
                 w.w_haz[i, j] = 1.0 / raw.k0_hazard[i, k]
@@ -413,14 +426,14 @@ def select_pattern_obstacles(s, w, track, width_o) -> int:
         for j in range(width_p):
             w.pm[i, j] = False
             w.prad[i, j] = 1.0
-            w.pob[i, j, :] = 0.0
+            _fill3(w.pob, i, j, 0.0)
         for j in range(width_o):
             w.in_pattern[i, j] = keep[i, j]
             d = dest[i, j]
             if d >= 0:
                 w.pm[i, d] = True
                 w.prad[i, d] = w.orad[i, j]
-                w.pob[i, d, :] = w.ob[i, j, :]
+                _copy3(w.pob, i, d, w.ob, j)
     return width_p
 
 
@@ -474,19 +487,24 @@ def check_level_cache(s, w, cache, k1, width_p, fresh) -> int:
         if fresh:
             stale = True
             cache.level[i] = math.nan
-            cache.enclosed[i, :k1] = False
+            for j in range(k1):
+                cache.enclosed[i, j] = False
         else:
             stale = _scene_changed(i, w, cache, cur_t, cur_o, k1, width_p, count, s.reuse)
         if stale:
-            cache.key_t[i, :k1, :] = cur_t
-            cache.key_o[i, :width_p, :] = cur_o[:width_p]
+            for j in range(k1):
+                cache.key_t[i, j, 0], cache.key_t[i, j, 1] = cur_t[j, 0], cur_t[j, 1]
+            for j in range(width_p):
+                cache.key_o[i, j, 0], cache.key_o[i, j, 1] = cur_o[j, 0], cur_o[j, 1]
         for j in range(width_p):
             cache.key_r[i, j] = w.prad[i, j] if w.pm[i, j] else 0.0
             cache.old_pm[i, j] = w.pm[i, j]
-        cache.old_tm[i, :k1] = w.tm[i, :k1]
+        for j in range(k1):
+            cache.old_tm[i, j] = w.tm[i, j]
         if count == 0:
             cache.level[i] = math.nan
-            cache.enclosed[i, :k1] = False
+            for j in range(k1):
+                cache.enclosed[i, j] = False
         w.miss[i] = stale and count > 0
         if w.miss[i]:
             n_miss += 1
@@ -964,7 +982,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
         track.state[i] = state
         search_heading(i, track, s, turn[i], state == SEARCHING and started)
         if not started:
-            velocity[i, :] = 0.0
+            velocity[i, 0], velocity[i, 1], velocity[i, 2] = 0.0, 0.0, 0.0
             continue
         sx, sy = search_direction(i, track)
         sample_fields(i, w, sc, n_t, n_ob, n_nb, state == SEARCHING, logs, ptr, s)
@@ -1075,7 +1093,8 @@ def _march(level, r_lo, cx, cy, src, s, ps, radius, best, profile) -> None:
     none), ``best`` (largest M seen) and the lattice ``profile`` (NaN where not sampled)."""
     for r in range(ps.dirs.shape[0]):
         dx, dy = ps.dirs[r, 0], ps.dirs[r, 1]
-        profile[r, :] = math.nan
+        for j in range(ps.big_j + 1):
+            profile[r, j] = math.nan
         radius[r] = math.nan
         r_prev = r_lo[r]
         m_prev = search_m(cx + r_prev * dx, cy + r_prev * dy, src, s)
@@ -1395,4 +1414,5 @@ def pattern_levels(pm, k1, width_o, miss, s, ps, level, enclosed) -> None:
     fallback_levels(rows, s, ps)
     for li in range(idx.size):
         level[idx[li]] = balance_level(rows, li, s, ps)
-        enclosed[idx[li], :k1] = rows.use[li]
+        for a in range(k1):
+            enclosed[idx[li], a] = rows.use[li, a]
