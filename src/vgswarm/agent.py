@@ -283,13 +283,12 @@ class VgrnController:
         raw = self._raw(perception)
         self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
         s, w, track = self._settings, self._work, self._track
-        big_k, width_n, width_o = kernels.sanitise(raw, s, w)
-        kernels.track_targets(raw, s, w, track, big_k)
-        width_p = kernels.select_pattern_obstacles(s, w, track, width_o)
+        n_miss, big_k, width_n, width_o, width_p = kernels.prepare_rows(
+            raw, s, w, track, self._cache, self._cache_widths
+        )
         widths = kernels.Widths(big_k + 1, width_n, width_o)
-        fresh = self._cache_widths != (widths.k1, width_p)
         self._cache_widths = (widths.k1, width_p)
-        if kernels.check_level_cache(s, w, self._cache, widths.k1, width_p, fresh):
+        if n_miss:
             pattern_map = kernels.PatternMap(w.tg, w.tm, w.ob, w.orad, w.w_pat, w.in_pattern)
             kernels.pattern_levels(pattern_map, widths.k1, width_o, w.miss, s, self._search,
                                    self._cache.level, self._cache.enclosed)  # fmt: skip

@@ -2,11 +2,11 @@
 
 :class:`vgswarm.agent.VgrnController` calls them in this order each tick:
 
-1. :func:`sanitise`: finite estimates only, packed to the front of each row, neighbours far
-   above or below dropped (they count for motion at their own height only).
-2. :func:`track_targets`: the memory (last seen target, moved by odometry), who tracks a target.
-3. :func:`select_pattern_obstacles` and :func:`check_level_cache`: the pillars that shape the
-   pattern, and the rows whose C_P must be searched again (the reuse rule ``pattern_reuse_m``).
+1-3. :func:`prepare_rows`: :func:`sanitise` (finite estimates only, packed to the front of each
+   row, neighbours far above or below dropped: they count for motion at their own height
+   only); :func:`track_targets` (the memory: last seen target, moved by odometry; who tracks a
+   target); :func:`select_pattern_obstacles` and :func:`check_level_cache` (the pillars that
+   shape the pattern, and the rows whose C_P must be searched again: ``pattern_reuse_m``).
 4. :func:`pattern_levels`: C_P, the level search of :func:`vgswarm.grn.pattern.entrapping_pattern`.
 5. Per block of rows (one block a thread): :func:`list_distances` lists the squared distances of
    every (point, source) pair, NumPy takes their logarithms in one SIMD pass, and
@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING
@@ -254,11 +255,18 @@ def grown_cache(old: LevelCache | None, n: int, k1: int, ko: int) -> LevelCache:
     return new
 
 
+def step(fn):
+    """A step of a kernel, compiled into the kernels that call it rather than on its own:
+    each function compiled apart costs start-up time, more so with named tuples to pass. The
+    settings are :func:`vgswarm.compiled.jit`'s (no fast-math: inlining changes no bits)."""
+    return numba.njit(inline="always", nogil=True, error_model="numpy")(fn)
+
+
 # ---------------------------------------------------------------------------------------------
 # 1-3: sanitise, memory, the pattern's pillars, the reuse rule
 
 
-@jit
+@step
 def _finite3(a, i, k) -> bool:
     return math.isfinite(a[i, k, 0]) and math.isfinite(a[i, k, 1]) and math.isfinite(a[i, k, 2])
 
@@ -287,20 +295,20 @@ def _layout(valid, dest) -> int:
     return width
 
 
-@jit
+@step
 def _fill3(dst, i, j, value) -> None:
     for c in range(3):
         dst[i, j, c] = value
 
 
-@jit
+@step
 def _copy3(dst, i, j, src, k) -> None:
     """``dst[i, j] = src[i, k]`` for positions (x, y, z)."""
     for c in range(3):
         dst[i, j, c] = src[i, k, c]
 
 
-@jit
+@step
 def _valid_layout(mask, positions, radius):
     """Where each finite, masked-in object goes (:func:`_layout`), and the width."""
     n, kk = mask.shape
@@ -312,7 +320,7 @@ def _valid_layout(mask, positions, radius):
     return dest, _layout(valid, dest)
 
 
-@jit
+@step
 def sanitise(raw, s, w):
     """Pack the finite estimates of ``raw`` into ``w``; returns the target, neighbour and
     pillar widths (at least one target column)."""
@@ -357,7 +365,7 @@ def sanitise(raw, s, w):
     return big_k, width_n, width_o
 
 
-@jit
+@step
 def track_targets(raw, s, w, track, big_k) -> None:
     """Memory: the last seen target moved by the drone's own motion, or the nearest target
     seen now; who tracks one (seen, or lost less than ``lost_timeout`` ago); the remembered
@@ -405,7 +413,7 @@ def track_targets(raw, s, w, track, big_k) -> None:
         w.tm[i, big_k] = trk and not seen_i
 
 
-@jit
+@step
 def select_pattern_obstacles(s, w, track, width_o) -> int:
     """Mark the pillars within ``reach_target`` of a tracked target's surface (farther ones
     change the field near it by less than 1e-3) and pack them into ``w.pob``; returns the
@@ -437,7 +445,7 @@ def select_pattern_obstacles(s, w, track, width_o) -> int:
     return width_p
 
 
-@jit
+@step
 def _scene_changed(i, w, cache, cur_t, cur_o, k1, width_p, count, reuse) -> bool:
     """Whether row i's objects, radii or target count changed, or its target-relative scene
     moved by more than ``reuse`` since its C_P was searched."""
@@ -460,7 +468,7 @@ def _scene_changed(i, w, cache, cur_t, cur_o, k1, width_p, count, reuse) -> bool
     return changed or moved > reuse
 
 
-@jit
+@step
 def check_level_cache(s, w, cache, k1, width_p, fresh) -> int:
     """The reuse rule of C_P: mark in ``w.miss`` the rows with a target whose scene is new
     (``fresh``: the column widths changed) or changed (:func:`_scene_changed`); returns how
@@ -511,6 +519,19 @@ def check_level_cache(s, w, cache, k1, width_p, fresh) -> int:
     return n_miss
 
 
+@jit
+def prepare_rows(raw, s, w, track, cache, cached_widths):
+    """Steps 1-3 for every row. ``cached_widths`` are the (target, pattern pillar) widths the
+    cache's rows were keyed with; returns the number of rows whose C_P must be searched again,
+    the target, neighbour, pillar and pattern pillar widths."""
+    big_k, width_n, width_o = sanitise(raw, s, w)
+    track_targets(raw, s, w, track, big_k)
+    width_p = select_pattern_obstacles(s, w, track, width_o)
+    fresh = cached_widths[0] != big_k + 1 or cached_widths[1] != width_p
+    n_miss = check_level_cache(s, w, cache, big_k + 1, width_p, fresh)
+    return n_miss, big_k, width_n, width_o, width_p
+
+
 # ---------------------------------------------------------------------------------------------
 # 5: the squared distances of one block of rows (their logs are taken by NumPy in one pass)
 
@@ -540,7 +561,7 @@ def _r2_marking(r2_buf, at, xs, ys, cx, cy, floor2, flag, reach2) -> None:
         flag[p] |= r2 < reach2
 
 
-@jit
+@step
 def _row_entries(i, w, wd, active, geo, s) -> int:
     """How many pairs row i lists; marks the pillars near enough to the samples for the
     pattern field (farther ones add a constant below 1e-6) and for the hazard term."""
@@ -561,7 +582,7 @@ def _row_entries(i, w, wd, active, geo, s) -> int:
     return geo.probe.shape[0] * n_probed + n_samples * n_streamed
 
 
-@jit
+@step
 def _probe_r2(i, w, wd, geo, s, r2_buf, ptr) -> int:
     """The probe points' pairs, point by point: targets, pattern pillars, neighbours."""
     for q in range(geo.probe.shape[0]):
@@ -593,7 +614,7 @@ def _probe_r2(i, w, wd, geo, s, r2_buf, ptr) -> int:
     return ptr
 
 
-@jit
+@step
 def _sample_r2(i, w, wd, geo, s, r2_buf, ptr) -> int:
     """The motion samples' pairs, source by source (targets, near pillars, neighbours),
     marking the samples too close to a neighbour or a pillar in ``w.forbid``."""
@@ -681,7 +702,7 @@ def fused_m(t_sum, o_sum, s) -> float:
     return out
 
 
-@jit
+@step
 def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
     """C_C and grad M (central differences at the probe) on the pattern field, and the
     gradient of the spreading concentration there; returns them and the next log read."""
@@ -711,7 +732,7 @@ def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
     return Upper(m[0], gx, gy, g, sgx, sgy), ptr
 
 
-@jit
+@step
 def next_state(prev, trk, offset, started, s) -> int:
     """The FSM (paper Fig. 6): KEEPING within the hysteresis band of the contour, else
     APPROACHING outside and DEPARTING inside; SEARCHING without a target; INIT until started
@@ -734,7 +755,7 @@ def next_state(prev, trk, offset, started, s) -> int:
     return out
 
 
-@jit
+@step
 def search_heading(i, track, s, turn, searching) -> None:
     """The search heading's random walk around its leg, which reverses every ``leg_s``."""
     track.search_time[i] = track.search_time[i] + s.dt if searching else 0.0
@@ -744,7 +765,7 @@ def search_heading(i, track, s, turn, searching) -> None:
     track.heading[i] = fclip(track.heading[i] + turn * s.sqrt_dt, -s.max_turn, s.max_turn)
 
 
-@jit
+@step
 def search_direction(i, track):
     """Unit search direction: towards the remembered target after a loss, else the heading."""
     if track.goto_memory[i]:
@@ -773,7 +794,7 @@ def _add_k0_pair(acc_a, acc_b, logs, at, off_a, w_a, off_b, w_b) -> None:
         acc_b[p] += k0_of_finite_log_r2(log_r2[p], off_b) * w_b
 
 
-@jit
+@step
 def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
     """The sums at every motion sample, source by source: T and O of the pattern field
     (not needed while searching), the pillars' hazard, the neighbours' spreading and hazard."""
@@ -799,7 +820,7 @@ def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
         ptr += n_samples
 
 
-@jit
+@step
 def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
     """The direction whose cost summed over the circles is lowest (the first on ties, or the
     first NaN, as np.argmin). Costs in metres: APPROACHING (M - C_C) / g, DEPARTING its
@@ -839,7 +860,7 @@ def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
     return nan_dir if nan_dir >= 0 else best_dir
 
 
-@jit
+@step
 def step_size(state, offset, along, s) -> float:
     """The step s of eq. 10: approaching or departing, fast far from the pattern and slow on
     it, braking for the distance left after the response lag (the P-law at half gain close
@@ -858,7 +879,7 @@ def step_size(state, offset, along, s) -> float:
     return step
 
 
-@jit
+@step
 def eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk):
     """Eq. 10, ``v = k (s sin theta, s cos theta, dh)``, plus two terms along the contour's
     frame: keeping, the offset closed along the normal (settling just outside the contour);
@@ -917,7 +938,7 @@ def _push_away(vx, vy, pos, depth, use, gain):
     return vx, vy
 
 
-@jit
+@step
 def safety_filter(i, w, wd, s, vx, vy):
     """Never towards a neighbour closer than ``safety_radius`` nor a pillar whose surface is
     closer than ``ob_safety`` (neighbours first): covers the terms added after sampling."""
@@ -936,7 +957,7 @@ def safety_filter(i, w, wd, s, vx, vy):
     return _push_away(vx, vy, w.ob[i], depth, w.om[i, : wd.o], s.safety_gain)
 
 
-@jit
+@step
 def _row_sources(i, w, wd, cache, sc):
     """Row i's valid targets (marking those the pattern is built around), its near pillars
     and its neighbours, as :func:`list_distances` listed them."""
@@ -1169,7 +1190,7 @@ def _argmax(a, n) -> int:
     return at
 
 
-@jit
+@step
 def _rows(n_rows, k1, width_o, nr, big_j) -> _Rows:
     ko = max(width_o, 1)
     return _Rows(
@@ -1182,7 +1203,7 @@ def _rows(n_rows, k1, width_o, nr, big_j) -> _Rows:
     )  # fmt: skip
 
 
-@jit
+@step
 def _sources(rows, li) -> RowSources:
     return RowSources(
         rows.tx[li], rows.ty[li], rows.n_t[li], rows.ox[li], rows.oy[li], rows.oa[li],
@@ -1190,7 +1211,7 @@ def _sources(rows, li) -> RowSources:
     )  # fmt: skip
 
 
-@jit
+@step
 def group_targets(i, li, pm, k1, width_o, ps, rows) -> None:
     """Group row i's targets by single linkage (within ``ps.merge``); the pattern is built
     around the group of the nearest target, centred on its mean, with the pattern's pillars."""
@@ -1234,7 +1255,7 @@ def group_targets(i, li, pm, k1, width_o, ps, rows) -> None:
     rows.n_o[li] = q
 
 
-@jit
+@step
 def _peak_in_discs(src, s, ps) -> float:
     """The largest M inside the safe discs where a pillar reaches into one (M's maximum may
     then lie inside): on a lattice of the disc and along each such pillar's chord."""
@@ -1260,7 +1281,7 @@ def _peak_in_discs(src, s, ps) -> float:
     return fmax(md, ml)
 
 
-@jit
+@step
 def safe_level(src, s, ps) -> float:
     """The smallest admissible C_P: the largest M on the enclosed targets' safe circles (each
     peak refined by a parabola through the best sample and its neighbours), over the whole
@@ -1287,7 +1308,7 @@ def safe_level(src, s, ps) -> float:
     return peak + ps.margin
 
 
-@jit
+@step
 def ray_starts(src, cx, cy, ps, r_lo) -> None:
     """Where each ray from the centre leaves the safe discs holding the centre."""
     for r in range(ps.dirs.shape[0]):
@@ -1302,7 +1323,7 @@ def ray_starts(src, cx, cy, ps, r_lo) -> None:
         r_lo[r] = fmin(far, ps.max_r)
 
 
-@jit
+@step
 def _fallback_radius(level, prof, ray, src, s, ps) -> float:
     """First crossing of ``level`` from the centre on a sampled ray profile, refined; where
     sampling missed the limiting ray's peak by a hair, the best sample."""
@@ -1329,7 +1350,7 @@ def _fallback_radius(level, prof, ray, src, s, ps) -> float:
     return _lattice_r(best_j, ps)
 
 
-@jit
+@step
 def fallback_levels(rows, s, ps) -> None:
     """Rows whose contour did not close: the largest closed level (the smallest over rays of
     the largest M along each), its contour the first crossing from the centre. The inner
@@ -1364,7 +1385,7 @@ def fallback_levels(rows, s, ps) -> None:
             rows.rad[li, r] = _fallback_radius(fb, prof, (cx, cy, dx, dy), src, s, ps)
 
 
-@jit
+@step
 def balance_level(rows, li, s, ps) -> float:
     """A closed, unbalanced contour (arc-length centroid off the centre by more than
     ``bal_tol`` of the mean radius) tries a few higher levels while it stays closed; the first
