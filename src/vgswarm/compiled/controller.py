@@ -266,7 +266,7 @@ def step(fn):
 # 1-3: sanitise, memory, the pattern's pillars, the reuse rule
 
 
-@step
+@jit
 def _finite3(a, i, k) -> bool:
     return math.isfinite(a[i, k, 0]) and math.isfinite(a[i, k, 1]) and math.isfinite(a[i, k, 2])
 
@@ -295,13 +295,13 @@ def _layout(valid, dest) -> int:
     return width
 
 
-@step
+@jit
 def _fill3(dst, i, j, value) -> None:
     for c in range(3):
         dst[i, j, c] = value
 
 
-@step
+@jit
 def _copy3(dst, i, j, src, k) -> None:
     """``dst[i, j] = src[i, k]`` for positions (x, y, z)."""
     for c in range(3):
@@ -331,35 +331,36 @@ def sanitise(raw, s, w):
     )
     dest_o, width_o = _valid_layout(raw.obstacle_mask, raw.obstacles, raw.obstacle_radius)
     big_k = max(width_t, 1)
+    tg, tm, nb, nm, ob, om, orad = w.tg, w.tm, w.nb, w.nm, w.ob, w.om, w.orad
     for i in range(n):
         for j in range(big_k + 1):
-            w.tm[i, j] = False
-            _fill3(w.tg, i, j, 0.0)
+            tm[i, j] = False
+            _fill3(tg, i, j, 0.0)
         for k in range(kt):
             j = dest_t[i, k]
             if j >= 0:
-                w.tm[i, j] = True
-                _copy3(w.tg, i, j, raw.targets, k)
+                tm[i, j] = True
+                _copy3(tg, i, j, raw.targets, k)
         for j in range(width_n):
-            w.nm[i, j] = False
-            _fill3(w.nb, i, j, 0.0)
+            nm[i, j] = False
+            _fill3(nb, i, j, 0.0)
         for k in range(raw.neighbour_mask.shape[1]):
             j = dest_n[i, k]
             if j >= 0:
-                _copy3(w.nb, i, j, raw.neighbours, k)
-                w.nm[i, j] = abs(raw.neighbours[i, k, 2]) < s.max_dz
+                _copy3(nb, i, j, raw.neighbours, k)
+                nm[i, j] = abs(raw.neighbours[i, k, 2]) < s.max_dz
         for j in range(width_o):
-            w.om[i, j] = False
-            w.orad[i, j] = 1.0
+            om[i, j] = False
+            orad[i, j] = 1.0
             w.w_pat[i, j] = 0.0
             w.w_haz[i, j] = 0.0
-            _fill3(w.ob, i, j, 0.0)
+            _fill3(ob, i, j, 0.0)
         for k in range(raw.obstacle_mask.shape[1]):
             j = dest_o[i, k]
             if j >= 0:
-                w.om[i, j] = True
-                _copy3(w.ob, i, j, raw.obstacles, k)
-                w.orad[i, j] = max(raw.obstacle_radius[i, k], s.min_pillar)
+                om[i, j] = True
+                _copy3(ob, i, j, raw.obstacles, k)
+                orad[i, j] = max(raw.obstacle_radius[i, k], s.min_pillar)
                 w.w_pat[i, j] = 1.0 / raw.k0_pattern[i, k]
                 w.w_haz[i, j] = 1.0 / raw.k0_hazard[i, k]
     return big_k, width_n, width_o
