@@ -2,13 +2,13 @@
 
 :class:`vgswarm.agent.VgrnController` calls them in this order each tick:
 
-1-3. :func:`prepare_rows`: :func:`sanitise` (finite estimates only, packed to the front of each
+1. :func:`prepare_rows`: :func:`sanitise` (finite estimates only, packed to the front of each
    row, neighbours far above or below dropped: they count for motion at their own height
    only); :func:`track_targets` (the memory: last seen target, moved by odometry; who tracks a
    target); :func:`select_pattern_obstacles` and :func:`check_level_cache` (the pillars that
    shape the pattern, and the rows whose C_P must be searched again: ``pattern_reuse_m``).
-4. :func:`pattern_levels`: C_P, the level search of :func:`vgswarm.grn.pattern.entrapping_pattern`.
-5. Per block of rows (one block a thread): :func:`list_distances` lists the squared distances of
+2. :func:`pattern_levels`: C_P, the level search of :func:`vgswarm.grn.pattern.entrapping_pattern`.
+3. Per block of rows (one block a thread): :func:`list_distances` lists the squared distances of
    every (point, source) pair, NumPy takes their logarithms in one SIMD pass, and
    :func:`finish_rows` runs the upper layer (C_C, grad M), the FSM, the sample costs, the best
    direction, eq. 10, the safety filter and the speed clip.
@@ -233,11 +233,13 @@ def work_buffers(n: int, kt: int, kn: int, ko: int, geo: Samples, threads: int):
     k1 = max(kt, 1) + 1
     n_samples = geo.xy.shape[1]
     points = n_samples + geo.probe.shape[0]
-    z, f = np.zeros, (lambda *shape: np.zeros(shape, bool))
+    f, b = np.zeros, (lambda *shape: np.zeros(shape, bool))
     work = Work(
-        z((n, k1, 3)), f(n, k1), z((n, kn, 3)), f(n, kn), z((n, ko, 3)), np.ones((n, ko)),
-        f(n, ko), z((n, ko)), z((n, ko)), f(n, ko), z((n, ko, 3)), np.ones((n, ko)), f(n, ko),
-        f(n, ko), f(n, ko), f(n), f(n), f(n), np.zeros(n, np.int64), f(n, 2, n_samples),
+        tg=f((n, k1, 3)), tm=b(n, k1), nb=f((n, kn, 3)), nm=b(n, kn), ob=f((n, ko, 3)),
+        orad=np.ones((n, ko)), om=b(n, ko), w_pat=f((n, ko)), w_haz=f((n, ko)),
+        in_pattern=b(n, ko), pob=f((n, ko, 3)), prad=np.ones((n, ko)), pm=b(n, ko),
+        use_po=b(n, ko), use_ho=b(n, ko), tracking=b(n), seen=b(n), miss=b(n),
+        row_start=np.zeros(n, np.int64), forbid=b(n, 2, n_samples),
     )  # fmt: skip
     size = max(points * (k1 + kn + ko), ROWS_BUFFER_ENTRIES)
     return work, [np.empty(size) for _ in range(threads)]
@@ -263,7 +265,7 @@ def step(fn):
 
 
 # ---------------------------------------------------------------------------------------------
-# 1-3: sanitise, memory, the pattern's pillars, the reuse rule
+# 1: sanitise, memory, the pattern's pillars, the reuse rule
 
 
 @jit
@@ -522,7 +524,7 @@ def check_level_cache(s, w, cache, k1, width_p, fresh) -> int:
 
 @jit
 def prepare_rows(raw, s, w, track, cache, cached_widths):
-    """Steps 1-3 for every row. ``cached_widths`` are the (target, pattern pillar) widths the
+    """Step 1 for every row. ``cached_widths`` are the (target, pattern pillar) widths the
     cache's rows were keyed with; returns the number of rows whose C_P must be searched again,
     the target, neighbour, pillar and pattern pillar widths."""
     big_k, width_n, width_o = sanitise(raw, s, w)
@@ -534,7 +536,7 @@ def prepare_rows(raw, s, w, track, cache, cached_widths):
 
 
 # ---------------------------------------------------------------------------------------------
-# 5: the squared distances of one block of rows (their logs are taken by NumPy in one pass)
+# 3: the squared distances of one block of rows (their logs are taken by NumPy in one pass)
 
 
 @jit
@@ -667,7 +669,7 @@ def list_distances(lo, stop, w, wd, active, geo, s, r2_buf):
 
 
 # ---------------------------------------------------------------------------------------------
-# 5: upper layer, FSM, lower layer, eq. 10, safety: row by row
+# 3: upper layer, FSM, lower layer, eq. 10, safety: row by row
 
 
 class _Scratch(NamedTuple):
@@ -1017,7 +1019,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
 
 
 # ---------------------------------------------------------------------------------------------
-# 4: C_P, the level search of grn.pattern.entrapping_pattern for the rows the cache marked
+# 2: C_P, the level search of grn.pattern.entrapping_pattern for the rows the cache marked
 
 
 class RowSources(NamedTuple):

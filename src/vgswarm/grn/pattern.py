@@ -62,7 +62,6 @@ import numpy as np
 from vgswarm.geometry import norm
 from vgswarm.grn.field import (
     FieldParams,
-    PreparedSources,
     prepare_sources,
     require_positive,
     sig,
@@ -76,8 +75,6 @@ __all__ = [
     "entrapping_pattern",
     "pattern_field",
     "pattern_params_for",
-    "pattern_sources",
-    "prepared_pattern_field",
 ]
 
 
@@ -166,45 +163,16 @@ def pattern_field(
 
     To compare a drone's C_C with its C_P, pass ``pattern.enclosed`` as ``target_mask``.
     """
-    sources = pattern_sources(
-        targets, target_mask, obstacles, obstacle_radius, obstacle_mask, field_params
-    )
-    return prepared_pattern_field(points, *sources, field_params)
-
-
-def pattern_sources(
-    targets: np.ndarray,
-    target_mask: np.ndarray | None,
-    obstacles: np.ndarray | None,
-    obstacle_radius: np.ndarray | float | None,
-    obstacle_mask: np.ndarray | None,
-    field_params: FieldParams,
-) -> tuple[PreparedSources, PreparedSources | None]:
-    """Targets and obstacles of the pattern field prepared once for several point sets
-    (None for no obstacles)."""
     fp = field_params
+    sig0 = float(sig(0.0, fp.theta, fp.k))
     tg = prepare_sources(targets, target_mask, fp.target_length_m, fp.target_radius_m)
+    out = sig(1.0 - np.square(sum_prepared(points, tg)), fp.theta, fp.k)
     if obstacles is None or obstacles.shape[-2] == 0:
-        return tg, None
-    return tg, prepare_sources(obstacles, obstacle_mask, fp.obstacle_length_m, obstacle_radius)
-
-
-def prepared_pattern_field(
-    points: np.ndarray,
-    targets: PreparedSources,
-    obstacles: PreparedSources | None,
-    field_params: FieldParams,
-) -> np.ndarray:
-    """:func:`pattern_field` on sources from :func:`pattern_sources`: eq. 8 with N = 0, whose
-    constant sig(0) terms (and O's, without obstacles) are added as scalars."""
-    th, k = field_params.theta, field_params.k
-    sig0 = float(sig(0.0, th, k))
-    out = sig(1.0 - np.square(sum_prepared(points, targets)), th, k)
-    if obstacles is None:
-        out += sig0
+        out += sig0  # sig(O^2) of no obstacles
     else:
-        out = out + sig(np.square(sum_prepared(points, obstacles)), th, k)
-    out += sig0
+        ob = prepare_sources(obstacles, obstacle_mask, fp.obstacle_length_m, obstacle_radius)
+        out = out + sig(np.square(sum_prepared(points, ob)), fp.theta, fp.k)
+    out += sig0  # N is left out of the pattern field; its constant sig(0) term stays
     return out
 
 
