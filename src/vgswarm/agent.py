@@ -278,7 +278,7 @@ class VgrnController:
 
     def act(self, perception: Perception, active: np.ndarray) -> Command:
         n = perception.n_drones
-        # the tick's only draw; drawing first keeps the stream's order whatever runs
+        # the tick's only random draw: one per drone, searching or not
         turn = self.rng.normal(0.0, self.params.motion.search_turn_sigma, n)
         raw = self._raw(perception)
         self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
