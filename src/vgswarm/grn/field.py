@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
@@ -109,29 +109,29 @@ class FieldSample:
 # scipy's k0 costs ~30 ns per value, which dominates the controller's hot path. K0 is smooth in
 # s = ln(x) (linear near 0, where K0 ~ -ln x), so a uniform table in s with linear interpolation
 # is accurate to ~1e-7 absolute and roughly twice as fast. Beyond the table K0 < 1e-40: use 0.
-_S_LO = np.log(1e-6)
-_S_HI = np.log(100.0)
-_N_TAB = 8192
-_H_TAB = (_S_HI - _S_LO) / (_N_TAB - 1)
-_TAB = scipy.special.k0(np.exp(np.linspace(_S_LO, _S_HI, _N_TAB)))
-_TAB[-1] = 0.0
-_DTAB = np.append(np.diff(_TAB), 0.0)
-_U_MAX = float(_N_TAB - 1)
+K0_S_LO = np.log(1e-6)
+K0_S_HI = np.log(100.0)
+K0_N_TAB = 8192
+K0_STEP = (K0_S_HI - K0_S_LO) / (K0_N_TAB - 1)
+K0_TAB = scipy.special.k0(np.exp(np.linspace(K0_S_LO, K0_S_HI, K0_N_TAB)))
+K0_TAB[-1] = 0.0
+K0_DTAB = np.append(np.diff(K0_TAB), 0.0)
+K0_U_MAX = float(K0_N_TAB - 1)
 
 
 def _k0_of_log(s: np.ndarray) -> np.ndarray:
     """K0(exp(s)) from the table; requires s >= ln(1e-6) (checked by the callers)."""
-    return _lookup((s - _S_LO) * (1.0 / _H_TAB))
+    return _lookup((s - K0_S_LO) * (1.0 / K0_STEP))
 
 
 def _lookup(u: np.ndarray) -> np.ndarray:
     """Linear interpolation in the table at fractional indices ``u`` (overwritten)."""
-    np.minimum(u, _U_MAX, out=u)
+    np.minimum(u, K0_U_MAX, out=u)
     i = u.astype(np.intp)
     u -= i
     # mode="clip" keeps a NaN point from raising; its NaN weight still propagates to the result
-    u *= np.take(_DTAB, i, mode="clip")
-    u += np.take(_TAB, i, mode="clip")
+    u *= np.take(K0_DTAB, i, mode="clip")
+    u += np.take(K0_TAB, i, mode="clip")
     return u
 
 
@@ -140,8 +140,8 @@ def k0_fast(x: np.ndarray | float) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     with np.errstate(divide="ignore"):
         s = np.log(x)
-    small = s < _S_LO
-    out = _k0_of_log(np.where(small, _S_LO, s))
+    small = s < K0_S_LO
+    out = _k0_of_log(np.where(small, K0_S_LO, s))
     if np.any(small):
         out = np.where(small, scipy.special.k0(x), out)
     return out
@@ -220,91 +220,62 @@ def prepare_sources(
     return PreparedSources(xy, radius * radius, weight, float(length), exact)
 
 
-def prepare_lengths(
-    sources: np.ndarray, mask: np.ndarray | None, lengths: Sequence[float], radius: float
-) -> list[PreparedSources]:
-    """The same sources prepared for several diffusion lengths, sharing positions and radii
-    so that :func:`sum_prepared_many` computes their distances once."""
-    first = prepare_sources(sources, mask, lengths[0], radius)
-    rest = [prepare_sources(sources, mask, length, radius) for length in lengths[1:]]
-    return [first] + [replace(p, xy=first.xy, rad2=first.rad2) for p in rest]
-
-
 # Work in blocks of about this many (point, source) pairs: the ~15 temporaries of a block then
 # stay in cache and are recycled by the allocator, which measured 2-3x faster than whole arrays.
 _BLOCK = 8192
 
 
-def _sum_block(points: np.ndarray, xy: np.ndarray, rad2: np.ndarray, weights, lengths) -> list:
-    """Sums at ``points`` of sources at ``xy`` for each (weight, length): the geometry and the
-    logarithm are shared by all lengths (a negative length flags scipy's exact K0)."""
-    dx = points[..., :, None, 0] - xy[..., None, :, 0]
-    dy = points[..., :, None, 1] - xy[..., None, :, 1]
+def _sum_block(points: np.ndarray, src: PreparedSources) -> np.ndarray:
+    """:func:`sum_prepared` on one block."""
+    dx = points[..., :, None, 0] - src.xy[..., None, :, 0]
+    dy = points[..., :, None, 1] - src.xy[..., None, :, 1]
     r2 = np.multiply(dx, dx, out=dx)
     r2 += np.multiply(dy, dy, out=dy)
-    np.maximum(r2, rad2[..., None, :], out=r2)
-    log_r2 = None
-    out = []
-    for weight, length in zip(weights, lengths, strict=True):
-        if length < 0:
-            k0 = scipy.special.k0(np.sqrt(r2) / -length)
-        else:
-            if log_r2 is None:
-                log_r2 = np.log(r2)
-            k0 = _k0_of_log_r2(log_r2, length)
-        # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
-        out.append(np.matmul(k0, weight[..., :, None])[..., 0])
-    return out
+    np.maximum(r2, src.rad2[..., None, :], out=r2)
+    if src.exact:
+        k0 = scipy.special.k0(np.sqrt(r2) / src.length)
+    else:
+        k0 = k0_of_log_r2(np.log(r2), src.length)
+    # matmul sums over K in one BLAS pass instead of a temporary (..., P, K) product
+    return np.matmul(k0, src.weight[..., :, None])[..., 0]
 
 
-def _k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
+def k0_of_log_r2(log_r2: np.ndarray, length: float) -> np.ndarray:
     """K0(sqrt(r2) / length) from ln(r2) (``log_r2`` is left intact)."""
-    u = log_r2 * (0.5 / _H_TAB)
-    u -= (_S_LO + np.log(length)) / _H_TAB
+    u = log_r2 * (0.5 / K0_STEP)
+    u -= (K0_S_LO + np.log(length)) / K0_STEP
     return _lookup(u)
 
 
 def sum_prepared(points: np.ndarray, src: PreparedSources) -> np.ndarray:
     """:func:`source_sum` for prepared sources: ``points (..., P, 2)`` -> ``(..., P)``."""
-    return sum_prepared_many(points, [src])[0]
-
-
-def sum_prepared_many(points: np.ndarray, sources: Sequence[PreparedSources]) -> list[np.ndarray]:
-    """:func:`sum_prepared` for several preparations of the same sources at different lengths
-    (the same ``xy`` and ``rad2``, as for a drone's neighbours seen through two kernels): the
-    distances are computed once."""
-    first = sources[0]
-    if any(s.xy is not first.xy or s.rad2 is not first.rad2 for s in sources[1:]):
-        return [sum_prepared(points, s) for s in sources]
     points = np.asarray(points, dtype=float)[..., :2]
-    lengths = [-s.length if s.exact else s.length for s in sources]
-    P, K = points.shape[-2], first.xy.shape[-2]
-    batch = np.broadcast_shapes(points.shape[:-2], first.xy.shape[:-2])
-    weights = [s.weight for s in sources]
+    P, K = points.shape[-2], src.xy.shape[-2]
+    batch = np.broadcast_shapes(points.shape[:-2], src.xy.shape[:-2])
     nb = math.prod(batch)
     if nb * P * K <= 2 * _BLOCK:
-        return _sum_block(points, first.xy, first.rad2, weights, lengths)
+        return _sum_block(points, src)
     pts = np.broadcast_to(points, (*batch, P, 2)).reshape(nb, P, 2)
-    xy = np.broadcast_to(first.xy, (*batch, K, 2)).reshape(nb, K, 2)
-    rad2 = np.broadcast_to(first.rad2, (*batch, K)).reshape(nb, K)
-    weights = [np.broadcast_to(w, (*batch, K)).reshape(nb, K) for w in weights]
-    outs = [np.empty((nb, P)) for _ in sources]
+    flat = PreparedSources(
+        np.broadcast_to(src.xy, (*batch, K, 2)).reshape(nb, K, 2),
+        np.broadcast_to(src.rad2, (*batch, K)).reshape(nb, K),
+        np.broadcast_to(src.weight, (*batch, K)).reshape(nb, K),
+        src.length,
+        src.exact,
+    )
+    out = np.empty((nb, P))
     if P * K >= _BLOCK:
         step = max(_BLOCK // max(K, 1), 1)
         for b in range(nb):
             for p0 in range(0, P, step):
                 sl = slice(p0, p0 + step)
-                parts = _sum_block(pts[b, sl], xy[b], rad2[b], [w[b] for w in weights], lengths)
-                for o, part in zip(outs, parts, strict=True):
-                    o[b, sl] = part
+                out[b, sl] = _sum_block(pts[b, sl], flat.rows(b))
     else:
         step = max(_BLOCK // (P * K), 1)
         for b0 in range(0, nb, step):
             sl = slice(b0, b0 + step)
-            parts = _sum_block(pts[sl], xy[sl], rad2[sl], [w[sl] for w in weights], lengths)
-            for o, part in zip(outs, parts, strict=True):
-                o[sl] = part
-    return [o.reshape(*batch, P) for o in outs]
+            out[sl] = _sum_block(pts[sl], flat.rows(sl))
+    return out.reshape(*batch, P)
 
 
 def source_sum(

@@ -1,4 +1,4 @@
-"""The compiled V-GRN controller tick against the NumPy one: same commands, same state."""
+"""The compiled V-GRN controller tick against the NumPy reference: same commands, same state."""
 
 import copy
 from dataclasses import replace
@@ -6,8 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-pytest.importorskip("numba")
-
+from reference.controller import ReferenceController
 from vgswarm.agent import VgrnController, VgrnParams
 from vgswarm.errors import ConfigError
 from vgswarm.grn.field import FieldParams
@@ -23,13 +22,15 @@ MISSION = Mission(
     sensing_range=20.0,
 )  # fmt: skip
 TOL = 1e-9
+STATE = ("memory", "ever_seen", "lost_time", "heading", "search_leg", "search_time",
+         "goto_memory", "state")  # fmt: skip
 
 
 class _Recorder:
-    """A NumPy-path controller that keeps a copy of every (perception, active) it is given."""
+    """A reference controller that keeps a copy of every (perception, active) it is given."""
 
     def __init__(self) -> None:
-        self.inner, self.name, self.log = VgrnController(), "vgrn", []
+        self.inner, self.name, self.log = ReferenceController(), "vgrn", []
 
     def reset(self, n_drones, mission, rng) -> None:
         self.n_drones, self.mission = n_drones, mission
@@ -61,23 +62,17 @@ def _recording(name: str, duration: float, captors: int = 0) -> _Recorder:
     return _RECORDINGS[key]
 
 
-def _replay(log, n, mission, kernels, seed=7):
-    ctrl = VgrnController(kernels=kernels)
+def _replay(log, n, mission, ctrl, seed=7):
     ctrl.reset(n, mission, np.random.default_rng(seed))
     out = []
     for perception, active in log:
         cmd = ctrl.act(perception, active)
-        state = {
-            k: getattr(ctrl, k).copy()
-            for k in ("memory", "ever_seen", "lost_time", "heading", "search_leg",
-                      "search_time", "goto_memory", "state")
-        }  # fmt: skip
-        out.append((cmd, state))
+        out.append((cmd, {k: getattr(ctrl, k).copy() for k in STATE}))
     return out
 
 
-def _assert_same(numpy_run, compiled_run):
-    for tick, ((a, sa), (b, sb)) in enumerate(zip(numpy_run, compiled_run, strict=True)):
+def _assert_same(reference_run, compiled_run):
+    for tick, ((a, sa), (b, sb)) in enumerate(zip(reference_run, compiled_run, strict=True)):
         where = f"tick {tick}"
         np.testing.assert_array_equal(a.state, b.state, err_msg=where)
         np.testing.assert_allclose(b.velocity, a.velocity, rtol=0, atol=TOL, err_msg=where)
@@ -93,6 +88,12 @@ def _assert_same(numpy_run, compiled_run):
             np.testing.assert_allclose(sb[key], sa[key], rtol=0, atol=TOL, err_msg=f"{where} {key}")
 
 
+def _both(log, n, mission, threads=1):
+    with np.errstate(all="ignore"):  # garbage in masked slots is part of some tests
+        reference = _replay(log, n, mission, ReferenceController())
+    return reference, _replay(log, n, mission, VgrnController(threads=threads))
+
+
 CASES = [
     ("open", 8.0, 0),
     ("random_obstacles", 3.0, 0),
@@ -105,11 +106,10 @@ CASES = [
 @pytest.mark.parametrize(("name", "duration", "captors"), CASES)
 def test_recorded_vision_episodes_give_the_same_commands(name, duration, captors):
     rec = _recording(name, duration, captors)
-    numpy_run = _replay(rec.log, rec.n_drones, rec.mission, "numpy")
-    compiled_run = _replay(rec.log, rec.n_drones, rec.mission, "compiled")
-    _assert_same(numpy_run, compiled_run)
+    reference_run, compiled_run = _both(rec.log, rec.n_drones, rec.mission, 2 if captors else 1)
+    _assert_same(reference_run, compiled_run)
     if name == "open":  # the sequence exercises more than one behaviour
-        seen = {int(s) for cmd, _ in numpy_run for s in cmd.state}
+        seen = {int(s) for cmd, _ in reference_run for s in cmd.state}
         assert {Behaviour.APPROACHING, Behaviour.KEEPING} <= seen
 
 
@@ -172,18 +172,16 @@ def _edge_sequence():
 
 def test_edge_cases_give_the_same_commands():
     n, ticks = _edge_sequence()
-    with np.errstate(all="ignore"):  # the garbage in masked slots is part of the test
-        numpy_run = _replay(ticks, n, MISSION, "numpy")
-    compiled_run = _replay(ticks, n, MISSION, "compiled")
-    _assert_same(numpy_run, compiled_run)
-    states = {int(s) for cmd, _ in numpy_run for s in cmd.state}
+    reference_run, compiled_run = _both(ticks, n, MISSION)
+    _assert_same(reference_run, compiled_run)
+    states = {int(s) for cmd, _ in reference_run for s in cmd.state}
     assert Behaviour.SEARCHING in states and Behaviour.INIT in states
     assert all(np.isfinite(cmd.velocity).all() for cmd, _ in compiled_run)
 
 
 def test_garbage_in_masked_slots_never_reaches_the_command():
     """A NaN in a masked column gives the same command as a zero there, even when another
-    row has an intruder in that column (the NumPy safety filter multiplies the NaN by 0)."""
+    row has an intruder in that column."""
     n, ticks = _edge_sequence()
     full = ticks[2][0]
     near = full.neighbours.copy()
@@ -191,12 +189,11 @@ def test_garbage_in_masked_slots_never_reaches_the_command():
     near[2, 2] = [0.6, -0.6, 0.0]  # inside the safety radius of drone 2, column 2
     garbage = replace(full, neighbours=near)
     clean = replace(garbage, neighbours=np.where(garbage.neighbour_mask[..., None], near, 0.0))
-    a, b = (_replay([(p, np.ones(n, bool))] * 3, n, MISSION, "compiled") for p in (garbage, clean))
+    reference, a = _both([(garbage, np.ones(n, bool))] * 3, n, MISSION)
+    _, b = _both([(clean, np.ones(n, bool))] * 3, n, MISSION)
     _assert_same(b, a)
+    _assert_same(reference, b)
     assert np.isfinite(a[-1][0].velocity).all()
-    with np.errstate(all="ignore"):
-        numpy_run = _replay([(clean, np.ones(n, bool))] * 3, n, MISSION, "numpy")
-    _assert_same(numpy_run, b)
 
 
 def _one_target(n):
@@ -213,8 +210,7 @@ def _one_target(n):
 
 
 def test_rows_are_independent():
-    """As tests/test_agent.py checks for the NumPy path, over a few ticks."""
-    full, alone = VgrnController(kernels="compiled"), VgrnController(kernels="compiled")
+    full, alone = VgrnController(), VgrnController()
     full.reset(3, MISSION, np.random.default_rng(0))
     alone.reset(1, MISSION, np.random.default_rng(0))
     p3, p1 = _one_target(3), _one_target(3).row(1)
@@ -225,11 +221,11 @@ def test_rows_are_independent():
         assert a.state[1] == b.state[0]
 
 
-def test_closed_loop_open_entraps_like_numpy():
+def test_closed_loop_open_entraps_like_the_reference():
     spec = apply_overrides(builtin_scenario("open"), {"d0": 10.0, "duration_s": 12.0})
     runs = {
-        k: run_episode(spec, 0, VgrnController(kernels=k), OracleSensor(spec.sensing_range_m))
-        for k in ("numpy", "compiled")
+        name: run_episode(spec, 0, ctrl, OracleSensor(spec.sensing_range_m))
+        for name, ctrl in (("reference", ReferenceController()), ("compiled", VgrnController()))
     }
     summaries = {k: summarize(ep) for k, ep in runs.items()}
     for s in summaries.values():
@@ -237,18 +233,16 @@ def test_closed_loop_open_entraps_like_numpy():
         assert s["collisions"] == 0
         assert min(s["final_distances_m"]) >= 3.0 * 0.97
     assert summaries["compiled"]["success_time_s"] == pytest.approx(
-        summaries["numpy"]["success_time_s"], abs=0.1
+        summaries["reference"]["success_time_s"], abs=0.1
     )
-    np.testing.assert_array_equal(runs["numpy"].state, runs["compiled"].state)
-    np.testing.assert_allclose(runs["compiled"].position, runs["numpy"].position, atol=1e-6)
+    np.testing.assert_array_equal(runs["reference"].state, runs["compiled"].state)
+    np.testing.assert_allclose(runs["compiled"].position, runs["reference"].position, atol=1e-6)
 
 
-def test_kernel_choice_is_validated():
-    with pytest.raises(ConfigError, match="unknown kernels"):
-        VgrnController(kernels="fortran")
+def test_sources_below_the_k0_table_are_refused():
     tiny = replace(VgrnParams(), field=FieldParams(target_radius_m=1e-8))
     with pytest.raises(ConfigError, match="1e-6 diffusion lengths"):
-        VgrnController(tiny, kernels="compiled")
+        VgrnController(tiny)
 
 
 def _scenes(rng, b=60):
@@ -278,10 +272,10 @@ def test_level_search_matches_entrapping_pattern(pattern):
     from vgswarm.grn.pattern import PatternParams, entrapping_pattern
 
     params = replace(VgrnParams(), pattern=PatternParams(**pattern))
-    ctrl = VgrnController(params, kernels="compiled")
+    ctrl = VgrnController(params)
     ctrl.reset(1, MISSION, np.random.default_rng(0))
     scenes = _scenes(np.random.default_rng(len(pattern)))
-    level, enclosed = ctrl._compiled.levels_of(*scenes)
+    level, enclosed = ctrl.pattern_levels(*scenes)
     expected = entrapping_pattern(*scenes, params.field, ctrl.pattern_params)
     np.testing.assert_array_equal(np.isnan(level), np.isnan(expected.level))
     np.testing.assert_allclose(level, expected.level, rtol=0, atol=TOL)
@@ -300,9 +294,9 @@ def test_level_search_matches_entrapping_pattern(pattern):
 
 def test_k0_lookups_match_the_numpy_table_bit_for_bit():
     """The branch-free K0 lookups (the general one and the one for logs known not to be NaN)
-    give the NumPy code's values exactly, below, inside and past the table, NaN included."""
+    give the NumPy table's values exactly, below, inside and past the table, NaN included."""
     from vgswarm.compiled.field import k0_of_finite_log_r2, k0_of_log_r2, k0_offset
-    from vgswarm.grn.field import _k0_of_log_r2
+    from vgswarm.grn.field import k0_of_log_r2 as numpy_k0_of_log_r2
 
     rng = np.random.default_rng(3)
     log_r2 = np.concatenate(
@@ -310,7 +304,7 @@ def test_k0_lookups_match_the_numpy_table_bit_for_bit():
          [-27.7, 0.0, 9.2, 11.0, 40.0, 1e300, np.inf]]
     )  # fmt: skip
     for length in (0.7, 2.0, 5.0):
-        expected = _k0_of_log_r2(log_r2, length)
+        expected = numpy_k0_of_log_r2(log_r2, length)
         offset = k0_offset(length)
         general = np.array([k0_of_log_r2(x, offset) for x in log_r2])
         finite = np.array([k0_of_finite_log_r2(x, offset) for x in log_r2])
