@@ -6,7 +6,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-import vgswarm.compiled as compiled
+import vgswarm.startup as startup
 from vgswarm.cli import app
 from vgswarm.experiments.trial import TrialConfig, trial_key
 
@@ -40,11 +40,11 @@ def test_run_records_the_numba_version(tmp_path):
 
 
 def test_first_compile_is_announced_once_before_the_work(tmp_path, monkeypatch):
-    compiled.warm_up()  # every kernel, from the cache or compiled now
-    assert not compiled.first_compile_pending()
+    startup.warm_up()  # every kernel, from the cache or compiled now
+    assert not startup.first_compile_pending()
     calls = []
-    monkeypatch.setattr(compiled, "first_compile_pending", lambda: True)
-    monkeypatch.setattr(compiled, "warm_up", lambda: calls.append("warm"))
+    monkeypatch.setattr(startup, "first_compile_pending", lambda: True)
+    monkeypatch.setattr(startup, "warm_up", lambda: calls.append("warm"))
     result = runner.invoke(
         app, ["run", "--duration", "0.2", "--out", str(tmp_path / "r"), "--no-progress"]
     )

@@ -119,7 +119,7 @@ def run_cmd(
             ensure_writable_dir(record.parent)
         from importlib.metadata import version
 
-        from vgswarm.compiled import compile_once
+        from vgswarm.startup import compile_once
 
         compile_once(lambda message: typer.echo(message, err=True))
         episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)

@@ -1,26 +1,19 @@
-"""Compiled kernels (Numba) for the per-tick hot chain: the same computation as the NumPy code,
-one machine-code pass per stage instead of hundreds of small NumPy calls.
+"""Compiled kernels (Numba) of the per-tick chain: vehicles, detection, ranging, the local map
+and the V-GRN controller, each stage one or a few machine-code passes over the swarm.
 
-Opt in with ``kernels="compiled"`` (``--kernels compiled`` on the command line); the default,
-``"numpy"``, needs nothing beyond the core install. Both are deterministic for a given seed on a
-given machine. They agree to rounding, not bit for bit: NumPy's ``exp``/``log``/``arctan2`` use
-SIMD routines whose last bit differs from the C library's that compiled code calls, and sums may
-be taken in another order. Randomness is always drawn in NumPy, in the same order, so both
-kernels consume the same random streams.
+They are the one implementation of the tick; ``tests/reference`` holds plain NumPy references
+that the tests check them against. Results are deterministic for a given seed on a given
+machine. Randomness is drawn in NumPy, outside the kernels, in a fixed order.
 
-``threads`` > 1 (``--threads N``) runs the parts of a compiled tick where each drone reads and
-writes its own rows only on blocks of drones, one block a thread (:class:`BlockRunner`): the
-same bits for any number of threads.
-
-Modules in this package import Numba at import time; import them only after
-:func:`check_kernels` accepted ``"compiled"``.
+``threads`` > 1 (``--threads N``) runs the parts of a tick where each drone reads and writes
+its own rows only on blocks of drones, one block a thread (:class:`BlockRunner`): the same bits
+for any number of threads. Start-up (compiling once per machine) is :mod:`vgswarm.startup`.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
-import importlib.util
 import itertools
 import os
 import tempfile
@@ -28,46 +21,18 @@ from collections.abc import Callable
 from concurrent import futures
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 from vgswarm.errors import ConfigError
-
-Kernels = Literal["numpy", "compiled"]
-KERNELS: tuple[str, ...] = ("numpy", "compiled")
-DEFAULT_KERNELS: Kernels = "numpy"
 
 F = TypeVar("F", bound=Callable)
 R = TypeVar("R")
 
 
-@functools.cache
-def compiled_available() -> bool:
-    """Whether Numba is installed (the ``fast`` extra). Looked up once: the check runs where
-    the compiled scene is built, every tick, and the lookup costs ~30 us."""
-    return importlib.util.find_spec("numba") is not None
-
-
-def check_kernels(kernels: str) -> Kernels:
-    """``kernels`` if it is a known choice whose dependencies are installed, else ConfigError."""
-    if kernels not in KERNELS:
-        raise ConfigError(f"unknown kernels {kernels!r}; known: {', '.join(KERNELS)}")
-    if kernels == "compiled" and not compiled_available():
-        raise ConfigError(
-            "kernels 'compiled' needs numba, from the fast extra: pip install 'vgswarm[fast]'"
-        )
-    return kernels  # type: ignore[return-value]
-
-
-def check_threads(threads: int, kernels: str = "compiled") -> int:
-    """``threads`` if it is a whole number >= 1 that ``kernels`` can use, else ConfigError.
-
-    Only the compiled kernels share a tick among threads (they release the GIL); the NumPy
-    path is vectorised over all drones in one thread.
-    """
+def check_threads(threads: int) -> int:
+    """``threads`` if it is a whole number >= 1, else ConfigError."""
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ConfigError(f"threads must be a whole number >= 1, got {threads!r}")
-    if threads > 1 and kernels != "compiled":
-        raise ConfigError(f"threads > 1 need kernels 'compiled' (got kernels {kernels!r})")
     return threads
 
 
@@ -129,38 +94,6 @@ def cache_dir() -> str:
         folder = os.path.join(tempfile.gettempdir(), f"vgswarm-numba-{os.getuid()}",
                               digest.hexdigest()[:16])  # fmt: skip
     return folder
-
-
-def first_compile_pending() -> bool:
-    """Whether no kernel is cached yet for these sources (the next compiled run compiles)."""
-    return not any(Path(cache_dir()).rglob("*.nbi"))
-
-
-def warm_up() -> None:
-    """Compile (or load from the cache) every kernel of the compiled chain: fly two ticks of
-    ``random_obstacles`` (pillars, neighbours, a target) with vision perception.
-
-    A sweep calls this before it fans out, so that its workers load the kernels instead of
-    each compiling them.
-    """
-    from vgswarm.registry import make_controller, make_sensor
-    from vgswarm.sim.engine import run_episode
-    from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
-
-    check_kernels("compiled")
-    spec = builtin_scenario("random_obstacles")
-    spec = apply_overrides(spec, {"duration_s": 2 * spec.control_dt})
-    controller = make_controller("vgrn", "compiled")
-    run_episode(spec, 0, controller, make_sensor("vision", spec, kernels="compiled"),
-                kernels="compiled")  # fmt: skip
-
-
-def compile_once(say: Callable[[str], None] | None = None) -> None:
-    """Compile every kernel now if none is cached yet, first telling ``say`` why it waits."""
-    if first_compile_pending():
-        if say is not None:
-            say("compiling the kernels once for this machine and version (about a minute) ...")
-        warm_up()
 
 
 def jit(fn: F) -> F:

@@ -314,7 +314,7 @@ def run_sweep(
     )
 
     if todo:
-        from vgswarm.compiled import compile_once
+        from vgswarm.startup import compile_once
 
         # here, once, rather than in every worker at the same time
         compile_once((lambda m: print(m, file=sys.stderr)) if progress else None)
