@@ -68,7 +68,38 @@ def _g_inv(kind: str, rho: np.ndarray) -> np.ndarray:
 # Beyond this angle the exact projection is unusable (pinhole explodes, sine folds back); the
 # extended projection continues linearly from here so that out-of-view points land far outside
 # the image in the right direction, which lets clipping at the border work for any model.
-_THETA_LIMIT = {"pinhole": np.deg2rad(80.0), "equidistant": np.pi, "sine": np.pi / 2}
+THETA_LIMIT = {"pinhole": np.deg2rad(80.0), "equidistant": np.pi, "sine": np.pi / 2}
+
+
+def extended_rho(kind: str, theta: np.ndarray) -> np.ndarray:
+    """Normalised image radius of rays at ``theta`` off the axis under the extended
+    projection (:meth:`CameraModel.project_extended`); increasing in ``theta``."""
+    theta = np.asarray(theta, dtype=float)
+    if kind == "equidistant":
+        return theta
+    if kind == "pinhole":
+        lim = THETA_LIMIT["pinhole"]
+        t_in = np.minimum(theta, lim)
+        return np.tan(t_in) + (theta - t_in) / np.cos(lim) ** 2
+    return np.sin(np.minimum(theta, np.pi / 2)) + np.maximum(theta - np.pi / 2, 0.0)
+
+
+def extended_lens_scale(model: CameraModel, radius: float, spread: float) -> float:
+    """The most the extended projection stretches an angle, in normalised image units per
+    radian (times ``fx`` or ``fy``: pixels), over the rays up to ``spread`` beyond the angle
+    that lands at normalised radius ``radius``; inf if those reach straight behind.
+
+    A radial law ``rho = g(theta)`` stretches by ``g'(theta)`` along the radius and by
+    ``g(theta) / sin(theta)`` across it; both grow with ``theta`` for the three lenses."""
+    grid = np.linspace(0.0, np.pi, 100_001)
+    at = int(np.searchsorted(extended_rho(model.kind, grid), radius))
+    theta = float(grid[min(at, grid.size - 1)]) + spread
+    if at >= grid.size or theta >= np.pi - 1e-6:
+        return float("inf")
+    t = np.linspace(1e-6, theta, 4097)
+    rho = extended_rho(model.kind, t)
+    slope = np.gradient(rho, t)
+    return float(max(np.max(slope), np.max(rho / np.sin(t)), 1.0)) * 1.001
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,7 +152,7 @@ class CameraModel:
         if kind == "equidistant":
             rho = theta if extended else np.where(theta < np.pi, theta, np.nan)
         elif kind == "pinhole":
-            lim = _THETA_LIMIT["pinhole"] if extended else np.pi / 2
+            lim = THETA_LIMIT["pinhole"] if extended else np.pi / 2
             rho = np.tan(np.minimum(theta, lim))
             if extended:
                 rho += (theta - np.minimum(theta, lim)) / np.cos(lim) ** 2

@@ -30,15 +30,14 @@ probability rises as boxes shrink; a hard minimum box side; rare false positives
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from vgswarm.compiled import Kernels, check_kernels, check_threads
-from vgswarm.geometry import norm
-from vgswarm.perception.border import visible_outline_box
-from vgswarm.perception.camera import CameraRig
+from vgswarm.compiled import BlockRunner, check_kernels, check_threads, row_blocks
+from vgswarm.perception.camera import THETA_LIMIT, CameraModel, CameraRig, extended_lens_scale
 from vgswarm.sim.world import WorldView
 
 CLASS_CAPTOR = 0
@@ -169,58 +168,28 @@ def scene_from_world(
     world: WorldView,
     observers: np.ndarray | None = None,
     shapes: BodyShapes | None = None,
-    kernels: Kernels = "numpy",
+    reach: float = math.inf,
 ) -> Scene:
-    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``;
-    ``kernels="compiled"`` computes it in one Numba kernel (the same scene to rounding)."""
-    shapes = shapes or BodyShapes()
-    if kernels != "numpy" and check_kernels(kernels) == "compiled":
-        from vgswarm.compiled.detector import compiled_scene_from_world
+    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``.
 
-        return compiled_scene_from_world(world, observers, shapes)
-    obs = np.arange(world.n_captors) if observers is None else np.asarray(observers, dtype=int)
-    pos = np.asarray(world.position, dtype=float)
-    yaw = np.asarray(world.yaw, dtype=float)
-    n, b = obs.shape[0], pos.shape[0]
-    po = pos[obs]
-    cy, sy = np.cos(yaw[obs])[:, None], np.sin(yaw[obs])[:, None]
-    rel_w = pos[None, :, :] - po[:, None, :]
-    # World to body (geometry.world_to_body, inlined): x right = (sin, -cos), y nose = (cos, sin).
-    rel = np.empty((n, b, 3))
-    rel[..., 0] = rel_w[..., 0] * sy - rel_w[..., 1] * cy
-    rel[..., 1] = rel_w[..., 0] * cy + rel_w[..., 1] * sy
-    rel[..., 2] = rel_w[..., 2]
-    kind = np.asarray(world.kind, dtype=np.int64)
-    ratio = np.where(kind == CLASS_TARGET, shapes.target_height_ratio, shapes.captor_height_ratio)
-    size = np.asarray(world.size, dtype=float)
-    mask = np.repeat(np.asarray(world.visible, dtype=bool)[None, :], n, axis=0)
-    mask[np.arange(n), obs] = False
-    # Aspect: bearing of the observer in the body's own heading frame.
-    aspect = np.arctan2(-rel_w[..., 1], -rel_w[..., 0]) - yaw[None, :]
-    ob = np.asarray(world.obstacles, dtype=float).reshape(-1, 4)
-    p = ob.shape[0]
-    pil = np.empty((n, p, 5))
-    if p:
-        dx = ob[None, :, 0] - po[:, None, 0]
-        dy = ob[None, :, 1] - po[:, None, 1]
-        pil[..., 0] = dx * sy - dy * cy
-        pil[..., 1] = dx * cy + dy * sy
-        pil[..., 2] = ob[None, :, 2]
-        pil[..., 3] = -po[:, None, 2]
-        pil[..., 4] = ob[None, :, 3] - po[:, None, 2]
-    return Scene(
-        rel_pos=rel,
-        size=np.repeat(size[None, :], n, axis=0),
-        height=np.repeat((size * ratio)[None, :], n, axis=0),
-        cls=np.repeat(kind[None, :], n, axis=0),
-        mask=mask,
-        gt=np.repeat(np.arange(b)[None, :], n, axis=0),
-        aspect=aspect,
-        pillars=pil,
-        pillar_mask=np.ones((n, p), dtype=bool),
-        pillar_gt=np.repeat(np.arange(p)[None, :], n, axis=0),
-        altitude=po[:, 2].copy(),
-    )
+    Row ``i`` lists the bodies in ascending order (``gt``), the observer itself masked. With
+    a finite ``reach`` (:attr:`SyntheticDetector.reach` of the detector that will see it) a
+    row leaves out the bodies that can neither yield a box nor hide one that can, and rows
+    are padded (masked) to the longest: the detector finds the same detections in it, at a
+    cost that grows with what each observer may see instead of with the swarm."""
+    from vgswarm.compiled import detector as kernels
+
+    check_kernels("compiled")
+    shapes = shapes or BodyShapes()
+    c, f64 = np.ascontiguousarray, np.float64
+    obs = np.arange(world.n_captors) if observers is None else np.asarray(observers)
+    arrays, altitude = kernels.scene_rows(
+        c(world.position, f64).reshape(-1, 3), c(world.yaw, f64), c(obs, np.int64).reshape(-1),
+        c(world.kind, np.int64), c(world.size, f64), c(world.visible, np.bool_),
+        c(world.obstacles, f64).reshape(-1, 4),
+        np.array([shapes.target_height_ratio, shapes.captor_height_ratio]), float(reach),
+    )  # fmt: skip
+    return Scene(*arrays, altitude=altitude)
 
 
 @dataclass(frozen=True, slots=True)
@@ -288,388 +257,88 @@ class DetectionTable:
         return rec
 
 
-def _normalise(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(norm(v, axis=-1, keepdims=True), 1e-300)
-
-
 class SyntheticDetector:
-    """Projects the shapes of a :class:`Scene` through a :class:`CameraRig` into detections."""
+    """Projects the shapes of a :class:`Scene` through a :class:`CameraRig` into detections.
+
+    The geometry runs in the kernels of :mod:`vgswarm.compiled.detector`, one call per block
+    of observers; ``threads`` > 1 shares the blocks among threads (the same detections for any
+    number)."""
 
     def __init__(
-        self,
-        rig: CameraRig | None = None,
-        config: DetectorConfig | None = None,
-        kernels: Kernels = "numpy",
-        threads: int = 1,
+        self, rig: CameraRig | None = None, config: DetectorConfig | None = None, threads: int = 1
     ) -> None:
-        """``kernels="compiled"`` runs :meth:`detect`'s geometry in Numba kernels
-        (:mod:`vgswarm.compiled.detector`; same detections, same random draws); ``threads``
-        > 1 shares their projections among threads (the same detections for any number)."""
-        self.kernels = check_kernels(kernels)
-        self.threads = check_threads(threads, self.kernels)
+        from vgswarm.compiled import detector as kernels
+
+        self.threads = check_threads(threads, check_kernels("compiled"))
+        self._kernels = kernels
+        self._runner = BlockRunner(self.threads, "detector")
         self.rig = rig or CameraRig()
         self.config = config or DetectorConfig()
-        self._noise_seen: DetectorNoise | None = None
-        self._exact = False
+        self._camera = _camera_constants(self.rig, kernels)
+        self._shapes = _sample_coefficients(self.config.silhouette_samples, kernels)
+        self._config_seen: DetectorConfig | None = None
+
+    @property
+    def reach(self) -> float:
+        """Beyond this many times its bounding radius (the largest semi-axis) a body's box is
+        narrower or lower than ``min_box_px``.
+
+        Every silhouette and outline point lies within ``asin(r / d)`` of the body's centre
+        direction; a box with a point in the image then lies within ``theta_image + 2 asin(r /
+        d)`` of the optical axis (``theta_image``: the image corner's angle), where the lens
+        moves a pixel by at most ``L`` times the angle between two rays
+        (:func:`~vgswarm.perception.camera.extended_lens_scale`). The box side is then at most
+        ``2 L asin(r / d)``."""
         model = self.rig.model
-        k = self.config.silhouette_samples
-        phi = np.arange(k) * (2 * np.pi / k)
-        self._cos_phi, self._sin_phi = np.cos(phi), np.sin(phi)
-        dense = np.arange(_BODY_OUTLINE) * (2 * np.pi / _BODY_OUTLINE)
-        self._dense_cos, self._dense_sin = np.cos(dense), np.sin(dense)
-        # Pillar samples, as coefficients on (across, up, towards the camera): both vertical
-        # edges at the foot, at eye level (where a fisheye lens bends an edge furthest out)
-        # and at the top, then the nearest points of foot and top rims (lowest / highest in
-        # the image), repeated to the ellipsoid's sample count.
-        base_a = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 0.0, 0.0])
-        base_z = np.array([0, 1, 2, 0, 1, 2, 0, 2])
-        base_c = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
-        rep = np.arange(k) % base_a.size
-        self._pil_a, self._pil_z, self._pil_c = base_a[rep], base_z[rep], base_c[rep]
-        self._hi = np.array([model.width, model.height, model.width, model.height], dtype=float)
-        self._cam_to_cam = np.ascontiguousarray(np.swapaxes(self.rig.body_to_cam, -1, -2))
-        self._mount = np.deg2rad(np.asarray(self.rig.mount_deg, dtype=float))
-        # Widest azimuth off a camera's axis that still lands in its image (the top and bottom
-        # corners of a fisheye image reach further round than its edge centres).
-        border = np.concatenate([
-            np.stack([np.linspace(0, model.width, 65), np.zeros(65)], -1),
-            np.stack([np.linspace(0, model.width, 65), np.full(65, model.height)], -1),
-            np.stack([np.zeros(49), np.linspace(0, model.height, 49)], -1),
-            np.stack([np.full(49, model.width), np.linspace(0, model.height, 49)], -1),
-        ])  # fmt: skip
-        rays = model.unproject(border, clip=True)
-        self._max_azimuth = float(np.nanmax(np.abs(np.arctan2(rays[:, 0], rays[:, 2]))))
-        # Top border as tan(elevation) against azimuth: clips vertical pillar lines to the
-        # part in view, so that boxes bound what is visible, not what lies beyond the border.
-        # Where the image corner has a ray (fisheye: equidistant), the corners reach further
-        # round than the side borders at eye level (71.5 deg against 60 deg for the default
-        # lens), and a line beyond the side border is still seen near the corners, between
-        # the side and top borders: the table runs out to the corner. Otherwise (pinhole:
-        # the same 60 deg; sine: dead corners) it stops at the half field of view.
-        half_h = np.arctan2(*model.unproject(np.array([model.width, model.cy]))[[0, 2]])
-        top = model.unproject(np.stack([np.linspace(model.cx, model.width, 129),
-                                        np.zeros(129)], -1), clip=True)  # fmt: skip
-        top_az = np.arctan2(top[:, 0], top[:, 2])
-        top_tan = -top[:, 1] / np.hypot(top[:, 0], top[:, 2])
-        self._corner_ray = bool(np.isfinite(model.unproject(np.array([model.width, 0.0]))).all())
-        if self._corner_ray:
-            keep = np.cumprod(np.r_[True, np.diff(top_az) > 1e-12]).astype(bool)
-        else:
-            keep = top_az <= half_h + 1e-9
-        self._top_az, self._top_tan = top_az[keep], top_tan[keep]
-        self._compiled = None
-        if self.kernels == "compiled":
-            from vgswarm.compiled.detector import CompiledDetectorKernels
+        corner = math.hypot(model.cx / model.fx, model.cy / model.fy)
+        spread = 0.1  # the most angle 2 asin(r / d) covers beyond the reach found below
+        scale = min(model.fx, model.fy) * extended_lens_scale(model, corner, spread) * 1.01
+        if not math.isfinite(scale):
+            return math.inf
+        return 1.0 / math.sin(min(self.config.noise.min_box_px / (2 * scale), spread / 2))
 
-            self._compiled = CompiledDetectorKernels(self, self.threads)
-
-    # -- geometry -------------------------------------------------------------------------
-    def _ellipsoid_basis(self, scene: Scene) -> tuple[np.ndarray, ...]:
-        """Silhouette of each ellipsoid as ``o + cos(phi) e1 + sin(phi) e2``."""
-        c = scene.rel_pos
-        semi = np.empty(c.shape)  # semi-axes (a, a, b)
-        semi[..., 0] = semi[..., 1] = np.maximum(scene.size * 0.5, 1e-6)
-        semi[..., 2] = np.maximum(scene.height * 0.5, 1e-6)
-        # In coordinates where the ellipsoid is the unit sphere, the silhouette seen from the
-        # camera q0 is the circle of tangent points t with |t| = 1 and t . q0 = 1.
-        q = -c / semi
-        qq = q * q
-        l2 = qq[..., 0] + qq[..., 1] + qq[..., 2]
-        outside = l2 > 1.0 + 1e-9
-        inv_l2 = 1.0 / np.maximum(l2, 1.0 + 1e-9)
-        rho = np.sqrt(1.0 - inv_l2)
-        # u1 horizontal and u2 = n x u1: samples 0, K/4, K/2, 3K/4 sit on the box extremes
-        # when the body is seen at eye level.
-        hxy = np.sqrt(qq[..., 0] + qq[..., 1])
-        flat = hxy < 1e-9
-        inv_h = 1.0 / np.where(flat, 1.0, hxy)
-        qx, qy = q[..., 0], q[..., 1]
-        u1x = np.where(flat, 1.0, -qy * inv_h)
-        u1y = np.where(flat, 0.0, qx * inv_h)
-        nrm = q * np.sqrt(inv_l2)[..., None]
-        o = c + semi * q * inv_l2[..., None]
-        ra = rho * semi[..., 0]
-        e1 = np.empty(c.shape)
-        e2 = np.empty(c.shape)
-        e1[..., 0], e1[..., 1], e1[..., 2] = ra * u1x, ra * u1y, 0.0
-        ra_nz = ra * nrm[..., 2]
-        e2[..., 0] = -ra_nz * u1y
-        e2[..., 1] = ra_nz * u1x
-        e2[..., 2] = (rho * semi[..., 2]) * (nrm[..., 0] * u1y - nrm[..., 1] * u1x)
-        return o, e1, e2, outside
-
-    def _samples(
-        self, scene: Scene
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-        """Body-frame samples ``(n, M, K, 3)`` of all bodies then pillars, whether the camera
-        is outside each solid, the horizontal angle each solid spans from its centre, the
-        distance of each body's centre ``(n, B)`` and the bodies' silhouette circles
-        ``(o, e1, e2)``."""
-        o, e1, e2, outside = self._ellipsoid_basis(scene)
-        basis = (o, e1, e2)
-        pts = (o[..., None, :] + self._cos_phi[:, None] * e1[..., None, :]
-               + self._sin_phi[:, None] * e2[..., None, :])  # fmt: skip
-        dist_b = np.sqrt(np.einsum("nbk,nbk->nb", scene.rel_pos, scene.rel_pos))
-        half_b = np.arcsin(np.minimum(scene.size * 0.5 / np.maximum(dist_b, 1e-9), 1.0))
-        if not scene.pillars.shape[1]:
-            return pts, outside, half_b, dist_b, basis
-        pil = scene.pillars
-        px, py, r, z0, z1 = (pil[..., k] for k in range(5))
-        d = np.maximum(np.sqrt(px * px + py * py), 1e-9)
-        p_out = (d > r * (1 + 1e-9)) & (z1 > z0)
-        cos_g = np.minimum(r / d, 1.0)
-        sin_g = np.sqrt(1.0 - cos_g * cos_g)
-        tx, ty = -px / d, -py / d  # towards the camera
-        base = np.zeros((*px.shape, 3, 3))  # o, across, towards
-        base[..., 0, 0], base[..., 0, 1] = px + r * cos_g * tx, py + r * cos_g * ty
-        base[..., 1, 0], base[..., 1, 1] = r * sin_g * ty, -r * sin_g * tx
-        base[..., 2, 0], base[..., 2, 1] = r * (1 - cos_g) * tx, r * (1 - cos_g) * ty
-        ppts = (base[..., None, 0, :] + self._pil_a[:, None] * base[..., None, 1, :]
-                + self._pil_c[:, None] * base[..., None, 2, :])  # fmt: skip
-        zz = ppts[..., 2]
-        zz[..., self._pil_z == 0] = z0[..., None]
-        zz[..., self._pil_z == 1] = np.minimum(np.maximum(0.0, z0), z1)[..., None]
-        zz[..., self._pil_z == 2] = z1[..., None]
-        pts = np.concatenate([pts, ppts], axis=1)
-        outside = np.concatenate([outside, p_out], axis=1)
-        half = np.concatenate([half_b, np.arcsin(cos_g)], axis=1)
-        return pts, outside, half, dist_b, basis
-
-    def exact_boxes(self, scene: Scene) -> dict[str, np.ndarray]:
-        """Noise-free geometry: unclipped and clipped edge boxes ``[u0, v0, u1, v1]`` ``(n,
-        cams, M, 4)`` of all bodies then pillars, their class and ground truth ``(n, M)``,
-        depth ``(n, M)`` and whether each is in each camera's view ``(n, cams, M)``."""
-        pts, outside, half, depth, basis = self._samples(scene)
-        n, m = pts.shape[:2]
-        nc = self.rig.n_cameras
-        cls, gt, exists = scene.cls, scene.gt, scene.mask
-        centre_x, centre_y = scene.rel_pos[..., 0], scene.rel_pos[..., 1]
-        if scene.pillars.shape[1]:
-            pil = scene.pillars
-            pd = np.hypot(pil[..., 0], pil[..., 1]) - pil[..., 2]
-            depth = np.concatenate([depth, pd], axis=1)
-            cls = np.concatenate([cls, np.full(pd.shape, CLASS_OBSTACLE)], axis=1)
-            gt = np.concatenate([gt, scene.pillar_gt], axis=1)
-            exists = np.concatenate([exists, scene.pillar_mask], axis=1)
-            centre_x = np.concatenate([centre_x, pil[..., 0]], axis=1)
-            centre_y = np.concatenate([centre_y, pil[..., 1]], axis=1)
-        exists = exists & outside
-        # Only the cameras an object can appear in are projected.
-        off = np.arctan2(centre_x, centre_y)[:, None, :] - self._mount[None, :, None]
-        off = np.abs((off + np.pi) % (2 * np.pi) - np.pi)
-        cand = exists[:, None, :] & (off <= self._max_azimuth + half[:, None, :] + 0.02)
-        ii, cc, mm = np.nonzero(cand)
-        cam = np.matmul(pts[ii, mm], self._cam_to_cam[cc])  # (P, K, 3)
-        nb = scene.rel_pos.shape[1]
-        model = self.rig.model
-        slid = None
-        if m > nb:
-            pc = np.nonzero(mm >= nb)[0]
-            if pc.size:
-                # Every pillar sample sits on a vertical line of its surface: slide it along
-                # that line into the camera's vertical field.
-                cp = cam[pc]
-                hor = np.hypot(cp[..., 0], cp[..., 2])
-                az = np.abs(np.arctan2(cp[..., 0], cp[..., 2]))
-                lim = hor * np.interp(az, self._top_az, self._top_tan)
-                y = cp[..., 1]
-                side = az <= self._top_az[-1]
-                up, down = side & (y < -lim), side & (y > lim)
-                cp[..., 1] = np.where(side, np.minimum(np.maximum(y, -lim), lim), y)
-                cam[pc] = cp
-                beyond = ~side & self._corner_ray
-                slid = (pc, up, down, beyond & (cp[..., 0] > 0), beyond & (cp[..., 0] < 0))
-        pix = model.project_extended(cam)
-        if slid is not None:
-            # A sample slid to the border lies on it: snap it there exactly, so that the box
-            # edge counts as cut (the interpolated border leaves it a hair inside, and the
-            # noise would then move a cut edge as if it were the pillar's foot or top).
-            pc, up, down, right, left = slid
-            u, v = pix[pc, :, 0], pix[pc, :, 1]
-            v[up] = 0.0
-            v[down] = float(model.height)
-            # A line beyond the corner's azimuth that a fisheye bends back over the image
-            # above or below it is out of view there: it bounds the box only as far as that
-            # side border (its top would otherwise stretch the box far inwards).
-            out = (v < 0.0) | (v > model.height)
-            u = np.where(right & out, np.maximum(u, model.width),
-                         np.where(left & out, np.minimum(u, 0.0), u))  # fmt: skip
-            pix[pc, :, 0], pix[pc, :, 1] = u, v
-        lin = (ii * nc + cc) * m + mm
-        # Samples first: reductions over the leading axis run as whole-array operations
-        # (a reduction over the short middle axis of (P, K, 2) is several times slower).
-        pix_k = np.ascontiguousarray(pix.transpose(1, 0, 2))  # (K, P, 2)
-        box_p = np.concatenate([pix_k.min(axis=0), pix_k.max(axis=0)], axis=1)  # (P, 4)
-        # A body wholly outside the image can still have a bounding box that overlaps it (one
-        # right behind the camera surrounds the anti-axis); it needs a sample inside the image.
-        u, v = pix_k[..., 0], pix_k[..., 1]
-        inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=0)
-        trimmed, visible = self._trim_cut(scene, basis, ii, cc, mm, box_p, inside)
-        raw = np.zeros((n * nc * m, 4))
-        raw[lin] = box_p
-        clipped = np.minimum(np.maximum(raw, 0.0), self._hi)
-        clipped[lin[trimmed]] = visible
-        seen = np.zeros(n * nc * m, dtype=bool)
-        seen[lin] = inside
-        raw = raw.reshape(n, nc, m, 4)
-        clipped = clipped.reshape(n, nc, m, 4)
-        seen = seen.reshape(n, nc, m)
-        return {
-            "raw": raw,
-            "clipped": clipped,
-            "depth": depth,
-            "cls": np.asarray(cls),
-            "gt": np.asarray(gt),
-            "exists": seen,
-        }
-
-    def _trim_cut(
-        self, scene: Scene, basis: tuple[np.ndarray, ...], ii: np.ndarray, cc: np.ndarray,
-        mm: np.ndarray, box: np.ndarray, inside: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-        """Trim the projected boxes ``box (P, 4)`` of (observer ``ii``, camera ``cc``, object
-        ``mm``) that the image border cuts to the part of the object in view.
-
-        Bodies cut by any border and pillars cut by a side border get a dense outline polygon
-        (pillars cut only at the top or bottom are already exact: their samples slide along
-        their vertical lines into view). Returns which of the P boxes were trimmed and their
-        visible boxes; ``inside`` is updated in place, and in ``box`` an edge that the trimming
-        moved inside the image takes its new place (the noise then moves it as a free edge),
-        while an edge on the border stays beyond it."""
-        w, h = float(self.rig.model.width), float(self.rig.model.height)
-        nb = scene.rel_pos.shape[1]
-        body = mm < nb
-        cut_side = (box[:, 0] < 0.0) | (box[:, 2] > w)
-        cut = inside & (cut_side | (body & ((box[:, 1] < 0.0) | (box[:, 3] > h))))
-        sel = np.nonzero(cut)[0]
-        if not sel.size:
-            return sel, np.zeros((0, 4))
-        ci, cm, cb = cc[sel], mm[sel], body[sel]
-        vis = np.empty((sel.size, 4))
-        seen = np.empty(sel.size, dtype=bool)
-        if cb.any():
-            o, e1, e2 = (x[ii[sel[cb]], cm[cb]] for x in basis)
-            pts = (o[:, None, :] + self._dense_cos[:, None] * e1[:, None, :]
-                   + self._dense_sin[:, None] * e2[:, None, :])  # fmt: skip
-            vis[cb], seen[cb] = visible_outline_box(
-                self._project_outline(pts, ci[cb]), w, h, corners_seen=self._corner_ray
+    def _limits(self):
+        """The configuration's constants for the kernels (looked up again after a change)."""
+        config = self.config
+        if config is not self._config_seen:
+            noise = config.noise
+            self._config_seen = config
+            self._limit_args = self._kernels.Limits(
+                float(noise.min_box_px), float(config.occlusion_drop_fraction), self.reach
             )
-        if not cb.all():
-            pil = scene.pillars[ii[sel[~cb]], cm[~cb] - nb]
-            vis[~cb], seen[~cb] = visible_outline_box(
-                self._project_outline(_pillar_outline(pil), ci[~cb]), w, h,
-                corners_seen=self._corner_ray,
+            self._noise_args = self._kernels.Noise(
+                float(noise.edge_sigma_px), float(noise.edge_sigma_frac),
+                float(noise.aspect_bias_frac), float(noise.miss_floor),
+                float(noise.miss_half_px), float(noise.miss_width_px),
             )  # fmt: skip
-        inside[sel] = seen
-        moved_in = (vis > 0.0) & (vis < self._hi)
-        box[sel] = np.where(moved_in, vis, box[sel])
-        return sel, vis
+        return self._limit_args, self._noise_args
 
-    def _project_outline(self, pts: np.ndarray, cams: np.ndarray) -> np.ndarray:
-        """Pixels ``(Q, K, 2)`` of body-frame outline points ``(Q, K, 3)`` in cameras ``(Q,)``."""
-        return self.rig.model.project_extended(np.matmul(pts, self._cam_to_cam[cams]))
-
-    # -- detection ------------------------------------------------------------------------
     def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
         """Detections of every observer's four cameras; ``rng`` may be None only without noise."""
         noise = self.config.noise
-        if noise is not self._noise_seen:
-            self._noise_seen, self._exact = noise, noise.is_exact
-        exact = self._exact
+        exact = noise.is_exact
         if rng is None and not exact:
             raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
-        if self._compiled is not None:
-            return self._compiled.detect(self, scene, rng, exact)
-        geo = self.exact_boxes(scene)
-        box = geo["clipped"]
-        n, nc, m = box.shape[:3]
-        w = box[..., 2] - box[..., 0]
-        h = box[..., 3] - box[..., 1]
-        present = geo["exists"] & (w > 0) & (h > 0)
-        keep = present & (w >= noise.min_box_px) & (h >= noise.min_box_px)
-        if m > 1:
-            keep &= self._occlusion_free(box, w * h, present, geo["depth"])
-        ii, cc, mm = np.nonzero(keep)
-        eb = box[ii, cc, mm]
-        if not exact and ii.size:
-            raw = geo["raw"][ii, cc, mm]
-            bw, bh = w[ii, cc, mm], h[ii, cc, mm]
-            u = rng.random(ii.size)
-            eps = rng.standard_normal((ii.size, 4))
-            if noise.miss_half_px > 0:
-                z = (noise.miss_half_px - np.sqrt(bw * bh)) / noise.miss_width_px
-                p_miss = noise.miss_floor + (1 - noise.miss_floor) / (
-                    1 + np.exp(-np.minimum(np.maximum(z, -50.0), 50.0)))  # fmt: skip
-            else:
-                p_miss = noise.miss_floor
-            nb = scene.rel_pos.shape[1]
-            if noise.aspect_bias_frac > 0 and nb:
-                body = mm < nb
-                mb = np.minimum(mm, nb - 1)
-                # Golden-angle phases: unrelated view-dependent errors for different bodies.
-                bias = noise.aspect_bias_frac * np.sin(2 * scene.aspect[ii, mb] + 2.399963 * mb)
-                scale = np.where(body, 1.0 + bias, 1.0)[:, None]
-                mid = 0.5 * (raw[:, :2] + raw[:, 2:])
-                half = 0.5 * (raw[:, 2:] - raw[:, :2]) * scale
-                raw = np.concatenate([mid - half, mid + half], axis=-1)
-            sig = noise.edge_sigma_px + noise.edge_sigma_frac * (eb[:, 2:] - eb[:, :2])
-            sig = np.concatenate([sig, sig], axis=-1)
-            # A detector's box edge on the image border stays on it: only free edges move.
-            free = (raw > 0.0) & (raw < self._hi)
-            eb = np.minimum(np.maximum(raw + np.where(free, eps * sig, 0.0), 0.0), self._hi)
-            ok = (u >= p_miss) & (eb[:, 2] - eb[:, 0] > 0.5) & (eb[:, 3] - eb[:, 1] > 0.5)
-            ii, cc, mm, eb = ii[ok], cc[ok], mm[ok], eb[ok]
-        out_box = np.empty((ii.size, 4))
-        out_box[:, 0] = 0.5 * (eb[:, 0] + eb[:, 2])
-        out_box[:, 1] = 0.5 * (eb[:, 1] + eb[:, 3])
-        out_box[:, 2] = eb[:, 2] - eb[:, 0]
-        out_box[:, 3] = eb[:, 3] - eb[:, 1]
-        table = DetectionTable(
-            ii.astype(np.int64), cc.astype(np.int64), geo["cls"][ii, mm].astype(np.int64),
-            out_box, geo["gt"][ii, mm].astype(np.int64),
-        )  # fmt: skip
+        kernels, limits, noise_args = self._kernels, *self._limits()
+        arrays = _scene_arrays(scene, kernels)
+        n = scene.n_observers
+        blocks = row_blocks(n, self.threads, kernels.MIN_OBSERVERS_PER_THREAD)
+        jobs = [(arrays, lo, hi, self._camera, self._shapes, limits) for lo, hi in blocks]
+        parts = self._runner.map(kernels.keep_boxes, jobs)
+        kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts)))
+        k = kept[0].shape[0]
+        if exact or not k:
+            u_draw, eps = np.zeros(0), np.zeros((0, 4))
+        else:
+            u_draw = rng.random(k)
+            eps = rng.standard_normal((k, 4))
+        size = np.array([self._camera.width, self._camera.height])
+        table = DetectionTable(*kernels.apply_noise(
+            kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, size, u_draw, eps
+        ))  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
-            table = self._add_false_positives(table, n, nc, rng)
+            table = self._add_false_positives(table, n, self.rig.n_cameras, rng)
         return table
-
-    def _occlusion_free(
-        self, box: np.ndarray, area: np.ndarray, present: np.ndarray, depth: np.ndarray
-    ) -> np.ndarray:
-        """False where nearer boxes of the same camera cover ``occlusion_drop_fraction`` of a
-        box. Works on the present boxes only, grouped by (observer, camera).
-
-        Only pairs of boxes that overlap horizontally can occlude each other: a sweep over
-        the boxes sorted by left edge finds them, so the cost grows with the overlapping pairs,
-        not with the square of the boxes in a camera. Coverage sums are then taken in another
-        order than a dense pairwise sum would; the few boxes whose coverage lies within
-        rounding of the threshold are summed again exactly as the dense sum does (so results
-        do not depend on the order)."""
-        nc = present.shape[1]
-        free = np.ones(present.shape, dtype=bool)
-        ii, cc, mm = np.nonzero(present)
-        p = ii.size
-        if p < 2:
-            return free
-        grp = ii * nc + cc
-        pb = box[ii, cc, mm]
-        pd = depth[ii, mm]
-        a, b = _overlapping_pairs(grp, pb)
-        iw = np.minimum(pb[a, 2], pb[b, 2]) - np.maximum(pb[a, 0], pb[b, 0])
-        ih = np.minimum(pb[a, 3], pb[b, 3]) - np.maximum(pb[a, 1], pb[b, 1])
-        inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
-        # Each pair's overlap counts against the farther box of the two (neither on a tie).
-        a_near, b_near = pd[a] < pd[b], pd[b] < pd[a]
-        occ = a_near | b_near
-        target = np.where(a_near, b, a)[occ]
-        covered = np.bincount(target, weights=inter[occ], minlength=p)
-        limit = self.config.occlusion_drop_fraction * np.maximum(
-            (pb[:, 2] - pb[:, 0]) * (pb[:, 3] - pb[:, 1]), 1e-300)  # fmt: skip
-        # Sums of c non-negative terms in any two orders differ by < 2 c eps of the sum.
-        close = np.nonzero(np.abs(covered - limit) <= 1e-9 * np.maximum(covered, limit))[0]
-        if close.size:
-            covered[close] = _dense_coverage(close, grp, pb, pd)
-        free[ii, cc, mm] = covered < limit
-        return free
 
     def _add_false_positives(
         self, table: DetectionTable, n: int, nc: int, rng: np.random.Generator
@@ -703,95 +372,75 @@ class SyntheticDetector:
         return merged.select(np.argsort(merged.drone, kind="stable"))
 
 
+def _scene_arrays(scene: Scene, kernels):
+    c, f64, i64, flag = np.ascontiguousarray, np.float64, np.int64, np.bool_
+    n = scene.n_observers
+    return kernels.SceneArrays(
+        c(scene.rel_pos, f64).reshape(n, -1, 3), c(scene.size, f64).reshape(n, -1),
+        c(scene.height, f64).reshape(n, -1), c(scene.cls, i64).reshape(n, -1),
+        c(scene.mask, flag).reshape(n, -1), c(scene.gt, i64).reshape(n, -1),
+        c(scene.aspect, f64).reshape(n, -1), c(scene.pillars, f64).reshape(n, -1, 5),
+        c(scene.pillar_mask, flag).reshape(n, -1), c(scene.pillar_gt, i64).reshape(n, -1),
+    )  # fmt: skip
+
+
 # Outline vertices of a cut object. An ellipse's 32-gon lies within 0.5 % of its radius of the
 # ellipse; a pillar's tangent lines need more, where a lens bends them near the border.
-_BODY_OUTLINE = 32
-_LINE_SAMPLES = 28  # per vertical edge of a pillar
-_ARC_SAMPLES = 4  # inner points per rim arc
+BODY_OUTLINE = 32
+LINE_SAMPLES = 28  # per vertical edge of a pillar
+ARC_SAMPLES = 4  # inner points per rim arc
 
 
-def _pillar_outline(pil: np.ndarray) -> np.ndarray:
-    """Silhouette polygons ``(Q, 2 * (_LINE_SAMPLES + _ARC_SAMPLES), 3)`` of pillars
-    ``[x, y, r, z0, z1]`` ``(Q, 5)`` seen from the origin: one vertical tangent line from foot
-    to top, the top rim's visible arc, the other tangent line down, the foot rim's visible
-    arc. Lines are sampled evenly in elevation, where a wide-angle lens bends them most. A
-    rim's near arc bounds the outline on the side away from the eye (seen from below, the
-    top's near arc is highest in the image); seen from beyond a rim's plane, its far arc
-    does."""
-    px, py, r, z0, z1 = (pil[:, k] for k in range(5))
-    d = np.maximum(np.hypot(px, py), 1e-9)
-    cos_g = np.minimum(r / d, 1.0)
-    g = np.arccos(cos_g)  # rim angle of the tangent points from the point nearest the eye
-    tx, ty = -px / d, -py / d  # towards the eye
-    nx, ny = ty, -tx
-    hor = np.sqrt(np.maximum(d * d - r * r, 1e-18))  # eye to either tangent line
-    s = np.linspace(0.0, 1.0, _LINE_SAMPLES)
-    e0, e1 = np.arctan2(z0, hor), np.arctan2(z1, hor)
-    elev = e0[:, None] + s * (e1 - e0)[:, None]
-    # The sample nearest eye level moves onto it: there a lens bends a vertical line furthest
-    # out, which makes the box's side edge.
-    near = np.argmin(np.abs(elev), axis=1)
-    rows = np.arange(len(pil))
-    elev[rows, near] = np.minimum(np.maximum(0.0, e0), e1)
-    z_up = hor[:, None] * np.tan(elev)  # (Q, L) foot to top
-    inner = np.arange(1, _ARC_SAMPLES + 1) / (_ARC_SAMPLES + 1)
-
-    def rim(psi: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Points at rim angles ``psi (Q, S)`` and heights ``z`` (broadcast to it)."""
-        psi = np.broadcast_to(psi, np.broadcast_shapes(psi.shape, z.shape))
-        c, sn = np.cos(psi), np.sin(psi)
-        out = np.empty((*psi.shape, 3))
-        out[..., 0] = px[:, None] + r[:, None] * (c * tx[:, None] + sn * nx[:, None])
-        out[..., 1] = py[:, None] + r[:, None] * (c * ty[:, None] + sn * ny[:, None])
-        out[..., 2] = z
-        return out
-
-    gg = g[:, None]
-    # top arc from +g to -g (near side, through 0; far side, through pi), foot arc back
-    top_psi = np.where((z1 > 0)[:, None], gg - 2 * gg * inner, gg + (2 * np.pi - 2 * gg) * inner)
-    foot_psi = np.where((z0 < 0)[:, None], -gg + 2 * gg * inner,
-                        -gg - (2 * np.pi - 2 * gg) * inner)  # fmt: skip
-    return np.concatenate([rim(gg, z_up), rim(top_psi, z1[:, None]), rim(-gg, z_up[:, ::-1]),
-                           rim(foot_psi, z0[:, None])], axis=1)  # fmt: skip
+def _sample_coefficients(k: int, kernels):
+    """The silhouette samples: ``k`` angles round an ellipsoid's tangent circle; for pillars
+    both vertical edges at the foot, at eye level (where a fisheye lens bends an edge furthest
+    out) and at the top, then the nearest points of foot and top rims (lowest / highest in the
+    image), repeated to ``k``; and the cut outlines' vertices."""
+    phi = np.arange(k) * (2 * np.pi / k)
+    dense = np.arange(BODY_OUTLINE) * (2 * np.pi / BODY_OUTLINE)
+    rep = np.arange(k) % 8
+    across = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 0.0, 0.0])[rep]
+    height = np.array([0.0, 1.0, 2.0, 0.0, 1.0, 2.0, 0.0, 2.0])[rep]
+    towards = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])[rep]
+    return kernels.Shapes(
+        np.cos(phi), np.sin(phi), across, height, towards, np.cos(dense), np.sin(dense),
+        np.linspace(0.0, 1.0, LINE_SAMPLES), np.arange(1, ARC_SAMPLES + 1) / (ARC_SAMPLES + 1),
+    )  # fmt: skip
 
 
-def _overlapping_pairs(grp: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``(a, b)`` of boxes ``[u0, v0, u1, v1]`` ``(p, 4)`` of the same group
-    ``grp`` (sorted ascending) whose horizontal extents may overlap: a superset of those that
-    do, each unordered pair once."""
-    # One sort key for (group, left edge); groups sit farther apart than any box reaches
-    # (2048 px unless a camera is wider), and the search's slack covers the key's rounding.
-    spacing = max(2048.0, float(box[:, 2].max() - box[:, 0].min()) + 1.0)
-    key = grp * spacing + box[:, 0]
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    end = np.searchsorted(skey, grp[order] * spacing + box[order, 2] + 1e-6, side="left")
-    start = np.arange(order.size) + 1
-    cnt = np.maximum(end - start, 0)
-    total = int(cnt.sum())
-    first = np.repeat(np.arange(order.size), cnt)
-    offs = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-    return order[first], order[first + 1 + offs]
-
-
-def _dense_coverage(
-    rows: np.ndarray, grp: np.ndarray, box: np.ndarray, depth: np.ndarray
-) -> np.ndarray:
-    """Coverage of boxes ``rows`` by the nearer boxes of their group, summed over all boxes
-    of the group in their order (padded to the largest group), as a dense pairwise sum."""
-    p = grp.size
-    counts = np.bincount(grp)
-    k = int(counts.max())
-    rank = np.arange(p) - (np.cumsum(counts) - counts)[grp]
-    slot = np.full((counts.size, k), p, dtype=np.int64)
-    slot[grp, rank] = np.arange(p)
-    pb = np.zeros((p + 1, 4))
-    pb[:p] = box
-    pd = np.full(p + 1, np.inf)
-    pd[:p] = depth
-    b, d = pb[slot[grp[rows]]], pd[slot[grp[rows]]]  # (q, k, 4), (q, k)
-    bi, di = box[rows][:, None, :], depth[rows][:, None]
-    iw = np.minimum(bi[..., 2], b[..., 2]) - np.maximum(bi[..., 0], b[..., 0])
-    ih = np.minimum(bi[..., 3], b[..., 3]) - np.maximum(bi[..., 1], b[..., 1])
-    inter = np.maximum(iw, 0.0) * np.maximum(ih, 0.0)
-    return np.sum(np.where(d < di, inter, 0.0), axis=1)
+def _camera_constants(rig: CameraRig, kernels):
+    model: CameraModel = rig.model
+    # Widest azimuth off a camera's axis that still lands in its image (the top and bottom
+    # corners of a fisheye image reach further round than its edge centres).
+    border = np.concatenate([
+        np.stack([np.linspace(0, model.width, 65), np.zeros(65)], -1),
+        np.stack([np.linspace(0, model.width, 65), np.full(65, model.height)], -1),
+        np.stack([np.zeros(49), np.linspace(0, model.height, 49)], -1),
+        np.stack([np.full(49, model.width), np.linspace(0, model.height, 49)], -1),
+    ])  # fmt: skip
+    rays = model.unproject(border, clip=True)
+    max_azimuth = float(np.nanmax(np.abs(np.arctan2(rays[:, 0], rays[:, 2]))))
+    # Top border as tan(elevation) against azimuth: clips vertical pillar lines to the part in
+    # view. Where the image corner has a ray (fisheye: equidistant), the corners reach further
+    # round than the side borders at eye level (71.5 deg against 60 deg for the default lens),
+    # and a line beyond the side border is still seen near the corners: the table runs out to
+    # the corner. Otherwise (pinhole: the same 60 deg; sine: dead corners) it stops at the
+    # half field of view.
+    half_h = np.arctan2(*model.unproject(np.array([model.width, model.cy]))[[0, 2]])
+    top = model.unproject(np.stack([np.linspace(model.cx, model.width, 129),
+                                    np.zeros(129)], -1), clip=True)  # fmt: skip
+    top_az = np.arctan2(top[:, 0], top[:, 2])
+    top_tan = -top[:, 1] / np.hypot(top[:, 0], top[:, 2])
+    corner_ray = bool(np.isfinite(model.unproject(np.array([model.width, 0.0]))).all())
+    if corner_ray:
+        keep = np.cumprod(np.r_[True, np.diff(top_az) > 1e-12]).astype(bool)
+    else:
+        keep = top_az <= half_h + 1e-9
+    limit = float(THETA_LIMIT["pinhole"])
+    return kernels.Camera(
+        kernels.LENS_CODES[model.kind], model.fx, model.fy, model.cx, model.cy,
+        float(model.width), float(model.height), limit, float(np.cos(limit) ** 2), max_azimuth,
+        corner_ray, np.ascontiguousarray(np.swapaxes(rig.body_to_cam, -1, -2), dtype=float),
+        np.deg2rad(np.asarray(rig.mount_deg, dtype=float)), np.ascontiguousarray(top_az[keep]),
+        np.ascontiguousarray(top_tan[keep]),
+    )  # fmt: skip

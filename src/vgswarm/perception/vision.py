@@ -94,7 +94,7 @@ class VisionSensor:
                 else RangingModel.default(c.camera_model)
             )
         self.ranging = ranging
-        self.detector = SyntheticDetector(self.rig, c.detector, self.kernels, self.threads)
+        self.detector = SyntheticDetector(self.rig, c.detector, self.threads)
         self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure,
                              c.detector.shapes)  # fmt: skip
         self.map = LocalMap(self.rig, self.ranger, c.local_map, self.kernels, self.threads)
@@ -130,7 +130,7 @@ class VisionSensor:
                 f"VisionSensor was reset for {self.n_captors} captors but the world has "
                 f"{world.n_captors}; call reset(n_captors, rng) first"
             )
-        scene = scene_from_world(world, None, self.config.detector.shapes, self.kernels)
+        scene = scene_from_world(world, None, self.config.detector.shapes, self.detector.reach)
         return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s)
 
     def sense_scene(
