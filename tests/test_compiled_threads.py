@@ -128,7 +128,7 @@ def test_detector_threads_give_the_same_table_on_crowded_scenes(lens, monkeypatc
 
     _small_blocks(monkeypatch)
     rig = CameraRig(CameraModel(lens))
-    one, three = (SyntheticDetector(rig, kernels="compiled", threads=t) for t in (1, 3))
+    one, three = (SyntheticDetector(rig, threads=t) for t in (1, 3))
     rng = np.random.default_rng(5)
     n_cut = 0
     for k in range(6):

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from test_perception_synthetic import ALT, exact, make_world
-from vgswarm.perception.border import visible_outline_box
 from vgswarm.perception.camera import CameraModel, CameraRig
 from vgswarm.perception.ranging import Ranger, RangingModel
 from vgswarm.perception.render import RenderScene, object_boxes
@@ -16,6 +15,26 @@ W, H = 640.0, 480.0
 
 def square(u0: float, v0: float, u1: float, v1: float) -> np.ndarray:
     return np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]], float)
+
+
+def visible_outline_box(outlines: np.ndarray, w: float, h: float, corners_seen: bool = True):
+    """The kernel on each of ``outlines (P, K, 2)``: boxes ``(P, 4)`` and whether any part of
+    each is in view."""
+    from vgswarm.compiled.detector import visible_outline_box as kernel
+
+    box = np.zeros((len(outlines), 4))
+    inside = [kernel(np.ascontiguousarray(o, dtype=float), len(o), w, h, corners_seen, box[k])
+              for k, o in enumerate(outlines)]  # fmt: skip
+    return box, np.array(inside)
+
+
+def detected_box(table, camera: int, cls_obstacle: bool, gt: int) -> np.ndarray:
+    """Edges ``[u0, v0, u1, v1]`` of the one detection of ``gt`` in ``camera``."""
+    sel = (table.camera == camera) & (table.gt == gt) & ((table.cls == CLASS_OBSTACLE)
+                                                         == cls_obstacle)  # fmt: skip
+    assert sel.sum() == 1
+    b = table.box[sel][0]
+    return np.concatenate([b[:2] - b[2:] / 2, b[:2] + b[2:] / 2])
 
 
 def test_visible_outline_box_cases() -> None:
@@ -72,10 +91,7 @@ def test_cut_drone_box_bounds_its_pixels(azimuth_deg: float, dist: float) -> Non
     rel = np.array([dist * np.sin(a), dist * np.cos(a), -0.15])
     world = make_world([(rel[0], rel[1], ALT + rel[2], 1)])
     det = exact()
-    scene = scene_from_world(world, [0])
-    geo = det.exact_boxes(scene)
-    assert geo["exists"][0, 0, 1]
-    box = geo["clipped"][0, 0, 1]
+    box = detected_box(det.detect(scene_from_world(world, [0])), 0, False, 1)
     semi = np.array([0.45, 0.45, 0.45 * BodyShapes().target_height_ratio])
     truth = pixels_box(ellipsoid_pixels(det.rig, 0, rel, semi))
     np.testing.assert_allclose(box, truth, atol=1.5)
@@ -95,13 +111,12 @@ def test_cut_pillar_box_bounds_its_pixels(
     # renderer's labels cast the rays of every pixel of the box at the cylinder: an
     # independent reference.
     world = make_world([(0.0, 30.0, ALT, 1)], [(x, y, radius, height)])
-    scene = scene_from_world(world, [0])
-    geo = exact().exact_boxes(scene)
+    table = exact().detect(scene_from_world(world, [0]))
     rig = CameraRig(CameraModel("equidistant"))
     lab = object_boxes(rig, RenderScene.from_world(world), 0)
     sel = (lab["cls"] == CLASS_OBSTACLE) & (lab["camera"] == cam)
     assert sel.sum() == 1 and lab["truncated"][sel][0]
-    box = geo["clipped"][0, cam, scene.rel_pos.shape[1]]
+    box = detected_box(table, cam, True, 0)
     assert box[0] == 0.0 or box[2] == W
     np.testing.assert_allclose(box, lab["box"][sel][0], atol=1.5)
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from reference.detector import DetectorReference
 from vgswarm.perception.camera import CameraModel, CameraRig
 from vgswarm.perception.synthetic import (
     CLASS_CAPTOR,
@@ -139,7 +140,7 @@ def test_none_preset_gives_exact_boxes_and_noise_is_deterministic() -> None:
                        [(4.0, 4.0, 0.4, 6.0)])  # fmt: skip
     scene = scene_from_world(world)
     det = exact()
-    geo = det.exact_boxes(scene)
+    geo = DetectorReference(det.rig, det.config).exact_boxes(scene)
     table = det.detect(scene)
     edges = np.concatenate([table.box[:, :2] - table.box[:, 2:] / 2,
                             table.box[:, :2] + table.box[:, 2:] / 2], axis=1)  # fmt: skip
@@ -232,7 +233,8 @@ def occlusion_cases(grid: bool):
 
 @pytest.mark.parametrize("grid", [False, True])
 def test_occlusion_sweep_matches_all_pairs(grid: bool) -> None:
-    det = SyntheticDetector(CameraRig(), DetectorConfig())
+    from test_compiled_detector import listed_occlusion_free
+
     for box, present, depth in occlusion_cases(grid):
-        got = det._occlusion_free(box, None, present, depth)
+        got = listed_occlusion_free(box, present, depth, 0.5)
         assert np.array_equal(got, _dense_occlusion_free(box, present, depth, 0.5))

@@ -183,10 +183,10 @@ def _near_bodies(pos, o, radius, grid, out):
     returns their count."""
     x0, y0, nx, ny, cell, start, order = grid
     r = radius * (1 + 1e-9) + 1e-9
-    gx0 = max(int(math.floor((pos[o, 0] - r - x0) / cell)), 0)
-    gx1 = min(int(math.floor((pos[o, 0] + r - x0) / cell)), nx - 1)
-    gy0 = max(int(math.floor((pos[o, 1] - r - y0) / cell)), 0)
-    gy1 = min(int(math.floor((pos[o, 1] + r - y0) / cell)), ny - 1)
+    gx0 = max(math.floor((pos[o, 0] - r - x0) / cell), 0)
+    gx1 = min(math.floor((pos[o, 0] + r - x0) / cell), nx - 1)
+    gy0 = max(math.floor((pos[o, 1] - r - y0) / cell), 0)
+    gy1 = min(math.floor((pos[o, 1] + r - y0) / cell), ny - 1)
     k = 0
     for gx in range(gx0, gx1 + 1):
         for gy in range(gy0, gy1 + 1):
@@ -239,7 +239,7 @@ def scene_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, reac
     captor height ratios). With a finite ``reach`` (:class:`Limits`) a row lists only the
     bodies :func:`reach_test` keeps, found through a grid of cells as large as the largest
     reach, and is padded to the longest row; the detector finds the same boxes in it."""
-    n, b, p = observers.shape[0], pos.shape[0], obstacles.shape[0]
+    n, b = observers.shape[0], pos.shape[0]
     radius = np.empty(b)
     largest = 0.0
     for j in range(b):
@@ -787,7 +787,9 @@ def keep_boxes(s, lo, hi, cam, shapes, limits):
     raw, clipped = np.empty((k, 5)), np.empty((k, 4))
     present, group = np.empty(k, dtype=np.bool_), np.empty(k, dtype=np.int64)
     box = np.empty(5)
-    longest = max(shapes.outline_cos.shape[0], 2 * (shapes.line_s.shape[0] + shapes.arc_in.shape[0]))
+    longest = max(
+        shapes.outline_cos.shape[0], 2 * (shapes.line_s.shape[0] + shapes.arc_in.shape[0])
+    )
     scratch = (np.empty((longest, 2)), np.empty(shapes.line_s.shape[0]))
     for j in range(k):
         i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
@@ -823,9 +825,7 @@ def miss_probability(bw, bh, noise):
     """A floor, rising as a logistic of the box's geometric-mean side."""
     if noise.miss_half_px > 0:
         z = (noise.miss_half_px - math.sqrt(bw * bh)) / noise.miss_width_px
-        return noise.miss_floor + (1 - noise.miss_floor) / (
-            1 + math.exp(-min(max(z, -50.0), 50.0))
-        )
+        return noise.miss_floor + (1 - noise.miss_floor) / (1 + math.exp(-min(max(z, -50.0), 50.0)))
     return noise.miss_floor
 
 

@@ -325,7 +325,7 @@ class SyntheticDetector:
         blocks = row_blocks(n, self.threads, kernels.MIN_OBSERVERS_PER_THREAD)
         jobs = [(arrays, lo, hi, self._camera, self._shapes, limits) for lo, hi in blocks]
         parts = self._runner.map(kernels.keep_boxes, jobs)
-        kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts)))
+        kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts, strict=True)))
         k = kept[0].shape[0]
         if exact or not k:
             u_draw, eps = np.zeros(0), np.zeros((0, 4))
