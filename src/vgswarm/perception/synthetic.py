@@ -5,7 +5,7 @@ of the four cameras: drones are ellipsoids (width ``size``, height ``size * heig
 ellipsoid's outline does not change with the drone's yaw, as a quadcopter's roughly does not),
 pillars are vertical cylinders from the ground to their top. The box is the bounding box of the
 projected samples, clipped at the image border; a box the border cuts is then trimmed to the part
-of the object in view (a dense outline clipped to the image, :mod:`vgswarm.perception.border`),
+of the object in view (a dense outline clipped to the image),
 as a real detector's box is. All samples are points of the solid, so the box never exceeds the
 exact one; the samples sit on the silhouette's horizontal and vertical
 extremes (ellipsoid: tangent points; pillar: both vertical edges at foot, eye level and top,
@@ -276,6 +276,9 @@ class SyntheticDetector:
         self.config = config or DetectorConfig()
         self._camera = _camera_constants(self.rig, kernels)
         self._shapes = _sample_coefficients(self.config.silhouette_samples, kernels)
+        model = self.rig.model
+        corner = math.hypot(model.cx / model.fx, model.cy / model.fy)
+        self._lens_scale = min(model.fx, model.fy) * extended_lens_scale(model, corner, _SPREAD)
         self._config_seen: DetectorConfig | None = None
 
     @property
@@ -289,13 +292,7 @@ class SyntheticDetector:
         moves a pixel by at most ``L`` times the angle between two rays
         (:func:`~vgswarm.perception.camera.extended_lens_scale`). The box side is then at most
         ``2 L asin(r / d)``."""
-        model = self.rig.model
-        corner = math.hypot(model.cx / model.fx, model.cy / model.fy)
-        spread = 0.1  # the most angle 2 asin(r / d) covers beyond the reach found below
-        scale = min(model.fx, model.fy) * extended_lens_scale(model, corner, spread) * 1.01
-        if not math.isfinite(scale):
-            return math.inf
-        return 1.0 / math.sin(min(self.config.noise.min_box_px / (2 * scale), spread / 2))
+        return self._limits()[0].reach
 
     def _limits(self):
         """The configuration's constants for the kernels (looked up again after a change)."""
@@ -303,8 +300,13 @@ class SyntheticDetector:
         if config is not self._config_seen:
             noise = config.noise
             self._config_seen = config
+            # A margin far above the rounding of the projections.
+            scale = self._lens_scale * 1.01
+            reach = math.inf
+            if math.isfinite(scale):
+                reach = 1.0 / math.sin(min(noise.min_box_px / (2 * scale), _SPREAD / 2))
             self._limit_args = self._kernels.Limits(
-                float(noise.min_box_px), float(config.occlusion_drop_fraction), self.reach
+                float(noise.min_box_px), float(config.occlusion_drop_fraction), reach
             )
             self._noise_args = self._kernels.Noise(
                 float(noise.edge_sigma_px), float(noise.edge_sigma_frac),
@@ -370,6 +372,10 @@ class SyntheticDetector:
             np.concatenate([table.gt, fp.gt]),
         )
         return merged.select(np.argsort(merged.drone, kind="stable"))
+
+
+# The most angle 2 asin(r / d) covers beyond the reach (SyntheticDetector.reach).
+_SPREAD = 0.1
 
 
 def _scene_arrays(scene: Scene, kernels):
