@@ -380,13 +380,10 @@ _SPREAD = 0.1
 
 def _scene_arrays(scene: Scene, kernels):
     c, f64, i64, flag = np.ascontiguousarray, np.float64, np.int64, np.bool_
-    n = scene.n_observers
     return kernels.SceneArrays(
-        c(scene.rel_pos, f64).reshape(n, -1, 3), c(scene.size, f64).reshape(n, -1),
-        c(scene.height, f64).reshape(n, -1), c(scene.cls, i64).reshape(n, -1),
-        c(scene.mask, flag).reshape(n, -1), c(scene.gt, i64).reshape(n, -1),
-        c(scene.aspect, f64).reshape(n, -1), c(scene.pillars, f64).reshape(n, -1, 5),
-        c(scene.pillar_mask, flag).reshape(n, -1), c(scene.pillar_gt, i64).reshape(n, -1),
+        c(scene.rel_pos, f64), c(scene.size, f64), c(scene.height, f64), c(scene.cls, i64),
+        c(scene.mask, flag), c(scene.gt, i64), c(scene.aspect, f64), c(scene.pillars, f64),
+        c(scene.pillar_mask, flag), c(scene.pillar_gt, i64),
     )  # fmt: skip
 
 
