@@ -13,7 +13,7 @@ The steps, in the order a tick runs them (paper IV-A, the detector's boxes):
 6. :func:`apply_noise` - jitter, view bias and misses on the kept boxes (the random numbers come
    from NumPy, in the order the detector draws them).
 
-Parameters travel as named tuples: :class:`Camera` (lens and rig), :class:`Shapes` (the sample
+Parameters travel as named tuples: :class:`Lens` and :class:`Rig`, :class:`Shapes` (the sample
 coefficients of the silhouettes and outlines), :class:`SceneArrays` (one scene) and
 :class:`Limits`. Boxes are edges ``[u0, v0, u1, v1]`` in camera pixels.
 """
@@ -37,11 +37,10 @@ LENS_CODES: dict[str, int] = {"equidistant": 0, "pinhole": 1, "sine": 2}
 SLID_UP, SLID_DOWN, BEYOND_TABLE = 1, 2, 4
 
 
-class Camera(NamedTuple):
-    """Lens and rig constants. ``rot[c]`` takes body-frame points to camera ``c``'s frame as
-    ``p @ rot[c]``; ``top_az``, ``top_tan``: the top border as tan(elevation) against azimuth."""
+class Lens(NamedTuple):
+    """The camera model (scalars only: the kernels pass it to every projection)."""
 
-    lens: int
+    kind: int
     fx: float
     fy: float
     cx: float
@@ -52,8 +51,15 @@ class Camera(NamedTuple):
     pinhole_cos2: float
     max_azimuth: float  # widest azimuth off a camera's axis that lands in its image
     corner_ray: bool  # whether the image corners see a ray
+
+
+class Rig(NamedTuple):
+    """``rot[c]`` takes body-frame points to camera ``c``'s frame as ``p @ rot[c]``; ``mount``:
+    the cameras' azimuths; ``top_az``, ``top_tan``: the top border as tan(elevation) against
+    azimuth."""
+
     rot: np.ndarray  # (C, 3, 3)
-    mount: np.ndarray  # (C,) camera azimuths
+    mount: np.ndarray  # (C,)
     top_az: np.ndarray
     top_tan: np.ndarray
 
@@ -252,25 +258,31 @@ def scene_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, reac
         grid = _body_cells(pos, max(largest, 1e-3))
         if grid.nx * grid.ny > 4 * b + 16:  # few bodies spread wide: coarser cells
             grid = _body_cells(pos, grid.cell * math.sqrt(grid.nx * grid.ny / (4 * b + 16)))
-    rows = np.empty((n, b), dtype=np.int64)
-    count = np.empty(n, dtype=np.int64)
+    near = np.empty(b, dtype=np.int64)
+    rows = np.empty(4 * b + 16, dtype=np.int64)  # row i: rows[start[i]:start[i + 1]]
+    start = np.zeros(n + 1, dtype=np.int64)
     for i in range(n):
         o = observers[i] + b if observers[i] < 0 else observers[i]
         if o < 0 or o >= b:
             raise IndexError("observer index out of range")
         cy, sy = math.cos(yaw[o]), math.sin(yaw[o])
         far = _farthest_pillar(pos, o, cy, sy, obstacles)
-        count[i] = _listed_bodies(pos, o, cy, sy, radius, visible, reach, far, grid, largest,
-                                  rows[i])  # fmt: skip
-    return _fill_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, rows, count)
+        k = _listed_bodies(pos, o, cy, sy, radius, visible, reach, far, grid, largest, near)
+        if start[i] + k > rows.shape[0]:
+            grown = np.empty(2 * (start[i] + k), dtype=np.int64)
+            grown[: start[i]] = rows[: start[i]]
+            rows = grown
+        rows[start[i] : start[i] + k] = near[:k]
+        start[i + 1] = start[i] + k
+    return _fill_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, rows, start)
 
 
 @jit
-def _fill_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, rows, count):
+def _fill_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, rows, start):
     n, b, p = observers.shape[0], pos.shape[0], obstacles.shape[0]
     width = 0
     for i in range(n):
-        width = max(width, count[i])
+        width = max(width, start[i + 1] - start[i])
     s = SceneArrays(
         np.zeros((n, width, 3)), np.zeros((n, width)), np.zeros((n, width)),
         np.zeros((n, width), dtype=np.int64), np.zeros((n, width), dtype=np.bool_),
@@ -282,8 +294,8 @@ def _fill_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, rows
         o = observers[i] + b if observers[i] < 0 else observers[i]
         cy, sy = math.cos(yaw[o]), math.sin(yaw[o])
         ox, oy, oz = pos[o, 0], pos[o, 1], pos[o, 2]
-        for t in range(count[i]):
-            j = rows[i, t]
+        for t in range(start[i + 1] - start[i]):
+            j = rows[start[i] + t]
             wx, wy, wz = pos[j, 0] - ox, pos[j, 1] - oy, pos[j, 2] - oz
             s.rel_pos[i, t, 0], s.rel_pos[i, t, 1] = _to_body(wx, wy, cy, sy)
             s.rel_pos[i, t, 2] = wz
@@ -325,54 +337,73 @@ def _azimuth_offset(off):
 
 
 @jit
-def _object_extent(s, i, mo):
+def body_extent(body):
     """Depth, angular half-width seen from the centre, bearing (clockwise from the nose) and
-    whether the camera is outside the solid, of object ``mo`` (bodies, then pillars)."""
-    nb = s.rel_pos.shape[1]
-    if mo < nb:
-        cx, cy, cz = s.rel_pos[i, mo, 0], s.rel_pos[i, mo, 1], s.rel_pos[i, mo, 2]
-        sa = max(s.size[i, mo] * 0.5, 1e-6)
-        sb = max(s.height[i, mo] * 0.5, 1e-6)
-        qx, qy, qz = -cx / sa, -cy / sa, -cz / sb
-        outside = qx * qx + qy * qy + qz * qz > 1.0 + 1e-9
-        dist = math.sqrt(cx * cx + cy * cy + cz * cz)
-        half = math.asin(min(s.size[i, mo] * 0.5 / max(dist, 1e-9), 1.0))
-        return dist, half, math.atan2(cx, cy), outside
-    px, py, r = s.pillars[i, mo - nb, 0], s.pillars[i, mo - nb, 1], s.pillars[i, mo - nb, 2]
-    d = max(math.sqrt(px * px + py * py), 1e-9)
-    outside = d > r * (1 + 1e-9) and s.pillars[i, mo - nb, 4] > s.pillars[i, mo - nb, 3]
-    half = math.asin(min(r / d, 1.0))
-    return math.hypot(px, py) - r, half, math.atan2(px, py), outside
+    whether the camera is outside the solid, of body ``(x, y, z, size, height)``."""
+    cx, cy, cz, size, height = body
+    sa, sb = max(size * 0.5, 1e-6), max(height * 0.5, 1e-6)
+    qx, qy, qz = -cx / sa, -cy / sa, -cz / sb
+    outside = qx * qx + qy * qy + qz * qz > 1.0 + 1e-9
+    dist = math.sqrt(cx * cx + cy * cy + cz * cz)
+    half = math.asin(min(size * 0.5 / max(dist, 1e-9), 1.0))
+    return dist, half, math.atan2(cx, cy), outside
 
 
 @jit
-def list_candidates(s, lo, hi, cam, limits):
+def pillar_extent(pil):
+    """:func:`body_extent` of pillar ``(x, y, radius, z_bottom, z_top)`` (depth: to its
+    surface)."""
+    px, py, r, z0, z1 = pil
+    d = max(math.sqrt(px * px + py * py), 1e-9)
+    half = math.asin(min(r / d, 1.0))
+    return math.hypot(px, py) - r, half, math.atan2(px, py), d > r * (1 + 1e-9) and z1 > z0
+
+
+@jit
+def _body(s, i, b):
+    return (s.rel_pos[i, b, 0], s.rel_pos[i, b, 1], s.rel_pos[i, b, 2], s.size[i, b],
+            s.height[i, b])  # fmt: skip
+
+
+@jit
+def _pillar(s, i, p):
+    return (s.pillars[i, p, 0], s.pillars[i, p, 1], s.pillars[i, p, 2], s.pillars[i, p, 3],
+            s.pillars[i, p, 4])  # fmt: skip
+
+
+@jit
+def list_candidates(s, lo, hi, lens, mount, reach):
     """The (observer, camera, object) triples of observers ``lo..hi-1`` whose object exists,
     may lie in that camera's view and passes :func:`reach_test`, in that order; and each
     one's depth. Returns ``(cand (k, 3), depth (k,))``."""
-    nb, m, nc = s.rel_pos.shape[1], s.rel_pos.shape[1] + s.pillars.shape[1], cam.rot.shape[0]
+    nb, m, nc = s.rel_pos.shape[1], s.rel_pos.shape[1] + s.pillars.shape[1], mount.shape[0]
     cand = np.empty(((hi - lo) * nc * m, 3), dtype=np.int64)
     depth = np.empty((hi - lo) * nc * m)
-    dist, half, bearing = np.empty(m), np.empty(m), np.empty(m)
+    dist, half, bearing, radius = np.empty(m), np.empty(m), np.empty(m), np.zeros(m)
     exists = np.empty(m, dtype=np.bool_)
     k = 0
     for i in range(lo, hi):
         farthest = -np.inf
         for mo in range(m):
-            dist[mo], half[mo], bearing[mo], outside = _object_extent(s, i, mo)
-            exists[mo] = outside and (s.mask[i, mo] if mo < nb else s.pillar_mask[i, mo - nb])
-            if exists[mo] and (mo >= nb or dist[mo] <= _radius(s, i, mo) * limits.reach):
-                farthest = max(farthest, dist[mo])
+            if mo < nb:
+                dist[mo], half[mo], bearing[mo], outside = body_extent(_body(s, i, mo))
+                radius[mo] = bounding_radius(s.size[i, mo], s.height[i, mo])
+                exists[mo] = outside and s.mask[i, mo]
+                if exists[mo] and dist[mo] <= radius[mo] * reach:
+                    farthest = max(farthest, dist[mo])
+            else:
+                dist[mo], half[mo], bearing[mo], outside = pillar_extent(_pillar(s, i, mo - nb))
+                exists[mo] = outside and s.pillar_mask[i, mo - nb]
+                if exists[mo]:
+                    farthest = max(farthest, dist[mo])
         for c in range(nc):
             for mo in range(m):
                 if not exists[mo]:
                     continue
-                if mo < nb and not reach_test(dist[mo], _radius(s, i, mo), limits.reach,
-                                              farthest):  # fmt: skip
+                if mo < nb and not reach_test(dist[mo], radius[mo], reach, farthest):
                     continue
-                if not _azimuth_offset(bearing[mo] - cam.mount[c]) <= (
-                    cam.max_azimuth + half[mo] + 0.02
-                ):
+                off = _azimuth_offset(bearing[mo] - mount[c])
+                if not off <= lens.max_azimuth + half[mo] + 0.02:
                     continue
                 cand[k, 0], cand[k, 1], cand[k, 2] = i, c, mo
                 depth[k] = dist[mo]
@@ -380,23 +411,18 @@ def list_candidates(s, lo, hi, cam, limits):
     return cand[:k], depth[:k]
 
 
-@jit
-def _radius(s, i, b):
-    return bounding_radius(s.size[i, b], s.height[i, b])
-
-
 # -- 3. silhouettes through the lens --------------------------------------------------------
 @jit
-def lens_projection(x, y, z, cam):
+def lens_projection(x, y, z, lens):
     """Pixel of camera-frame ray ``(x, y, z)`` under the extended projection
     (CameraModel.project_extended): out-of-view rays land outside the image."""
     rxy = math.sqrt(x * x + y * y)
     theta = math.atan2(rxy, z)
-    if cam.lens == 0:
+    if lens.kind == 0:
         rho = theta
-    elif cam.lens == 1:
-        t_in = min(theta, cam.pinhole_limit)
-        rho = math.tan(t_in) + (theta - t_in) / cam.pinhole_cos2
+    elif lens.kind == 1:
+        t_in = min(theta, lens.pinhole_limit)
+        rho = math.tan(t_in) + (theta - t_in) / lens.pinhole_cos2
     else:
         half_pi = math.pi / 2
         rho = math.sin(min(theta, half_pi)) + max(theta - half_pi, 0.0)
@@ -405,7 +431,7 @@ def lens_projection(x, y, z, cam):
         x = 1.0
         rxy = 1.0
     scale = rho / max(rxy, 1e-300)
-    return cam.cx + cam.fx * scale * x, cam.cy + cam.fy * scale * y
+    return lens.cx + lens.fx * scale * x, lens.cy + lens.fy * scale * y
 
 
 @jit
@@ -419,10 +445,12 @@ def _rotate(px, py, pz, rot, c):
 
 
 @jit
-def ellipsoid_silhouette(cx, cy, cz, size, height):
-    """The circle of tangent points an ellipsoid (width ``size``, height ``height``) shows the
-    camera at the origin, as ``o + cos(phi) e1 + sin(phi) e2``: ``(o, e1, e2)``, with ``e1``
-    horizontal (phi = 0, pi/2, pi, 3 pi/2 are the box extremes seen at eye level)."""
+def ellipsoid_silhouette(body):
+    """The circle of tangent points that body ``(x, y, z, size, height)``, an ellipsoid of
+    width ``size`` and height ``height``, shows the camera at the origin, as ``o + cos(phi) e1
+    + sin(phi) e2``: ``(o, e1, e2)``, with ``e1`` horizontal (phi = 0, pi/2, pi, 3 pi/2 are
+    the box extremes seen at eye level)."""
+    cx, cy, cz, size, height = body
     sa, sb = max(size * 0.5, 1e-6), max(height * 0.5, 1e-6)
     # In coordinates where the ellipsoid is the unit sphere, the silhouette seen from q0 is
     # the circle of tangent points t with |t| = 1 and t . q0 = 1.
@@ -446,26 +474,32 @@ def ellipsoid_silhouette(cx, cy, cz, size, height):
 
 
 @jit
-def _grow(box, u, v, cam):
+def _circle_pixel(circle, cs, sn, rot, c, lens):
+    """Pixel of the point at ``cs, sn = cos, sin phi`` of silhouette ``circle``."""
+    o, e1, e2 = circle
+    x, y, z = _rotate(o[0] + cs * e1[0] + sn * e2[0], o[1] + cs * e1[1] + sn * e2[1],
+                      o[2] + cs * e1[2] + sn * e2[2], rot, c)  # fmt: skip
+    return lens_projection(x, y, z, lens)
+
+
+@jit
+def _grow(box, u, v, lens):
     """``box`` ``[u0, v0, u1, v1, inside]`` grown by pixel ``(u, v)``."""
     box[0], box[1] = min(box[0], u), min(box[1], v)
     box[2], box[3] = max(box[2], u), max(box[3], v)
-    if u >= 0 and u <= cam.width and v >= 0 and v <= cam.height:
+    if u >= 0 and u <= lens.width and v >= 0 and v <= lens.height:
         box[4] = 1.0
 
 
 @jit
-def body_silhouette_box(s, i, c, b, cam, shapes, box):
-    """The box of body ``b``'s silhouette samples in camera ``c`` into ``box[:5]``."""
-    o, e1, e2 = ellipsoid_silhouette(s.rel_pos[i, b, 0], s.rel_pos[i, b, 1], s.rel_pos[i, b, 2],
-                                     s.size[i, b], s.height[i, b])  # fmt: skip
+def body_silhouette_box(body, c, rot, cos, sin, lens, box):
+    """The box of ``body``'s silhouette samples at angles ``cos, sin`` in camera ``c`` into
+    ``box[:5]`` (``[u0, v0, u1, v1, any sample inside the image]``)."""
+    circle = ellipsoid_silhouette(body)
     box[0], box[1], box[2], box[3], box[4] = np.inf, np.inf, -np.inf, -np.inf, 0.0
-    for q in range(shapes.ellipse_cos.shape[0]):
-        cs, sn = shapes.ellipse_cos[q], shapes.ellipse_sin[q]
-        x, y, z = _rotate(o[0] + cs * e1[0] + sn * e2[0], o[1] + cs * e1[1] + sn * e2[1],
-                          o[2] + cs * e1[2] + sn * e2[2], cam.rot, c)  # fmt: skip
-        u, v = lens_projection(x, y, z, cam)
-        _grow(box, u, v, cam)
+    for q in range(cos.shape[0]):
+        u, v = _circle_pixel(circle, cos[q], sin[q], rot, c, lens)
+        _grow(box, u, v, lens)
 
 
 @jit
@@ -495,23 +529,44 @@ def _interp(x, xp, fp):
 
 
 @jit
-def slide_into_view(x, y, z, cam):
+def slide_into_view(x, y, z, top_az, top_tan, corner_ray):
     """A pillar sample slid along its vertical line into the camera's vertical field (so that
     the box bounds the part in view): its new ``y`` and flags (``SLID_*``)."""
     az = abs(math.atan2(x, z))
-    lim = math.hypot(x, z) * _interp(az, cam.top_az, cam.top_tan)
-    if az <= cam.top_az[cam.top_az.shape[0] - 1]:
+    lim = math.hypot(x, z) * _interp(az, top_az, top_tan)
+    if az <= top_az[top_az.shape[0] - 1]:
         flag = (SLID_UP if y < -lim else 0) | (SLID_DOWN if y > lim else 0)
         return min(max(y, -lim), lim), flag
-    return y, BEYOND_TABLE if cam.corner_ray else 0
+    return y, BEYOND_TABLE if corner_ray else 0
 
 
 @jit
-def pillar_silhouette_box(s, i, c, p, cam, shapes, box):
-    """The box of pillar ``p``'s samples (both vertical edges at foot, eye level and top, the
-    nearest points of foot and top rims) in camera ``c`` into ``box[:5]``."""
-    px, py, r = s.pillars[i, p, 0], s.pillars[i, p, 1], s.pillars[i, p, 2]
-    z0, z1 = s.pillars[i, p, 3], s.pillars[i, p, 4]
+def _pillar_pixel(x, y, z, top_az, top_tan, lens):
+    """Pixel of pillar sample ``(x, y, z)`` (camera frame), slid into view."""
+    y, flag = slide_into_view(x, y, z, top_az, top_tan, lens.corner_ray)
+    u, v = lens_projection(x, y, z, lens)
+    # A sample slid to the border lies on it: snap it there exactly, so that the edge counts
+    # as cut (the interpolated border leaves it a hair inside).
+    if flag & SLID_UP:
+        v = 0.0
+    if flag & SLID_DOWN:
+        v = lens.height
+    # A line beyond the corner's azimuth that a fisheye bends back over the image above or
+    # below it is out of view there: it bounds the box only as far as that side.
+    if flag & BEYOND_TABLE and (v < 0.0 or v > lens.height):
+        if x > 0:
+            u = max(u, lens.width)
+        elif x < 0:
+            u = min(u, 0.0)
+    return u, v
+
+
+@jit
+def pillar_silhouette_box(pil, c, rig, across, height_code, towards, lens, box):
+    """The box of pillar ``pil``'s samples (both vertical edges at foot, eye level and top,
+    the nearest points of foot and top rims; coefficients on across, height, towards the
+    camera) in camera ``c`` into ``box[:5]``."""
+    px, py, r, z0, z1 = pil
     d = max(math.sqrt(px * px + py * py), 1e-9)
     cos_g = min(r / d, 1.0)
     sin_g = math.sqrt(1.0 - cos_g * cos_g)
@@ -521,86 +576,79 @@ def pillar_silhouette_box(s, i, c, p, cam, shapes, box):
     wx, wy = r * (1 - cos_g) * tx, r * (1 - cos_g) * ty
     heights = (z0, min(max(0.0, z0), z1), z1)
     box[0], box[1], box[2], box[3], box[4] = np.inf, np.inf, -np.inf, -np.inf, 0.0
-    for q in range(shapes.pillar_across.shape[0]):
-        ca, cc = shapes.pillar_across[q], shapes.pillar_towards[q]
+    for q in range(across.shape[0]):
+        ca, cc = across[q], towards[q]
         x, y, z = _rotate(ox + ca * ax + cc * wx, oy + ca * ay + cc * wy,
-                          heights[int(shapes.pillar_height[q])], cam.rot, c)  # fmt: skip
-        y, flag = slide_into_view(x, y, z, cam)
-        u, v = lens_projection(x, y, z, cam)
-        # A sample slid to the border lies on it: snap it there exactly, so that the edge
-        # counts as cut (the interpolated border leaves it a hair inside).
-        if flag & SLID_UP:
-            v = 0.0
-        if flag & SLID_DOWN:
-            v = cam.height
-        # A line beyond the corner's azimuth that a fisheye bends back over the image above
-        # or below it is out of view there: it bounds the box only as far as that side.
-        if flag & BEYOND_TABLE and (v < 0.0 or v > cam.height):
-            if x > 0:
-                u = max(u, cam.width)
-            elif x < 0:
-                u = min(u, 0.0)
-        _grow(box, u, v, cam)
+                          heights[int(height_code[q])], rig.rot, c)  # fmt: skip
+        u, v = _pillar_pixel(x, y, z, rig.top_az, rig.top_tan, lens)
+        _grow(box, u, v, lens)
 
 
 # -- 4. border trimming ----------------------------------------------------------------------
 @jit
-def body_outline(s, i, c, b, cam, shapes, pix):
-    """Pixels of body ``b``'s dense silhouette polygon in camera ``c`` into ``pix``; returns
-    their count."""
-    o, e1, e2 = ellipsoid_silhouette(s.rel_pos[i, b, 0], s.rel_pos[i, b, 1], s.rel_pos[i, b, 2],
-                                     s.size[i, b], s.height[i, b])  # fmt: skip
-    k = shapes.outline_cos.shape[0]
-    for q in range(k):
-        cs, sn = shapes.outline_cos[q], shapes.outline_sin[q]
-        x, y, z = _rotate(o[0] + cs * e1[0] + sn * e2[0], o[1] + cs * e1[1] + sn * e2[1],
-                          o[2] + cs * e1[2] + sn * e2[2], cam.rot, c)  # fmt: skip
-        pix[q, 0], pix[q, 1] = lens_projection(x, y, z, cam)
-    return k
+def cut_by_border(box, is_body, lens):
+    """Whether the image border cuts ``box`` (any border for a body, a side border for a
+    pillar: one cut only at the top or bottom is exact already, its samples slid into view)."""
+    cut_side = box[0] < 0.0 or box[2] > lens.width
+    cut_top = box[1] < 0.0 or box[3] > lens.height
+    return box[4] != 0.0 and (cut_side or (is_body and cut_top))
 
 
 @jit
-def _rim_pixel(pil, frame, cs, sn, z, cam, c, pix, q):
-    """Pixel ``q``: the rim point at angle psi (``cs, sn = cos, sin psi``) from the point
-    nearest the eye, at height ``z``; ``frame`` = (towards the eye, across)."""
+def body_outline(body, c, rot, cos, sin, lens, pix):
+    """Pixels of ``body``'s dense silhouette polygon (angles ``cos, sin``) in camera ``c``
+    into ``pix``; returns their count."""
+    circle = ellipsoid_silhouette(body)
+    for q in range(cos.shape[0]):
+        pix[q, 0], pix[q, 1] = _circle_pixel(circle, cos[q], sin[q], rot, c, lens)
+    return cos.shape[0]
+
+
+@jit
+def _rim_pixel(pil, frame, cs, sn, z, rot, c, lens):
+    """The rim point at angle psi (``cs, sn = cos, sin psi``) from the point nearest the eye,
+    at height ``z``; ``frame`` = (towards the eye, across)."""
     tx, ty, nx, ny = frame
     x = pil[0] + pil[2] * (cs * tx + sn * nx)
     y = pil[1] + pil[2] * (cs * ty + sn * ny)
-    pix[q, 0], pix[q, 1] = lens_projection(*_rotate(x, y, z, cam.rot, c), cam)
+    return lens_projection(*_rotate(x, y, z, rot, c), lens)
 
 
 @jit
-def pillar_outline(pil, c, cam, shapes, elev, pix):
+def pillar_outline(pil, c, rot, line_s, arc_in, lens, elev, pix):
     """Pixels of pillar ``pil``'s silhouette polygon in camera ``c``: one vertical tangent
     line from foot to top, the top rim's visible arc, the other line down, the foot rim's
-    arc. Lines are sampled evenly in elevation, where a wide-angle lens bends them most. A
-    rim's near arc bounds the outline on the side away from the eye; seen from beyond a
-    rim's plane, its far arc does. Returns the count."""
-    px, py, r, z0, z1 = pil[0], pil[1], pil[2], pil[3], pil[4]
+    arc. Lines are sampled evenly in elevation (at ``line_s``), where a wide-angle lens bends
+    them most. A rim's near arc bounds the outline on the side away from the eye; seen from
+    beyond a rim's plane, its far arc does. Returns the count."""
+    px, py, r, z0, z1 = pil
     d = max(math.hypot(px, py), 1e-9)
     g = math.acos(min(r / d, 1.0))  # rim angle of the tangent points
     frame = (-px / d, -py / d, -py / d, px / d)
     hor = math.sqrt(max(d * d - r * r, 1e-18))
-    nl, na = shapes.line_s.shape[0], shapes.arc_in.shape[0]
+    nl, na = line_s.shape[0], arc_in.shape[0]
     e0, e1 = math.atan2(z0, hor), math.atan2(z1, hor)
     near = 0
     for q in range(nl):
-        elev[q] = e0 + shapes.line_s[q] * (e1 - e0)
+        elev[q] = e0 + line_s[q] * (e1 - e0)
         if abs(elev[q]) < abs(elev[near]):
             near = q
     # There a lens bends a vertical line furthest out, which makes the box's side edge.
     elev[near] = min(max(0.0, e0), e1)
     cos_p, sin_p, cos_m, sin_m = math.cos(g), math.sin(g), math.cos(-g), math.sin(-g)
     for q in range(nl):
-        _rim_pixel(pil, frame, cos_p, sin_p, hor * math.tan(elev[q]), cam, c, pix, q)
-        _rim_pixel(pil, frame, cos_m, sin_m, hor * math.tan(elev[nl - 1 - q]), cam, c, pix,
-                   nl + na + q)  # fmt: skip
+        z_up, z_down = hor * math.tan(elev[q]), hor * math.tan(elev[nl - 1 - q])
+        pix[q, 0], pix[q, 1] = _rim_pixel(pil, frame, cos_p, sin_p, z_up, rot, c, lens)
+        q2 = nl + na + q
+        pix[q2, 0], pix[q2, 1] = _rim_pixel(pil, frame, cos_m, sin_m, z_down, rot, c, lens)
     for q in range(na):
-        t = shapes.arc_in[q]
+        t = arc_in[q]
         psi = g - 2 * g * t if z1 > 0 else g + (2 * np.pi - 2 * g) * t
-        _rim_pixel(pil, frame, math.cos(psi), math.sin(psi), z1, cam, c, pix, nl + q)
+        u, v = _rim_pixel(pil, frame, math.cos(psi), math.sin(psi), z1, rot, c, lens)
+        pix[nl + q, 0], pix[nl + q, 1] = u, v
         psi = -g + 2 * g * t if z0 < 0 else -g - (2 * np.pi - 2 * g) * t
-        _rim_pixel(pil, frame, math.cos(psi), math.sin(psi), z0, cam, c, pix, 2 * nl + na + q)
+        u, v = _rim_pixel(pil, frame, math.cos(psi), math.sin(psi), z0, rot, c, lens)
+        pix[2 * nl + na + q, 0], pix[2 * nl + na + q, 1] = u, v
     return 2 * (nl + na)
 
 
@@ -611,7 +659,7 @@ def _border_crossings(pix, k, axis, size, corners, lo, hi):
     by the image corners it encloses (even-odd rule along the top and bottom lines: edges
     that straddle the line, so that a vertex touching it counts twice or not at all)."""
     other = 1 - axis
-    on = [False, False]
+    on = np.zeros(2, dtype=np.bool_)
     count = np.zeros((2, 2), dtype=np.int64)  # (corner u 0 / w, line 0 / h)
     for q in range(k):
         q1 = q + 1 if q + 1 < k else 0
@@ -646,21 +694,21 @@ def visible_outline_box(pix, k, width, height, corners_seen, out):
     image corners it encloses (``corners_seen`` False: a lens whose corners see nothing).
     Returns whether any part is inside."""
     lo, hi = np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
-    beyond = [False, False]
+    beyond_u = beyond_v = False
     for q in range(k):
         u, v = pix[q, 0], pix[q, 1]
         if u >= 0.0 and u <= width and v >= 0.0 and v <= height:
             lo[0], hi[0] = min(lo[0], u), max(hi[0], u)
             lo[1], hi[1] = min(lo[1], v), max(hi[1], v)
-        beyond[0] |= u < 0.0 or u > width
-        beyond[1] |= v < 0.0 or v > height
+        beyond_u |= u < 0.0 or u > width
+        beyond_v |= v < 0.0 or v > height
     size = (width, height)
     # Only an outline that reaches beyond a pair of border lines can cross them, and only
     # one that reaches beyond both pairs can enclose a corner.
-    for axis in range(2):
-        if beyond[axis]:
-            corners = corners_seen and axis == 1 and beyond[0]
-            _border_crossings(pix, k, axis, size, corners, lo, hi)
+    if beyond_u:
+        _border_crossings(pix, k, 0, size, False, lo, hi)
+    if beyond_v:
+        _border_crossings(pix, k, 1, size, corners_seen and beyond_u, lo, hi)
     if math.isfinite(lo[0]):
         out[0], out[1], out[2], out[3] = lo[0], lo[1], hi[0], hi[1]
         return True
@@ -669,33 +717,16 @@ def visible_outline_box(pix, k, width, height, corners_seen, out):
 
 
 @jit
-def trim_to_view(s, i, c, mo, cam, shapes, box, scratch):
-    """Trim ``box`` ``[u0, v0, u1, v1, inside]`` of object ``mo`` in camera ``c`` if the image
-    border cuts it, to the part of the object in view; return its box clipped to the image.
-
-    Bodies cut by any border and pillars cut by a side border get a dense outline (pillars cut
-    only at the top or bottom are exact already: their samples slid into view). An edge that
-    the trimming moved inside the image takes its new place in ``box`` (the noise then moves
-    it as a free edge); an edge on the border stays beyond it."""
-    pix, elev = scratch
-    nb = s.rel_pos.shape[1]
-    hi = (cam.width, cam.height, cam.width, cam.height)
-    clipped = np.empty(4)
-    for e in range(4):
-        clipped[e] = min(max(box[e], 0.0), hi[e])
-    cut_side = box[0] < 0.0 or box[2] > cam.width
-    cut_top = box[1] < 0.0 or box[3] > cam.height
-    if not (box[4] and (cut_side or (mo < nb and cut_top))):
-        return clipped
-    if mo < nb:
-        k = body_outline(s, i, c, mo, cam, shapes, pix)
-    else:
-        k = pillar_outline(s.pillars[i, mo - nb], c, cam, shapes, elev, pix)
-    box[4] = visible_outline_box(pix, k, cam.width, cam.height, cam.corner_ray, clipped)
+def trim_to_view(pix, k, lens, box, clipped):
+    """Trim ``box`` ``[u0, v0, u1, v1, inside]``, which the border cuts, to the part of the
+    object in view, the part of its outline ``pix[:k]`` inside the image, into ``clipped``.
+    An edge that the trimming moved inside the image takes its new place in ``box`` (the
+    noise then moves it as a free edge); an edge on the border stays beyond it."""
+    box[4] = visible_outline_box(pix, k, lens.width, lens.height, lens.corner_ray, clipped)
+    hi = (lens.width, lens.height, lens.width, lens.height)
     for e in range(4):
         if clipped[e] > 0.0 and clipped[e] < hi[e]:
             box[e] = clipped[e]
-    return clipped
 
 
 # -- 5. occlusion and the boxes kept ----------------------------------------------------------
@@ -778,30 +809,54 @@ def occlusion_free(group, box, present, depth, fraction):
 
 
 @jit
-def keep_boxes(s, lo, hi, cam, shapes, limits):
-    """The noise-free boxes observers ``lo..hi-1`` keep, in (observer, camera, object) order:
-    ``(observer, camera, object, class, truth, clipped box, unclipped box)``; the unclipped box
-    has the edges the border trimming moved in their new place."""
-    cand, depth = list_candidates(s, lo, hi, cam, limits)
-    k, nb, nc = cand.shape[0], s.rel_pos.shape[1], cam.rot.shape[0]
+def object_boxes(s, cand, lens, rig, shapes):
+    """Each candidate's box ``[u0, v0, u1, v1, inside]``, trimmed where the border cuts it,
+    and that box clipped to the image."""
+    k, nb = cand.shape[0], s.rel_pos.shape[1]
     raw, clipped = np.empty((k, 5)), np.empty((k, 4))
-    present, group = np.empty(k, dtype=np.bool_), np.empty(k, dtype=np.int64)
-    box = np.empty(5)
     longest = max(
         shapes.outline_cos.shape[0], 2 * (shapes.line_s.shape[0] + shapes.arc_in.shape[0])
     )
-    scratch = (np.empty((longest, 2)), np.empty(shapes.line_s.shape[0]))
+    pix, elev = np.empty((longest, 2)), np.empty(shapes.line_s.shape[0])
+    hi = (lens.width, lens.height, lens.width, lens.height)
     for j in range(k):
         i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
+        box = raw[j]
         if mo < nb:
-            body_silhouette_box(s, i, c, mo, cam, shapes, box)
+            body = _body(s, i, mo)
+            body_silhouette_box(body, c, rig.rot, shapes.ellipse_cos, shapes.ellipse_sin, lens,
+                                box)  # fmt: skip
         else:
-            pillar_silhouette_box(s, i, c, mo - nb, cam, shapes, box)
-        clipped[j] = trim_to_view(s, i, c, mo, cam, shapes, box, scratch)
-        raw[j] = box
+            pil = _pillar(s, i, mo - nb)
+            pillar_silhouette_box(pil, c, rig, shapes.pillar_across, shapes.pillar_height,
+                                  shapes.pillar_towards, lens, box)  # fmt: skip
+        if not cut_by_border(box, mo < nb, lens):
+            for e in range(4):
+                clipped[j, e] = min(max(box[e], 0.0), hi[e])
+            continue
+        if mo < nb:
+            n_pix = body_outline(body, c, rig.rot, shapes.outline_cos, shapes.outline_sin,
+                                 lens, pix)  # fmt: skip
+        else:
+            n_pix = pillar_outline(pil, c, rig.rot, shapes.line_s, shapes.arc_in, lens, elev,
+                                   pix)  # fmt: skip
+        trim_to_view(pix, n_pix, lens, box, clipped[j])
+    return raw, clipped
+
+
+@jit
+def keep_boxes(s, lo, hi, lens, rig, shapes, limits):
+    """The noise-free boxes observers ``lo..hi-1`` keep, in (observer, camera, object) order:
+    ``(observer, camera, object, class, truth, clipped box, unclipped box)``; the unclipped box
+    has the edges the border trimming moved in their new place."""
+    cand, depth = list_candidates(s, lo, hi, lens, rig.mount, limits.reach)
+    k, nb, nc = cand.shape[0], s.rel_pos.shape[1], rig.rot.shape[0]
+    raw, clipped = object_boxes(s, cand, lens, rig, shapes)
+    present, group = np.empty(k, dtype=np.bool_), np.empty(k, dtype=np.int64)
+    for j in range(k):
         bw, bh = clipped[j, 2] - clipped[j, 0], clipped[j, 3] - clipped[j, 1]
-        present[j] = box[4] != 0.0 and bw > 0 and bh > 0
-        group[j] = i * nc + c
+        present[j] = raw[j, 4] != 0.0 and bw > 0 and bh > 0
+        group[j] = cand[j, 0] * nc + cand[j, 1]
     free = occlusion_free(group, clipped, present, depth, limits.occlusion_fraction)
     kept = np.zeros(k, dtype=np.bool_)
     for j in range(k):

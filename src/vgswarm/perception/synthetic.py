@@ -325,7 +325,8 @@ class SyntheticDetector:
         arrays = _scene_arrays(scene, kernels)
         n = scene.n_observers
         blocks = row_blocks(n, self.threads, kernels.MIN_OBSERVERS_PER_THREAD)
-        jobs = [(arrays, lo, hi, self._camera, self._shapes, limits) for lo, hi in blocks]
+        lens, rig = self._camera
+        jobs = [(arrays, lo, hi, lens, rig, self._shapes, limits) for lo, hi in blocks]
         parts = self._runner.map(kernels.keep_boxes, jobs)
         kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts, strict=True)))
         k = kept[0].shape[0]
@@ -334,7 +335,7 @@ class SyntheticDetector:
         else:
             u_draw = rng.random(k)
             eps = rng.standard_normal((k, 4))
-        size = np.array([self._camera.width, self._camera.height])
+        size = np.array([lens.width, lens.height])
         table = DetectionTable(*kernels.apply_noise(
             kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, size, u_draw, eps
         ))  # fmt: skip
@@ -440,10 +441,13 @@ def _camera_constants(rig: CameraRig, kernels):
     else:
         keep = top_az <= half_h + 1e-9
     limit = float(THETA_LIMIT["pinhole"])
-    return kernels.Camera(
+    lens = kernels.Lens(
         kernels.LENS_CODES[model.kind], model.fx, model.fy, model.cx, model.cy,
         float(model.width), float(model.height), limit, float(np.cos(limit) ** 2), max_azimuth,
-        corner_ray, np.ascontiguousarray(np.swapaxes(rig.body_to_cam, -1, -2), dtype=float),
+        corner_ray,
+    )  # fmt: skip
+    return lens, kernels.Rig(
+        np.ascontiguousarray(np.swapaxes(rig.body_to_cam, -1, -2), dtype=float),
         np.deg2rad(np.asarray(rig.mount_deg, dtype=float)), np.ascontiguousarray(top_az[keep]),
         np.ascontiguousarray(top_tan[keep]),
     )  # fmt: skip
