@@ -15,7 +15,10 @@ The steps, in the order a tick runs them (paper IV-A, the detector's boxes):
 
 Parameters travel as named tuples: :class:`Lens` and :class:`Rig`, :class:`Shapes` (the sample
 coefficients of the silhouettes and outlines), :class:`SceneArrays` (one scene) and
-:class:`Limits`. Boxes are edges ``[u0, v0, u1, v1]`` in camera pixels.
+:class:`Limits`. Boxes are edges ``[u0, v0, u1, v1]`` in camera pixels. Named tuples that hold
+arrays go to the kernels called once per block only: handed to a function called per sample or
+per box, each costs a reference count per array and call (the per-sample steps take the
+scalars of :class:`Lens` and plain arrays).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 from vgswarm.compiled import jit
 from vgswarm.compiled.summation import pairwise_sum
 
-CLASS_TARGET = 1
+CLASS_TARGET = 1  # as perception.synthetic, which imports this module
 CLASS_OBSTACLE = 2
 # Lens codes (camera.CameraModel.kind).
 LENS_CODES: dict[str, int] = {"equidistant": 0, "pinhole": 1, "sine": 2}
