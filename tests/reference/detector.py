@@ -272,14 +272,11 @@ class DetectorReference:
                          np.where(left & out, np.minimum(u, 0.0), u))  # fmt: skip
             pix[pc, :, 0], pix[pc, :, 1] = u, v
         lin = (ii * nc + cc) * m + mm
-        # Samples first: reductions over the leading axis run as whole-array operations
-        # (a reduction over the short middle axis of (P, K, 2) is several times slower).
-        pix_k = np.ascontiguousarray(pix.transpose(1, 0, 2))  # (K, P, 2)
-        box_p = np.concatenate([pix_k.min(axis=0), pix_k.max(axis=0)], axis=1)  # (P, 4)
+        box_p = np.concatenate([pix.min(axis=1), pix.max(axis=1)], axis=1)  # (P, 4)
         # A body wholly outside the image can still have a bounding box that overlaps it (one
         # right behind the camera surrounds the anti-axis); it needs a sample inside the image.
-        u, v = pix_k[..., 0], pix_k[..., 1]
-        inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=0)
+        u, v = pix[..., 0], pix[..., 1]
+        inside = ((u >= 0) & (u <= model.width) & (v >= 0) & (v <= model.height)).any(axis=1)
         trimmed, visible = self._trim_cut(scene, basis, ii, cc, mm, box_p, inside)
         raw = np.zeros((n * nc * m, 4))
         raw[lin] = box_p
