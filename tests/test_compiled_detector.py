@@ -63,7 +63,7 @@ def test_occlusion_decisions_are_the_references(fraction: float) -> None:
     for grid in (False, True):
         for box, present, depth in occlusion_cases(grid):
             area = (box[..., 2] - box[..., 0]) * (box[..., 3] - box[..., 1])
-            want = reference._occlusion_free(box, area, present, depth)
+            want = reference.occlusion_free(box, area, present, depth)
             assert np.array_equal(listed_occlusion_free(box, present, depth, fraction), want)
 
 
@@ -135,3 +135,14 @@ def test_pairwise_sum_is_numpys() -> None:
     for k in [*range(40), 127, 128, 129, 255, 256, 300, 1000, 1500]:
         a = rng.standard_normal(k) * 10.0 ** rng.integers(-4, 6, k)
         assert pairwise_sum(a, 0, k) == np.sum(a)
+
+
+def test_stable_order_is_numpys_stable_argsort() -> None:
+    from vgswarm.compiled.detector import stable_order
+
+    rng = np.random.default_rng(9)
+    for n in [0, 1, 2, 3, 5, 8, 17, 100, 1000]:
+        for keys in (rng.integers(0, 5, n).astype(float), rng.random(n), rng.integers(0, 999, n)):
+            order, scratch = np.empty(n, np.int64), np.empty(n, np.int64)
+            stable_order(keys, n, order, scratch)
+            assert np.array_equal(order, np.argsort(keys, kind="stable"))

@@ -355,7 +355,7 @@ class DetectorReference:
         present = geo["exists"] & (w > 0) & (h > 0)
         keep = present & (w >= noise.min_box_px) & (h >= noise.min_box_px)
         if m > 1:
-            keep &= self._occlusion_free(box, w * h, present, geo["depth"])
+            keep &= self.occlusion_free(box, w * h, present, geo["depth"])
         ii, cc, mm = np.nonzero(keep)
         eb = box[ii, cc, mm]
         if not exact and ii.size:
@@ -400,7 +400,7 @@ class DetectorReference:
             table = self._add_false_positives(table, n, nc, rng)
         return table
 
-    def _occlusion_free(
+    def occlusion_free(
         self, box: np.ndarray, area: np.ndarray, present: np.ndarray, depth: np.ndarray
     ) -> np.ndarray:
         """False where the nearer present boxes of the same camera cover

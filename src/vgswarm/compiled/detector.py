@@ -146,6 +146,30 @@ def reach_test(dist, radius, reach, farthest):
 
 
 @jit
+def stable_order(keys, n, order, scratch):
+    """``order[:n]`` such that ``keys[order[:n]]`` ascends, ties in index order (a bottom-up
+    merge sort; ``scratch`` holds ``n``). Written out: Numba's own sorts take seconds to
+    compile."""
+    for k in range(n):
+        order[k] = k
+    src, dst, width, in_scratch = order, scratch, 1, False
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid, hi = min(lo + width, n), min(lo + 2 * width, n)
+            i, j = lo, mid
+            for k in range(lo, hi):
+                if i < mid and (j >= hi or keys[src[i]] <= keys[src[j]]):
+                    dst[k] = src[i]
+                    i += 1
+                else:
+                    dst[k] = src[j]
+                    j += 1
+        src, dst, width, in_scratch = dst, src, 2 * width, not in_scratch
+    if in_scratch:
+        order[:n] = scratch[:n]
+
+
+@jit
 def _to_body(wx, wy, cy, sy):
     """World to body frame: x right = (sin, -cos), y nose = (cos, sin)."""
     return wx * sy - wy * cy, wx * cy + wy * sy
@@ -238,7 +262,11 @@ def _listed_bodies(pos, o, cy, sy, radius, visible, reach, far_pillar, grid, lar
         if reach_test(dist[s], radius[near[s]], reach, farthest):
             near[kept] = near[s]
             kept += 1
-    near[:kept].sort()
+    order, scratch = np.empty(kept, dtype=np.int64), np.empty(kept, dtype=np.int64)
+    stable_order(near, kept, order, scratch)
+    for t in range(kept):
+        scratch[t] = near[order[t]]
+    near[:kept] = scratch
     return kept
 
 
@@ -752,7 +780,8 @@ def _dense_coverage(grp, cnt, s, terms):
 def _sweep_coverage(grp, cnt, covered):
     """Coverage of each box of a group by the nearer ones: only boxes that overlap
     horizontally can cover each other, found by a sweep over the boxes by left edge."""
-    order = np.argsort(grp[:cnt, 0].copy(), kind="mergesort")
+    order, scratch = np.empty(cnt, dtype=np.int64), np.empty(cnt, dtype=np.int64)
+    stable_order(grp[:, 0], cnt, order, scratch)
     for s in range(cnt):
         covered[s] = 0.0
     for p in range(cnt):
