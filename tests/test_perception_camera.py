@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from vgswarm.perception.camera import CAMERA_KINDS, CameraModel, CameraRig
+from vgswarm.perception.camera import (
+    CAMERA_KINDS,
+    CameraModel,
+    CameraRig,
+    extended_lens_scale,
+    extended_rho,
+)
 from vgswarm.perception.ranging import paper_position_formula
 
 
@@ -118,3 +124,32 @@ def test_paper_formula_matches_sine_model_and_not_pinhole() -> None:
         x_est = paper_position_formula(p[0] - pin.cx, 0.0, 10.0)[0]
         rel = abs(x_est - 10 * np.sin(a)) / (10 * np.sin(a))
         assert lo <= rel <= hi, (deg, rel)
+
+
+@pytest.mark.parametrize("kind", CAMERA_KINDS)
+def test_extended_radial_law_and_its_stretch(kind: str) -> None:
+    # extended_rho is the law project_extended applies, and no two nearby rays within the
+    # bounded angle land farther apart than extended_lens_scale allows.
+    model = CameraModel(kind)
+    theta = np.linspace(0.0, 3.0, 301)
+    rays = np.stack([np.sin(theta) * 0.6, np.sin(theta) * 0.8, np.cos(theta)], -1)
+    pix = model.project_extended(rays)
+    m = np.hypot((pix[:, 0] - model.cx) / model.fx, (pix[:, 1] - model.cy) / model.fy)
+    np.testing.assert_allclose(m, extended_rho(kind, theta), rtol=1e-12, atol=1e-12)
+    corner = np.hypot(model.cx / model.fx, model.cy / model.fy)
+    scale = extended_lens_scale(model, corner, 0.1)
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(4000, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = a + 1e-4 * rng.normal(size=a.shape)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    theta_max = np.searchsorted(extended_rho(kind, np.linspace(0, np.pi, 100001)), corner)
+    within = np.arccos(np.maximum(a[:, 2], b[:, 2])) < theta_max * np.pi / 100000 + 0.1
+    within &= np.arccos(np.minimum(a[:, 2], b[:, 2])) < theta_max * np.pi / 100000 + 0.1
+    pa, pb = model.project_extended(a[within]), model.project_extended(b[within])
+    d_norm = np.hypot((pa[:, 0] - pb[:, 0]) / model.fx, (pa[:, 1] - pb[:, 1]) / model.fy)
+    angle = np.arccos(np.clip(np.sum(a[within] * b[within], axis=1), -1, 1))
+    assert within.sum() > 1000
+    assert np.all(d_norm <= scale * angle * (1 + 1e-6))
+    wide = CameraModel("equidistant", fov_h_deg=350.0, fov_v_deg=300.0)
+    assert extended_lens_scale(wide, np.hypot(wide.cx / wide.fx, wide.cy / wide.fy), 0.1) == np.inf
