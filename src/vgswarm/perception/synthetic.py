@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from vgswarm.compiled import BlockRunner, check_kernels, check_threads, row_blocks
+from vgswarm.compiled import BlockRunner, check_threads, row_blocks
 from vgswarm.perception.camera import THETA_LIMIT, CameraModel, CameraRig, extended_lens_scale
 from vgswarm.sim.world import WorldView
 
@@ -179,7 +179,6 @@ def scene_from_world(
     cost that grows with what each observer may see instead of with the swarm."""
     from vgswarm.compiled import detector as kernels
 
-    check_kernels("compiled")
     shapes = shapes or BodyShapes()
     c, f64 = np.ascontiguousarray, np.float64
     obs = np.arange(world.n_captors) if observers is None else np.asarray(observers)
@@ -269,7 +268,7 @@ class SyntheticDetector:
     ) -> None:
         from vgswarm.compiled import detector as kernels
 
-        self.threads = check_threads(threads, check_kernels("compiled"))
+        self.threads = check_threads(threads)
         self._kernels = kernels
         self._runner = BlockRunner(self.threads, "detector")
         self.rig = rig or CameraRig()
