@@ -48,6 +48,7 @@ from vgswarm.experiments.runner import (
     run_recorded_sweep,
     trial_seeds,
 )
+from vgswarm.experiments.suite_figures import FIGURE_SCENARIOS, draw_suite_figures
 from vgswarm.experiments.trial import TrialConfig, trial_key
 
 
@@ -68,14 +69,6 @@ METHODS: tuple[Method, ...] = (
 )
 PRIMARY = METHODS[0]
 DEFAULT_SEEDS = 3
-
-# Scenarios that get a figure episode; obstacle scenarios get a field panel (Fig. 12).
-DYNAMIC = "dynamic_target"
-OBSTACLE_SCENARIOS: tuple[str, ...] = ("parallel_lanes", "conical_lanes", "random_obstacles")
-SWARM = "swarm10"
-FAULTS = "faults"
-FIGURE_SCENARIOS: tuple[str, ...] = (DYNAMIC, *OBSTACLE_SCENARIOS, SWARM, FAULTS)
-TIMELINE_SCENARIOS: tuple[str, ...] = (DYNAMIC, "parallel_lanes", FAULTS)
 
 REPORT_FILE = "report.md"
 CSV_FILE = "suite.csv"
@@ -504,8 +497,6 @@ def run_suite(
     settings["episodes_wall_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    from vgswarm.experiments.suite_figures import draw_suite_figures
-
     figures = draw_suite_figures(episode_dirs, out_dir / FIGURES_DIR)
     settings["figures_wall_s"] = time.perf_counter() - t0
 

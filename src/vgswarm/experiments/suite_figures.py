@@ -25,6 +25,14 @@ from vgswarm import metrics
 from vgswarm.interface import Behaviour
 from vgswarm.viz.trajectory import STATE_COLOURS
 
+# The scenarios of the paper's figures (Fig. 10-12) and of the extra panels, in report order.
+DYNAMIC = "dynamic_target"
+OBSTACLE_SCENARIOS: tuple[str, ...] = ("parallel_lanes", "conical_lanes", "random_obstacles")
+SWARM = "swarm10"
+FAULTS = "faults"
+FIGURE_SCENARIOS: tuple[str, ...] = (DYNAMIC, *OBSTACLE_SCENARIOS, SWARM, FAULTS)
+TIMELINE_SCENARIOS: tuple[str, ...] = (DYNAMIC, "parallel_lanes", FAULTS)
+
 DPI = 90
 _CMAP = "tab10"
 
@@ -360,13 +368,6 @@ def fig_faults(run: RunData, path: Path) -> Path:
 def draw_suite_figures(episode_dirs: dict[str, Path], fig_dir: Path) -> dict[str, Path]:
     """Every figure whose episodes exist; keys in report order (see suite._CAPTIONS)."""
     from vgswarm.atomic import ensure_writable_dir
-    from vgswarm.experiments.suite import (
-        DYNAMIC,
-        FAULTS,
-        OBSTACLE_SCENARIOS,
-        SWARM,
-        TIMELINE_SCENARIOS,
-    )
 
     fig_dir = ensure_writable_dir(Path(fig_dir))
     runs = {name: load_run(d) for name, d in episode_dirs.items()}
