@@ -62,7 +62,7 @@ def _vision(
         except ValidationError as err:
             raise ConfigError(f"detector noise {first_validation_error(err)}") from None
     try:
-        sensor = VisionSensor(config, kernels=kernels, threads=threads)
+        sensor = VisionSensor(config, threads=threads)
     except (RangingModelError, OSError) as err:
         raise ConfigError(f"ranging file {ranging!r}: {err}") from None
     return RangeGatedSensor(sensor, spec.sensing_range_m)

@@ -1,82 +1,147 @@
-"""Compiled local map: :meth:`vgswarm.perception.localmap.LocalMap.step` and
-:meth:`~vgswarm.perception.localmap.LocalMap.nearest_all` for all drones in one machine-code
-pass each, on the same packed state (``LocalMap._store``).
+"""The local maps of all drones, one tick in three kernels (paper section II.C).
 
-The NumPy code works on padded ``(drones, boxes, objects)`` blocks; here each drone's boxes
-and objects are walked in the same order, with the same formulas, thresholds and
-tie-breaking:
+A tick walks the pipeline of :mod:`vgswarm.perception.localmap`: check the boxes
+(:func:`validate_boxes`) -> move the stored objects by the drone's own motion and predict their
+depth (:func:`propagate`, the Kalman prediction) -> range every box (:func:`range_boxes`, eq. 3
+and 4 in :mod:`vgswarm.compiled.ranging`) -> drop an object's second view from a neighbouring
+camera (:func:`deduplicate`) -> associate boxes to objects, by IoU within a camera then by
+position (:func:`associate`, optimal assignment) -> Kalman-update the matched objects, start
+new ones in free or evicted slots (:func:`update_tracks`) -> forget objects missed too long
+(:func:`expire`). :func:`nearest` reads the confirmed objects out.
 
-- input checks count each rejected box under its first reason, clip boxes only when some box
-  needed a check (the NumPy fast path returns clean tables untouched) and drop boxes clipped
-  to nothing silently;
-- the optimal assignment is the shortest augmenting path algorithm that scipy's
-  ``linear_sum_assignment`` runs (Crouse 2016), with the same order of columns, the same
-  preference for a free column on equal path costs and the same arithmetic, so that it picks
-  the same assignment on ties; drones whose boxes and objects pair off one to one skip it, as
-  in :func:`vgswarm.perception.localmap._assign`;
-- new objects get slots as :meth:`LocalMap._allot` gives them: the choice between "free slots
-  in order" and "nearest first, evicting far objects" is made for all drones at once (as the
-  NumPy code does), and track ids are handed out drone by drone in that order.
+The optimal assignment is the shortest augmenting path algorithm of scipy's
+``linear_sum_assignment`` (Crouse 2016), with the same order of columns, the same preference
+for a free column on equal path costs and the same arithmetic, so that it picks the same
+assignment on ties. The map draws no random numbers.
 
-The map draws no random numbers. Results differ from the NumPy path only in the last bits of
-``exp``/``log``/``sin``/``cos``/``atan2``/``asin`` (NumPy's SIMD versions against the C
-library's), of three-term dot products and of the depth filter's prediction (a BLAS matrix
-product in NumPy).
-
-Import this module only after :func:`vgswarm.compiled.check_kernels` accepted ``"compiled"``.
+Storage: every drone's map is ``max_tracks`` slots of :data:`NCOL` floats (plus one empty slot
+that stands in for "no object"), the columns named below; :func:`new_store` makes one.
 """
 
 from __future__ import annotations
 
-import logging
+import functools
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from vgswarm.compiled import BlockRunner, jit, row_blocks
 from vgswarm.compiled.ranging import (
-    RI_B2C,
-    RI_KIND,
-    RI_NCAM,
-    RP_CX,
-    RP_CY,
-    RP_H,
-    RP_W,
+    Boxes,
+    Measurements,
+    RangerParams,
     fmax,
     fmin,
     measure_rows,
     pillar_width_distance,
     project,
-    ranger_params,
 )
-from vgswarm.perception import localmap as _lm
-from vgswarm.perception.ranging import _prediction_matrices
 from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, N_CLASSES, DetectionTable
 
-log = logging.getLogger("vgswarm.perception.localmap")
-
-# Record columns (see vgswarm.perception.localmap).
-POS, BOX, KF = _lm._POS.start, _lm._BOX.start, _lm._KF.start
-D, RAD, CLS, CAM, LOST, HITS, ID, GT, ACT = (_lm._D, _lm._RAD, _lm._CLS, _lm._CAM, _lm._LOST,
-                                            _lm._HITS, _lm._ID, _lm._GT, _lm._ACT)  # fmt: skip
-# Detection feature columns.
-FBOX, FPOS, FBEAR = _lm._FBOX.start, _lm._FPOS.start, _lm._FBEAR.start
-FDIST, FCLS, FCAM, FREL, FRAD, FGT, FGROUND, FSIN = (_lm._FDIST, _lm._FCLS, _lm._FCAM, _lm._FREL,
-                                                     _lm._FRAD, _lm._FGT, _lm._FGROUND,
-                                                     _lm._FSIN)  # fmt: skip
-FAZ, FCUT, NF = _lm._FAZ.start, _lm._FCUT.start, _lm._NF
-FORBIDDEN = _lm._FORBIDDEN
+# Columns of a slot: body-frame position (3), box [cx, cy, w, h] (4), depth filter [d, v, p00,
+# p01, p11] (5; d is the depth), radius, class, camera, misses, hits, track id, ground truth id,
+# live.
+POS, BOX, KF = 0, 3, 7
+D, RAD, CLS, CAM, LOST, HITS, ID, GT, ACT = 7, 12, 13, 14, 15, 16, 17, 18, 19
+NCOL = 20
+# Columns of a box's feature row: box (4), position (3), bearing (3), distance, class, camera,
+# reliable, radius, truth, ranged from the foot, sin of half the width, edge azimuths (2),
+# edges cut (2).
+FBOX, FPOS, FBEAR = 0, 4, 7
+FDIST, FCLS, FCAM, FREL, FRAD, FGT, FGROUND, FSIN = 10, 11, 12, 13, 14, 15, 16, 17
+FAZ, FCUT, NF = 18, 20, 22
+FORBIDDEN = 1e6
 TWO_PI = 2 * np.pi
-
-# Float settings (``lp``) and int settings (``li``) of the map.
-LP_IOU_MIN, LP_GATE_ABS, LP_GATE_REL, LP_SIGMA, LP_UNRELIABLE = 0, 1, 2, 3, 6
-LP_ACCEL, LP_RATE0, LP_RADIUS_GAIN, LP_BORDER_TOL = 7, 10, 13, 14
-LP_ACROSS_M, LP_ACROSS_REL, LP_RANGE_M, LP_RANGE_REL = 15, 16, 17, 18
-LP_EVICT, LP_MIN_RADIUS, LP_U_OVERLAP, LP_DEG1 = 19, 20, 21, 22
-LI_LOST_FRAMES, LI_CONFIRM, LI_FILTER = 0, 1, 2
-# Counters (``counters``): the next track id, then BoxRejections' fields in order.
+# Counters: the next track id, then the rejections by reason (REASONS).
 C_NEXT_ID, C_REJECT = 0, 1
 REASONS = ("not_finite", "non_positive_size", "outside_image", "bad_index")
+# Below this many drones per thread, handing drones to another thread costs more than it saves
+# (measured on 2 cores: nothing gained at 15 drones a thread, ~8 % of the step at 50).
+_MIN_ROWS_PER_THREAD = 24
+
+
+class MapParams(NamedTuple):
+    """The local map's settings (:class:`vgswarm.perception.localmap.LocalMapConfig`) as the
+    kernels read them; per-class tables indexed by class."""
+
+    iou_min: float
+    gate_abs: float
+    gate_rel: float
+    sigma: np.ndarray  # relative depth error of one frame
+    unreliable: float  # its factor for unreliable boxes
+    accel: np.ndarray  # unknown acceleration along the line of sight
+    rate0: np.ndarray  # variance of the depth rate of a new object
+    radius_gain: float
+    border_tol: float
+    across_m: float
+    across_rel: float
+    range_m: float
+    range_rel: float
+    evict: float
+    min_radius: float
+    u_overlap: float  # boxes reaching this far from the centre column may be in two cameras
+    deg1: float
+    lost_frames: int
+    confirm: int
+    filter_depth: bool
+
+
+class Frame(NamedTuple):
+    """One tick's detections: the input columns, and the rows kept (``src``, into the input,
+    by drone: drone ``i``'s are ``first[i]:first[i + 1]``) with their clipped boxes."""
+
+    drone: np.ndarray
+    camera: np.ndarray
+    cls: np.ndarray
+    gt: np.ndarray
+    src: np.ndarray
+    box: np.ndarray
+    first: np.ndarray
+    max_k: int  # the most boxes of one drone (at least 2)
+
+
+class Odometry(NamedTuple):
+    """Each drone's own motion since the last frame, and what it needs of it."""
+
+    velocity: np.ndarray  # (n, 3) body frame
+    yaw_rate: np.ndarray  # (n,)
+    dt: float
+    prediction: np.ndarray  # (30,) kalman_prediction(dt)
+    altitude: np.ndarray  # (n,) or a dummy
+    has_altitude: bool
+
+
+class Features(NamedTuple):
+    """Per kept box: its feature row, de-duplication keys and what the tick decided."""
+
+    f: np.ndarray  # (m, NF)
+    side: np.ndarray  # reach from the image centre column
+    margin: np.ndarray  # distance from the border (+1e4 when reliable): the better view
+    keep: np.ndarray  # not a second view of an object
+    match: np.ndarray  # slot of the object the box updates (-1: none)
+
+
+def new_store(n: int, max_tracks: int) -> np.ndarray:
+    """Empty maps of ``n`` drones: ``(n, max_tracks + 1, NCOL)``; the extra slot's class (-2)
+    matches no detection."""
+    store = np.zeros((n, max_tracks + 1, NCOL))
+    store[..., ID] = -1
+    store[..., GT] = -1
+    store[:, max_tracks, CLS] = -2
+    return store
+
+
+@functools.lru_cache(maxsize=16)
+def kalman_prediction(dt: float) -> np.ndarray:
+    """The depth filter's constant-velocity prediction over ``dt``, linear in the packed state
+    ``x = [d, v, p00, p01, p11]``: ``x' = x A + q^2 [0, 0, dt^4/4, dt^3/2, dt^2]`` for white
+    acceleration noise ``q``; ``A`` (5 x 5, row-major) then that vector."""
+    a = np.eye(5)
+    a[1, 0] = dt
+    a[3, 2], a[4, 2] = 2 * dt, dt * dt
+    a[4, 3] = dt
+    return np.concatenate([a.ravel(), [0.0, 0.0, dt**4 / 4, dt**3 / 2, dt * dt]])
 
 
 @jit
@@ -112,53 +177,62 @@ def _stable_order(keys, n, order):
 
 # -- input checks ----------------------------------------------------------------------------
 @jit
-def _validate(drone, cam, cls, box, n, nc, w_img, h_img, tol, counters):
-    """:func:`validate_detections`: rows kept (into the input, by drone) and their boxes."""
-    m0 = drone.shape[0]
-    fast = True
-    for r in range(m0):
+def _clean_table(drone, cam, cls, box, n, rp):
+    """Whether every box lies inside the image with valid indices, in drone order: such a
+    table passes untouched."""
+    for r in range(drone.shape[0]):
         h2, h3 = box[r, 2] * 0.5, box[r, 3] * 0.5
         if not (h2 > 0 and h3 > 0 and box[r, 0] - h2 >= 0 and box[r, 1] - h3 >= 0
-                and box[r, 0] + h2 <= w_img and box[r, 1] + h3 <= h_img):  # fmt: skip
-            fast = False
-            break
-        if not (0 <= drone[r] < n and 0 <= cam[r] < nc and 0 <= cls[r] < N_CLASSES):
-            fast = False
-            break
+                and box[r, 0] + h2 <= rp.width and box[r, 1] + h3 <= rp.height):  # fmt: skip
+            return False
+        if not (0 <= drone[r] < n and 0 <= cam[r] < rp.n_cameras and 0 <= cls[r] < N_CLASSES):
+            return False
         if r > 0 and drone[r] < drone[r - 1]:
-            fast = False
-            break
-    if fast:
+            return False
+    return True
+
+
+@jit
+def _check_box(drone, cam, cls, box, r, n, rp, tol):
+    """Why row ``r`` is rejected: its index into REASONS, or -1 (kept)."""
+    b0, b1, b2, b3 = box[r, 0], box[r, 1], box[r, 2], box[r, 3]
+    if not (math.isfinite(b0) and math.isfinite(b1) and math.isfinite(b2)
+            and math.isfinite(b3)):  # fmt: skip
+        return 0
+    if not (b2 > 0 and b3 > 0):
+        return 1
+    x0, x1 = b0 - b2 / 2, b0 + b2 / 2
+    y0, y1 = b1 - b3 / 2, b1 + b3 / 2
+    if not (x0 >= -tol and y0 >= -tol and x1 <= rp.width + tol and y1 <= rp.height + tol):
+        return 2
+    if not (0 <= drone[r] < n and 0 <= cam[r] < rp.n_cameras and 0 <= cls[r] < N_CLASSES):
+        return 3
+    return -1
+
+
+@jit
+def _validate(drone, cam, cls, box, n, rp, tol, counters):
+    """Rows kept (into the input, by drone) and their boxes, clipped to the image; each
+    rejected row counted under its first reason, boxes clipped to nothing dropped."""
+    m0 = drone.shape[0]
+    if _clean_table(drone, cam, cls, box, n, rp):
         return np.arange(m0), box.copy(), m0
     unsorted = False
     for r in range(1, m0):
-        if drone[r] < drone[r - 1]:
-            unsorted = True
-            break
+        unsorted |= drone[r] < drone[r - 1]
     order = np.argsort(drone, kind="mergesort") if unsorted else np.arange(m0)
     src = np.empty(m0, dtype=np.int64)
     out = np.empty((m0, 4))
     m = 0
     for q in range(m0):
         r = order[q]
-        if not (math.isfinite(box[r, 0]) and math.isfinite(box[r, 1])
-                and math.isfinite(box[r, 2]) and math.isfinite(box[r, 3])):  # fmt: skip
-            counters[C_REJECT] += 1
+        reason = _check_box(drone, cam, cls, box, r, n, rp, tol)
+        if reason >= 0:
+            counters[C_REJECT + reason] += 1
             continue
         b0, b1, b2, b3 = box[r, 0], box[r, 1], box[r, 2], box[r, 3]
-        if not (b2 > 0 and b3 > 0):
-            counters[C_REJECT + 1] += 1
-            continue
-        x0, x1 = b0 - b2 / 2, b0 + b2 / 2
-        y0, y1 = b1 - b3 / 2, b1 + b3 / 2
-        if not (x0 >= -tol and y0 >= -tol and x1 <= w_img + tol and y1 <= h_img + tol):
-            counters[C_REJECT + 2] += 1
-            continue
-        if not (0 <= drone[r] < n and 0 <= cam[r] < nc and 0 <= cls[r] < N_CLASSES):
-            counters[C_REJECT + 3] += 1
-            continue
-        x0, x1 = fmin(fmax(x0, 0.0), w_img), fmin(fmax(x1, 0.0), w_img)
-        y0, y1 = fmin(fmax(y0, 0.0), h_img), fmin(fmax(y1, 0.0), h_img)
+        x0, x1 = fmin(fmax(b0 - b2 / 2, 0.0), rp.width), fmin(fmax(b0 + b2 / 2, 0.0), rp.width)
+        y0, y1 = fmin(fmax(b1 - b3 / 2, 0.0), rp.height), fmin(fmax(b1 + b3 / 2, 0.0), rp.height)
         w, h = x1 - x0, y1 - y0
         if w > 0 and h > 0:
             src[m] = r
@@ -169,66 +243,84 @@ def _validate(drone, cam, cls, box, n, nc, w_img, h_img, tol, counters):
 
 # -- own motion ------------------------------------------------------------------------------
 @jit
-def _propagate(store, vel, yaw, dt, pred, accel, rp, kind, b2c, lo, hi):
-    """:meth:`LocalMap._propagate` of every live record of drones lo..hi-1, and its miss
-    counted."""
+def _moved_box(rp, rec, o, p):
+    """Predict a stored box as its object moves from ``o`` to ``p`` (body frame): it shifts
+    with the projection and scales with depth, so that IoU association survives the drone's
+    own turns. Returns the new depth."""
+    r = rp.body_to_cam[int(rec[CAM])]
+    u_o, v_o = project(
+        rp,
+        r[0, 0] * o[0] + r[0, 1] * o[1] + r[0, 2] * o[2],
+        r[1, 0] * o[0] + r[1, 1] * o[1] + r[1, 2] * o[2],
+        r[2, 0] * o[0] + r[2, 1] * o[1] + r[2, 2] * o[2],
+    )
+    u_n, v_n = project(
+        rp,
+        r[0, 0] * p[0] + r[0, 1] * p[1] + r[0, 2] * p[2],
+        r[1, 0] * p[0] + r[1, 1] * p[1] + r[1, 2] * p[2],
+        r[2, 0] * p[0] + r[2, 1] * p[1] + r[2, 2] * p[2],
+    )
+    d_old = math.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2])
+    d_new = fmax(math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]), 1e-6)
+    rec[BOX] += u_n - u_o
+    rec[BOX + 1] += v_n - v_o
+    ratio = d_old / d_new
+    rec[BOX + 2] *= ratio
+    rec[BOX + 3] *= ratio
+    return d_new
+
+
+@jit
+def kalman_predict(rec, pred, accel, kf):
+    """The depth filter's prediction of one slot (``pred``: :func:`kalman_prediction`)."""
+    q = accel * accel
+    for j in range(5):
+        acc = 0.0
+        for k in range(5):
+            acc += rec[KF + k] * pred[5 * k + j]
+        kf[j] = acc + q * pred[25 + j]
+    for j in range(5):
+        rec[KF + j] = kf[j]
+
+
+@jit
+def propagate(store, odo, mp, rp, lo, hi):
+    """Move every live object of drones lo..hi-1 by the drone's own motion (a CCW turn of the
+    body turns the objects' body-frame coordinates clockwise; pillars stay at eye level),
+    predict its box and depth, and count a miss (undone when a box updates it)."""
     t_max = store.shape[1] - 1
-    kf = np.empty(5)
+    kf, o, p = np.empty(5), np.empty(3), np.empty(3)
     for i in range(lo, hi):
-        dpsi = yaw[i] * dt
+        dpsi = odo.yaw_rate[i] * odo.dt
         cs, sn = math.cos(dpsi), math.sin(dpsi)
         for t in range(t_max):
             rec = store[i, t]
             if not rec[ACT] > 0:
                 continue
-            o0, o1, o2 = rec[POS], rec[POS + 1], rec[POS + 2]
-            p0, p1, p2 = o0 - vel[i, 0] * dt, o1 - vel[i, 1] * dt, o2 - vel[i, 2] * dt
-            n0 = cs * p0 + sn * p1
-            n1 = cs * p1 - sn * p0
-            n2 = 0.0 if rec[CLS] == CLASS_OBSTACLE else p2
-            d_old = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
-            d_new = fmax(math.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-6)
-            base = b2c + 9 * int(rec[CAM])
-            u_o, v_o = project(
-                rp,
-                kind,
-                rp[base] * o0 + rp[base + 1] * o1 + rp[base + 2] * o2,
-                rp[base + 3] * o0 + rp[base + 4] * o1 + rp[base + 5] * o2,
-                rp[base + 6] * o0 + rp[base + 7] * o1 + rp[base + 8] * o2,
-            )
-            u_n, v_n = project(
-                rp,
-                kind,
-                rp[base] * n0 + rp[base + 1] * n1 + rp[base + 2] * n2,
-                rp[base + 3] * n0 + rp[base + 4] * n1 + rp[base + 5] * n2,
-                rp[base + 6] * n0 + rp[base + 7] * n1 + rp[base + 8] * n2,
-            )
-            rec[BOX] += u_n - u_o
-            rec[BOX + 1] += v_n - v_o
-            ratio = d_old / d_new
-            rec[BOX + 2] *= ratio
-            rec[BOX + 3] *= ratio
+            o[0], o[1], o[2] = rec[POS], rec[POS + 1], rec[POS + 2]
+            p0 = o[0] - odo.velocity[i, 0] * odo.dt
+            p1 = o[1] - odo.velocity[i, 1] * odo.dt
+            p2 = o[2] - odo.velocity[i, 2] * odo.dt
+            p[0], p[1] = cs * p0 + sn * p1, cs * p1 - sn * p0
+            p[2] = 0.0 if rec[CLS] == CLASS_OBSTACLE else p2
+            d_new = _moved_box(rp, rec, o, p)
             rec[D] = d_new
-            if dt > 0:
-                a = accel[int(rec[CLS])]
-                q = a * a
-                for j in range(5):
-                    acc = 0.0
-                    for k in range(5):
-                        acc += rec[KF + k] * pred[5 * k + j]
-                    kf[j] = acc + q * pred[25 + j]
-                for j in range(5):
-                    rec[KF + j] = kf[j]
+            if odo.dt > 0:
+                kalman_predict(rec, odo.prediction, mp.accel[int(rec[CLS])], kf)
             scale = fmax(rec[D], 0.05) / d_new
-            rec[POS], rec[POS + 1], rec[POS + 2] = n0 * scale, n1 * scale, n2 * scale
+            rec[POS], rec[POS + 1], rec[POS + 2] = p[0] * scale, p[1] * scale, p[2] * scale
             rec[LOST] += 1.0
 
 
 # -- de-duplication across cameras -------------------------------------------------------------
 @jit
-def _same_pillar(f, a, b, near, lp, nc):
-    """:meth:`LocalMap._same_pillar` of detection rows ``a``, ``b``: the same conditions,
-    the cheap ones first."""
+def _same_pillar(f, a, b, near, mp, nc):
+    """Whether pillar boxes ``a``, ``b`` of two cameras show the same pillar. The cameras
+    share one centre, so both see its tangent edges at the same body azimuths: each edge both
+    boxes see uncut must agree (1 deg + a quarter of the narrower box), a left edge must not
+    lie right of a right edge, and ranges of uncut boxes agree loosely (the foot is a box's
+    most jittered edge). Without an edge in common, only a pillar cut by the facing borders of
+    neighbouring cameras is matched, by the edge each sees."""
     step = (int(f[b, FCAM]) - int(f[a, FCAM])) % nc
     if not (step == 1 or step == nc - 1):
         return False
@@ -240,14 +332,14 @@ def _same_pillar(f, a, b, near, lp, nc):
     if not (both0 or both1 or facing):
         return False
     uncut = f[a, FREL] > 0 and f[b, FREL] > 0
-    agree = abs(f[a, FDIST] - f[b, FDIST]) <= lp[LP_GATE_ABS] + 2 * lp[LP_GATE_REL] * near
+    agree = abs(f[a, FDIST] - f[b, FDIST]) <= mp.gate_abs + 2 * mp.gate_rel * near
     if not (agree or not uncut):
         return False
     aza0, aza1, azb0, azb1 = f[a, FAZ], f[a, FAZ + 1], f[b, FAZ], f[b, FAZ + 1]
     ref = 0.5 * (aza0 + aza1)
     w_a = fmax(aza1 - aza0, 0.0) if (oka0 and oka1) else np.inf
     w_b = fmax(azb1 - azb0, 0.0) if (okb0 and okb1) else np.inf
-    tol = lp[LP_DEG1] + 0.25 * fmin(w_a, w_b)
+    tol = mp.deg1 + 0.25 * fmin(w_a, w_b)
     rel_b0 = ref + _wrap(azb0 - ref)
     rel_b1 = ref + _wrap(azb1 - ref)
     edges_agree = (not both0 or abs(aza0 - rel_b0) <= tol) and (
@@ -258,9 +350,9 @@ def _same_pillar(f, a, b, near, lp, nc):
 
 
 @jit
-def _merge_edges(f, r, o0, o1, rp, ri):
-    """:meth:`LocalMap._merge_edges` for kept pillar row ``r``: its cut edges 0 / 1 taken from
-    the dropped rows ``o0`` / ``o1`` (-1: none)."""
+def _merge_edges(f, r, o0, o1, rp):
+    """Kept pillar row ``r`` takes its cut edges 0 / 1 from the dropped rows ``o0`` / ``o1``
+    (-1: none) that see them, and is ranged anew from its width when both are then known."""
     az0, az1 = f[r, FAZ], f[r, FAZ + 1]
     if o0 >= 0:
         mid = 0.5 * (az0 + az1)
@@ -272,7 +364,7 @@ def _merge_edges(f, r, o0, o1, rp, ri):
     still1 = f[r, FCUT + 1] > 0 and o1 < 0
     ok = az1 > az0 and not (still0 or still1)
     s = fmin(fmax(math.sin(0.5 * (az1 - az0)), 1e-3), 0.999)
-    d = pillar_width_distance(rp, ri, s)
+    d = pillar_width_distance(rp, s)
     axis = 0.5 * (az0 + az1)
     f[r, FAZ], f[r, FAZ + 1] = az0, az1
     f[r, FCUT], f[r, FCUT + 1] = (1.0 if still0 else 0.0), (1.0 if still1 else 0.0)
@@ -288,13 +380,18 @@ def _merge_edges(f, r, o0, o1, rp, ri):
 
 
 @jit
-def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup):
-    """:meth:`LocalMap._deduplicate` of one drone's rows ``lo:hi``; ``ci`` and
-    ``pillar_dup`` are work arrays of at least ``hi - lo`` (rows and columns)."""
-    nc = ri[RI_NCAM]
+def deduplicate(feat, lo, hi, mp, rp, ci, pillar_dup):
+    """Which of one drone's boxes ``lo:hi`` to keep (``feat.keep``) when an object is seen by
+    two cameras at once: only boxes reaching into a camera overlap can be; of two boxes of one
+    object the one farther from the border is kept. Drones are one object when their positions
+    agree (bearings at the nearer range when a box is unreliable), pillars when their edges do
+    (:func:`_same_pillar`). ``ci`` and ``pillar_dup`` are work arrays of at least ``hi - lo``
+    (rows and columns)."""
+    f, side, margin, keep = feat.f, feat.side, feat.margin, feat.keep
+    nc = rp.n_cameras
     nci = 0
     for r in range(lo, hi):
-        if side[r] >= lp[LP_U_OVERLAP]:
+        if side[r] >= mp.u_overlap:
             ci[nci] = r
             nci += 1
     if nci < 2:
@@ -312,7 +409,7 @@ def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup):
             near = fmin(f[ra, FDIST], f[rb, FDIST])
             obs = f[ra, FCLS] == CLASS_OBSTACLE
             if obs:
-                dup = _same_pillar(f, ra, rb, near, lp, nc)
+                dup = _same_pillar(f, ra, rb, near, mp, nc)
             else:
                 cut = f[ra, FREL] <= 0 or f[rb, FREL] <= 0
                 ss = 0.0
@@ -322,7 +419,7 @@ def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup):
                     else:
                         dk = f[ra, FPOS + k] - f[rb, FPOS + k]
                     ss += dk * dk
-                gate = lp[LP_GATE_ABS] + lp[LP_GATE_REL] * near
+                gate = mp.gate_abs + mp.gate_rel * near
                 dup = ss <= gate * gate
             if dup:
                 # The worse of each pair goes (on a tie the later one).
@@ -350,7 +447,7 @@ def _deduplicate(f, lo, hi, side, margin, keep, lp, rp, ri, ci, pillar_dup):
             if o1 < 0 and f[r, FCUT + 1] > 0 and not f[o, FCUT + 1] > 0:
                 o1 = o
         if o0 >= 0 or o1 >= 0:
-            _merge_edges(f, r, o0, o1, rp, ri)
+            _merge_edges(f, r, o0, o1, rp)
 
 
 # -- assignment ------------------------------------------------------------------------------
@@ -435,10 +532,11 @@ def _lsap(cost):
 
 
 @jit
-def _assign(allowed, cost, nk, nt, col, taken, rows, cols):
-    """:func:`vgswarm.perception.localmap._assign` for one drone: ``col[:nk]`` the object
-    of each box (-1: none), ``taken[:nt]`` which objects got one (``rows``, ``cols``: work
-    arrays of at least ``nk`` / ``nt``)."""
+def assign(allowed, cost, nk, nt, col, taken, rows, cols):
+    """Optimal one-to-one assignment of one drone's ``nk`` boxes to ``nt`` objects among the
+    ``allowed`` pairs: ``col[:nk]`` the object of each box (-1: none), ``taken[:nt]`` which
+    objects got one (``rows``, ``cols``: work arrays of at least ``nk`` / ``nt``). Boxes and
+    objects that pair off one to one need no solver."""
     rows[:nk] = 0
     cols[:nt] = 0
     for k in range(nk):
@@ -475,150 +573,201 @@ def _assign(allowed, cost, nk, nt, col, taken, rows, cols):
             taken[c_idx[b]] = True
 
 
-@jit
-def _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi):
-    """Box-to-object association of drone ``i``'s kept rows ``rows[:nk]``: ``match[row]`` the
-    slot of the object each box updates (-1: none).
+class Pairs(NamedTuple):
+    """One drone's box-object tables ``(K, T)`` and per-object columns, reused from drone to
+    drone (K >= the boxes of a drone, T the slots)."""
 
-    The work arrays (reused from drone to drone): ``work`` ``(3, K, T)`` floats (IoU, its
-    cost, gap), ``wb`` ``(4, K, T)`` bools (same class, near, allowed; row 0 of the fourth:
-    objects taken), ``wf`` ``(>= 17, T)`` floats (per object), ``wi`` ``(>= 5, max(K, T))`` ints,
-    for ``K >= 1`` boxes and ``T`` slots.
-    """
+    iou: np.ndarray
+    cost: np.ndarray
+    gap: np.ndarray  # position mismatch, 1 at the gate
+    same: np.ndarray  # same class
+    near: np.ndarray  # within the gate
+    allowed: np.ndarray
+    taken: np.ndarray  # (T,) objects matched
+    objects: np.ndarray  # (17, T) the objects' columns the pairs read (see _gather_objects)
+    slots: np.ndarray  # slot of each live object
+    col: np.ndarray  # object of each box, first pass
+    col2: np.ndarray  # second pass
+    count_k: np.ndarray  # work of assign
+    count_t: np.ndarray
+
+
+@jit
+def new_pairs(k, t):
+    """Tables for drones of up to ``k`` boxes and ``t`` slots."""
+    kt = max(k, t)
+    b, i64 = np.bool_, np.int64
+    return Pairs(np.empty((k, t)), np.empty((k, t)), np.empty((k, t)), np.empty((k, t), b),
+                 np.empty((k, t), b), np.empty((k, t), b), np.empty(t, b), np.empty((17, t)),
+                 np.empty(kt, i64), np.empty(kt, i64), np.empty(kt, i64), np.empty(kt, i64),
+                 np.empty(kt, i64))  # fmt: skip
+
+
+@jit
+def _gather_objects(store, i, mp, pairs):
+    """The live objects of drone ``i`` (their slots) and the columns the pairs read, gathered
+    once (contiguous, and not reloaded for every box: writes to the pair tables could alias
+    the store). Returns how many there are."""
     t_max = store.shape[1] - 1
-    slots = wi[0]
+    slots, ob = pairs.slots, pairs.objects
     na = 0
     for t in range(t_max):
         if store[i, t, ACT] > 0:
             slots[na] = t
             na += 1
-    if na == 0 or nk == 0:
-        return
-    iou, cost, gap = work[0], work[1], work[2]
-    same, near, allowed = wb[0], wb[1], wb[2]
-    # Per object: what the pillar gates need (LocalMap._pillar_gap).
-    az_t, d_t, r_t = wf[0], wf[1], wf[2]
-    across_gate, along_gate, gam = wf[3], wf[4], wf[5]
-    # The objects' columns the pairs read, gathered once (contiguous, and not reloaded for
-    # every box: the writes to the pair tables could alias the store).
-    cls_t, cam_t, gate_t = wf[6], wf[7], wf[8]
-    bx_t, by_t, bw_t, bh_t, barea_t = wf[9], wf[10], wf[11], wf[12], wf[13]
-    px_t, py_t, pz_t = wf[14], wf[15], wf[16]
     for q in range(na):
         tr = store[i, slots[q]]
-        cls_t[q], cam_t[q] = tr[CLS], tr[CAM]
-        gate_t[q] = lp[LP_GATE_ABS] + lp[LP_GATE_REL] * tr[D]
-        bx_t[q], by_t[q], bw_t[q], bh_t[q] = tr[BOX], tr[BOX + 1], tr[BOX + 2], tr[BOX + 3]
-        barea_t[q] = tr[BOX + 2] * tr[BOX + 3]
-        px_t[q], py_t[q], pz_t[q] = tr[POS], tr[POS + 1], tr[POS + 2]
-    for q in range(na):
-        tr = store[i, slots[q]]
-        # Only pillar boxes read these, and only against pillars (same class): the other
-        # objects skip the atan2 and asin.
+        ob[6, q], ob[7, q] = tr[CLS], tr[CAM]
+        ob[8, q] = mp.gate_abs + mp.gate_rel * tr[D]
+        ob[9, q], ob[10, q], ob[11, q], ob[12, q] = tr[BOX], tr[BOX + 1], tr[BOX + 2], tr[BOX + 3]
+        ob[13, q] = tr[BOX + 2] * tr[BOX + 3]
+        ob[14, q], ob[15, q], ob[16, q] = tr[POS], tr[POS + 1], tr[POS + 2]
+        # Only pillar boxes read what the pillar gates need, and only against pillars (same
+        # class): the other objects skip the atan2 and asin.
         if tr[CLS] != CLASS_OBSTACLE:
             continue
-        az_t[q] = math.atan2(tr[POS], tr[POS + 1])
-        d_t[q] = fmax(tr[D], 1e-6)
-        r_t[q] = tr[RAD]
-        across_gate[q] = lp[LP_ACROSS_M] + lp[LP_ACROSS_REL] * d_t[q]
-        along_gate[q] = lp[LP_RANGE_M] + lp[LP_RANGE_REL] * d_t[q]
-        gam[q] = math.asin(fmin(r_t[q] / d_t[q], 0.999))
-    iou_min = lp[LP_IOU_MIN]
+        ob[0, q] = math.atan2(tr[POS], tr[POS + 1])
+        ob[1, q] = fmax(tr[D], 1e-6)
+        ob[2, q] = tr[RAD]
+        ob[3, q] = mp.across_m + mp.across_rel * ob[1, q]
+        ob[4, q] = mp.range_m + mp.range_rel * ob[1, q]
+        ob[5, q] = math.asin(fmin(ob[2, q] / ob[1, q], 0.999))
+    return na
+
+
+@jit
+def _pillar_gap(f, r, ob, q, az):
+    """Mismatch of pillar box ``r`` and stored pillar ``q``, 1 at the gate. Across the line of
+    sight a pillar's place is sharp (its tangent edges), along it loose (its range, from the
+    most jittered box edge): the gates differ. A box ranged from its width alone is put where
+    the stored radius puts it; a box cut by the border is compared by its uncut edge only, a
+    tangent of the pillar."""
+    az_t, d_t, r_t = ob[0, q], ob[1, q], ob[2, q]
+    across_gate, along_gate, gam = ob[3, q], ob[4, q], ob[5, q]
+    if f[r, FREL] <= 0:
+        use_r = f[r, FCUT] > 0 and not f[r, FCUT + 1] > 0
+        edge = f[r, FAZ + 1] if use_r else f[r, FAZ]
+        pred = az_t + (gam if use_r else -gam)
+        return d_t * abs(_wrap(edge - pred)) / across_gate
+    if f[r, FGROUND] <= 0 and r_t > 0:
+        d = r_t / fmax(f[r, FSIN], 1e-3)
+    else:
+        d = f[r, FDIST]
+    along = abs(d - d_t) / along_gate
+    if along > 1.0:
+        return along  # beyond the gate whatever the bearing says
+    across = d_t * abs(_wrap(az - az_t))
+    return fmax(across / across_gate, along)
+
+
+@jit
+def _box_iou(f, r, ob, q):
+    """IoU of box ``r`` and object ``q``'s predicted box; 0 where undefined."""
+    fb0, fb1, fb2, fb3 = f[r, FBOX], f[r, FBOX + 1], f[r, FBOX + 2], f[r, FBOX + 3]
+    ah2, ah3 = fb2 * 0.5, fb3 * 0.5
+    bh2, bh3 = ob[11, q] * 0.5, ob[12, q] * 0.5
+    lo0 = fmax(fb0 - ah2, ob[9, q] - bh2)
+    lo1 = fmax(fb1 - ah3, ob[10, q] - bh3)
+    hi0 = fmin(fb0 + ah2, ob[9, q] + bh2)
+    hi1 = fmin(fb1 + ah3, ob[10, q] + bh3)
+    inter = fmax(hi0 - lo0, 0.0) * fmax(hi1 - lo1, 0.0)
+    v = inter / (fb2 * fb3 + ob[13, q] - inter)
+    return v if v >= 0.0 else 0.0
+
+
+@jit
+def _iou_pairs(f, rows, nk, na, mp, pairs):
+    """First-pass tables: IoU within a camera, and for pillars also the position gate (the
+    boxes of a wall seen at a grazing angle overlap heavily; IoU alone swaps neighbours).
+    Only boxes and objects of one class are compared: no pass pairs the others."""
+    ob = pairs.objects
     for k in range(nk):
         r = rows[k]
         f_cls, f_cam = f[r, FCLS], f[r, FCAM]
         g_obs = f_cls == CLASS_OBSTACLE
-        g_cut = g_obs and f[r, FREL] <= 0
         az = math.atan2(f[r, FBEAR], f[r, FBEAR + 1]) if g_obs else 0.0
-        fb0, fb1, fb2, fb3 = f[r, FBOX], f[r, FBOX + 1], f[r, FBOX + 2], f[r, FBOX + 3]
-        ah2, ah3 = fb2 * 0.5, fb3 * 0.5
-        f_area = fb2 * fb3
-        use_r = f[r, FCUT] > 0 and not f[r, FCUT + 1] > 0
-        edge = f[r, FAZ + 1] if use_r else f[r, FAZ]
-        by_radius = f[r, FGROUND] <= 0
-        f_sin, f_dist = fmax(f[r, FSIN], 1e-3), f[r, FDIST]
         for q in range(na):
-            iou[k, q] = 0.0
-            gap[k, q] = np.inf
-            same[k, q] = near[k, q] = allowed[k, q] = False
-            # Gaps only matter between boxes and objects of one class: elsewhere neither
-            # pass of the assignment can pair them.
-            if not f_cls == cls_t[q]:
+            pairs.iou[k, q] = 0.0
+            pairs.gap[k, q] = np.inf
+            pairs.same[k, q] = pairs.near[k, q] = pairs.allowed[k, q] = False
+            if not f_cls == ob[6, q]:
                 continue
-            same[k, q] = True
-            if f_cam == cam_t[q]:
-                bh2, bh3 = bw_t[q] * 0.5, bh_t[q] * 0.5
-                lo0 = fmax(fb0 - ah2, bx_t[q] - bh2)
-                lo1 = fmax(fb1 - ah3, by_t[q] - bh3)
-                hi0 = fmin(fb0 + ah2, bx_t[q] + bh2)
-                hi1 = fmin(fb1 + ah3, by_t[q] + bh3)
-                inter = fmax(hi0 - lo0, 0.0) * fmax(hi1 - lo1, 0.0)
-                union = f_area + barea_t[q] - inter
-                v = inter / union
-                iou[k, q] = v if v >= 0.0 else 0.0
-            if g_cut:
-                pred = az_t[q] + (gam[q] if use_r else -gam[q])
-                gap[k, q] = d_t[q] * abs(_wrap(edge - pred)) / across_gate[q]
-            elif g_obs:
-                if by_radius and r_t[q] > 0:
-                    d = r_t[q] / f_sin
-                else:
-                    d = f_dist
-                along = abs(d - d_t[q]) / along_gate[q]
-                if along > 1.0:
-                    gap[k, q] = along  # beyond the gate whatever the bearing says
-                else:
-                    across = d_t[q] * abs(_wrap(az - az_t[q]))
-                    gap[k, q] = fmax(across / across_gate[q], along)
-            else:
-                # The first pass pairs other classes by IoU alone: their gaps are only read
-                # by the second pass, for boxes left over (below).
-                allowed[k, q] = iou[k, q] >= iou_min
+            pairs.same[k, q] = True
+            if f_cam == ob[7, q]:
+                pairs.iou[k, q] = _box_iou(f, r, ob, q)
             if g_obs:
-                near[k, q] = gap[k, q] <= 1.0
-                allowed[k, q] = iou[k, q] >= iou_min and near[k, q]
-            # the assignment reads the costs of allowed pairs only
-            cost[k, q] = 1.0 - iou[k, q]
-    col, col2, cnt_r, cnt_c = wi[1], wi[2], wi[3], wi[4]
-    taken = wb[3, 0]
-    _assign(allowed, cost, nk, na, col, taken, cnt_r, cnt_c)
-    # Then by position among what is left: a move to another camera or a reappearance. The
-    # second pass reads the gaps of same-class pairs of a box and an object both left over
-    # only; those of the classes the first pass skipped are computed now.
+                pairs.gap[k, q] = _pillar_gap(f, r, ob, q, az)
+                pairs.near[k, q] = pairs.gap[k, q] <= 1.0
+                pairs.allowed[k, q] = pairs.iou[k, q] >= mp.iou_min and pairs.near[k, q]
+            else:
+                # Other classes' gaps are read by the second pass only (computed there).
+                pairs.allowed[k, q] = pairs.iou[k, q] >= mp.iou_min
+            pairs.cost[k, q] = 1.0 - pairs.iou[k, q]
+
+
+@jit
+def _position_pairs(f, rows, nk, na, pairs):
+    """Second-pass tables: among boxes and objects the first pass left over, pairs of one
+    class within the position gate (a move to another camera, or a reappearance). Returns
+    whether there is any."""
+    ob, col, taken = pairs.objects, pairs.col, pairs.taken
     for k in range(nk):
         r = rows[k]
         if col[k] >= 0 or f[r, FCLS] == CLASS_OBSTACLE:
             continue
         fp0, fp1, fp2 = f[r, FPOS], f[r, FPOS + 1], f[r, FPOS + 2]
         for q in range(na):
-            if not same[k, q] or taken[q]:
+            if not pairs.same[k, q] or taken[q]:
                 continue
-            d0, d1, d2 = fp0 - px_t[q], fp1 - py_t[q], fp2 - pz_t[q]
+            d0, d1, d2 = fp0 - ob[14, q], fp1 - ob[15, q], fp2 - ob[16, q]
             ss = 0.0
             ss += d0 * d0
             ss += d1 * d1
             ss += d2 * d2
-            gap[k, q] = math.sqrt(ss) / gate_t[q]
-            near[k, q] = gap[k, q] <= 1.0
+            pairs.gap[k, q] = math.sqrt(ss) / ob[8, q]
+            pairs.near[k, q] = pairs.gap[k, q] <= 1.0
     any_pos = False
     for k in range(nk):
         for q in range(na):
-            allowed[k, q] = same[k, q] and near[k, q] and col[k] < 0 and not taken[q]
-            any_pos |= allowed[k, q]
-    if any_pos:
-        _assign(allowed, gap, nk, na, col2, taken, cnt_r, cnt_c)
+            pairs.allowed[k, q] = (pairs.same[k, q] and pairs.near[k, q] and col[k] < 0
+                                   and not taken[q])  # fmt: skip
+            any_pos |= pairs.allowed[k, q]
+    return any_pos
+
+
+@jit
+def associate(store, i, feat, rows, nk, mp, pairs):
+    """Associate drone ``i``'s kept boxes ``rows[:nk]`` to its stored objects: by optimal
+    assignment on IoU within a camera, then among what is left on the position gap;
+    ``feat.match[row]`` the slot of the object each box updates (-1: none)."""
+    na = _gather_objects(store, i, mp, pairs)
+    if na == 0 or nk == 0:
+        return
+    f, col = feat.f, pairs.col
+    _iou_pairs(f, rows, nk, na, mp, pairs)
+    assign(pairs.allowed, pairs.cost, nk, na, col, pairs.taken, pairs.count_k, pairs.count_t)
+    if _position_pairs(f, rows, nk, na, pairs):
+        assign(pairs.allowed, pairs.gap, nk, na, pairs.col2, pairs.taken, pairs.count_k,
+               pairs.count_t)  # fmt: skip
         for k in range(nk):
             if col[k] < 0:
-                col[k] = col2[k]
+                col[k] = pairs.col2[k]
     for k in range(nk):
         if col[k] >= 0:
-            match[rows[k]] = slots[col[k]]
+            feat.match[rows[k]] = pairs.slots[col[k]]
 
 
 # -- writing ---------------------------------------------------------------------------------
 @jit
-def _write(store, i, t, f, r, is_new, new_id, lp, filter_depth):
-    """:meth:`LocalMap._write` of detection row ``r`` into slot ``t`` of drone ``i``."""
+def write_track(store, i, t, f, r, is_new, new_id, mp):
+    """Box row ``r`` updates (or starts, ``is_new``) the object in slot ``t`` of drone ``i``:
+    the Kalman update of its depth, its radius (pillars) and its record.
+
+    A pillar seen through a cut box only turns its bearing: the uncut edge is a tangent of the
+    pillar, whose radius and depth the map knows. A pillar whose foot is out of view is ranged
+    from its width with the radius learnt while the foot was in view, and that range does not
+    feed the radius back."""
+    filter_depth = mp.filter_depth
     rec = store[i, t]
     cls = int(f[r, FCLS])
     is_obs = cls == CLASS_OBSTACLE
@@ -632,8 +781,8 @@ def _write(store, i, t, f, r, is_new, new_id, lp, filter_depth):
         known = rel and not grounded and not is_new and old_rad > 0
         if known:
             z = old_rad / fmax(f[r, FSIN], 1e-3)
-    infl = 1.0 if rel else lp[LP_UNRELIABLE]
-    sd = lp[LP_SIGMA + cls] * infl * z
+    infl = 1.0 if rel else mp.unreliable
+    sd = mp.sigma[cls] * infl * z
     var = sd * sd
     d, v, p00, p01, p11 = rec[KF], rec[KF + 1], rec[KF + 2], rec[KF + 3], rec[KF + 4]
     if edge_only:
@@ -646,15 +795,15 @@ def _write(store, i, t, f, r, is_new, new_id, lp, filter_depth):
         k0, k1 = d + g0 * y, v + g1 * y
         k2, k3, k4 = (1 - g0) * p00, (1 - g0) * p01, p11 - g1 * p01
     else:
-        k0, k1, k2, k3, k4 = z, 0.0, var, 0.0, lp[LP_RATE0 + cls]
+        k0, k1, k2, k3, k4 = z, 0.0, var, 0.0, mp.rate0[cls]
     b0, b1, b2 = f[r, FBEAR], f[r, FBEAR + 1], f[r, FBEAR + 2]
     if is_obs:
         if is_new or not filter_depth:
             gain = 1.0
         else:
-            gain = lp[LP_RADIUS_GAIN] if (rel and not known) else 0.0
+            gain = mp.radius_gain if (rel and not known) else 0.0
         if edge_only:
-            # LocalMap._edge_bearing: the uncut edge is a tangent of the stored pillar.
+            # The uncut edge is a tangent of the stored pillar.
             az = math.atan2(rec[POS], rec[POS + 1])
             gam = math.asin(fmin(old_rad / fmax(rec[D], 1e-6), 0.999))
             cut0, cut1 = f[r, FCUT] > 0, f[r, FCUT + 1] > 0
@@ -663,7 +812,7 @@ def _write(store, i, t, f, r, is_new, new_id, lp, filter_depth):
             elif cut0 and not cut1:
                 az = f[r, FAZ + 1] - gam
             b0, b1, b2 = math.sin(az), math.cos(az), 0.0
-        radius = fmax((1 - gain) * old_rad + gain * f[r, FRAD], lp[LP_MIN_RADIUS])
+        radius = fmax((1 - gain) * old_rad + gain * f[r, FRAD], mp.min_radius)
     else:
         radius = 0.0
     scale = fmax(k0, 0.05)
@@ -684,9 +833,10 @@ def _write(store, i, t, f, r, is_new, new_id, lp, filter_depth):
 
 
 @jit
-def _drop_duplicate_pillars(store, i, lp, az, drop):
-    """:meth:`LocalMap._drop_duplicate_pillars` for drone ``i`` (``az``, ``drop``: work
-    arrays of the slots)."""
+def drop_duplicate_pillars(store, i, mp, az, drop):
+    """Forget drone ``i``'s pillars not seen this frame that lie within the gate of, and not
+    nearer than, one that was: second records left behind when a range jump failed the
+    association gate (``az``, ``drop``: work arrays of the slots)."""
     t_max = store.shape[1] - 1
     st = store[i]
     n_seen = n_stale = 0
@@ -704,8 +854,8 @@ def _drop_duplicate_pillars(store, i, lp, az, drop):
         if not (st[a, ACT] > 0 and st[a, CLS] == CLASS_OBSTACLE and st[a, LOST] == 0):
             continue
         da = st[a, D]
-        across_gate = lp[LP_ACROSS_M] + lp[LP_ACROSS_REL] * da
-        along_gate = lp[LP_RANGE_M] + lp[LP_RANGE_REL] * da
+        across_gate = mp.across_m + mp.across_rel * da
+        along_gate = mp.range_m + mp.range_rel * da
         for s in range(t_max):
             if not (st[s, ACT] > 0 and st[s, CLS] == CLASS_OBSTACLE and st[s, LOST] > 0):
                 continue
@@ -719,28 +869,21 @@ def _drop_duplicate_pillars(store, i, lp, az, drop):
             st[s, ID] = -1.0
 
 
-# Below this many drones per thread, handing drones to another thread costs more than it saves
-# (measured on 2 cores: nothing gained at 15 drones a thread, ~8 % of the step at 50).
-_MIN_ROWS_PER_THREAD = 24
-
-
 # -- one tick --------------------------------------------------------------------------------
-# LocalMap.step in three kernels: checks (all drones), then one call per block of drones
-# (propagation, ranging, de-duplication and association: each drone's boxes and tracks only,
-# so blocks may run in threads), then updates (all drones: new tracks take ids in drone order,
-# and room for them is decided for the whole swarm at once).
+# A tick in three kernels: checks (all drones), then one call per block of drones
+# (propagation, ranging, de-duplication and association: each drone's boxes and objects only,
+# so blocks may run in threads), then the updates (all drones: new objects take ids in drone
+# order, and room for them is decided for the whole swarm at once).
 @jit
-def step_validate(n, drone_in, cam_in, cls_in, box_in, lp, rp, ri, counters):
-    """The checks of :meth:`LocalMap.step` (rejections counted in ``counters``).
+def validate_boxes(n, drone, cam, cls, box, mp, rp, counters):
+    """Check a tick's detections (rejections counted in ``counters``).
 
-    Returns ``(src, box, first, max_k)``: the input row of each box kept and the box (drone
-    ``i``'s are ``first[i]:first[i + 1]``), and the most boxes of one drone (at least 2).
+    Returns ``(src, box, first, max_k)`` for a :class:`Frame`.
     """
-    src, box_all, m = _validate(drone_in, cam_in, cls_in, box_in, n, ri[RI_NCAM], rp[RP_W],
-                                rp[RP_H], lp[LP_BORDER_TOL], counters)  # fmt: skip
+    src, box_all, m = _validate(drone, cam, cls, box, n, rp, mp.border_tol, counters)
     first = np.zeros(n + 1, dtype=np.int64)
     for r in range(m):
-        first[drone_in[src[r]] + 1] += 1
+        first[drone[src[r]] + 1] += 1
     for i in range(n):
         first[i + 1] += first[i]
     max_k = 2
@@ -750,88 +893,76 @@ def step_validate(n, drone_in, cam_in, cls_in, box_in, lp, rp, ri, counters):
 
 
 @jit
-def step_block(
-    lo, hi, store, src, box_all, first, max_k, drone_in, cam_in, cls_in, gt_in, vel, yaw, dt,
-    pred, altitude, has_altitude, lp, rp, ri, f, side, margin, keep, match,
-) -> bool:  # fmt: skip
-    """Propagation, ranging (the feature rows ``f`` and de-duplication keys of their boxes),
-    de-duplication and association of drones lo..hi-1. Returns whether every one of them has
-    a free slot for each of its new objects."""
-    _propagate(store, vel, yaw, dt, pred, lp[LP_ACCEL : LP_ACCEL + 3], rp, ri[RI_KIND],
-               ri[RI_B2C], lo, hi)  # fmt: skip
-    r0, r1 = first[lo], first[hi]
-    if r1 == r0:
-        return True  # no box: nothing new to make room for
-    _features(r0, r1, src, box_all, drone_in, cam_in, cls_in, gt_in, altitude, has_altitude,
-              rp, ri, f, side, margin)  # fmt: skip
-    return step_associate(lo, hi, store, f, side, margin, first, max_k, lp, rp, ri, keep, match)
-
-
-@jit
-def _features(r0, r1, src, box_all, drone_in, cam_in, cls_in, gt_in, altitude, has_altitude,
-              rp, ri, f, side, margin) -> None:  # fmt: skip
-    """:meth:`Ranger.measure` of kept boxes r0..r1-1, into their rows of ``f``, and their
-    de-duplication keys."""
-    w_img, cx, cy = rp[RP_W], rp[RP_CX], rp[RP_CY]
+def range_boxes(frame, r0, r1, odo, rp, feat):
+    """Range kept boxes r0..r1-1 (:func:`vgswarm.compiled.ranging.measure_rows`) into their
+    feature rows, with their de-duplication keys."""
     m = r1 - r0
-    box = box_all[r0:r1]
-    drone = np.empty(m, dtype=np.int64)
-    cam = np.empty(m, dtype=np.int64)
-    cls = np.empty(m, dtype=np.int64)
+    boxes = Boxes(np.ascontiguousarray(frame.box[r0:r1]), np.empty(m, dtype=np.int64),
+                  np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64))  # fmt: skip
     for k in range(m):
-        r = src[r0 + k]
-        drone[k], cam[k], cls[k] = drone_in[r], cam_in[r], cls_in[r]
-    pos, bearing, edge_az = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
-    dist, radius, sin_half = np.empty(m), np.empty(m), np.empty(m)
-    reliable = np.empty(m, dtype=np.bool_)
-    grounded = np.empty(m, dtype=np.bool_)
-    edge_cut = np.empty((m, 2), dtype=np.bool_)
-    measure_rows(box, cls, cam, drone, altitude, has_altitude, rp, ri, pos, dist, bearing,
-                 reliable, radius, grounded, sin_half, edge_az, edge_cut)  # fmt: skip
+        r = frame.src[r0 + k]
+        boxes.cls[k] = frame.cls[r]
+        boxes.camera[k] = frame.camera[r]
+        boxes.drone[k] = frame.drone[r]
+    out = Measurements(np.empty((m, 3)), np.empty(m), np.empty((m, 3)), np.empty(m, np.bool_),
+                       np.empty(m), np.empty(m, np.bool_), np.empty(m), np.empty((m, 2)),
+                       np.empty((m, 2), np.bool_))  # fmt: skip
+    measure_rows(rp, boxes, odo.altitude, odo.has_altitude, out)
+    f, box = feat.f, boxes.box
     for k in range(m):
         r = r0 + k
         for j in range(4):
             f[r, FBOX + j] = box[k, j]
         for j in range(3):
-            f[r, FPOS + j] = pos[k, j]
-            f[r, FBEAR + j] = bearing[k, j]
-        f[r, FDIST], f[r, FCLS], f[r, FCAM] = dist[k], cls[k], cam[k]
-        f[r, FREL], f[r, FRAD], f[r, FGT] = reliable[k], radius[k], gt_in[src[r]]
-        f[r, FGROUND], f[r, FSIN] = grounded[k], sin_half[k]
-        f[r, FAZ], f[r, FAZ + 1] = edge_az[k, 0], edge_az[k, 1]
-        f[r, FCUT], f[r, FCUT + 1] = edge_cut[k, 0], edge_cut[k, 1]
-        side[r] = abs(box[k, 0] - cx) + box[k, 2] / 2
-        margin[r] = fmin(w_img / 2 - side[r], cy - abs(box[k, 1] - cy) - box[k, 3] / 2) + (
-            1e4 if reliable[k] else 0.0)  # fmt: skip
+            f[r, FPOS + j] = out.pos[k, j]
+            f[r, FBEAR + j] = out.bearing[k, j]
+        f[r, FDIST], f[r, FCLS], f[r, FCAM] = out.dist[k], boxes.cls[k], boxes.camera[k]
+        f[r, FREL], f[r, FRAD], f[r, FGT] = out.reliable[k], out.radius[k], frame.gt[frame.src[r]]
+        f[r, FGROUND], f[r, FSIN] = out.grounded[k], out.sin_half[k]
+        f[r, FAZ], f[r, FAZ + 1] = out.edge_azimuth[k, 0], out.edge_azimuth[k, 1]
+        f[r, FCUT], f[r, FCUT + 1] = out.edge_cut[k, 0], out.edge_cut[k, 1]
+        side = abs(box[k, 0] - rp.cx) + box[k, 2] / 2
+        feat.side[r] = side
+        feat.margin[r] = fmin(rp.width / 2 - side, rp.cy - abs(box[k, 1] - rp.cy) - box[k, 3] / 2
+                              ) + (1e4 if out.reliable[k] else 0.0)  # fmt: skip
 
 
 @jit
-def step_associate(lo, hi, store, f, side, margin, first, max_k, lp, rp, ri, keep, match) -> bool:
-    """De-duplication and association of drones lo..hi-1 (``keep`` and ``match`` of their
-    rows). Returns whether every one of them has a free slot for each of its new objects."""
+def step_block(lo, hi, store, frame, odo, mp, rp, feat) -> bool:
+    """Propagation, ranging, de-duplication and association of drones lo..hi-1. Returns
+    whether every one of them has a free slot for each of its new objects."""
+    propagate(store, odo, mp, rp, lo, hi)
+    r0, r1 = frame.first[lo], frame.first[hi]
+    if r1 == r0:
+        return True  # no box: nothing new to make room for
+    range_boxes(frame, r0, r1, odo, rp, feat)
+    return match_boxes(lo, hi, store, frame, mp, rp, feat)
+
+
+@jit
+def match_boxes(lo, hi, store, frame, mp, rp, feat) -> bool:
+    """De-duplication and association of drones lo..hi-1 (``feat.keep`` and ``feat.match``
+    of their rows). Returns whether every one of them has a free slot for each of its new
+    objects."""
     t_max = store.shape[1] - 1
-    # Work arrays for each drone's de-duplication, association and pillar check (the last
-    # rows of wi, wf and wb[3] serve the other steps)
-    pillar_dup = np.empty((max_k, max_k), dtype=np.bool_)
-    work = np.empty((3, max_k, t_max))
-    wb = np.empty((4, max_k, t_max), dtype=np.bool_)
-    wf = np.empty((18, t_max))
-    wi = np.empty((6, max(max_k, t_max)), dtype=np.int64)
-    ci = wi[5]
-    rows = np.empty(max_k, dtype=np.int64)
+    f, keep, match = feat.f, feat.keep, feat.match
+    pairs = new_pairs(frame.max_k, t_max)
+    pillar_dup = np.empty((frame.max_k, frame.max_k), dtype=np.bool_)
+    ci = np.empty(frame.max_k, dtype=np.int64)
+    rows = np.empty(frame.max_k, dtype=np.int64)
     room_all = True
     for i in range(lo, hi):
-        lo_r, hi_r = first[i], first[i + 1]
+        lo_r, hi_r = frame.first[i], frame.first[i + 1]
         for r in range(lo_r, hi_r):
             keep[r] = True
             match[r] = -1
-        _deduplicate(f, lo_r, hi_r, side, margin, keep, lp, rp, ri, ci, pillar_dup)
+        deduplicate(feat, lo_r, hi_r, mp, rp, ci, pillar_dup)
         nk = 0
         for r in range(lo_r, hi_r):
             if keep[r]:
                 rows[nk] = r
                 nk += 1
-        _associate(store, i, f, rows, nk, lp, match, work, wf, wb, wi)
+        associate(store, i, feat, rows, nk, mp, pairs)
         n_new = 0
         for q in range(nk):
             r = rows[q]
@@ -846,90 +977,122 @@ def step_associate(lo, hi, store, f, side, margin, first, max_k, lp, rp, ri, kee
 
 
 @jit
-def step_update(store, f, first, keep, match, room_all, lp, li, counters):
-    """Track updates, new tracks (ids in drone order), pillar de-duplication and expiry of
-    :meth:`LocalMap.step` for all drones, after :func:`step_associate` of all of them."""
+def _evict_slots(store, i, f, cand, nu, seen, mp, take_r, take_t):
+    """Slots for drone ``i``'s new objects ``cand[:nu]`` in a full map: those of the farthest
+    objects not seen this frame, nearest new objects first, each only if clearly farther
+    (``evict``); targets are never pushed out by other classes. Returns how many."""
+    t_max = store.shape[1] - 1
+    key_u, order_u = np.empty(nu), np.empty(nu, dtype=np.int64)
+    skey, neg, order_t = np.empty(t_max), np.empty(t_max), np.empty(t_max, dtype=np.int64)
+    for q in range(nu):
+        r = cand[q]
+        key_u[q] = f[r, FDIST] - (1e4 if f[r, FCLS] == CLASS_TARGET else 0.0)
+    _stable_order(key_u, nu, order_u)
+    for t in range(t_max):
+        if not store[i, t, ACT] > 0:
+            skey[t] = np.inf
+        elif seen[t]:
+            skey[t] = -np.inf
+        else:
+            skey[t] = store[i, t, D] - (1e4 if store[i, t, CLS] == CLASS_TARGET else 0.0)
+        neg[t] = -skey[t]
+    _stable_order(neg, t_max, order_t)
+    n_take = 0
+    for q in range(min(nu, t_max)):
+        t = order_t[q]
+        if key_u[order_u[q]] + mp.evict < skey[t]:
+            take_r[n_take], take_t[n_take] = cand[order_u[q]], t
+            n_take += 1
+    return n_take
+
+
+@jit
+def update_tracks(store, frame, feat, room_all, mp, counters):
+    """Kalman-update the matched objects, start new ones (ids in drone order: free slots in
+    order when every drone has room, else :func:`_evict_slots`), then drop duplicate pillar
+    records."""
     n, t_max = store.shape[0], store.shape[1] - 1
+    f, keep, match = feat.f, feat.keep, feat.match
     m = f.shape[0]
-    if m > 0:
-        filter_depth = li[LI_FILTER] != 0
-        cand = np.empty(m, dtype=np.int64)
-        key_u = np.empty(m)
-        order_u = np.empty(m, dtype=np.int64)
-        skey = np.empty(t_max)
-        neg = np.empty(t_max)
-        order_t = np.empty(t_max, dtype=np.int64)
-        seen = np.empty(t_max, dtype=np.bool_)
-        take_r = np.empty(m, dtype=np.int64)
-        take_t = np.empty(m, dtype=np.int64)
-        for i in range(n):
-            lo, hi = first[i], first[i + 1]
-            nu = 0
-            seen[:] = False
-            for r in range(lo, hi):
-                if not keep[r]:
-                    continue
-                if match[r] >= 0:
-                    seen[match[r]] = True
-                elif not (f[r, FCLS] == CLASS_OBSTACLE and f[r, FREL] <= 0):
-                    cand[nu] = r
-                    nu += 1
-            # LocalMap._allot: slots for the new objects.
-            n_take = 0
-            if nu > 0 and room_all:
-                t = 0
-                for q in range(nu):
-                    while store[i, t, ACT] > 0:
-                        t += 1
-                    take_r[n_take], take_t[n_take] = cand[q], t
-                    n_take += 1
-                    t += 1
-            elif nu > 0:
-                for q in range(nu):
-                    r = cand[q]
-                    key_u[q] = f[r, FDIST] - (1e4 if f[r, FCLS] == CLASS_TARGET else 0.0)
-                _stable_order(key_u, nu, order_u)
-                for t in range(t_max):
-                    if not store[i, t, ACT] > 0:
-                        skey[t] = np.inf
-                    elif seen[t]:
-                        skey[t] = -np.inf
-                    else:
-                        skey[t] = store[i, t, D] - (
-                            1e4 if store[i, t, CLS] == CLASS_TARGET else 0.0)  # fmt: skip
-                    neg[t] = -skey[t]
-                _stable_order(neg, t_max, order_t)
-                for q in range(min(nu, t_max)):
-                    t = order_t[q]
-                    if key_u[order_u[q]] + lp[LP_EVICT] < skey[t]:
-                        take_r[n_take], take_t[n_take] = cand[order_u[q]], t
-                        n_take += 1
-            for r in range(lo, hi):
-                if keep[r] and match[r] >= 0:
-                    _write(store, i, match[r], f, r, False, 0, lp, filter_depth)
-            for q in range(n_take):
-                _write(store, i, take_t[q], f, take_r[q], True, counters[C_NEXT_ID], lp,
-                       filter_depth)  # fmt: skip
-                counters[C_NEXT_ID] += 1
-        az_w, drop_w = np.empty(t_max), np.empty(t_max, dtype=np.bool_)
-        for i in range(n):
-            _drop_duplicate_pillars(store, i, lp, az_w, drop_w)
-    lost_frames, confirm = li[LI_LOST_FRAMES], li[LI_CONFIRM]
+    cand = np.empty(m, dtype=np.int64)
+    seen = np.empty(t_max, dtype=np.bool_)
+    take_r, take_t = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
     for i in range(n):
-        for t in range(t_max):
+        lo, hi = frame.first[i], frame.first[i + 1]
+        nu = 0
+        seen[:] = False
+        for r in range(lo, hi):
+            if not keep[r]:
+                continue
+            if match[r] >= 0:
+                seen[match[r]] = True
+            elif not (f[r, FCLS] == CLASS_OBSTACLE and f[r, FREL] <= 0):
+                # A pillar box cut by the border never starts an object.
+                cand[nu] = r
+                nu += 1
+        n_take = 0
+        if nu > 0 and room_all:
+            t = 0
+            for q in range(nu):
+                while store[i, t, ACT] > 0:
+                    t += 1
+                take_r[n_take], take_t[n_take] = cand[q], t
+                n_take += 1
+                t += 1
+        elif nu > 0:
+            n_take = _evict_slots(store, i, f, cand, nu, seen, mp, take_r, take_t)
+        for r in range(lo, hi):
+            if keep[r] and match[r] >= 0:
+                write_track(store, i, match[r], f, r, False, 0, mp)
+        for q in range(n_take):
+            write_track(store, i, take_t[q], f, take_r[q], True, counters[C_NEXT_ID], mp)
+            counters[C_NEXT_ID] += 1
+    az_w, drop_w = np.empty(t_max), np.empty(t_max, dtype=np.bool_)
+    for i in range(n):
+        drop_duplicate_pillars(store, i, mp, az_w, drop_w)
+
+
+@jit
+def expire(store, mp):
+    """Forget objects missed for more than ``lost_frames`` frames, and tentative ones missed
+    once."""
+    for i in range(store.shape[0]):
+        for t in range(store.shape[1] - 1):
             rec = store[i, t]
-            if rec[ACT] > 0 and (rec[LOST] > lost_frames or (rec[HITS] < confirm
-                                                              and rec[LOST] > 0)):  # fmt: skip
+            if rec[ACT] > 0 and (rec[LOST] > mp.lost_frames or (rec[HITS] < mp.confirm
+                                                                 and rec[LOST] > 0)):  # fmt: skip
                 rec[ACT] = 0.0
                 rec[ID] = -1.0
+
+
+def step(store, det: DetectionTable, odometry: Odometry, mp: MapParams, rp: RangerParams,
+         runner: BlockRunner, counters: np.ndarray) -> None:  # fmt: skip
+    """One tick of every drone's map in ``store``: detections ``det``, the drones' own motion
+    ``odometry``; ``counters`` holds the next track id and receives the rejections."""
+    n = store.shape[0]
+    i64 = np.int64
+    drone, cam = np.ascontiguousarray(det.drone, i64), np.ascontiguousarray(det.camera, i64)
+    cls, gt = np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.gt, i64)
+    box = np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4)
+    src, box, first, max_k = validate_boxes(n, drone, cam, cls, box, mp, rp, counters)
+    frame = Frame(drone, cam, cls, gt, src, box, first, max_k)
+    m = src.shape[0]
+    feat = Features(np.empty((m, NF)), np.empty(m), np.empty(m), np.empty(m, dtype=bool),
+                    np.empty(m, dtype=i64))  # fmt: skip
+    blocks = row_blocks(n, runner.threads, _MIN_ROWS_PER_THREAD)
+    room = all(runner.map(step_block, [(lo, hi, store, frame, odometry, mp, rp, feat)
+                                       for lo, hi in blocks]))  # fmt: skip
+    if m > 0:
+        update_tracks(store, frame, feat, room, mp, counters)
+    expire(store, mp)
 
 
 # -- read-out --------------------------------------------------------------------------------
 @jit
 def nearest_kernel(store, confirm, block_cls, block_k, pos, mask, rad):
-    """:meth:`LocalMap.nearest_all` into flat outputs: class block ``b`` holds ``(n,
-    block_k[b], 3)`` positions (``(n, block_k[b])`` masks and radii) after the blocks before
-    it."""
+    """:func:`nearest` into flat outputs: class block ``b`` holds ``(n, block_k[b], 3)``
+    positions (``(n, block_k[b])`` masks and radii) after the blocks before it. One sort by
+    (class, depth) per drone: each class's objects then sit together, nearest first."""
     n, t_max = store.shape[0], store.shape[1] - 1
     keys = np.empty(t_max)
     order = np.empty(t_max, dtype=np.int64)
@@ -965,103 +1128,25 @@ def nearest_kernel(store, confirm, block_cls, block_k, pos, mask, rad):
             off += k
 
 
-class CompiledLocalMap:
-    """The compiled kernels bound to one :class:`LocalMap` (its settings packed once)."""
+def nearest(store, confirm: int, maxima: dict[int, int]) -> dict[int, tuple[np.ndarray, ...]]:
+    """Up to ``maxima[c]`` nearest confirmed objects of each class ``c`` per drone: positions
+    ``(n, k, 3)``, mask ``(n, k)`` and radii ``(n, k)`` (0 for drones)."""
+    key = tuple(maxima.items())
+    block_cls, block_k, total = _layout(key)
+    n = store.shape[0]
+    pos, mask, rad = np.empty(n * total * 3), np.empty(n * total, dtype=bool), np.empty(n * total)
+    nearest_kernel(store, float(confirm), block_cls, block_k, pos, mask, rad)
+    out = {}
+    off = 0
+    for c, k in key:
+        out[c] = (pos[3 * n * off : 3 * n * (off + k)].reshape(n, k, 3),
+                  mask[n * off : n * (off + k)].reshape(n, k),
+                  rad[n * off : n * (off + k)].reshape(n, k))  # fmt: skip
+        off += k
+    return out
 
-    def __init__(self, lmap: _lm.LocalMap, threads: int = 1) -> None:
-        """``threads`` share the association of a tick's drones (the same map for any
-        number)."""
-        self.lmap = lmap
-        self.runner = BlockRunner(threads, "localmap")
-        c = lmap.config
-        self.rp, self.ri = ranger_params(lmap.ranger)
-        self.lp = np.array([
-            c.iou_min, c.gate_abs_m, c.gate_rel, *lmap._sigma, c.unreliable_sigma_factor,
-            *lmap._accel, *lmap._rate0, c.radius_gain, c.border_tol_px, c.pillar_gate_across_m,
-            c.pillar_gate_across_rel, c.pillar_gate_range_m, c.pillar_gate_range_rel,
-            c.evict_margin_m, c.min_radius_m, lmap._u_overlap, np.deg2rad(1.0),
-        ], dtype=float)  # fmt: skip
-        self.li = np.array([c.lost_frames, c.confirm_hits, int(c.filter_depth)], dtype=np.int64)
-        self._pred: dict[float, np.ndarray] = {}
-        self._layouts: dict[tuple[tuple[int, int], ...], tuple[np.ndarray, np.ndarray, int]] = {}
-        self._no_pred = np.zeros(30)
 
-    def step(
-        self,
-        det: DetectionTable,
-        own_velocity: np.ndarray,
-        yaw_rate: np.ndarray,
-        dt: float,
-        altitude: np.ndarray | None,
-    ) -> None:
-        """:meth:`LocalMap.step` in one kernel call."""
-        lmap = self.lmap
-        n = lmap.n
-        dt = float(dt)
-        if dt > 0:
-            pred = self._pred.get(dt)
-            if pred is None:
-                a, qv = _prediction_matrices(dt)
-                pred = self._pred[dt] = np.concatenate([a.ravel(), qv])
-        else:
-            pred = self._no_pred
-        vel = np.ascontiguousarray(own_velocity, dtype=float).reshape(n, 3)
-        yaw = np.ascontiguousarray(yaw_rate, dtype=float).reshape(n)
-        if altitude is None:
-            alt, has_alt = np.zeros(max(n, 1)), False
-        else:
-            alt, has_alt = np.ascontiguousarray(altitude, dtype=float).reshape(-1), True
-        rej = lmap.rejections
-        counters = np.array([lmap._next_id, 0, 0, 0, 0], dtype=np.int64)
-        store = lmap._store
-        i64 = np.int64
-        drone, cam = np.ascontiguousarray(det.drone, i64), np.ascontiguousarray(det.camera, i64)
-        cls, gt = np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.gt, i64)
-        src, box, first, max_k = step_validate(
-            n, drone, cam, cls, np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4),
-            self.lp, self.rp, self.ri, counters,
-        )  # fmt: skip
-        m = src.shape[0]
-        f, side, margin = np.empty((m, NF)), np.empty(m), np.empty(m)
-        keep, match = np.empty(m, dtype=bool), np.empty(m, dtype=i64)
-        room = all(self.runner.map(step_block, [
-            (lo, hi, store, src, box, first, max_k, drone, cam, cls, gt, vel, yaw, dt, pred,
-             alt, has_alt, self.lp, self.rp, self.ri, f, side, margin, keep, match)
-            for lo, hi in row_blocks(n, self.runner.threads, _MIN_ROWS_PER_THREAD)
-        ]))  # fmt: skip
-        step_update(store, f, first, keep, match, room, self.lp, self.li, counters)
-        lmap._next_id = int(counters[C_NEXT_ID])
-        for name, k in zip(REASONS, counters[C_REJECT:].tolist(), strict=True):
-            if k:
-                if getattr(rej, name) == 0:
-                    log.warning("local map: rejected %d detection(s): %s (counted in "
-                                "BoxRejections.%s; further ones are counted silently)", k, name,
-                                name)  # fmt: skip
-                setattr(rej, name, getattr(rej, name) + k)
-
-    def nearest_all(
-        self, maxima: dict[int, int]
-    ) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """:meth:`LocalMap.nearest_all` in one kernel call."""
-        key = tuple(maxima.items())
-        layout = self._layouts.get(key)
-        if layout is None:
-            layout = self._layouts[key] = (
-                np.array([c for c, _ in key], dtype=np.int64),
-                np.array([k for _, k in key], dtype=np.int64), sum(k for _, k in key))  # fmt: skip
-        block_cls, block_k, total = layout
-        lmap = self.lmap
-        n = lmap.n
-        pos = np.empty(n * total * 3)
-        mask = np.empty(n * total, dtype=bool)
-        rad = np.empty(n * total)
-        nearest_kernel(lmap._store, float(lmap.config.confirm_hits), block_cls, block_k, pos,
-                       mask, rad)  # fmt: skip
-        out = {}
-        off = 0
-        for c, k in key:
-            out[c] = (pos[3 * n * off : 3 * n * (off + k)].reshape(n, k, 3),
-                      mask[n * off : n * (off + k)].reshape(n, k),
-                      rad[n * off : n * (off + k)].reshape(n, k))  # fmt: skip
-            off += k
-        return out
+@functools.lru_cache(maxsize=16)
+def _layout(key: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray, int]:
+    return (np.array([c for c, _ in key], dtype=np.int64),
+            np.array([k for _, k in key], dtype=np.int64), sum(k for _, k in key))  # fmt: skip

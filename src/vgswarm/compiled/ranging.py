@@ -1,68 +1,97 @@
-"""Compiled monocular ranging: :meth:`vgswarm.perception.ranging.Ranger.measure` one detection
-at a time, for the compiled local map (:mod:`vgswarm.compiled.localmap`).
+"""Monocular ranging of every detection, one box at a time (paper section II.B).
 
-The ranger's settings travel as two flat arrays (:func:`ranger_params`): one float array with
-the lens, the power laws and the rig's rotations, one int array with the choices. Every
-formula keeps the NumPy code's operations in the same order, so results differ only in the
-last bits of ``exp``/``log``/``sin``/``atan2`` (NumPy's SIMD versions against the C library's)
-and of three-term dot products.
-
-Import this module only after :func:`vgswarm.compiled.check_kernels` accepted ``"compiled"``.
+A box goes through the paper's steps: rays through its centre and edges (:func:`box_rays`),
+the size measure it is ranged by (:func:`choose_measure`), the power law ``D = alpha A^beta``
+(eq. 3, :func:`power_law`), the position along the centre ray or by the paper's eq. 4
+(:func:`paper_ray`), and for pillars the axis point at eye level, ranged from the foot when it
+is in view (:func:`pillar_axis`). The ranger's settings travel as one :class:`RangerParams`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from vgswarm.compiled import jit
-from vgswarm.perception import ranging as _ranging
 from vgswarm.perception.camera import CAMERA_KINDS
-from vgswarm.perception.ranging import Measurements, Ranger
-from vgswarm.perception.synthetic import CLASS_OBSTACLE, DetectionTable
+from vgswarm.perception.synthetic import CLASS_OBSTACLE
 
-# Float parameters (``rp``): lens, image, constants, then per-class tables and per-camera
-# rotations at the offsets held in the int parameters.
-RP_FX, RP_FY, RP_CX, RP_CY, RP_W, RP_H, RP_TOP = 0, 1, 2, 3, 4, 5, 6
-RP_SIN_H, RP_SIN_V, RP_TAN_2DEG, RP_BORDER, RP_WHOLE = 7, 8, 9, 10, 11
-RP_LOG_ALPHA, RP_BETA, RP_ASPECT = 12, 21, 30  # (3, 3), (3, 3), (3,)
-RP_MOUNT = 33  # (n_cameras,), then cam_to_body and body_to_cam (n_cameras, 3, 3)
-# Int parameters (``ri``).
-RI_KIND, RI_NCAM, RI_PRIMARY, RI_DRONE_MEASURE, RI_PAPER, RI_GROUND = 0, 1, 2, 5, 6, 7
-RI_C2B, RI_B2C = 8, 9
-RI_SIZE = 10
 KIND_PINHOLE, KIND_EQUIDISTANT, KIND_SINE = (CAMERA_KINDS.index(k) for k in
                                              ("pinhole", "equidistant", "sine"))  # fmt: skip
+MEASURE_AREA, MEASURE_WIDTH, MEASURE_HEIGHT = 0, 1, 2
+# A pillar's foot must lie this far below the horizon (tan 2 deg) to be ranged from.
+FOOT_MIN_TAN = float(np.tan(np.deg2rad(2.0)))
+# A cut side spanning this fraction of half the drone: an ellipse seen level whose centre is
+# out of view by t of its half-width shows a cut side of (1 - t) and another side of
+# sqrt(1 - t^2) of the whole, so 0.8 admits t <= 0.22 (the other side within 2.5 %).
+WHOLE_FRACTION = 0.8
 
 
-def ranger_params(ranger: Ranger) -> tuple[np.ndarray, np.ndarray]:
-    """``ranger``'s lens, power laws, rig and choices as the flat ``(rp, ri)`` the kernels read."""
-    rig = ranger.rig
-    model = rig.model
-    nc = rig.n_cameras
-    top = {"pinhole": np.inf, "equidistant": np.pi * (1 - 1e-9), "sine": 1.0}[model.kind]
-    head = [
-        model.fx, model.fy, model.cx, model.cy, float(model.width), float(model.height), top,
-        float(np.sin(np.deg2rad(model.fov_h_deg) / 2)),
-        float(np.sin(np.deg2rad(model.fov_v_deg) / 2)),
-        _ranging._TAN_2DEG, _ranging.BORDER_TOL_PX, _ranging._WHOLE_FRACTION,
-    ]  # fmt: skip
-    rp = np.concatenate([
-        np.asarray(head, dtype=float), ranger._log_alpha.ravel(), ranger._beta.ravel(),
-        ranger._aspect.ravel(), ranger._mount.ravel(), rig.cam_to_body.ravel(),
-        rig.body_to_cam.ravel(),
-    ])  # fmt: skip
-    ri = np.zeros(RI_SIZE, dtype=np.int64)
-    ri[RI_KIND] = CAMERA_KINDS.index(model.kind)
-    ri[RI_NCAM] = nc
-    ri[RI_PRIMARY : RI_PRIMARY + 3] = ranger._primary
-    ri[RI_DRONE_MEASURE] = -1 if ranger._drone_measure is None else ranger._drone_measure
-    ri[RI_PAPER] = ranger.position == "paper"
-    ri[RI_GROUND] = ranger.obstacle_ranging == "ground"
-    ri[RI_C2B] = RP_MOUNT + nc
-    ri[RI_B2C] = RP_MOUNT + nc + 9 * nc
-    return rp, ri
+class RangerParams(NamedTuple):
+    """A ranger's lens, power laws, rig and choices, as the kernels read them."""
+
+    kind: int  # index into CAMERA_KINDS
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: float
+    height: float
+    top: float  # the largest normalised radius the lens maps
+    sin_half_fov_h: float
+    sin_half_fov_v: float
+    border_tol: float  # a box edge this close to the image border is cut
+    log_alpha: np.ndarray  # (class, measure): log of eq. 3's alpha (-inf: no law)
+    beta: np.ndarray  # (class, measure)
+    aspect: np.ndarray  # (class,) width over height of a drone seen level
+    primary: np.ndarray  # (class,) measure ranged by
+    drone_measure: int  # measure for drones (-1: each class's primary)
+    paper_position: bool  # X, Y, Z by eq. 4 instead of the lens's centre ray
+    ground_ranging: bool  # pillars from their foot where it is in view
+    n_cameras: int
+    mount: np.ndarray  # (camera,) yaw of each camera (rad)
+    cam_to_body: np.ndarray  # (camera, 3, 3)
+    body_to_cam: np.ndarray  # (camera, 3, 3)
+
+
+class Boxes(NamedTuple):
+    """Validated detections: ``box`` ``(m, 4)`` ``[cx, cy, w, h]`` and per row class, camera
+    and observing drone."""
+
+    box: np.ndarray
+    cls: np.ndarray
+    camera: np.ndarray
+    drone: np.ndarray
+
+
+class Measurements(NamedTuple):
+    """Per-detection ranging results, body frame.
+
+    Drones: ``pos`` is the body centre and ``dist`` its distance. Obstacles: ``pos`` is the
+    pillar axis at the drone's altitude (z = 0) and ``dist`` its horizontal distance.
+    """
+
+    pos: np.ndarray  # (m, 3)
+    dist: np.ndarray  # (m,)
+    bearing: np.ndarray  # (m, 3) unit; horizontal for obstacles
+    reliable: np.ndarray  # (m,) bool
+    radius: np.ndarray  # (m,) obstacle radius, 0 for drones
+    grounded: np.ndarray  # (m,) bool: pillar ranged from its foot (else from its width)
+    sin_half: np.ndarray  # (m,) pillar: sin of half its angular width (radius / distance)
+    # Pillars: body-frame azimuths (rad, clockwise from the nose) of the box's left and right
+    # edges, and whether each edge is the image border (then it bounds only the part in view,
+    # not the pillar). Zero / False for drones.
+    edge_azimuth: np.ndarray  # (m, 2)
+    edge_cut: np.ndarray  # (m, 2) bool
+
+    @classmethod
+    def empty(cls, m: int) -> Measurements:
+        """Room for ``m`` rows."""
+        return cls(np.empty((m, 3)), np.empty(m), np.empty((m, 3)), np.empty(m, dtype=bool),
+                   np.empty(m), np.empty(m, dtype=bool), np.empty(m), np.empty((m, 2)),
+                   np.empty((m, 2), dtype=bool))  # fmt: skip
 
 
 @jit
@@ -78,15 +107,15 @@ def fmin(a: float, b: float) -> float:
 
 
 @jit
-def unproject(rp, kind, u, v, out):
+def unproject(rp, u, v, out):
     """:meth:`CameraModel.unproject` with ``clip`` of pixel ``(u, v)`` into ``out`` (3,)."""
-    mx = (u - rp[RP_CX]) / rp[RP_FX]
-    my = (v - rp[RP_CY]) / rp[RP_FY]
+    mx = (u - rp.cx) / rp.fx
+    my = (v - rp.cy) / rp.fy
     rho = math.hypot(mx, my)
-    rho_c = fmin(rho, rp[RP_TOP])
-    if kind == KIND_PINHOLE:
+    rho_c = fmin(rho, rp.top)
+    if rp.kind == KIND_PINHOLE:
         theta = math.atan(rho_c)
-    elif kind == KIND_EQUIDISTANT:
+    elif rp.kind == KIND_EQUIDISTANT:
         theta = rho_c if rho_c < np.pi else np.nan
     else:
         theta = math.asin(fmin(rho_c, 1.0)) if rho_c <= 1.0 else np.nan
@@ -97,199 +126,206 @@ def unproject(rp, kind, u, v, out):
 
 
 @jit
-def project(rp, kind, x, y, z):
+def project(rp, x, y, z):
     """:meth:`CameraModel.project` of camera-frame ray ``(x, y, z)``: pixel ``(u, v)``."""
     rxy = math.sqrt(x * x + y * y)
     theta = math.atan2(rxy, z)
-    if kind == KIND_EQUIDISTANT:
+    if rp.kind == KIND_EQUIDISTANT:
         rho = theta if theta < np.pi else np.nan
-    elif kind == KIND_PINHOLE:
+    elif rp.kind == KIND_PINHOLE:
         lim = np.pi / 2
         rho = np.nan if theta >= lim else math.tan(fmin(theta, lim))
     else:
         rho = np.nan if theta > np.pi / 2 else math.sin(fmin(theta, np.pi / 2))
     scale = rho / fmax(rxy, 1e-300)
-    return rp[RP_CX] + rp[RP_FX] * scale * x, rp[RP_CY] + rp[RP_FY] * scale * y
+    return rp.cx + rp.fx * scale * x, rp.cy + rp.fy * scale * y
 
 
 @jit
-def pillar_width_distance(rp, ri, s):
-    """:meth:`Ranger.pillar_width_distance` of one ``sin_half``."""
-    k = ri[RI_PRIMARY + CLASS_OBSTACLE]
-    w_eq = rp[RP_FX] * 2.0 * s
-    la = rp[RP_LOG_ALPHA + 3 * CLASS_OBSTACLE + k]
-    beta = rp[RP_BETA + 3 * CLASS_OBSTACLE + k]
-    return math.exp(la + beta * math.log(fmax(w_eq, 1e-9)))
-
-
-@jit
-def _rotate(rp, at, cam, x, out):
-    """``out = R[cam] @ x`` for the rotations stored at ``rp[at:]``."""
-    base = at + 9 * cam
+def rotate(r, x, out):
+    """``out = r @ x`` for one 3 x 3 rotation."""
     for i in range(3):
-        out[i] = rp[base + 3 * i] * x[0] + rp[base + 3 * i + 1] * x[1] + rp[base + 3 * i + 2] * x[2]
+        out[i] = r[i, 0] * x[0] + r[i, 1] * x[1] + r[i, 2] * x[2]
 
 
 @jit
-def measure_rows(
-    box, cls, cam, drone, altitude, has_altitude, rp, ri,
-    pos, dist, bearing, reliable, radius, grounded, sin_half, edge_az, edge_cut,
-):  # fmt: skip
-    """:meth:`Ranger.measure` of every row of a validated table into the output arrays."""
-    m = box.shape[0]
-    kind = ri[RI_KIND]
-    w_img, h_img, cx, cy, tol = rp[RP_W], rp[RP_H], rp[RP_CX], rp[RP_CY], rp[RP_BORDER]
+def power_law(log_alpha, beta, size):
+    """Eq. 3, ``D = alpha A^beta``, of a box size (area, width or height)."""
+    return math.exp(log_alpha + beta * math.log(fmax(size, 1e-9)))
+
+
+@jit
+def pillar_width_distance(rp, s):
+    """Axis distance of a pillar from the sine ``s`` of half its angular width, by the pillar
+    width law (as for a pillar whose foot is out of view)."""
+    k = rp.primary[CLASS_OBSTACLE]
+    return power_law(rp.log_alpha[CLASS_OBSTACLE, k], rp.beta[CLASS_OBSTACLE, k],
+                     rp.fx * 2.0 * s)  # fmt: skip
+
+
+@jit
+def box_rays(rp, box, is_obs, need_centre, need_h, need_bottom, rays):
+    """Unit rays (camera frame) through a box's centre, left, right, top and bottom edge
+    midpoints into ``rays`` (5, 3), only those asked for (plus the side edges always).
+
+    A fisheye bows a pillar's silhouette away from the image centre, so its side edges are
+    sampled where they reach furthest out: at eye level on the side away from the centre, at
+    the end farthest from the horizon on the side towards it."""
+    bx, by, bw, bh = box[0], box[1], box[2], box[3]
+    pu1, pv1 = bx + -0.5 * bw, by + 0.0 * bh
+    pu2, pv2 = bx + 0.5 * bw, by + 0.0 * bh
+    pv3, pv4 = by + -0.5 * bh, by + 0.5 * bh
+    if is_obs:
+        eye = fmin(fmax(rp.cy, pv3), pv4)
+        end = pv3 if abs(pv3 - rp.cy) > abs(pv4 - rp.cy) else pv4
+        pv1 = eye if pu1 < rp.cx else end
+        pv2 = eye if pu2 > rp.cx else end
+    if need_centre:
+        unproject(rp, bx + 0.0 * bw, by + 0.0 * bh, rays[0])
+    unproject(rp, pu1, pv1, rays[1])
+    unproject(rp, pu2, pv2, rays[2])
+    if need_h:
+        unproject(rp, bx + 0.0 * bw, pv3, rays[3])
+    if need_bottom:
+        unproject(rp, bx + 0.0 * bw, pv4, rays[4])
+
+
+@jit
+def choose_measure(rp, c, is_obs, cut_lr, cut_tb):
+    """The size a box of class ``c`` is ranged by (area, width or height) and whether its
+    class has a law for it: a drone box cut at a side is ranged by its height, one cut at the
+    top or bottom by its width; a missing law falls back on the class's primary one."""
+    primary = rp.primary[c]
+    measure = primary if (rp.drone_measure < 0 or is_obs) else rp.drone_measure
+    if not is_obs and cut_lr and not cut_tb:
+        measure = MEASURE_HEIGHT
+    elif not is_obs and cut_tb and not cut_lr:
+        measure = MEASURE_WIDTH
+    if not math.isfinite(rp.log_alpha[c, measure]):
+        return primary, True
+    return measure, False
+
+
+@jit
+def drone_box_whole(rp, c, cut_lr, cut_tb, w_eq, h_eq):
+    """Whether a drone box's sizes span the whole drone: a box cut by one border still does
+    while its cut side spans most of half the drone (against the class's shape)."""
+    if not (cut_lr or cut_tb):
+        return True
+    aspect = rp.aspect[c]
+    if cut_lr:
+        whole = w_eq >= WHOLE_FRACTION * (0.5 * aspect * h_eq)
+    else:
+        whole = h_eq >= WHOLE_FRACTION * (0.5 * w_eq / aspect)
+    return (not (cut_lr and cut_tb)) and whole
+
+
+@jit
+def paper_ray(rp, bx, by, d, is_obs, ray_cam):
+    """Eq. 4 (``X = 2 x D sin(FOVh/2) / W``, ``Y = sqrt(D^2 - X^2)``, ``Z = 2 y D sin(FOVv/2)
+    / H``) as a unit camera-frame ray into ``ray_cam``; pillars at eye level."""
+    bxp = 2 * (bx - rp.cx) * d * rp.sin_half_fov_h / rp.width
+    yy = 0.0 if is_obs else rp.cy - by
+    bzp = 2 * yy * d * rp.sin_half_fov_v / rp.height
+    byp = math.sqrt(fmax(d * d - bxp * bxp, 0.0))
+    ray_cam[0], ray_cam[1], ray_cam[2] = bxp, -bzp, byp
+    nrm = fmax(math.sqrt(bxp * bxp + bzp * bzp + byp * byp), 1e-300)
+    for k in range(3):
+        ray_cam[k] = ray_cam[k] / nrm
+
+
+@jit
+def pillar_axis(rp, cam, az, s, d, alt, foot_ray, y1, use_ground, bearing, tmp):
+    """A pillar's axis at eye level: the horizontal ``bearing`` (body frame) of the box's axis
+    azimuth ``az`` and its distance, from the foot (the nearest point of the base, ``rho = d -
+    r`` with ``r = d s``) where the foot is in view and clearly below the horizon, else the
+    width law's ``d``. Returns ``(distance, grounded)``."""
+    tmp[0], tmp[1], tmp[2] = math.sin(az), 0.0, math.cos(az)
+    rotate(rp.cam_to_body[cam], tmp, bearing)
+    if not use_ground:
+        return d, False
+    rotate(rp.cam_to_body[cam], foot_ray, tmp)
+    tan_dep = -tmp[2] / fmax(math.hypot(tmp[0], tmp[1]), 1e-12)
+    ground = (y1 < rp.height - rp.border_tol) and (tan_dep > FOOT_MIN_TAN) and (alt > 0.05)
+    if ground:
+        return (alt / fmax(tan_dep, 1e-12)) / (1 - s), True
+    return d, False
+
+
+@jit
+def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
+    """Range row ``r`` of ``boxes`` into row ``r`` of ``out`` (:class:`Measurements`);
+    ``rays`` (5, 3) and ``work`` (3, 3) are scratch."""
+    c, cam = boxes.cls[r], boxes.camera[r]
+    is_obs = c == CLASS_OBSTACLE
+    bx, by, bw, bh = boxes.box[r, 0], boxes.box[r, 1], boxes.box[r, 2], boxes.box[r, 3]
+    x0, x1 = bx - bw / 2, bx + bw / 2
+    y0, y1 = by - bh / 2, by + bh / 2
+    tol = rp.border_tol
+    cut_lr = (x0 <= tol) or (x1 >= rp.width - tol)
+    cut_tb = (y0 <= tol) or (y1 >= rp.height - tol)
+    measure, missing = choose_measure(rp, c, is_obs, cut_lr, cut_tb)
+    # Only the rays something reads: the centre ray gives a drone's bearing, the top and
+    # bottom ones its height (for the measure or a cut box's test), the bottom one a
+    # pillar's foot.
+    need_h = measure != MEASURE_WIDTH or (not is_obs and (cut_lr or cut_tb))
+    use_ground = rp.ground_ranging and has_altitude
+    box_rays(rp, boxes.box[r], is_obs, not is_obs and not rp.paper_position, need_h,
+             need_h or (is_obs and use_ground), rays)  # fmt: skip
+    dw0, dw1, dw2 = rays[1, 0] - rays[2, 0], rays[1, 1] - rays[2, 1], rays[1, 2] - rays[2, 2]
+    chord_w = math.sqrt(dw0 * dw0 + dw1 * dw1 + dw2 * dw2)
+    h_eq = np.nan
+    if need_h:
+        dh0, dh1, dh2 = rays[3, 0] - rays[4, 0], rays[3, 1] - rays[4, 1], rays[3, 2] - rays[4, 2]
+        h_eq = rp.fy * math.sqrt(dh0 * dh0 + dh1 * dh1 + dh2 * dh2)
+    az_l = az_r = 0.0
+    if is_obs:
+        # A pillar's width is the angle between its tangent planes (the edges' azimuths).
+        az_l = math.atan2(rays[1, 0], rays[1, 2])
+        az_r = math.atan2(rays[2, 0], rays[2, 2])
+        chord_w = 2 * math.sin(fmax(az_r - az_l, 0.0) / 2)
+    w_eq = rp.fx * chord_w
+    rel = (not cut_lr) if is_obs else drone_box_whole(rp, c, cut_lr, cut_tb, w_eq, h_eq)
+    rel = rel and not missing
+    if measure == MEASURE_AREA:
+        size = w_eq * h_eq
+    elif measure == MEASURE_WIDTH:
+        size = w_eq
+    else:
+        size = h_eq
+    d = power_law(rp.log_alpha[c, measure], rp.beta[c, measure], size)
+    ray_cam, b, tmp = work[0], work[1], work[2]
+    if rp.paper_position:
+        paper_ray(rp, bx, by, d, is_obs, ray_cam)
+    else:
+        ray_cam[:] = rays[0]
+    rotate(rp.cam_to_body[cam], ray_cam, b)
+    s = fmin(fmax(chord_w / 2, 1e-3), 0.999) if any_obs else 0.0
+    rad, ground, az0, az1 = 0.0, False, 0.0, 0.0
+    if is_obs:
+        az0, az1 = az_l + rp.mount[cam], az_r + rp.mount[cam]
+        rel = rel and az1 > az0  # edges in the wrong order (a noisy sliver): no width
+        alt = altitude[boxes.drone[r]] if use_ground else 0.0
+        d, ground = pillar_axis(rp, cam, 0.5 * (az_l + az_r), s, d, alt, rays[4], y1,
+                                use_ground, b, tmp)  # fmt: skip
+        rad = s * d
+    for k in range(3):
+        out.bearing[r, k] = b[k]
+        out.pos[r, k] = b[k] * d
+    out.dist[r], out.reliable[r], out.radius[r] = d, rel, rad
+    out.grounded[r], out.sin_half[r] = ground, s
+    out.edge_azimuth[r, 0], out.edge_azimuth[r, 1] = az0, az1
+    out.edge_cut[r, 0] = is_obs and x0 <= tol
+    out.edge_cut[r, 1] = is_obs and x1 >= rp.width - tol
+
+
+@jit
+def measure_rows(rp, boxes, altitude, has_altitude, out):
+    """Range every row of ``boxes`` into ``out`` (:class:`Measurements`)."""
+    m = boxes.box.shape[0]
     any_obs = False
     for r in range(m):
-        if cls[r] == CLASS_OBSTACLE:
-            any_obs = True
-    rays = np.empty((5, 3))
-    tmp = np.empty(3)
-    ray_cam = np.empty(3)
-    b = np.empty(3)
+        any_obs |= boxes.cls[r] == CLASS_OBSTACLE
+    rays, work = np.empty((5, 3)), np.empty((3, 3))
     for r in range(m):
-        c = cls[r]
-        is_obs = c == CLASS_OBSTACLE
-        bx, by, bw, bh = box[r, 0], box[r, 1], box[r, 2], box[r, 3]
-        half_h = bh / 2
-        y0, y1 = by - half_h, by + half_h
-        x0, x1 = bx - bw / 2, bx + bw / 2
-        # box_rays: centre, left, right, top, bottom
-        pu0, pv0 = bx + 0.0 * bw, by + 0.0 * bh
-        pu1, pv1 = bx + -0.5 * bw, by + 0.0 * bh
-        pu2, pv2 = bx + 0.5 * bw, by + 0.0 * bh
-        pu3, pv3 = bx + 0.0 * bw, by + -0.5 * bh
-        pu4, pv4 = bx + 0.0 * bw, by + 0.5 * bh
-        if is_obs:
-            eye = fmin(fmax(cy, pv3), pv4)
-            end = pv3 if abs(pv3 - cy) > abs(pv4 - cy) else pv4
-            pv1 = eye if pu1 < cx else end
-            pv2 = eye if pu2 > cx else end
-        cut_lr = (x0 <= tol) or (x1 >= w_img - tol)
-        cut_tb = (y0 <= tol) or (y1 >= h_img - tol)
-        primary = ri[RI_PRIMARY + c]
-        measure = primary if (ri[RI_DRONE_MEASURE] < 0 or is_obs) else ri[RI_DRONE_MEASURE]
-        if not is_obs and cut_lr and not cut_tb:
-            measure = 2
-        elif not is_obs and cut_tb and not cut_lr:
-            measure = 1
-        la = rp[RP_LOG_ALPHA + 3 * c + measure]
-        missing = not math.isfinite(la)
-        if missing:
-            measure = primary
-            la = rp[RP_LOG_ALPHA + 3 * c + measure]
-        # Only the rays something reads: the centre ray gives a drone's bearing, the top and
-        # bottom ones its height (for the measure or a cut box's test), the bottom one a
-        # pillar's foot.
-        need_h = measure != 1 or (not is_obs and (cut_lr or cut_tb))
-        ground_mode = ri[RI_GROUND] != 0 and has_altitude
-        if not is_obs and not ri[RI_PAPER]:
-            unproject(rp, kind, pu0, pv0, rays[0])
-        unproject(rp, kind, pu1, pv1, rays[1])
-        unproject(rp, kind, pu2, pv2, rays[2])
-        if need_h:
-            unproject(rp, kind, pu3, pv3, rays[3])
-        if need_h or (is_obs and ground_mode):
-            unproject(rp, kind, pu4, pv4, rays[4])
-        dw0, dw1, dw2 = rays[1, 0] - rays[2, 0], rays[1, 1] - rays[2, 1], rays[1, 2] - rays[2, 2]
-        chord_w = math.sqrt(dw0 * dw0 + dw1 * dw1 + dw2 * dw2)
-        h_eq = np.nan
-        if need_h:
-            dh0, dh1 = rays[3, 0] - rays[4, 0], rays[3, 1] - rays[4, 1]
-            dh2 = rays[3, 2] - rays[4, 2]
-            h_eq = rp[RP_FY] * math.sqrt(dh0 * dh0 + dh1 * dh1 + dh2 * dh2)
-        az_l = az_r = 0.0
-        if is_obs:
-            az_l = math.atan2(rays[1, 0], rays[1, 2])
-            az_r = math.atan2(rays[2, 0], rays[2, 2])
-            chord_w = 2 * math.sin(fmax(az_r - az_l, 0.0) / 2)
-        w_eq = rp[RP_FX] * chord_w
-        if is_obs:
-            rel = not cut_lr
-        elif cut_lr or cut_tb:
-            aspect = rp[RP_ASPECT + c]
-            if cut_lr:
-                whole = w_eq >= rp[RP_WHOLE] * (0.5 * aspect * h_eq)
-            else:
-                whole = h_eq >= rp[RP_WHOLE] * (0.5 * w_eq / aspect)
-            rel = (not (cut_lr and cut_tb)) and whole
-        else:
-            rel = True
-        if missing:
-            rel = False
-        if measure == 0:
-            val = w_eq * h_eq
-        elif measure == 1:
-            val = w_eq
-        else:
-            val = h_eq
-        d = math.exp(la + rp[RP_BETA + 3 * c + measure] * math.log(fmax(val, 1e-9)))
-        if ri[RI_PAPER]:
-            bxp = 2 * (bx - cx) * d * rp[RP_SIN_H] / w_img
-            yy = 0.0 if is_obs else cy - by
-            bzp = 2 * yy * d * rp[RP_SIN_V] / h_img
-            byp = math.sqrt(fmax(d * d - bxp * bxp, 0.0))
-            ray_cam[0], ray_cam[1], ray_cam[2] = bxp, -bzp, byp
-            nrm = fmax(math.sqrt(bxp * bxp + bzp * bzp + byp * byp), 1e-300)
-            for k in range(3):
-                ray_cam[k] = ray_cam[k] / nrm
-        else:
-            for k in range(3):
-                ray_cam[k] = rays[0, k]
-        _rotate(rp, ri[RI_C2B], cam[r], ray_cam, b)
-        rad = 0.0
-        ground = False
-        s = 0.0
-        az0 = az1 = 0.0
-        cut0 = cut1 = False
-        if any_obs:
-            s = fmin(fmax(chord_w / 2, 1e-3), 0.999)
-        if is_obs:
-            mount = rp[RP_MOUNT + cam[r]]
-            az0, az1 = az_l + mount, az_r + mount
-            cut0, cut1 = x0 <= tol, x1 >= w_img - tol
-            rel = rel and az1 > az0
-            az = 0.5 * (az_l + az_r)
-            tmp[0], tmp[1], tmp[2] = math.sin(az), 0.0, math.cos(az)
-            _rotate(rp, ri[RI_C2B], cam[r], tmp, b)
-            d_axis = d
-            if ground_mode:
-                alt = altitude[drone[r]]
-                _rotate(rp, ri[RI_C2B], cam[r], rays[4], tmp)
-                tan_dep = -tmp[2] / fmax(math.hypot(tmp[0], tmp[1]), 1e-12)
-                ground = (y1 < h_img - tol) and (tan_dep > rp[RP_TAN_2DEG]) and (alt > 0.05)
-                if ground:
-                    rho = alt / fmax(tan_dep, 1e-12)
-                    d_axis = rho / (1 - s)
-            rad = s * d_axis
-            d = d_axis
-        for k in range(3):
-            bearing[r, k] = b[k]
-            pos[r, k] = b[k] * d
-        dist[r] = d
-        reliable[r] = rel
-        radius[r] = rad
-        grounded[r] = ground
-        sin_half[r] = s
-        edge_az[r, 0], edge_az[r, 1] = az0, az1
-        edge_cut[r, 0], edge_cut[r, 1] = cut0, cut1
-
-
-def measure(
-    rp: np.ndarray, ri: np.ndarray, det: DetectionTable, altitude: np.ndarray | None = None
-) -> Measurements:
-    """:meth:`Ranger.measure` of a validated table with the compiled kernel (for tests and
-    callers outside the local map)."""
-    m = det.n
-    pos, bearing, edge_az = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2))
-    dist, radius, sin_half = np.empty(m), np.empty(m), np.empty(m)
-    reliable, grounded = np.empty(m, dtype=bool), np.empty(m, dtype=bool)
-    edge_cut = np.empty((m, 2), dtype=bool)
-    alt = np.zeros(1) if altitude is None else np.ascontiguousarray(altitude, dtype=float)
-    measure_rows(
-        np.ascontiguousarray(det.box, dtype=float), det.cls.astype(np.int64),
-        det.camera.astype(np.int64), det.drone.astype(np.int64), alt, altitude is not None,
-        rp, ri, pos, dist, bearing, reliable, radius, grounded, sin_half, edge_az, edge_cut,
-    )  # fmt: skip
-    return Measurements(pos, dist, bearing, reliable, radius, grounded, sin_half, edge_az,
-                        edge_cut)  # fmt: skip
+        measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work)

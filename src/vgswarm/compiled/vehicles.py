@@ -1,15 +1,16 @@
-"""The physics sub-steps of one control tick, compiled: vehicle dynamics and contact onsets.
+"""The physics sub-steps of one control tick: vehicle dynamics and contact onsets.
 
-The same arithmetic as :func:`vgswarm.sim.vehicles.step_vehicles`,
-:func:`~vgswarm.sim.vehicles.command_to_world` and
-:class:`~vgswarm.sim.collisions.CollisionMonitor`, in the same order, so the two agree bit for
-bit (only + - * /, sqrt, min, max, sin, cos and the floored remainder, which the C library and
-NumPy round alike here; a test checks whole episodes).
+Each sub-step tracks every body's velocity set-point as a first-order lag under acceleration
+and speed limits (:func:`track_setpoint`), its yaw-rate set-point likewise (:func:`track_yaw`),
+then, when contacts are watched, records the onsets of sphere-sphere and sphere-pillar
+contacts (:func:`record_contacts`). Only + - * /, sqrt, min, max, sin, cos and the floored
+remainder are used, which the C library and NumPy round alike.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,136 +21,174 @@ EVENT_KINDS = ("captor-captor", "captor-target", "target-target", "captor-obstac
                "target-obstacle")  # fmt: skip
 
 
+class Bodies(NamedTuple):
+    """Mutable state of ``b`` bodies (world frame), updated in place."""
+
+    position: np.ndarray  # (b, 3)
+    velocity: np.ndarray  # (b, 3)
+    yaw: np.ndarray  # (b,)
+    yaw_rate: np.ndarray  # (b,)
+
+
+class Contacts(NamedTuple):
+    """What the contact checks read and the contact tables they keep up to date: ``pairs``
+    ``(b, b)`` upper-triangular body pairs, ``obst`` ``(b, k)`` body-pillar pairs in contact at
+    the last check. Bodies are the captors (``n_captors``), then the target."""
+
+    radius: np.ndarray  # (b,)
+    present: np.ndarray  # (b,) bool: bodies that can touch (visible)
+    obstacles: np.ndarray  # (k, 4) pillars: x, y, radius, height
+    pairs: np.ndarray
+    obst: np.ndarray
+    n_captors: int
+
+
 @jit
 def _norm3(x: float, y: float, z: float) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
 @jit
-def apart_for(position, radius, present, obstacles, reach, pairs, obst) -> bool:
-    """:meth:`CollisionMonitor.apart_for`: no contact now, none possible within ``reach``."""
+def apart_for(contacts, position, reach) -> bool:
+    """No contact now, and none can begin while every body moves at most ``reach (b,)``
+    metres: the tests themselves with every sphere grown by its reach (and a margin), which
+    errs towards checking only."""
+    c = contacts
     b = position.shape[0]
     for i in range(b):
         for j in range(b):
-            if pairs[i, j]:
+            if c.pairs[i, j]:
                 return False
-        for j in range(obst.shape[1]):
-            if obst[i, j]:
+        for j in range(c.obst.shape[1]):
+            if c.obst[i, j]:
                 return False
     for i in range(b):
-        if not present[i]:
+        if not c.present[i]:
             continue
-        gi = radius[i] + reach[i] + 1e-6
+        gi = c.radius[i] + reach[i] + 1e-6
         for j in range(i + 1, b):
-            if not present[j]:
+            if not c.present[j]:
                 continue
             dx = position[i, 0] - position[j, 0]
             dy = position[i, 1] - position[j, 1]
             dz = position[i, 2] - position[j, 2]
-            grown = gi + (radius[j] + reach[j] + 1e-6)
+            grown = gi + (c.radius[j] + reach[j] + 1e-6)
             if dx * dx + dy * dy + dz * dz < grown * grown:
                 return False
-        for j in range(obstacles.shape[0]):
-            dx = position[i, 0] - obstacles[j, 0]
-            dy = position[i, 1] - obstacles[j, 1]
-            if math.sqrt(dx * dx + dy * dy) < obstacles[j, 2] + gi and (
-                position[i, 2] - gi < obstacles[j, 3]
+        for j in range(c.obstacles.shape[0]):
+            dx = position[i, 0] - c.obstacles[j, 0]
+            dy = position[i, 1] - c.obstacles[j, 1]
+            if math.sqrt(dx * dx + dy * dy) < c.obstacles[j, 2] + gi and (
+                position[i, 2] - gi < c.obstacles[j, 3]
             ):
                 return False
     return True
 
 
 @jit
-def _contacts(position, radius, present, obstacles, pairs, obst, n_captors, sub, events, count):
-    """One :meth:`CollisionMonitor.update`: refresh the contact tables in place and append the
-    onsets as rows ``(sub-step, kind, a, b)`` to ``events`` from row ``count``; returns the new
-    count (rows past the table's end are counted, not written)."""
+def _add_event(events, count, sub, kind, a, b):
+    """Append onset ``(sub-step, kind, a, b)`` at row ``count``; returns the table (a larger
+    copy when full)."""
+    if count >= events.shape[0]:
+        grown = np.zeros((max(2 * events.shape[0], 64), 4), dtype=np.int64)
+        grown[:count] = events[:count]
+        events = grown
+    events[count, 0], events[count, 1], events[count, 2], events[count, 3] = sub, kind, a, b
+    return events
+
+
+@jit
+def record_contacts(contacts, position, sub, events, count):
+    """Refresh the contact tables in place and append the onsets (a pair apart at the last
+    check that touches now) of sub-step ``sub`` to ``events`` from row ``count``, body pairs
+    then body-pillar pairs. Returns the table and the new count."""
+    c = contacts
     b = position.shape[0]
     for i in range(b):
         for j in range(i + 1, b):
             dx = position[i, 0] - position[j, 0]
             dy = position[i, 1] - position[j, 1]
             dz = position[i, 2] - position[j, 2]
-            reach = radius[i] + radius[j]
-            touching = (dx * dx + dy * dy + dz * dz < reach * reach) and present[i] and present[j]
-            if touching and not pairs[i, j]:
-                if count < events.shape[0]:
-                    kind = 0 if j < n_captors else 1
-                    if i >= n_captors:
-                        kind = 2
-                    events[count, 0] = sub
-                    events[count, 1] = kind
-                    events[count, 2] = i
-                    events[count, 3] = j
+            reach = c.radius[i] + c.radius[j]
+            touching = (dx * dx + dy * dy + dz * dz < reach * reach) and c.present[i] and (
+                c.present[j])  # fmt: skip
+            if touching and not c.pairs[i, j]:
+                kind = 2 if i >= c.n_captors else (0 if j < c.n_captors else 1)
+                events = _add_event(events, count, sub, kind, i, j)
                 count += 1
-            pairs[i, j] = touching
+            c.pairs[i, j] = touching
     for i in range(b):
-        for j in range(obstacles.shape[0]):
-            dx = position[i, 0] - obstacles[j, 0]
-            dy = position[i, 1] - obstacles[j, 1]
+        for j in range(c.obstacles.shape[0]):
+            dx = position[i, 0] - c.obstacles[j, 0]
+            dy = position[i, 1] - c.obstacles[j, 1]
             touching = (
-                math.sqrt(dx * dx + dy * dy) < obstacles[j, 2] + radius[i]
-                and position[i, 2] - radius[i] < obstacles[j, 3]
-                and present[i]
+                math.sqrt(dx * dx + dy * dy) < c.obstacles[j, 2] + c.radius[i]
+                and position[i, 2] - c.radius[i] < c.obstacles[j, 3]
+                and c.present[i]
             )
-            if touching and not obst[i, j]:
-                if count < events.shape[0]:
-                    events[count, 0] = sub
-                    events[count, 1] = 3 if i < n_captors else 4
-                    events[count, 2] = i
-                    events[count, 3] = j
+            if touching and not c.obst[i, j]:
+                events = _add_event(events, count, sub, 3 if i < c.n_captors else 4, i, j)
                 count += 1
-            obst[i, j] = touching
-    return count
+            c.obst[i, j] = touching
+    return events, count
 
 
 @jit
-def advance(
-    position, velocity, yaw, yaw_rate,
-    setpoint, yaw_setpoint, body_frame,
-    tau, max_accel, max_speed, yaw_tau, max_yaw_rate, dt,
-    check, radius, present, obstacles, pairs, obst, n_captors, events,
-):  # fmt: skip
+def track_setpoint(bodies, i, sx, sy, sz, limits, dt):
+    """Body ``i``'s velocity tracks the world-frame set-point ``(sx, sy, sz)``: the set-point
+    clipped to the speed limit, the first-order response ``(v_sp - v) / tau`` clipped to the
+    acceleration limit, never overshooting the set-point within the step (dt may exceed tau),
+    the result clipped to the speed limit again. Position follows with the new velocity
+    (semi-implicit Euler); the ground stops descent."""
+    p, v = bodies.position, bodies.velocity
+    scale = min(1.0, limits.max_speed[i] / max(_norm3(sx, sy, sz), 1e-12))
+    vx, vy, vz = sx * scale, sy * scale, sz * scale
+    tx, ty, tz = vx - v[i, 0], vy - v[i, 1], vz - v[i, 2]
+    ax, ay, az = tx / limits.tau[i], ty / limits.tau[i], tz / limits.tau[i]
+    limit = min(1.0, limits.max_accel[i] / max(_norm3(ax, ay, az), 1e-12))
+    ax, ay, az = ax * limit, ay * limit, az * limit
+    dx, dy, dz = ax * dt, ay * dt, az * dt
+    if _norm3(dx, dy, dz) > _norm3(tx, ty, tz):
+        nx, ny, nz = vx, vy, vz
+    else:
+        nx, ny, nz = v[i, 0] + dx, v[i, 1] + dy, v[i, 2] + dz
+    limit = min(1.0, limits.max_speed[i] / max(_norm3(nx, ny, nz), 1e-12))
+    nx, ny, nz = nx * limit, ny * limit, nz * limit
+    p[i, 0] = p[i, 0] + nx * dt
+    p[i, 1] = p[i, 1] + ny * dt
+    p[i, 2] = p[i, 2] + nz * dt
+    if p[i, 2] < 0.0:
+        p[i, 2] = 0.0
+        nz = max(nz, 0.0)
+    v[i, 0], v[i, 1], v[i, 2] = nx, ny, nz
+
+
+@jit
+def track_yaw(bodies, i, yaw_setpoint, limits, dt):
+    """Body ``i``'s yaw rate tracks its clipped set-point as a first-order lag; yaw wraps to
+    [-pi, pi) (Python's floored remainder, as NumPy's)."""
+    yr = bodies.yaw_rate
+    yr_sp = min(max(yaw_setpoint, -limits.max_yaw_rate[i]), limits.max_yaw_rate[i])
+    alpha = min(1.0, dt / limits.yaw_tau[i])
+    yr[i] = yr[i] + (yr_sp - yr[i]) * alpha
+    bodies.yaw[i] = (bodies.yaw[i] + yr[i] * dt + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@jit
+def advance(bodies, setpoint, yaw_setpoint, body_frame, limits, dt, contacts, check, events):
     """Run ``setpoint.shape[0]`` physics steps in place: ``setpoint (S, b, 3)`` in each body's
-    command frame (rotated by its yaw at each step where ``body_frame``), ``yaw_setpoint
-    (S, b)``. With ``check``, contacts are updated after every step; returns the number of
-    onsets written to ``events`` (see :func:`_contacts`)."""
+    command frame (rotated by its yaw at each step where ``body_frame``, as an autopilot in
+    body-velocity mode does), ``yaw_setpoint (S, b)``. With ``check``, contacts are recorded
+    after every step. Returns the onset table (``events`` or a larger copy) and its rows."""
     count = 0
-    b = position.shape[0]
-    two_pi = 2.0 * np.pi
     for sub in range(setpoint.shape[0]):
-        for i in range(b):
+        for i in range(bodies.position.shape[0]):
             sx, sy, sz = setpoint[sub, i, 0], setpoint[sub, i, 1], setpoint[sub, i, 2]
             if body_frame[i]:
-                c, s = math.cos(yaw[i]), math.sin(yaw[i])
+                c, s = math.cos(bodies.yaw[i]), math.sin(bodies.yaw[i])
                 sx, sy = sx * s + sy * c, -sx * c + sy * s
-            scale = min(1.0, max_speed[i] / max(_norm3(sx, sy, sz), 1e-12))
-            vx, vy, vz = sx * scale, sy * scale, sz * scale
-            tx, ty, tz = vx - velocity[i, 0], vy - velocity[i, 1], vz - velocity[i, 2]
-            ax, ay, az = tx / tau[i], ty / tau[i], tz / tau[i]
-            limit = min(1.0, max_accel[i] / max(_norm3(ax, ay, az), 1e-12))
-            ax, ay, az = ax * limit, ay * limit, az * limit
-            dx, dy, dz = ax * dt, ay * dt, az * dt
-            if _norm3(dx, dy, dz) > _norm3(tx, ty, tz):
-                nx, ny, nz = vx, vy, vz
-            else:
-                nx, ny, nz = velocity[i, 0] + dx, velocity[i, 1] + dy, velocity[i, 2] + dz
-            limit = min(1.0, max_speed[i] / max(_norm3(nx, ny, nz), 1e-12))
-            nx, ny, nz = nx * limit, ny * limit, nz * limit
-            position[i, 0] = position[i, 0] + nx * dt
-            position[i, 1] = position[i, 1] + ny * dt
-            position[i, 2] = position[i, 2] + nz * dt
-            if position[i, 2] < 0.0:  # the ground stops descent
-                position[i, 2] = 0.0
-                nz = max(nz, 0.0)
-            velocity[i, 0], velocity[i, 1], velocity[i, 2] = nx, ny, nz
-            yr_sp = min(max(yaw_setpoint[sub, i], -max_yaw_rate[i]), max_yaw_rate[i])
-            alpha = min(1.0, dt / yaw_tau[i])
-            yaw_rate[i] = yaw_rate[i] + (yr_sp - yaw_rate[i]) * alpha
-            # Python's floored remainder, as NumPy's np.remainder
-            yaw[i] = (yaw[i] + yaw_rate[i] * dt + np.pi) % two_pi - np.pi
+            track_setpoint(bodies, i, sx, sy, sz, limits, dt)
+            track_yaw(bodies, i, yaw_setpoint[sub, i], limits, dt)
         if check:
-            count = _contacts(
-                position, radius, present, obstacles, pairs, obst, n_captors, sub, events, count
-            )
-    return count
+            events, count = record_contacts(contacts, bodies.position, sub, events, count)
+    return events, count

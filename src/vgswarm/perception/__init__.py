@@ -8,10 +8,9 @@ from vgswarm.perception.camera import (
     CameraModel,
     CameraRig,
 )
-from vgswarm.perception.localmap import BoxRejections, LocalMap, LocalMapConfig, box_iou
+from vgswarm.perception.localmap import BoxRejections, LocalMap, LocalMapConfig
 from vgswarm.perception.ranging import (
     CalibrationResult,
-    DepthKalman,
     PowerLaw,
     Ranger,
     RangingModel,
@@ -56,7 +55,6 @@ __all__ = [
     "CalibrationResult",
     "CameraModel",
     "CameraRig",
-    "DepthKalman",
     "DetectionTable",
     "DetectorConfig",
     "DetectorNoise",
@@ -71,7 +69,6 @@ __all__ = [
     "SyntheticDetector",
     "VisionConfig",
     "VisionSensor",
-    "box_iou",
     "calibrate",
     "evaluate_ranging",
     "fit_power_law",

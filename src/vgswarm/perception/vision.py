@@ -12,7 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels, check_threads
+from vgswarm.compiled import check_threads
 from vgswarm.geometry import norm
 from vgswarm.interface import Perception
 from vgswarm.perception.camera import DEFAULT_CAMERA_KIND, CameraKind, CameraModel, CameraRig
@@ -76,15 +76,12 @@ class VisionSensor:
         self,
         config: VisionConfig | None = None,
         ranging: RangingModel | None = None,
-        kernels: str = DEFAULT_KERNELS,
         threads: int = 1,
     ) -> None:
-        """``kernels`` picks the implementation of the chain (:mod:`vgswarm.compiled`);
-        ``threads`` > 1 (compiled kernels) shares the detector's projections and the local
-        map's association among threads (the same perception for any number)."""
+        """``threads`` > 1 shares the detector's projections and the local map's association
+        among threads (the same perception for any number)."""
         self.config = config or VisionConfig()
-        self.kernels = check_kernels(kernels)
-        self.threads = check_threads(threads, self.kernels)
+        self.threads = check_threads(threads)
         c = self.config
         self.rig = CameraRig(CameraModel(c.camera_model))
         if ranging is None:
@@ -94,10 +91,10 @@ class VisionSensor:
                 else RangingModel.default(c.camera_model)
             )
         self.ranging = ranging
-        self.detector = SyntheticDetector(self.rig, c.detector, self.kernels, self.threads)
+        self.detector = SyntheticDetector(self.rig, c.detector, threads=self.threads)
         self.ranger = Ranger(self.rig, ranging, c.position, c.obstacle_ranging, c.drone_measure,
                              c.detector.shapes)  # fmt: skip
-        self.map = LocalMap(self.rig, self.ranger, c.local_map, self.kernels, self.threads)
+        self.map = LocalMap(self.rig, self.ranger, c.local_map, self.threads)
         self.n_captors = 0
         self._rng: np.random.Generator | None = None
         self.last_detections = DetectionTable.empty()
@@ -130,7 +127,7 @@ class VisionSensor:
                 f"VisionSensor was reset for {self.n_captors} captors but the world has "
                 f"{world.n_captors}; call reset(n_captors, rng) first"
             )
-        scene = scene_from_world(world, None, self.config.detector.shapes, self.kernels)
+        scene = scene_from_world(world, None, self.config.detector.shapes)
         return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s)
 
     def sense_scene(

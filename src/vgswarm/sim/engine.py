@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from vgswarm.compiled import DEFAULT_KERNELS
 from vgswarm.config import ScenarioSpec
 from vgswarm.interface import Command, Controller
 from vgswarm.sim.episode import Episode, Sensor, mission_for
@@ -41,12 +40,10 @@ def run_episode(
     sensor: Sensor,
     *,
     progress: bool = False,
-    kernels: str = DEFAULT_KERNELS,
 ) -> Episode:
-    """Simulate ``spec`` with ``seed``; ``controller`` drives every captor. ``kernels`` picks
-    the simulator's implementation (:mod:`vgswarm.compiled`; the same numbers either way)."""
+    """Simulate ``spec`` with ``seed``; ``controller`` drives every captor."""
     name = getattr(controller, "name", type(controller).__name__)
-    world = SwarmStepper(spec, sensor, name, kernels)
+    world = SwarmStepper(spec, sensor, name)
     world.reset(seed)
     controller.reset(spec.captors, world.mission, world.controller_rng)
     with tqdm(

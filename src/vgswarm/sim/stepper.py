@@ -23,7 +23,7 @@ from collections import deque
 
 import numpy as np
 
-from vgswarm.compiled import DEFAULT_KERNELS, check_kernels
+from vgswarm.compiled.vehicles import EVENT_KINDS, Bodies, Contacts, advance, apart_for
 from vgswarm.config import ScenarioSpec
 from vgswarm.geometry import world_to_body
 from vgswarm.interface import Behaviour, Mission, Perception
@@ -31,7 +31,7 @@ from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
 from vgswarm.sim.episode import LAND_SPEED_MPS, Episode, Sensor, mission_for, vehicle_params
 from vgswarm.sim.scenarios import build_layout
 from vgswarm.sim.targets import TargetBehaviour
-from vgswarm.sim.vehicles import VehicleParams, VehicleState, command_to_world, step_vehicles
+from vgswarm.sim.vehicles import VehicleParams, VehicleState
 from vgswarm.sim.world import BodyKind, WorldView
 
 __all__ = ["SwarmStepper"]
@@ -48,11 +48,8 @@ class SwarmStepper:
         spec: ScenarioSpec,
         sensor: Sensor,
         controller_name: str = "external",
-        kernels: str = DEFAULT_KERNELS,
     ):
         self.spec = spec
-        # "compiled": the physics sub-steps of a tick in one Numba call (same numbers, bit for bit)
-        self.kernels = check_kernels(kernels)
         self.sensor = sensor
         self.controller_name = controller_name
         self.n = spec.captors
@@ -88,15 +85,12 @@ class SwarmStepper:
             yaw=np.concatenate([layout.captor_yaw, layout.target_yaw]),
             yaw_rate=np.zeros(b),
         )
-        self.obstacles = layout.obstacles
+        self.obstacles = np.ascontiguousarray(layout.obstacles, dtype=float)
         self.target = TargetBehaviour(spec.target)
         self.sensor.reset(n, sensor_rng)
         self.monitor = CollisionMonitor(n, b, len(self.obstacles))
-        if self.kernels == "compiled":
-            # every onset one tick could hold: each pair and body-pillar pair once per sub-step
-            pairs = b * (b - 1) // 2 + b * len(self.obstacles)
-            self._event_rows = np.zeros((spec.substeps * pairs, 4), dtype=np.int64)
-            self.obstacles = np.ascontiguousarray(self.obstacles, dtype=float)
+        # Onsets of a tick; the sub-steps hand back a larger table when it fills.
+        self._event_rows = np.zeros((64, 4), dtype=np.int64)
         self._latency_steps = round(spec.latency_s / spec.physics_dt)
         self._faults = sorted(spec.faults, key=lambda f: f.time_s)
         self._next_fault = 0
@@ -235,31 +229,12 @@ class SwarmStepper:
         first_event = len(self.monitor.events)
         # Speeds never exceed their limits, so far-apart bodies cannot touch within this tick.
         reach = self.params.max_speed * (substeps * dt_phys)
-        if self.kernels == "compiled":
-            self._advance_compiled(k, reach)
-        else:
-            self._advance(k, reach)
+        self._advance(k, reach)
         self.tick += 1
         self._perception = None
         if not self.done:
             self._apply_faults()
         return self.monitor.events[first_event:]
-
-    def _advance(self, k: int, reach: np.ndarray) -> None:
-        """The physics steps of tick ``k``, the collision monitor watching each of them."""
-        s, substeps, dt_phys = self.state, self.spec.substeps, self.spec.physics_dt
-        check = not self.monitor.apart_for(
-            s.position, self.radius, self.visible, self.obstacles, reach
-        )
-        setpoints, yaw_setpoints = self._setpoints_of_tick(k)
-        for sub in range(substeps):
-            world_sp = command_to_world(setpoints[sub], s.yaw, self._body_frame)
-            step_vehicles(s, world_sp, yaw_setpoints[sub], self.params, dt_phys)
-            if check:
-                self.monitor.update(
-                    (k * substeps + sub + 1) * dt_phys,
-                    s.position, self.radius, self.visible, self.obstacles,
-                )  # fmt: skip
 
     def _setpoints_of_tick(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The command-frame set-points ``(S, b, 3)`` and yaw-rate set-points ``(S, b)`` of the
@@ -282,23 +257,20 @@ class SwarmStepper:
             out[sub], out_yaw[sub] = setpoint, yaw_setpoint
         return out, out_yaw
 
-    def _advance_compiled(self, k: int, reach: np.ndarray) -> None:
-        """:meth:`_advance` in one Numba call (the same numbers, bit for bit)."""
-        from vgswarm.compiled.vehicles import EVENT_KINDS, advance, apart_for
-
-        s, p, m = self.state, self.params, self.monitor
-        pairs, obst = m.contact_tables
-        check = not apart_for(s.position, self.radius, self.visible, self.obstacles, reach,
-                              pairs, obst)  # fmt: skip
+    def _advance(self, k: int, reach: np.ndarray) -> None:
+        """The physics steps of tick ``k`` in one kernel call, contacts watched at each of
+        them unless no body can touch another or a pillar within the tick."""
+        s, m = self.state, self.monitor
+        contacts = Contacts(self.radius, self.visible, self.obstacles, m.pairs, m.obst, self.n)
+        check = not apart_for(contacts, s.position, reach)
         setpoints, yaw_setpoints = self._setpoints_of_tick(k)
-        # new arrays, as step_vehicles makes: views taken of the old state stay as they were
+        # New arrays each tick: views taken of the old state stay as they were.
         s.position, s.velocity = s.position.copy(), s.velocity.copy()
         s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
-        count = advance(
-            s.position, s.velocity, s.yaw, s.yaw_rate, setpoints, yaw_setpoints,
-            self._body_frame, p.tau, p.max_accel, p.max_speed, p.yaw_tau, p.max_yaw_rate,
-            self.spec.physics_dt, check, self.radius, self.visible, self.obstacles,
-            pairs, obst, self.n, self._event_rows,
+        self._event_rows, count = advance(
+            Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), setpoints, yaw_setpoints,
+            self._body_frame, self.params, self.spec.physics_dt, contacts, check,
+            self._event_rows,
         )  # fmt: skip
         dt_phys, substeps = self.spec.physics_dt, self.spec.substeps
         for sub, kind, a, b in self._event_rows[:count].tolist():
