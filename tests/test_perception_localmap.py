@@ -5,10 +5,11 @@ import logging
 import numpy as np
 import pytest
 
+from reference.localmap import box_iou
 from test_perception_synthetic import ALT, make_world
 from vgswarm.geometry import body_to_world, world_to_body
 from vgswarm.perception.camera import CameraRig
-from vgswarm.perception.localmap import LocalMap, LocalMapConfig, box_iou
+from vgswarm.perception.localmap import LocalMap, LocalMapConfig
 from vgswarm.perception.ranging import Ranger, RangingModel
 from vgswarm.perception.synthetic import (
     DetectionTable,

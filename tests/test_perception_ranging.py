@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from reference.ranging import DepthKalman
 from test_perception_synthetic import ALT, make_world
 from vgswarm.perception.camera import CameraModel, CameraRig
 from vgswarm.perception.ranging import (
-    DepthKalman,
     PowerLaw,
     Ranger,
     RangingModel,

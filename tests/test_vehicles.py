@@ -1,8 +1,21 @@
 import numpy as np
 import pytest
 
+from vgswarm.compiled.vehicles import Bodies, Contacts, advance
 from vgswarm.geometry import body_to_world, world_to_body
-from vgswarm.sim.vehicles import VehicleParams, VehicleState, command_to_world, step_vehicles
+from vgswarm.sim.vehicles import VehicleParams, VehicleState
+
+
+def step_vehicles(state, setpoint, yaw_setpoint, params, dt, body_frame=None):
+    """One physics step of the compiled sub-steps, set-points in the world frame unless
+    ``body_frame``."""
+    b = state.position.shape[0]
+    frame = np.zeros(b, dtype=bool) if body_frame is None else np.asarray(body_frame, bool)
+    no_contacts = Contacts(np.zeros(b), np.zeros(b, bool), np.zeros((0, 4)),
+                           np.zeros((b, b), bool), np.zeros((b, 0), bool), b)  # fmt: skip
+    advance(Bodies(state.position, state.velocity, state.yaw, state.yaw_rate),
+            np.asarray(setpoint, float).reshape(1, b, 3), np.asarray(yaw_setpoint, float)[None],
+            frame, params, dt, no_contacts, False, np.zeros((1, 4), np.int64))  # fmt: skip
 
 
 def _params(n=1, tau=0.2, accel=100.0, speed=10.0):
@@ -63,7 +76,7 @@ def test_body_frame_convention():
     rng = np.random.default_rng(1)
     v, yaw = rng.normal(size=(20, 3)), rng.uniform(-np.pi, np.pi, 20)
     assert np.allclose(world_to_body(body_to_world(v, yaw), yaw), v)
-    world = command_to_world(
-        np.array([[0.0, 1, 0], [0.0, 1, 0]]), np.zeros(2), np.array([1, 0], bool)
-    )
-    assert np.allclose(world, [[1, 0, 0], [0, 1, 0]])
+    # A body-frame command is rotated by the yaw; a world-frame one is not.
+    state, params = _state(2), _params(2, tau=1e-3, accel=1e6)
+    step_vehicles(state, [[0.0, 1, 0], [0.0, 1, 0]], np.zeros(2), params, 0.01, [True, False])
+    assert np.allclose(state.velocity, [[1, 0, 0], [0, 1, 0]])

@@ -28,6 +28,9 @@ import numpy as np
 
 from vgswarm.compiled import BlockRunner, jit, row_blocks
 from vgswarm.compiled.ranging import (
+    CLASS_OBSTACLE,
+    CLASS_TARGET,
+    N_CLASSES,
     Boxes,
     Measurements,
     RangerParams,
@@ -37,7 +40,6 @@ from vgswarm.compiled.ranging import (
     pillar_width_distance,
     project,
 )
-from vgswarm.perception.synthetic import CLASS_OBSTACLE, CLASS_TARGET, N_CLASSES, DetectionTable
 
 # Columns of a slot: body-frame position (3), box [cx, cy, w, h] (4), depth filter [d, v, p00,
 # p01, p11] (5; d is the depth), radius, class, camera, misses, hits, track id, ground truth id,
@@ -452,7 +454,7 @@ def deduplicate(feat, lo, hi, mp, rp, ci, pillar_dup):
 
 # -- assignment ------------------------------------------------------------------------------
 @jit
-def _lsap(cost):
+def solve_assignment(cost):
     """``linear_sum_assignment(cost)`` as the column of each row (-1: none), by scipy's
     algorithm step for step (see the module docstring)."""
     nr0, nc0 = cost.shape
@@ -565,7 +567,7 @@ def assign(allowed, cost, nk, nt, col, taken, rows, cols):
         for b in range(c_idx.size):
             k, t = r_idx[a], c_idx[b]
             sub[a, b] = cost[k, t] if allowed[k, t] else FORBIDDEN
-    pick = _lsap(sub)
+    pick = solve_assignment(sub)
     for a in range(r_idx.size):
         b = pick[a]
         if b >= 0 and sub[a, b] < FORBIDDEN:
@@ -1065,10 +1067,11 @@ def expire(store, mp):
                 rec[ID] = -1.0
 
 
-def step(store, det: DetectionTable, odometry: Odometry, mp: MapParams, rp: RangerParams,
+def step(store, det, odometry: Odometry, mp: MapParams, rp: RangerParams,
          runner: BlockRunner, counters: np.ndarray) -> None:  # fmt: skip
-    """One tick of every drone's map in ``store``: detections ``det``, the drones' own motion
-    ``odometry``; ``counters`` holds the next track id and receives the rejections."""
+    """One tick of every drone's map in ``store``: detections ``det`` (a DetectionTable), the
+    drones' own motion ``odometry``; ``counters`` holds the next track id and receives the
+    rejections."""
     n = store.shape[0]
     i64 = np.int64
     drone, cam = np.ascontiguousarray(det.drone, i64), np.ascontiguousarray(det.camera, i64)

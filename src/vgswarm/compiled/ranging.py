@@ -15,11 +15,13 @@ from typing import NamedTuple
 import numpy as np
 
 from vgswarm.compiled import jit
-from vgswarm.perception.camera import CAMERA_KINDS
-from vgswarm.perception.synthetic import CLASS_OBSTACLE
 
-KIND_PINHOLE, KIND_EQUIDISTANT, KIND_SINE = (CAMERA_KINDS.index(k) for k in
-                                             ("pinhole", "equidistant", "sine"))  # fmt: skip
+# The detector's class ids (vgswarm.perception.synthetic) and the lens models the kernels know
+# (vgswarm.perception.camera); tests check that they agree. vgswarm.perception imports this
+# package, so it imports nothing from there.
+CLASS_CAPTOR, CLASS_TARGET, CLASS_OBSTACLE, N_CLASSES = 0, 1, 2, 3
+KIND_PINHOLE, KIND_EQUIDISTANT, KIND_SINE = 0, 1, 2
+LENS_KINDS = {"pinhole": KIND_PINHOLE, "equidistant": KIND_EQUIDISTANT, "sine": KIND_SINE}
 MEASURE_AREA, MEASURE_WIDTH, MEASURE_HEIGHT = 0, 1, 2
 # A pillar's foot must lie this far below the horizon (tan 2 deg) to be ranged from.
 FOOT_MIN_TAN = float(np.tan(np.deg2rad(2.0)))
@@ -32,7 +34,7 @@ WHOLE_FRACTION = 0.8
 class RangerParams(NamedTuple):
     """A ranger's lens, power laws, rig and choices, as the kernels read them."""
 
-    kind: int  # index into CAMERA_KINDS
+    kind: int  # LENS_KINDS of the camera model
     fx: float
     fy: float
     cx: float

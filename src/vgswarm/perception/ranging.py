@@ -48,7 +48,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from vgswarm.compiled.ranging import Boxes, Measurements, RangerParams, measure_rows
+from vgswarm.compiled.ranging import LENS_KINDS, Boxes, Measurements, RangerParams, measure_rows
 from vgswarm.errors import first_validation_error
 from vgswarm.perception.camera import (
     CAMERA_KINDS,
@@ -354,7 +354,7 @@ class Ranger:
         cam = rig.model
         top = {"pinhole": np.inf, "equidistant": np.pi * (1 - 1e-9), "sine": 1.0}[cam.kind]
         self.params = RangerParams(
-            kind=CAMERA_KINDS.index(cam.kind), fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
+            kind=LENS_KINDS[cam.kind], fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
             width=float(cam.width), height=float(cam.height), top=top,
             sin_half_fov_h=float(np.sin(np.deg2rad(cam.fov_h_deg) / 2)),
             sin_half_fov_v=float(np.sin(np.deg2rad(cam.fov_v_deg) / 2)),

@@ -1,26 +1,17 @@
-"""The compiled local map and ranging (kernels="compiled") against the NumPy ones: the same
-detection tables and odometry, recorded from short vision episodes, fed to a fresh map of each
-kind, compared after every tick."""
+"""The local map and ranging kernels against the NumPy references (tests/reference): the same
+detection tables and odometry, recorded from short vision episodes, fed to a fresh map of each,
+compared after every tick."""
 
 import logging
 
 import numpy as np
 import pytest
-
-pytest.importorskip("numba")
-
 from scipy.optimize import linear_sum_assignment
 
-from vgswarm.compiled import ranging as compiled_ranging
-from vgswarm.compiled.localmap import _lsap
-from vgswarm.errors import ConfigError
-from vgswarm.perception.camera import CameraModel, CameraRig
-from vgswarm.perception.localmap import (
-    BoxRejections,
-    LocalMap,
-    LocalMapConfig,
-    validate_detections,
-)
+from reference import localmap as reference
+from reference import ranging as reference_ranging
+from vgswarm.compiled import localmap as kernels
+from vgswarm.perception.localmap import BoxRejections, LocalMap, LocalMapConfig
 from vgswarm.perception.ranging import Ranger, RangingModel
 from vgswarm.perception.synthetic import (
     CLASS_CAPTOR,
@@ -33,8 +24,10 @@ from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
 
 MAXIMA = {CLASS_TARGET: 4, CLASS_CAPTOR: 16, CLASS_OBSTACLE: 16}
-# Record columns compared exactly: class, camera, misses, hits, id, truth, live.
-DISCRETE = slice(13, 20)
+# Record columns compared exactly (class, camera, misses, hits, id, truth, live; both layouts
+# keep them together) and to rounding (position, box, depth filter, radius).
+DISCRETE = slice(kernels.CLS, kernels.ACT + 1)
+CONTINUOUS = slice(kernels.POS, kernels.RAD + 1)
 
 
 def _spec(name: str, captors: int = 0, duration: float = 2.0):
@@ -56,7 +49,7 @@ _RECORDINGS: dict[tuple, tuple] = {}
 
 
 def record(name: str, captors: int = 0, duration: float = 2.0, camera_model: str | None = None):
-    """The vision sensor of a NumPy-path episode and every ``map.step`` call it made."""
+    """The vision sensor of an episode and every ``map.step`` call it made."""
     key = (name, captors, duration, camera_model)
     if key not in _RECORDINGS:
         spec = _spec(name, captors, duration)
@@ -76,22 +69,33 @@ def record(name: str, captors: int = 0, duration: float = 2.0, camera_model: str
     return _RECORDINGS[key]
 
 
-def maps(vision, n: int, config: LocalMapConfig | None = None) -> tuple[LocalMap, LocalMap]:
+def maps(vision, n: int, config: LocalMapConfig | None = None) -> tuple:
+    """A reference map and a compiled one, both reset for ``n`` drones."""
     config = config or vision.config.local_map
-    a = LocalMap(vision.rig, vision.ranger, config)
-    b = LocalMap(vision.rig, vision.ranger, config, kernels="compiled")
+    a = reference.LocalMap(vision.rig, vision.ranger, config)
+    b = LocalMap(vision.rig, vision.ranger, config)
     a.reset(n)
     b.reset(n)
     return a, b
 
 
-def assert_same_maps(a: LocalMap, b: LocalMap, tick: int) -> None:
+def assert_same_maps(a: reference.LocalMap, b: LocalMap, tick: int) -> None:
     assert a.rejections == b.rejections, tick
-    assert a._next_id == b._next_id, tick
+    assert a.next_id == b.next_id, tick
     np.testing.assert_array_equal(a.state[..., DISCRETE], b.state[..., DISCRETE], err_msg=str(tick))
     live = a.active
-    np.testing.assert_allclose(b.state[live][:, :13], a.state[live][:, :13], rtol=1e-9, atol=1e-9,
-                               err_msg=str(tick))  # fmt: skip
+    np.testing.assert_allclose(b.state[live][:, CONTINUOUS], a.state[live][:, CONTINUOUS],
+                               rtol=1e-9, atol=1e-9, err_msg=str(tick))  # fmt: skip
+    for name in ("pos", "box", "depth", "depth_filter", "radius"):
+        np.testing.assert_allclose(getattr(b, name)[live], getattr(a, name)[live], rtol=1e-9,
+                                   atol=1e-9, err_msg=f"{name} at tick {tick}")  # fmt: skip
+    for name in ("cls", "camera", "lost", "hits", "track_id", "gt", "confirmed"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(a, name), err_msg=name)
+    for drone in range(min(a.n, 3)):
+        ra, rb = a.records(drone), b.records(drone)
+        assert ra.dtype == rb.dtype and ra.shape == rb.shape
+        for name in ra.dtype.names:
+            np.testing.assert_allclose(rb[name], ra[name], rtol=1e-9, atol=1e-9, err_msg=name)
     near_a, near_b = a.nearest_all(MAXIMA), b.nearest_all(MAXIMA)
     for c in MAXIMA:
         (pa, ma, ra), (pb, mb, rb) = near_a[c], near_b[c]
@@ -116,19 +120,19 @@ def replay(vision, n: int, calls, config: LocalMapConfig | None = None) -> tuple
     [("open", 0), ("random_obstacles", 0), ("parallel_lanes", 0), ("conical_lanes", 0),
      ("swarm10", 30), ("faults", 0)],
 )  # fmt: skip
-def test_compiled_map_matches_numpy_on_episodes(name: str, captors: int) -> None:
+def test_map_matches_reference_on_episodes(name: str, captors: int) -> None:
     n, vision, calls = record(name, captors)
     a, _ = replay(vision, n, calls)
     assert a.active.any()
 
 
 @pytest.mark.parametrize("camera_model", ["pinhole", "sine"])
-def test_compiled_map_matches_numpy_with_other_lenses(camera_model: str) -> None:
+def test_map_matches_reference_with_other_lenses(camera_model: str) -> None:
     n, vision, calls = record("random_obstacles", 0, 1.5, camera_model)
     replay(vision, n, calls)
 
 
-def test_compiled_map_matches_numpy_with_other_settings() -> None:
+def test_map_matches_reference_with_other_settings() -> None:
     """A small map (full maps evict), no depth filter, no confirmation delay, no altitude."""
     n, vision, calls = record("parallel_lanes")
     config = LocalMapConfig(max_tracks=6, filter_depth=False, confirm_hits=1, lost_frames=3)
@@ -142,14 +146,14 @@ def test_perception_is_the_same() -> None:
     for det, v, w, dt, alt in calls:
         a.step(det, v, w, dt, alt)
         b.step(det, v, w, dt, alt)
-    numpy_map = vision.map
+    sensor_map = vision.map
     try:
         vision.map = a
         pa = vision._perception(1.0, calls[-1][1], calls[-1][2])
         vision.map = b
         pb = vision._perception(1.0, calls[-1][1], calls[-1][2])
     finally:
-        vision.map = numpy_map
+        vision.map = sensor_map
     for field in ("targets", "neighbours", "obstacles", "obstacle_radius"):
         np.testing.assert_allclose(getattr(pb, field), getattr(pa, field), rtol=1e-9, atol=1e-9)
     for field in ("target_mask", "neighbour_mask", "obstacle_mask"):
@@ -195,12 +199,13 @@ def test_bad_input_is_counted_alike(caplog: pytest.LogCaptureFixture) -> None:
     with caplog.at_level(logging.WARNING, logger="vgswarm.perception.localmap"):
         for det, v, w, dt, alt in garbled:
             a.step(det, v, w, dt, alt)
-    numpy_log = [r.getMessage() for r in caplog.records]
+    reference_log = [r.getMessage() for r in caplog.records]
+    assert len(reference_log) == 4  # one warning per reason, the first time only
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="vgswarm.perception.localmap"):
         a, b = replay(vision, n, garbled)
-    compiled_log = [r.getMessage() for r in caplog.records]
-    assert compiled_log == numpy_log * 2  # the replay's NumPy map logs too
+    replay_log = [r.getMessage() for r in caplog.records]
+    assert replay_log == reference_log * 2  # the replay's reference map logs too
     rej = b.rejections
     assert rej.not_finite and rej.non_positive_size and rej.outside_image and rej.bad_index
 
@@ -241,7 +246,7 @@ def test_failed_drones_and_reset() -> None:
         assert_same_maps(a, b, tick)
 
 
-def test_compiled_ranging_matches_numpy() -> None:
+def test_ranging_matches_reference() -> None:
     n, vision, calls = record("random_obstacles")
     rig = vision.rig
     # Coefficients without a height law for captors: a box cut at the side falls back on the
@@ -257,12 +262,11 @@ def test_compiled_ranging_matches_numpy() -> None:
         Ranger(rig, partial),
     ]
     for ranger in rangers:
-        rp, ri = compiled_ranging.ranger_params(ranger)
         for det, _, _, _, alt in calls[::4]:
-            det = validate_detections(det, rig, n, BoxRejections())
+            det = reference.validate_detections(det, rig, n, BoxRejections())
             for altitude in (alt, None):
-                a = ranger.measure(det, altitude)
-                b = compiled_ranging.measure(rp, ri, det, altitude)
+                a = reference_ranging.measure(ranger, det, altitude)
+                b = ranger.measure(det, altitude)
                 for field in ("pos", "dist", "bearing", "radius", "sin_half", "edge_azimuth"):
                     np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9,
                                                atol=1e-9, err_msg=field)  # fmt: skip
@@ -283,10 +287,14 @@ def test_lsap_takes_scipy_decisions_on_ties() -> None:
         rows, cols = linear_sum_assignment(cost)
         expected = np.full(nr, -1)
         expected[rows] = cols
-        np.testing.assert_array_equal(_lsap(cost), expected, err_msg=str(cost))
+        np.testing.assert_array_equal(kernels.solve_assignment(cost), expected, err_msg=str(cost))
 
 
-def test_unknown_kernels_are_refused() -> None:
-    rig = CameraRig(CameraModel())
-    with pytest.raises(ConfigError, match="unknown kernels"):
-        LocalMap(rig, Ranger(rig, RangingModel.default()), kernels="fortran")  # type: ignore[arg-type]
+def test_kernel_constants_agree_with_perception() -> None:
+    from vgswarm.compiled import ranging as ranging_kernels
+    from vgswarm.perception import synthetic
+    from vgswarm.perception.camera import CAMERA_KINDS
+
+    assert set(ranging_kernels.LENS_KINDS) == set(CAMERA_KINDS)
+    for name in ("CLASS_CAPTOR", "CLASS_TARGET", "CLASS_OBSTACLE", "N_CLASSES"):
+        assert getattr(ranging_kernels, name) == getattr(synthetic, name)
