@@ -48,3 +48,27 @@ def test_entrapment_error_and_first_time():
     assert err[0] == pytest.approx(1.0)
     assert metrics.first_time(np.array([0.0, 0.5, 1.0]), np.array([False, True, True])) == 0.5
     assert metrics.first_time(np.array([0.0, 0.5]), np.array([False, False])) is None
+
+
+def _dense_min_pairwise_distance(captor_pos, present):
+    """Every pair of every tick at once: the definition."""
+    delta = captor_pos[:, :, None, :] - captor_pos[:, None, :, :]
+    dist = np.linalg.norm(delta, axis=-1)
+    n = captor_pos.shape[1]
+    both = present[:, :, None] & present[:, None, :] & ~np.eye(n, dtype=bool)[None]
+    dist = np.where(both, dist, np.inf)
+    return float(dist.min()) if dist.size else float("inf")
+
+
+def test_min_pairwise_distance_equals_the_dense_definition():
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        t, n = rng.integers(1, 6), rng.integers(0, 30)
+        pos = rng.normal(size=(t, n, 3)) * rng.uniform(0.1, 50)
+        if trial % 5 == 0 and n > 1:
+            pos[:, 1] = pos[:, 0]  # two captors in one place
+        if trial % 7 == 0:
+            pos = np.round(pos, 1)  # ties
+        present = rng.random((t, n)) < 0.8
+        expected = _dense_min_pairwise_distance(pos, present)
+        assert metrics.min_pairwise_distance(pos, present) == expected

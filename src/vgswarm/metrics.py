@@ -17,6 +17,7 @@ captors leave no angular gap over 120 deg; it implies the paper's criterion.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 _SECTOR = 2.0 * np.pi / 3.0
 
@@ -110,13 +111,24 @@ def entrapment_error(
 
 
 def min_pairwise_distance(captor_pos: np.ndarray, present: np.ndarray) -> float:
-    """Smallest centre distance between two present captors over the episode (inf if < 2)."""
-    delta = captor_pos[:, :, None, :] - captor_pos[:, None, :, :]
-    dist = np.linalg.norm(delta, axis=-1)
-    n = captor_pos.shape[1]
-    both = present[:, :, None] & present[:, None, :] & ~np.eye(n, dtype=bool)[None]
-    dist = np.where(both, dist, np.inf)
-    return float(dist.min()) if dist.size else float("inf")
+    """Smallest centre distance between two present captors over the episode (inf if < 2).
+
+    One tick at a time, and within a tick only the pairs a k-d tree finds at the smallest
+    distance (re-measured as ``np.linalg.norm`` does): memory and cost grow with the captors,
+    not with their pairs."""
+    best = np.inf
+    for pos, here in zip(captor_pos, present, strict=True):
+        p = pos[here]
+        if p.shape[0] < 2:
+            continue
+        tree = cKDTree(p)
+        nearest = float(tree.query(p, k=2)[0][:, 1].min())
+        if not nearest <= best * (1 + 1e-9):
+            continue
+        pairs = tree.query_pairs(nearest * (1 + 1e-9) + 1e-300, output_type="ndarray")
+        if pairs.size:
+            best = min(best, float(np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=-1).min()))
+    return float(best)
 
 
 def min_target_distance(
