@@ -99,18 +99,15 @@ def test_contact_onsets_match_in_a_crowd_of_pillars():
     a, b = _random_flight(ReferenceStepper, spec), _random_flight(SwarmStepper, spec)
     kinds = {e.kind for e in a.collisions}
     assert len(a.collisions) >= 5 and {"captor-captor", "captor-obstacle"} <= kinds
-    # more onsets in one tick than the stepper's first event table holds
-    per_tick: dict[float, int] = {}
-    for e in b.collisions:
-        tick = round(e.time_s / spec.control_dt - 0.5)
-        per_tick[tick] = per_tick.get(tick, 0) + 1
     _assert_same(a, b)
 
 
 def test_event_table_grows_when_a_tick_holds_many_onsets():
     """Captors packed on one spot: every pair touches at once, more onsets than the first
     table's rows."""
-    spec = apply_overrides(builtin_scenario("open"), {"duration_s": 0.2, "captors": 16})
+    spec = apply_overrides(
+        builtin_scenario("open"), {"duration_s": 0.2, "captors": 16, "start_spread_deg": 360.0}
+    )
     runs = []
     for cls in (ReferenceStepper, SwarmStepper):
         stepper = cls(spec, make_sensor("oracle", spec), "pack")
