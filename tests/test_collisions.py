@@ -14,16 +14,19 @@ class Watch:
 
     def contacts(self, radius, present, obstacles):
         m = self.monitor
-        return Contacts(radius, present, obstacles, m.pairs, m.obst, m.n_captors)
+        return Contacts(radius, present, obstacles, m.obst, m.n_captors)
 
     def update(self, time_s, position, radius, present, obstacles):
         contacts = self.contacts(radius, present, obstacles)
-        self.table, count = record_contacts(contacts, position, 0, self.table, 0)
+        m = self.monitor
+        m.touching, self.table, count = record_contacts(contacts, m.touching, position, 0,
+                                                        self.table, 0)  # fmt: skip
         for _, kind, a, b in self.table[:count].tolist():
-            self.monitor.events.append(CollisionEvent(time_s, EVENT_KINDS[kind], a, b))
+            m.events.append(CollisionEvent(time_s, EVENT_KINDS[kind], a, b))
 
     def apart_for(self, position, radius, present, obstacles, reach):
-        return apart_for(self.contacts(radius, present, obstacles), position, reach)
+        contacts = self.contacts(radius, present, obstacles)
+        return apart_for(contacts, self.monitor.touching, position, reach)
 
 
 def test_sphere_contacts_and_presence():
@@ -31,11 +34,10 @@ def test_sphere_contacts_and_presence():
     radius = np.array([0.2, 0.2, 0.45])
     w = Watch(3, 3, 0)
     w.update(0.0, pos, radius, np.ones(3, bool), np.zeros((0, 4)))
-    pairs = w.monitor.pairs
-    assert pairs[0, 1] and not pairs[0, 2] and not pairs[1, 0]
+    assert w.monitor.touching.tolist() == [0 * 3 + 1]  # bodies 0 and 1 only
     w = Watch(3, 3, 0)
     w.update(0.0, pos, radius, np.array([True, False, True]), np.zeros((0, 4)))
-    assert not w.monitor.pairs.any() and not w.monitor.events
+    assert not w.monitor.touching.size and not w.monitor.events
 
 
 def test_pillar_contact_respects_height():
@@ -96,3 +98,23 @@ def test_skipping_the_check_while_apart_never_changes_what_is_counted():
     assert len(every.monitor.events) > 10
     assert 0 < skipped < 400
     assert skipping.monitor.events == every.monitor.events == dense.events
+
+
+def test_contacts_in_a_crowd_match_the_dense_reference():
+    # Many bodies, some absent, on random walks in a small box: onsets found through the
+    # cube grid are those of every pair, in the same order.
+    rng = np.random.default_rng(5)
+    b = 60
+    radius = rng.uniform(0.1, 0.5, b)
+    obstacles = np.array([[0.0, 0.0, 0.5, 2.0]])
+    present = rng.random(b) < 0.9
+    grid, dense = Watch(50, b, 1), ContactMonitor(50, b, 1)
+    position = rng.uniform(-4, 4, (b, 3))
+    for step in range(200):
+        position = position + rng.normal(0, 0.15, (b, 3))
+        if step == 100:
+            present[:5] = ~present[:5]
+        grid.update(step * 0.01, position, radius, present, obstacles)
+        dense.update(step * 0.01, position, radius, present, obstacles)
+    assert len(dense.events) > 50
+    assert grid.monitor.events == dense.events

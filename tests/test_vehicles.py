@@ -12,10 +12,11 @@ def step_vehicles(state, setpoint, yaw_setpoint, params, dt, body_frame=None):
     b = state.position.shape[0]
     frame = np.zeros(b, dtype=bool) if body_frame is None else np.asarray(body_frame, bool)
     no_contacts = Contacts(np.zeros(b), np.zeros(b, bool), np.zeros((0, 4)),
-                           np.zeros((b, b), bool), np.zeros((b, 0), bool), b)  # fmt: skip
+                           np.zeros((b, 0), bool), b)  # fmt: skip
     advance(Bodies(state.position, state.velocity, state.yaw, state.yaw_rate),
             np.asarray(setpoint, float).reshape(1, b, 3), np.asarray(yaw_setpoint, float)[None],
-            frame, params, dt, no_contacts, False, np.zeros((1, 4), np.int64))  # fmt: skip
+            frame, params, dt, no_contacts, np.zeros(0, np.int64), False,
+            np.zeros((1, 4), np.int64))  # fmt: skip
 
 
 def _params(n=1, tau=0.2, accel=100.0, speed=10.0):

@@ -31,14 +31,14 @@ class Bodies(NamedTuple):
 
 
 class Contacts(NamedTuple):
-    """What the contact checks read and the contact tables they keep up to date: ``pairs``
-    ``(b, b)`` upper-triangular body pairs, ``obst`` ``(b, k)`` body-pillar pairs in contact at
-    the last check. Bodies are the captors (``n_captors``), then the target."""
+    """What the contact checks read, and the body-pillar contact table ``obst`` ``(b, k)`` they
+    keep up to date. Bodies are the captors (``n_captors``), then the target. Body pairs in
+    contact are kept as a sorted list of keys ``a * b + b'`` (a < b'), so that memory grows
+    with the contacts, not with the pairs."""
 
     radius: np.ndarray  # (b,)
     present: np.ndarray  # (b,) bool: bodies that can touch (visible)
     obstacles: np.ndarray  # (k, 4) pillars: x, y, radius, height
-    pairs: np.ndarray
     obst: np.ndarray
     n_captors: int
 
@@ -49,38 +49,100 @@ def _norm3(x: float, y: float, z: float) -> float:
 
 
 @jit
-def apart_for(contacts, position, reach) -> bool:
+def _cells(position, present, reach):
+    """Present bodies binned in cubes at least as wide as the largest ``reach[a] + reach[b]``,
+    so that bodies closer than that lie in the same or neighbouring cubes. Returns each body's
+    cube ``(b, 3)``, the extent of the cubes, and the present bodies sorted by cube key with
+    those keys."""
+    b = position.shape[0]
+    widest = 0.0
+    for i in range(b):
+        if present[i]:
+            widest = max(widest, reach[i])
+    # a margin, so that rounding in the division never puts such bodies two cubes apart
+    side = 2.0 * widest * (1.0 + 1e-6) + 1e-9
+    cube = np.zeros((b, 3), dtype=np.int64)
+    lo = np.full(3, np.iinfo(np.int64).max)
+    hi = np.full(3, np.iinfo(np.int64).min)
+    for i in range(b):
+        if present[i]:
+            for x in range(3):
+                cube[i, x] = math.floor(position[i, x] / side)
+                lo[x], hi[x] = min(lo[x], cube[i, x]), max(hi[x], cube[i, x])
+    size = hi - lo + 3  # a free cube on either side keeps neighbour keys apart
+    members = np.nonzero(present)[0]
+    keys = np.empty(members.size, dtype=np.int64)
+    for q in range(members.size):
+        i = members[q]
+        keys[q] = _cube_key(cube[i, 0], cube[i, 1], cube[i, 2], lo, size)
+    order = np.argsort(keys, kind="mergesort")
+    return cube, lo, size, members[order], keys[order]
+
+
+@jit
+def _cube_key(x, y, z, lo, size):
+    return ((x - lo[0] + 1) * size[1] + (y - lo[1] + 1)) * size[2] + (z - lo[2] + 1)
+
+
+@jit
+def _neighbours(i, grid, out):
+    """The present bodies after ``i`` in its own and the 26 neighbouring cubes, in index order,
+    into ``out``; returns how many."""
+    cube, lo, size, bodies, keys = grid
+    n = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                key = _cube_key(cube[i, 0] + dx, cube[i, 1] + dy, cube[i, 2] + dz, lo, size)
+                q = np.searchsorted(keys, key)
+                while q < keys.size and keys[q] == key:
+                    if bodies[q] > i:
+                        out[n] = bodies[q]
+                        n += 1
+                    q += 1
+    out[:n] = np.sort(out[:n])
+    return n
+
+
+@jit
+def _pillar_touches(c, position, i, j, grow):
+    dx = position[i, 0] - c.obstacles[j, 0]
+    dy = position[i, 1] - c.obstacles[j, 1]
+    return math.sqrt(dx * dx + dy * dy) < c.obstacles[j, 2] + grow and (
+        position[i, 2] - grow < c.obstacles[j, 3]
+    )
+
+
+@jit
+def apart_for(contacts, touching, position, reach) -> bool:
     """No contact now, and none can begin while every body moves at most ``reach (b,)``
     metres: the tests themselves with every sphere grown by its reach (and a margin), which
     errs towards checking only."""
     c = contacts
     b = position.shape[0]
+    if touching.size:
+        return False
     for i in range(b):
-        for j in range(b):
-            if c.pairs[i, j]:
-                return False
         for j in range(c.obst.shape[1]):
             if c.obst[i, j]:
                 return False
+    grown = c.radius + reach + 1e-6
+    grid = _cells(position, c.present, grown)
+    near = np.empty(b, dtype=np.int64)
     for i in range(b):
         if not c.present[i]:
             continue
-        gi = c.radius[i] + reach[i] + 1e-6
-        for j in range(i + 1, b):
-            if not c.present[j]:
-                continue
+        gi = grown[i]
+        for q in range(_neighbours(i, grid, near)):
+            j = near[q]
             dx = position[i, 0] - position[j, 0]
             dy = position[i, 1] - position[j, 1]
             dz = position[i, 2] - position[j, 2]
-            grown = gi + (c.radius[j] + reach[j] + 1e-6)
-            if dx * dx + dy * dy + dz * dz < grown * grown:
+            reach_ij = gi + grown[j]
+            if dx * dx + dy * dy + dz * dz < reach_ij * reach_ij:
                 return False
         for j in range(c.obstacles.shape[0]):
-            dx = position[i, 0] - c.obstacles[j, 0]
-            dy = position[i, 1] - c.obstacles[j, 1]
-            if math.sqrt(dx * dx + dy * dy) < c.obstacles[j, 2] + gi and (
-                position[i, 2] - gi < c.obstacles[j, 3]
-            ):
+            if _pillar_touches(c, position, i, j, gi):
                 return False
     return True
 
@@ -98,39 +160,58 @@ def _add_event(events, count, sub, kind, a, b):
 
 
 @jit
-def record_contacts(contacts, position, sub, events, count):
-    """Refresh the contact tables in place and append the onsets (a pair apart at the last
-    check that touches now) of sub-step ``sub`` to ``events`` from row ``count``, body pairs
-    then body-pillar pairs. Returns the table and the new count."""
+def _spheres_touch(c, position, i, j):
+    dx = position[i, 0] - position[j, 0]
+    dy = position[i, 1] - position[j, 1]
+    dz = position[i, 2] - position[j, 2]
+    reach = c.radius[i] + c.radius[j]
+    return (dx * dx + dy * dy + dz * dz < reach * reach) and c.present[i] and c.present[j]
+
+
+@jit
+def record_contacts(contacts, touching, position, sub, events, count):
+    """Append the onsets of sub-step ``sub`` (a pair apart at the last check that touches now)
+    to ``events`` from row ``count``, body pairs in index order then body-pillar pairs, and
+    refresh the contacts. Returns the body pairs in contact (sorted keys), the table and the
+    new count."""
     c = contacts
     b = position.shape[0]
+    still = np.empty(touching.size + b, dtype=np.int64)
+    n_still = 0
+    for q in range(touching.size):
+        i, j = touching[q] // b, touching[q] % b
+        if _spheres_touch(c, position, i, j):
+            still[n_still] = touching[q]
+            n_still += 1
+    grid = _cells(position, c.present, c.radius)
+    near = np.empty(b, dtype=np.int64)
     for i in range(b):
-        for j in range(i + 1, b):
-            dx = position[i, 0] - position[j, 0]
-            dy = position[i, 1] - position[j, 1]
-            dz = position[i, 2] - position[j, 2]
-            reach = c.radius[i] + c.radius[j]
-            touching = (dx * dx + dy * dy + dz * dz < reach * reach) and c.present[i] and (
-                c.present[j])  # fmt: skip
-            if touching and not c.pairs[i, j]:
+        if not c.present[i]:
+            continue
+        for q in range(_neighbours(i, grid, near)):
+            j = near[q]
+            key = i * b + j
+            at = np.searchsorted(touching, key)
+            if at < touching.size and touching[at] == key:
+                continue  # in contact at the last check: no onset
+            if _spheres_touch(c, position, i, j):
                 kind = 2 if i >= c.n_captors else (0 if j < c.n_captors else 1)
                 events = _add_event(events, count, sub, kind, i, j)
                 count += 1
-            c.pairs[i, j] = touching
+                if n_still == still.size:
+                    wider = np.empty(2 * still.size, dtype=np.int64)
+                    wider[:n_still] = still[:n_still]
+                    still = wider
+                still[n_still] = key
+                n_still += 1
     for i in range(b):
         for j in range(c.obstacles.shape[0]):
-            dx = position[i, 0] - c.obstacles[j, 0]
-            dy = position[i, 1] - c.obstacles[j, 1]
-            touching = (
-                math.sqrt(dx * dx + dy * dy) < c.obstacles[j, 2] + c.radius[i]
-                and position[i, 2] - c.radius[i] < c.obstacles[j, 3]
-                and c.present[i]
-            )
-            if touching and not c.obst[i, j]:
+            now = _pillar_touches(c, position, i, j, c.radius[i]) and c.present[i]
+            if now and not c.obst[i, j]:
                 events = _add_event(events, count, sub, 3 if i < c.n_captors else 4, i, j)
                 count += 1
-            c.obst[i, j] = touching
-    return events, count
+            c.obst[i, j] = now
+    return np.sort(still[:n_still]), events, count
 
 
 @jit
@@ -175,11 +256,13 @@ def track_yaw(bodies, i, yaw_setpoint, limits, dt):
 
 
 @jit
-def advance(bodies, setpoint, yaw_setpoint, body_frame, limits, dt, contacts, check, events):
+def advance(bodies, setpoint, yaw_setpoint, body_frame, limits, dt, contacts, touching, check,
+            events):  # fmt: skip
     """Run ``setpoint.shape[0]`` physics steps in place: ``setpoint (S, b, 3)`` in each body's
     command frame (rotated by its yaw at each step where ``body_frame``, as an autopilot in
     body-velocity mode does), ``yaw_setpoint (S, b)``. With ``check``, contacts are recorded
-    after every step. Returns the onset table (``events`` or a larger copy) and its rows."""
+    after every step. Returns the body pairs in contact, the onset table (``events`` or a
+    larger copy) and its rows."""
     count = 0
     for sub in range(setpoint.shape[0]):
         for i in range(bodies.position.shape[0]):
@@ -190,5 +273,6 @@ def advance(bodies, setpoint, yaw_setpoint, body_frame, limits, dt, contacts, ch
             track_setpoint(bodies, i, sx, sy, sz, limits, dt)
             track_yaw(bodies, i, yaw_setpoint[sub, i], limits, dt)
         if check:
-            events, count = record_contacts(contacts, bodies.position, sub, events, count)
-    return events, count
+            touching, events, count = record_contacts(contacts, touching, bodies.position, sub,
+                                                      events, count)  # fmt: skip
+    return touching, events, count

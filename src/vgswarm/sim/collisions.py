@@ -26,7 +26,8 @@ class CollisionMonitor:
 
     def __init__(self, n_captors: int, n_bodies: int, n_obstacles: int) -> None:
         self.n_captors = n_captors
-        self.pairs = np.zeros((n_bodies, n_bodies), dtype=bool)  # upper-triangular
+        # Body pairs in contact at the last check, as sorted keys a * n_bodies + b (a < b).
+        self.touching = np.zeros(0, dtype=np.int64)
         self.obst = np.zeros((n_bodies, n_obstacles), dtype=bool)
         self.events: list[CollisionEvent] = []
 

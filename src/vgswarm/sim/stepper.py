@@ -261,15 +261,15 @@ class SwarmStepper:
         """The physics steps of tick ``k`` in one kernel call, contacts watched at each of
         them unless no body can touch another or a pillar within the tick."""
         s, m = self.state, self.monitor
-        contacts = Contacts(self.radius, self.visible, self.obstacles, m.pairs, m.obst, self.n)
-        check = not apart_for(contacts, s.position, reach)
+        contacts = Contacts(self.radius, self.visible, self.obstacles, m.obst, self.n)
+        check = not apart_for(contacts, m.touching, s.position, reach)
         setpoints, yaw_setpoints = self._setpoints_of_tick(k)
         # New arrays each tick: views taken of the old state stay as they were.
         s.position, s.velocity = s.position.copy(), s.velocity.copy()
         s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
-        self._event_rows, count = advance(
+        m.touching, self._event_rows, count = advance(
             Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), setpoints, yaw_setpoints,
-            self._body_frame, self.params, self.spec.physics_dt, contacts, check,
+            self._body_frame, self.params, self.spec.physics_dt, contacts, m.touching, check,
             self._event_rows,
         )  # fmt: skip
         dt_phys, substeps = self.spec.physics_dt, self.spec.substeps
