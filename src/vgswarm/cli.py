@@ -130,9 +130,7 @@ def run_cmd(
             from vgswarm.compiled import compile_once
 
             compile_once(lambda message: typer.echo(message, err=True))
-        episode = run_episode(
-            spec, seed, ctrl, sensor, progress=progress and not json_, kernels=kernels
-        )
+        episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
         extra = _sensor_config(sensor)
         if kernels == "compiled":
             from importlib.metadata import version

@@ -151,7 +151,6 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         make_sensor(
             config.perception, spec, noise=config.perception_noise or None, kernels=config.kernels
         ),
-        kernels=config.kernels,
     )
     summary = summarize(episode)
     n = episode.n_captors

@@ -83,7 +83,7 @@ class LocalMapConfig(BaseModel):
     filter_depth: bool = True
     border_tol_px: float = Field(2.0, ge=0.0)
     # Pillars: gates across the line of sight and along it (range), metres + fraction of
-    # the range (see LocalMap._pillar_gap).
+    # the range (see vgswarm.compiled.localmap._pillar_gap).
     pillar_gate_across_m: float = Field(0.3, ge=0.0)
     pillar_gate_across_rel: float = Field(0.05, ge=0.0)
     pillar_gate_range_m: float = Field(0.5, ge=0.0)

@@ -94,7 +94,7 @@ class VgSwarmParallelEnv(ParallelEnv):
         self.layout = layout or ObservationLayout.for_scenario(self.spec)
         self.reward_config = reward or RewardConfig()
         self.terminate_on_success = terminate_on_success
-        self.stepper = SwarmStepper(self.spec, sensor, kernels=kernels)
+        self.stepper = SwarmStepper(self.spec, sensor)
         n = self.spec.captors
         self.possible_agents = [f"captor_{i}" for i in range(n)]
         self.agents: list[str] = []

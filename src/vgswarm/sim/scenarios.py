@@ -19,6 +19,7 @@ from pydantic import BaseModel, ValidationError
 
 from vgswarm.config import Pillar, PillarRow, RandomPillars, ScenarioSpec, name_problem
 from vgswarm.errors import ScenarioError, first_validation_error
+from vgswarm.metrics import min_pairwise_distance
 
 # Lanes are 10 m wide: wide enough for a 3 m safe ring to squeeze into an ellipse without
 # pushing captors onto the pillars, narrow enough that the pillars bend the pattern.
@@ -341,8 +342,8 @@ def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Gen
         dist = spec.d0 + rng.uniform(-spec.start_jitter_m, spec.start_jitter_m, n)
         dist = dist - dist.mean() + spec.d0  # the average initial distance is exactly d0
         xy = target_xy + dist[:, None] * np.column_stack([np.cos(bearings), np.sin(bearings)])
-        pair = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(n) * 1e9
-        if np.all(dist > spec.safe_distance_m * 0.5) and pair.min() >= spec.start_min_separation_m:
+        closest = min_pairwise_distance(xy[None], np.ones((1, n), dtype=bool))
+        if np.all(dist > spec.safe_distance_m * 0.5) and closest >= spec.start_min_separation_m:
             z = spec.altitude_m + rng.uniform(-spec.altitude_jitter_m, spec.altitude_jitter_m, n)
             to_target = target_xy - xy
             yaw = np.arctan2(to_target[:, 1], to_target[:, 0])
