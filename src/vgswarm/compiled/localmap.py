@@ -899,9 +899,11 @@ def range_boxes(frame, r0, r1, odo, rp, feat):
     """Range kept boxes r0..r1-1 (:func:`vgswarm.compiled.ranging.measure_rows`) into their
     feature rows, with their de-duplication keys."""
     m = r1 - r0
-    boxes = Boxes(np.ascontiguousarray(frame.box[r0:r1]), np.empty(m, dtype=np.int64),
-                  np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64))  # fmt: skip
+    boxes = Boxes(np.empty((m, 4)), np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64),
+                  np.empty(m, dtype=np.int64))  # fmt: skip
     for k in range(m):
+        for j in range(4):
+            boxes.box[k, j] = frame.box[r0 + k, j]
         r = frame.src[r0 + k]
         boxes.cls[k] = frame.cls[r]
         boxes.camera[k] = frame.camera[r]

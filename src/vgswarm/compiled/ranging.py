@@ -300,7 +300,8 @@ def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
     if rp.paper_position:
         paper_ray(rp, bx, by, d, is_obs, ray_cam)
     else:
-        ray_cam[:] = rays[0]
+        for k in range(3):
+            ray_cam[k] = rays[0, k]
     rotate(rp.cam_to_body[cam], ray_cam, b)
     s = fmin(fmax(chord_w / 2, 1e-3), 0.999) if any_obs else 0.0
     rad, ground, az0, az1 = 0.0, False, 0.0, 0.0

@@ -48,12 +48,26 @@ def _norm3(x: float, y: float, z: float) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
+class Grid(NamedTuple):
+    """Present bodies binned in cubes of side ``side``: a hashed cell list (``head`` of each
+    hash bucket, ``chain`` to the next body in it, in index order)."""
+
+    side: float
+    cube: np.ndarray  # (b, 3) each body's cube
+    head: np.ndarray  # (buckets,) first body of each bucket, -1: none
+    chain: np.ndarray  # (b,) next body in the same bucket, -1: none
+
+
+@jit
+def _bucket(x, y, z, mask):
+    # large odd multipliers spread neighbouring cubes over the buckets
+    return ((x * 73856093) ^ (y * 19349663) ^ (z * 83492791)) & mask
+
+
 @jit
 def _cells(position, present, reach):
-    """Present bodies binned in cubes at least as wide as the largest ``reach[a] + reach[b]``,
-    so that bodies closer than that lie in the same or neighbouring cubes. Returns each body's
-    cube ``(b, 3)``, the extent of the cubes, and the present bodies sorted by cube key with
-    those keys."""
+    """The grid whose cubes are at least as wide as the largest ``reach[a] + reach[b]``, so
+    that bodies closer than that lie in the same or neighbouring cubes."""
     b = position.shape[0]
     widest = 0.0
     for i in range(b):
@@ -61,46 +75,47 @@ def _cells(position, present, reach):
             widest = max(widest, reach[i])
     # a margin, so that rounding in the division never puts such bodies two cubes apart
     side = 2.0 * widest * (1.0 + 1e-6) + 1e-9
-    cube = np.zeros((b, 3), dtype=np.int64)
-    lo = np.full(3, np.iinfo(np.int64).max)
-    hi = np.full(3, np.iinfo(np.int64).min)
-    for i in range(b):
+    buckets = 1
+    while buckets < 2 * b:
+        buckets *= 2
+    grid = Grid(side, np.empty((b, 3), dtype=np.int64), np.empty(buckets, dtype=np.int64),
+                np.empty(b, dtype=np.int64))  # fmt: skip
+    for h in range(buckets):
+        grid.head[h] = -1
+    for i in range(b - 1, -1, -1):  # pushed from the last body on: chains run in index order
         if present[i]:
             for x in range(3):
-                cube[i, x] = math.floor(position[i, x] / side)
-                lo[x], hi[x] = min(lo[x], cube[i, x]), max(hi[x], cube[i, x])
-    size = hi - lo + 3  # a free cube on either side keeps neighbour keys apart
-    members = np.nonzero(present)[0]
-    keys = np.empty(members.size, dtype=np.int64)
-    for q in range(members.size):
-        i = members[q]
-        keys[q] = _cube_key(cube[i, 0], cube[i, 1], cube[i, 2], lo, size)
-    order = np.argsort(keys, kind="mergesort")
-    return cube, lo, size, members[order], keys[order]
-
-
-@jit
-def _cube_key(x, y, z, lo, size):
-    return ((x - lo[0] + 1) * size[1] + (y - lo[1] + 1)) * size[2] + (z - lo[2] + 1)
+                grid.cube[i, x] = math.floor(position[i, x] / side)
+            h = _bucket(grid.cube[i, 0], grid.cube[i, 1], grid.cube[i, 2], buckets - 1)
+            grid.chain[i] = grid.head[h]
+            grid.head[h] = i
+    return grid
 
 
 @jit
 def _neighbours(i, grid, out):
     """The present bodies after ``i`` in its own and the 26 neighbouring cubes, in index order,
     into ``out``; returns how many."""
-    cube, lo, size, bodies, keys = grid
     n = 0
+    mask = grid.head.size - 1
+    ci = grid.cube[i]
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             for dz in range(-1, 2):
-                key = _cube_key(cube[i, 0] + dx, cube[i, 1] + dy, cube[i, 2] + dz, lo, size)
-                q = np.searchsorted(keys, key)
-                while q < keys.size and keys[q] == key:
-                    if bodies[q] > i:
-                        out[n] = bodies[q]
+                x, y, z = ci[0] + dx, ci[1] + dy, ci[2] + dz
+                j = grid.head[_bucket(x, y, z, mask)]
+                while j >= 0:
+                    cj = grid.cube[j]
+                    if j > i and cj[0] == x and cj[1] == y and cj[2] == z:
+                        out[n] = j
                         n += 1
-                    q += 1
-    out[:n] = np.sort(out[:n])
+                    j = grid.chain[j]
+    for q in range(1, n):  # a few neighbours: insertion sort
+        v, p = out[q], q - 1
+        while p >= 0 and out[p] > v:
+            out[p + 1] = out[p]
+            p -= 1
+        out[p + 1] = v
     return n
 
 
@@ -126,7 +141,9 @@ def apart_for(contacts, touching, position, reach) -> bool:
         for j in range(c.obst.shape[1]):
             if c.obst[i, j]:
                 return False
-    grown = c.radius + reach + 1e-6
+    grown = np.empty(b)
+    for i in range(b):
+        grown[i] = c.radius[i] + reach[i] + 1e-6
     grid = _cells(position, c.present, grown)
     near = np.empty(b, dtype=np.int64)
     for i in range(b):
@@ -152,10 +169,15 @@ def _add_event(events, count, sub, kind, a, b):
     """Append onset ``(sub-step, kind, a, b)`` at row ``count``; returns the table (a larger
     copy when full)."""
     if count >= events.shape[0]:
-        grown = np.zeros((max(2 * events.shape[0], 64), 4), dtype=np.int64)
-        grown[:count] = events[:count]
+        grown = np.empty((2 * events.shape[0] + 64, 4), dtype=np.int64)
+        for r in range(count):
+            for k in range(4):
+                grown[r, k] = events[r, k]
         events = grown
-    events[count, 0], events[count, 1], events[count, 2], events[count, 3] = sub, kind, a, b
+    events[count, 0] = sub
+    events[count, 1] = kind
+    events[count, 2] = a
+    events[count, 3] = b
     return events
 
 
@@ -176,34 +198,38 @@ def record_contacts(contacts, touching, position, sub, events, count):
     new count."""
     c = contacts
     b = position.shape[0]
-    still = np.empty(touching.size + b, dtype=np.int64)
+    still = np.empty(touching.size, dtype=np.int64)  # last check's pairs still in contact
     n_still = 0
     for q in range(touching.size):
-        i, j = touching[q] // b, touching[q] % b
-        if _spheres_touch(c, position, i, j):
+        if _spheres_touch(c, position, touching[q] // b, touching[q] % b):
             still[n_still] = touching[q]
             n_still += 1
+    onsets = np.empty(16, dtype=np.int64)
+    n_on = 0
     grid = _cells(position, c.present, c.radius)
     near = np.empty(b, dtype=np.int64)
+    last = 0  # the pairs come in ascending key order: one walk along the last check's
     for i in range(b):
         if not c.present[i]:
             continue
         for q in range(_neighbours(i, grid, near)):
             j = near[q]
             key = i * b + j
-            at = np.searchsorted(touching, key)
-            if at < touching.size and touching[at] == key:
+            while last < touching.size and touching[last] < key:
+                last += 1
+            if last < touching.size and touching[last] == key:
                 continue  # in contact at the last check: no onset
             if _spheres_touch(c, position, i, j):
                 kind = 2 if i >= c.n_captors else (0 if j < c.n_captors else 1)
                 events = _add_event(events, count, sub, kind, i, j)
                 count += 1
-                if n_still == still.size:
-                    wider = np.empty(2 * still.size, dtype=np.int64)
-                    wider[:n_still] = still[:n_still]
-                    still = wider
-                still[n_still] = key
-                n_still += 1
+                if n_on == onsets.size:
+                    wider = np.empty(2 * onsets.size, dtype=np.int64)
+                    for q2 in range(n_on):
+                        wider[q2] = onsets[q2]
+                    onsets = wider
+                onsets[n_on] = key
+                n_on += 1
     for i in range(b):
         for j in range(c.obstacles.shape[0]):
             now = _pillar_touches(c, position, i, j, c.radius[i]) and c.present[i]
@@ -211,7 +237,22 @@ def record_contacts(contacts, touching, position, sub, events, count):
                 events = _add_event(events, count, sub, 3 if i < c.n_captors else 4, i, j)
                 count += 1
             c.obst[i, j] = now
-    return np.sort(still[:n_still]), events, count
+    return _merge(still, n_still, onsets, n_on), events, count
+
+
+@jit
+def _merge(a, na, b, nb):
+    """The sorted union of sorted ``a[:na]`` and ``b[:nb]`` (no key in both)."""
+    out = np.empty(na + nb, dtype=np.int64)
+    p = q = 0
+    for k in range(na + nb):
+        if q >= nb or (p < na and a[p] < b[q]):
+            out[k] = a[p]
+            p += 1
+        else:
+            out[k] = b[q]
+            q += 1
+    return out
 
 
 @jit
