@@ -1,15 +1,16 @@
-"""The physics sub-steps of one control tick, compiled: vehicle dynamics and contact onsets.
+"""The physics sub-steps of one control tick: vehicle dynamics and contact onsets.
 
-The same arithmetic as :func:`vgswarm.sim.vehicles.step_vehicles`,
-:func:`~vgswarm.sim.vehicles.command_to_world` and
-:class:`~vgswarm.sim.collisions.CollisionMonitor`, in the same order, so the two agree bit for
-bit (only + - * /, sqrt, min, max, sin, cos and the floored remainder, which the C library and
-NumPy round alike here; a test checks whole episodes).
+Each sub-step tracks every body's velocity set-point as a first-order lag under acceleration
+and speed limits (:func:`track_setpoint`), its yaw-rate set-point likewise (:func:`track_yaw`),
+then, when contacts are watched, records the onsets of sphere-sphere and sphere-pillar
+contacts (:func:`record_contacts`). Only + - * /, sqrt, min, max, sin, cos and the floored
+remainder are used, which the C library and NumPy round alike.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,136 +21,299 @@ EVENT_KINDS = ("captor-captor", "captor-target", "target-target", "captor-obstac
                "target-obstacle")  # fmt: skip
 
 
+class Bodies(NamedTuple):
+    """Mutable state of ``b`` bodies (world frame), updated in place."""
+
+    position: np.ndarray  # (b, 3)
+    velocity: np.ndarray  # (b, 3)
+    yaw: np.ndarray  # (b,)
+    yaw_rate: np.ndarray  # (b,)
+
+
+class Contacts(NamedTuple):
+    """What the contact checks read, and the body-pillar contact table ``obst`` ``(b, k)`` they
+    keep up to date. Bodies are the captors (``n_captors``), then the target. Body pairs in
+    contact are kept as a sorted list of keys ``a * b + b'`` (a < b'), so that memory grows
+    with the contacts, not with the pairs."""
+
+    radius: np.ndarray  # (b,)
+    present: np.ndarray  # (b,) bool: bodies that can touch (visible)
+    obstacles: np.ndarray  # (k, 4) pillars: x, y, radius, height
+    obst: np.ndarray
+    n_captors: int
+
+
 @jit
 def _norm3(x: float, y: float, z: float) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
+class Grid(NamedTuple):
+    """Present bodies binned in cubes of side ``side``: a hashed cell list (``head`` of each
+    hash bucket, ``chain`` to the next body in it, in index order)."""
+
+    side: float
+    cube: np.ndarray  # (b, 3) each body's cube
+    head: np.ndarray  # (buckets,) first body of each bucket, -1: none
+    chain: np.ndarray  # (b,) next body in the same bucket, -1: none
+
+
 @jit
-def apart_for(position, radius, present, obstacles, reach, pairs, obst) -> bool:
-    """:meth:`CollisionMonitor.apart_for`: no contact now, none possible within ``reach``."""
+def _bucket(x, y, z, mask):
+    # large odd multipliers spread neighbouring cubes over the buckets
+    return ((x * 73856093) ^ (y * 19349663) ^ (z * 83492791)) & mask
+
+
+@jit
+def _cells(position, present, reach):
+    """The grid whose cubes are at least as wide as the largest ``reach[a] + reach[b]``, so
+    that bodies closer than that lie in the same or neighbouring cubes."""
     b = position.shape[0]
+    widest = 0.0
     for i in range(b):
-        for j in range(b):
-            if pairs[i, j]:
-                return False
-        for j in range(obst.shape[1]):
-            if obst[i, j]:
-                return False
+        if present[i]:
+            widest = max(widest, reach[i])
+    # a margin, so that rounding in the division never puts such bodies two cubes apart
+    side = 2.0 * widest * (1.0 + 1e-6) + 1e-9
+    buckets = 1
+    while buckets < 2 * b:
+        buckets *= 2
+    grid = Grid(side, np.empty((b, 3), dtype=np.int64), np.empty(buckets, dtype=np.int64),
+                np.empty(b, dtype=np.int64))  # fmt: skip
+    for h in range(buckets):
+        grid.head[h] = -1
+    for i in range(b - 1, -1, -1):  # pushed from the last body on: chains run in index order
+        if present[i]:
+            for x in range(3):
+                grid.cube[i, x] = math.floor(position[i, x] / side)
+            h = _bucket(grid.cube[i, 0], grid.cube[i, 1], grid.cube[i, 2], buckets - 1)
+            grid.chain[i] = grid.head[h]
+            grid.head[h] = i
+    return grid
+
+
+@jit
+def _neighbours(i, grid, out):
+    """The present bodies after ``i`` in its own and the 26 neighbouring cubes, in index order,
+    into ``out``; returns how many."""
+    n = 0
+    mask = grid.head.size - 1
+    ci = grid.cube[i]
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                x, y, z = ci[0] + dx, ci[1] + dy, ci[2] + dz
+                j = grid.head[_bucket(x, y, z, mask)]
+                while j >= 0:
+                    cj = grid.cube[j]
+                    if j > i and cj[0] == x and cj[1] == y and cj[2] == z:
+                        out[n] = j
+                        n += 1
+                    j = grid.chain[j]
+    for q in range(1, n):  # a few neighbours: insertion sort
+        v, p = out[q], q - 1
+        while p >= 0 and out[p] > v:
+            out[p + 1] = out[p]
+            p -= 1
+        out[p + 1] = v
+    return n
+
+
+@jit
+def _pillar_touches(c, position, i, j, grow):
+    dx = position[i, 0] - c.obstacles[j, 0]
+    dy = position[i, 1] - c.obstacles[j, 1]
+    return math.sqrt(dx * dx + dy * dy) < c.obstacles[j, 2] + grow and (
+        position[i, 2] - grow < c.obstacles[j, 3]
+    )
+
+
+@jit
+def apart_for(contacts, touching, position, reach) -> bool:
+    """No contact now, and none can begin while every body moves at most ``reach (b,)``
+    metres: the tests themselves with every sphere grown by its reach (and a margin), which
+    errs towards checking only."""
+    c = contacts
+    b = position.shape[0]
+    if touching.size:
+        return False
     for i in range(b):
-        if not present[i]:
+        for j in range(c.obst.shape[1]):
+            if c.obst[i, j]:
+                return False
+    grown = np.empty(b)
+    for i in range(b):
+        grown[i] = c.radius[i] + reach[i] + 1e-6
+    grid = _cells(position, c.present, grown)
+    near = np.empty(b, dtype=np.int64)
+    for i in range(b):
+        if not c.present[i]:
             continue
-        gi = radius[i] + reach[i] + 1e-6
-        for j in range(i + 1, b):
-            if not present[j]:
-                continue
+        gi = grown[i]
+        for q in range(_neighbours(i, grid, near)):
+            j = near[q]
             dx = position[i, 0] - position[j, 0]
             dy = position[i, 1] - position[j, 1]
             dz = position[i, 2] - position[j, 2]
-            grown = gi + (radius[j] + reach[j] + 1e-6)
-            if dx * dx + dy * dy + dz * dz < grown * grown:
+            reach_ij = gi + grown[j]
+            if dx * dx + dy * dy + dz * dz < reach_ij * reach_ij:
                 return False
-        for j in range(obstacles.shape[0]):
-            dx = position[i, 0] - obstacles[j, 0]
-            dy = position[i, 1] - obstacles[j, 1]
-            if math.sqrt(dx * dx + dy * dy) < obstacles[j, 2] + gi and (
-                position[i, 2] - gi < obstacles[j, 3]
-            ):
+        for j in range(c.obstacles.shape[0]):
+            if _pillar_touches(c, position, i, j, gi):
                 return False
     return True
 
 
 @jit
-def _contacts(position, radius, present, obstacles, pairs, obst, n_captors, sub, events, count):
-    """One :meth:`CollisionMonitor.update`: refresh the contact tables in place and append the
-    onsets as rows ``(sub-step, kind, a, b)`` to ``events`` from row ``count``; returns the new
-    count (rows past the table's end are counted, not written)."""
-    b = position.shape[0]
-    for i in range(b):
-        for j in range(i + 1, b):
-            dx = position[i, 0] - position[j, 0]
-            dy = position[i, 1] - position[j, 1]
-            dz = position[i, 2] - position[j, 2]
-            reach = radius[i] + radius[j]
-            touching = (dx * dx + dy * dy + dz * dz < reach * reach) and present[i] and present[j]
-            if touching and not pairs[i, j]:
-                if count < events.shape[0]:
-                    kind = 0 if j < n_captors else 1
-                    if i >= n_captors:
-                        kind = 2
-                    events[count, 0] = sub
-                    events[count, 1] = kind
-                    events[count, 2] = i
-                    events[count, 3] = j
-                count += 1
-            pairs[i, j] = touching
-    for i in range(b):
-        for j in range(obstacles.shape[0]):
-            dx = position[i, 0] - obstacles[j, 0]
-            dy = position[i, 1] - obstacles[j, 1]
-            touching = (
-                math.sqrt(dx * dx + dy * dy) < obstacles[j, 2] + radius[i]
-                and position[i, 2] - radius[i] < obstacles[j, 3]
-                and present[i]
-            )
-            if touching and not obst[i, j]:
-                if count < events.shape[0]:
-                    events[count, 0] = sub
-                    events[count, 1] = 3 if i < n_captors else 4
-                    events[count, 2] = i
-                    events[count, 3] = j
-                count += 1
-            obst[i, j] = touching
-    return count
+def _add_event(events, count, sub, kind, a, b):
+    """Append onset ``(sub-step, kind, a, b)`` at row ``count``; returns the table (a larger
+    copy when full)."""
+    if count >= events.shape[0]:
+        grown = np.empty((2 * events.shape[0] + 64, 4), dtype=np.int64)
+        for r in range(count):
+            for k in range(4):
+                grown[r, k] = events[r, k]
+        events = grown
+    events[count, 0] = sub
+    events[count, 1] = kind
+    events[count, 2] = a
+    events[count, 3] = b
+    return events
 
 
 @jit
-def advance(
-    position, velocity, yaw, yaw_rate,
-    setpoint, yaw_setpoint, body_frame,
-    tau, max_accel, max_speed, yaw_tau, max_yaw_rate, dt,
-    check, radius, present, obstacles, pairs, obst, n_captors, events,
-):  # fmt: skip
-    """Run ``setpoint.shape[0]`` physics steps in place: ``setpoint (S, b, 3)`` in each body's
-    command frame (rotated by its yaw at each step where ``body_frame``), ``yaw_setpoint
-    (S, b)``. With ``check``, contacts are updated after every step; returns the number of
-    onsets written to ``events`` (see :func:`_contacts`)."""
-    count = 0
+def _spheres_touch(c, position, i, j):
+    dx = position[i, 0] - position[j, 0]
+    dy = position[i, 1] - position[j, 1]
+    dz = position[i, 2] - position[j, 2]
+    reach = c.radius[i] + c.radius[j]
+    return (dx * dx + dy * dy + dz * dz < reach * reach) and c.present[i] and c.present[j]
+
+
+@jit
+def record_contacts(contacts, touching, position, sub, events, count):
+    """Append the onsets of sub-step ``sub`` (a pair apart at the last check that touches now)
+    to ``events`` from row ``count``, body pairs in index order then body-pillar pairs, and
+    refresh the contacts. Returns the body pairs in contact (sorted keys), the table and the
+    new count."""
+    c = contacts
     b = position.shape[0]
-    two_pi = 2.0 * np.pi
+    still = np.empty(touching.size, dtype=np.int64)  # last check's pairs still in contact
+    n_still = 0
+    for q in range(touching.size):
+        if _spheres_touch(c, position, touching[q] // b, touching[q] % b):
+            still[n_still] = touching[q]
+            n_still += 1
+    onsets = np.empty(16, dtype=np.int64)
+    n_on = 0
+    grid = _cells(position, c.present, c.radius)
+    near = np.empty(b, dtype=np.int64)
+    last = 0  # the pairs come in ascending key order: one walk along the last check's
+    for i in range(b):
+        if not c.present[i]:
+            continue
+        for q in range(_neighbours(i, grid, near)):
+            j = near[q]
+            key = i * b + j
+            while last < touching.size and touching[last] < key:
+                last += 1
+            if last < touching.size and touching[last] == key:
+                continue  # in contact at the last check: no onset
+            if _spheres_touch(c, position, i, j):
+                kind = 2 if i >= c.n_captors else (0 if j < c.n_captors else 1)
+                events = _add_event(events, count, sub, kind, i, j)
+                count += 1
+                if n_on == onsets.size:
+                    wider = np.empty(2 * onsets.size, dtype=np.int64)
+                    for q2 in range(n_on):
+                        wider[q2] = onsets[q2]
+                    onsets = wider
+                onsets[n_on] = key
+                n_on += 1
+    for i in range(b):
+        for j in range(c.obstacles.shape[0]):
+            now = _pillar_touches(c, position, i, j, c.radius[i]) and c.present[i]
+            if now and not c.obst[i, j]:
+                events = _add_event(events, count, sub, 3 if i < c.n_captors else 4, i, j)
+                count += 1
+            c.obst[i, j] = now
+    return _merge(still, n_still, onsets, n_on), events, count
+
+
+@jit
+def _merge(a, na, b, nb):
+    """The sorted union of sorted ``a[:na]`` and ``b[:nb]`` (no key in both)."""
+    out = np.empty(na + nb, dtype=np.int64)
+    p = q = 0
+    for k in range(na + nb):
+        if q >= nb or (p < na and a[p] < b[q]):
+            out[k] = a[p]
+            p += 1
+        else:
+            out[k] = b[q]
+            q += 1
+    return out
+
+
+@jit
+def track_setpoint(bodies, i, sx, sy, sz, limits, dt):
+    """Body ``i``'s velocity tracks the world-frame set-point ``(sx, sy, sz)``: the set-point
+    clipped to the speed limit, the first-order response ``(v_sp - v) / tau`` clipped to the
+    acceleration limit, never overshooting the set-point within the step (dt may exceed tau),
+    the result clipped to the speed limit again. Position follows with the new velocity
+    (semi-implicit Euler); the ground stops descent."""
+    p, v = bodies.position, bodies.velocity
+    scale = min(1.0, limits.max_speed[i] / max(_norm3(sx, sy, sz), 1e-12))
+    vx, vy, vz = sx * scale, sy * scale, sz * scale
+    tx, ty, tz = vx - v[i, 0], vy - v[i, 1], vz - v[i, 2]
+    ax, ay, az = tx / limits.tau[i], ty / limits.tau[i], tz / limits.tau[i]
+    limit = min(1.0, limits.max_accel[i] / max(_norm3(ax, ay, az), 1e-12))
+    ax, ay, az = ax * limit, ay * limit, az * limit
+    dx, dy, dz = ax * dt, ay * dt, az * dt
+    if _norm3(dx, dy, dz) > _norm3(tx, ty, tz):
+        nx, ny, nz = vx, vy, vz
+    else:
+        nx, ny, nz = v[i, 0] + dx, v[i, 1] + dy, v[i, 2] + dz
+    limit = min(1.0, limits.max_speed[i] / max(_norm3(nx, ny, nz), 1e-12))
+    nx, ny, nz = nx * limit, ny * limit, nz * limit
+    p[i, 0] = p[i, 0] + nx * dt
+    p[i, 1] = p[i, 1] + ny * dt
+    p[i, 2] = p[i, 2] + nz * dt
+    if p[i, 2] < 0.0:
+        p[i, 2] = 0.0
+        nz = max(nz, 0.0)
+    v[i, 0], v[i, 1], v[i, 2] = nx, ny, nz
+
+
+@jit
+def track_yaw(bodies, i, yaw_setpoint, limits, dt):
+    """Body ``i``'s yaw rate tracks its clipped set-point as a first-order lag; yaw wraps to
+    [-pi, pi) (Python's floored remainder, as NumPy's)."""
+    yr = bodies.yaw_rate
+    yr_sp = min(max(yaw_setpoint, -limits.max_yaw_rate[i]), limits.max_yaw_rate[i])
+    alpha = min(1.0, dt / limits.yaw_tau[i])
+    yr[i] = yr[i] + (yr_sp - yr[i]) * alpha
+    bodies.yaw[i] = (bodies.yaw[i] + yr[i] * dt + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@jit
+def advance(bodies, setpoint, yaw_setpoint, body_frame, limits, dt, contacts, touching, check,
+            events):  # fmt: skip
+    """Run ``setpoint.shape[0]`` physics steps in place: ``setpoint (S, b, 3)`` in each body's
+    command frame (rotated by its yaw at each step where ``body_frame``, as an autopilot in
+    body-velocity mode does), ``yaw_setpoint (S, b)``. With ``check``, contacts are recorded
+    after every step. Returns the body pairs in contact, the onset table (``events`` or a
+    larger copy) and its rows."""
+    count = 0
     for sub in range(setpoint.shape[0]):
-        for i in range(b):
+        for i in range(bodies.position.shape[0]):
             sx, sy, sz = setpoint[sub, i, 0], setpoint[sub, i, 1], setpoint[sub, i, 2]
             if body_frame[i]:
-                c, s = math.cos(yaw[i]), math.sin(yaw[i])
+                c, s = math.cos(bodies.yaw[i]), math.sin(bodies.yaw[i])
                 sx, sy = sx * s + sy * c, -sx * c + sy * s
-            scale = min(1.0, max_speed[i] / max(_norm3(sx, sy, sz), 1e-12))
-            vx, vy, vz = sx * scale, sy * scale, sz * scale
-            tx, ty, tz = vx - velocity[i, 0], vy - velocity[i, 1], vz - velocity[i, 2]
-            ax, ay, az = tx / tau[i], ty / tau[i], tz / tau[i]
-            limit = min(1.0, max_accel[i] / max(_norm3(ax, ay, az), 1e-12))
-            ax, ay, az = ax * limit, ay * limit, az * limit
-            dx, dy, dz = ax * dt, ay * dt, az * dt
-            if _norm3(dx, dy, dz) > _norm3(tx, ty, tz):
-                nx, ny, nz = vx, vy, vz
-            else:
-                nx, ny, nz = velocity[i, 0] + dx, velocity[i, 1] + dy, velocity[i, 2] + dz
-            limit = min(1.0, max_speed[i] / max(_norm3(nx, ny, nz), 1e-12))
-            nx, ny, nz = nx * limit, ny * limit, nz * limit
-            position[i, 0] = position[i, 0] + nx * dt
-            position[i, 1] = position[i, 1] + ny * dt
-            position[i, 2] = position[i, 2] + nz * dt
-            if position[i, 2] < 0.0:  # the ground stops descent
-                position[i, 2] = 0.0
-                nz = max(nz, 0.0)
-            velocity[i, 0], velocity[i, 1], velocity[i, 2] = nx, ny, nz
-            yr_sp = min(max(yaw_setpoint[sub, i], -max_yaw_rate[i]), max_yaw_rate[i])
-            alpha = min(1.0, dt / yaw_tau[i])
-            yaw_rate[i] = yaw_rate[i] + (yr_sp - yaw_rate[i]) * alpha
-            # Python's floored remainder, as NumPy's np.remainder
-            yaw[i] = (yaw[i] + yaw_rate[i] * dt + np.pi) % two_pi - np.pi
+            track_setpoint(bodies, i, sx, sy, sz, limits, dt)
+            track_yaw(bodies, i, yaw_setpoint[sub, i], limits, dt)
         if check:
-            count = _contacts(
-                position, radius, present, obstacles, pairs, obst, n_captors, sub, events, count
-            )
-    return count
+            touching, events, count = record_contacts(contacts, touching, bodies.position, sub,
+                                                      events, count)  # fmt: skip
+    return touching, events, count
