@@ -210,7 +210,7 @@ def calibrate_cmd(
     seed: Annotated[int, typer.Option(help="Seed of the calibration flights.")] = 0,
     json_: Annotated[bool, typer.Option("--json", help="Print the fit as JSON.")] = False,
 ) -> None:
-    """Fly the ranging calibration in the simulator (eq. 2 labels) and fit D = alpha A^beta."""
+    """Fly the ranging calibration in the simulator (eq. 1 labels) and fit D = alpha A^beta."""
     from vgswarm.perception.ranging import calibrate
     from vgswarm.perception.synthetic import DetectorNoise
 

@@ -2,8 +2,8 @@
 compiled ranging (:mod:`vgswarm.compiled.ranging`) is checked against.
 
 Rays through a box's centre and edges give its equivalent width and height; the power law
-``D = alpha A^beta`` (paper eq. 3) of the class's measure gives its range; the position lies
-along the centre ray (or follows eq. 4); a pillar is put at its axis at eye level, ranged from
+``D = alpha A^beta`` (paper eq. 2) of the class's measure gives its range; the position lies
+along the centre ray (or follows eq. 3); a pillar is put at its axis at eye level, ranged from
 its foot when that is in view. The depth filter's prediction and update close the module.
 """
 

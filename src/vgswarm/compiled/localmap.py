@@ -2,7 +2,7 @@
 
 A tick walks the pipeline of :mod:`vgswarm.perception.localmap`: check the boxes
 (:func:`validate_boxes`) -> move the stored objects by the drone's own motion and predict their
-depth (:func:`propagate`, the Kalman prediction) -> range every box (:func:`range_boxes`, eq. 3
+depth (:func:`propagate`, the Kalman prediction) -> range every box (:func:`range_boxes`, eq. 2
 and 4 in :mod:`vgswarm.compiled.ranging`) -> drop an object's second view from a neighbouring
 camera (:func:`deduplicate`) -> associate boxes to objects, by IoU within a camera then by
 position (:func:`associate`, optimal assignment) -> Kalman-update the matched objects, start

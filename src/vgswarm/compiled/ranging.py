@@ -2,7 +2,7 @@
 
 A box goes through the paper's steps: rays through its centre and edges (:func:`box_rays`),
 the size measure it is ranged by (:func:`choose_measure`), the power law ``D = alpha A^beta``
-(eq. 3, :func:`power_law`), the position along the centre ray or by the paper's eq. 4
+(eq. 2, :func:`power_law`), the position along the centre ray or by the paper's eq. 3
 (:func:`paper_ray`), and for pillars the axis point at eye level, ranged from the foot when it
 is in view (:func:`pillar_axis`). The ranger's settings travel as one :class:`RangerParams`.
 """
@@ -45,12 +45,12 @@ class RangerParams(NamedTuple):
     sin_half_fov_h: float
     sin_half_fov_v: float
     border_tol: float  # a box edge this close to the image border is cut
-    log_alpha: np.ndarray  # (class, measure): log of eq. 3's alpha (-inf: no law)
+    log_alpha: np.ndarray  # (class, measure): log of eq. 2's alpha (-inf: no law)
     beta: np.ndarray  # (class, measure)
     aspect: np.ndarray  # (class,) width over height of a drone seen level
     primary: np.ndarray  # (class,) measure ranged by
     drone_measure: int  # measure for drones (-1: each class's primary)
-    paper_position: bool  # X, Y, Z by eq. 4 instead of the lens's centre ray
+    paper_position: bool  # X, Y, Z by eq. 3 instead of the lens's centre ray
     ground_ranging: bool  # pillars from their foot where it is in view
     n_cameras: int
     mount: np.ndarray  # (camera,) yaw of each camera (rad)
@@ -152,7 +152,7 @@ def rotate(r, x, out):
 
 @jit
 def power_law(log_alpha, beta, size):
-    """Eq. 3, ``D = alpha A^beta``, of a box size (area, width or height)."""
+    """Eq. 2, ``D = alpha A^beta``, of a box size (area, width or height)."""
     return math.exp(log_alpha + beta * math.log(fmax(size, 1e-9)))
 
 
@@ -224,7 +224,7 @@ def drone_box_whole(rp, c, cut_lr, cut_tb, w_eq, h_eq):
 
 @jit
 def paper_ray(rp, bx, by, d, is_obs, ray_cam):
-    """Eq. 4 (``X = 2 x D sin(FOVh/2) / W``, ``Y = sqrt(D^2 - X^2)``, ``Z = 2 y D sin(FOVv/2)
+    """Eq. 3 (``X = 2 x D sin(FOVh/2) / W``, ``Y = sqrt(D^2 - X^2)``, ``Z = 2 y D sin(FOVv/2)
     / H``) as a unit camera-frame ray into ``ray_cam``; pillars at eye level."""
     bxp = 2 * (bx - rp.cx) * d * rp.sin_half_fov_h / rp.width
     yy = 0.0 if is_obs else rp.cy - by

@@ -13,9 +13,9 @@ point at the image centre. Every model is radially symmetric in normalised coord
 ``fx`` and ``fy`` are set so that the image edges sit at half the field of view:
 ``fx = (W / 2) / g(FOVh / 2)``, ``fy = (H / 2) / g(FOVv / 2)``.
 
-Why the sine model is the one under which the paper's eq. 4 is exact: with ``g = sin`` the
+Why the sine model is the one under which the paper's eq. 3 is exact: with ``g = sin`` the
 pixel offset is ``u - cx = fx * d_x`` where ``d`` is the unit ray, i.e. ``x = (W / 2) * (X / D) /
-sin(FOVh / 2)``, which is eq. 4 solved for ``X``; likewise ``Z`` with ``fy``. Eq. 4's
+sin(FOVh / 2)``, which is eq. 3 solved for ``X``; likewise ``Z`` with ``fy``. Eq. 3's
 ``Y = sqrt(D^2 - X^2)`` then matches ``D * d_z`` only when ``Z = 0`` (the paper drops ``Z`` there).
 
 Default model: ``equidistant``. A 120 x 90 deg lens on a 640 x 480 sensor has square pixels only

@@ -1,5 +1,5 @@
-"""Monocular ranging: optical expansion (eq. 2), the power law D = alpha * A^beta (eq. 3), and
-X, Y, Z from the camera model (or the paper's eq. 4). The per-tick ranging of every box runs in
+"""Monocular ranging: optical expansion (eq. 1), the power law D = alpha * A^beta (eq. 2), and
+X, Y, Z from the camera model (or the paper's eq. 3). The per-tick ranging of every box runs in
 :mod:`vgswarm.compiled.ranging`; this module holds the ranging model, its calibration and the
 :class:`Ranger` that binds a model to a camera rig.
 
@@ -18,7 +18,7 @@ outline of a drone (an ellipsoid with a vertical axis) is exactly as wide from a
 elevation, while its apparent height grows as soon as it is seen from above or below. Over
 1.25-10 m (``evaluate_ranging``), with a 1 m altitude difference area ranging errs by 8.0 % on
 average (p95 22 %) and width ranging by 3.3 % (p95 7.9 %); at equal altitudes area is a little
-better (2.4 % vs 2.6 %). The area law of eq. 3 is still fitted and can be chosen
+better (2.4 % vs 2.6 %). The area law of eq. 2 is still fitted and can be chosen
 (``VisionConfig(drone_measure="area")``). A box cut by the left or right image border uses its
 height, one cut at the top or bottom its width; cut on both, it is flagged unreliable (the
 Kalman filter then trusts it 25x less). So is a box cut by one border whose cut side spans less
@@ -80,14 +80,14 @@ class RangingModelError(ValueError):
     """A ranging coefficients file is missing, malformed or made for another camera."""
 
 
-# -- eq. 2 and eq. 3 -------------------------------------------------------------------------
+# -- eq. 1 and eq. 2 -------------------------------------------------------------------------
 def optical_expansion_depth(
     size_i: np.ndarray,
     size_j: np.ndarray,
     displacement: np.ndarray,
     measure: Measure = "area",
 ) -> np.ndarray:
-    """Depth at observation ``i`` from box sizes at ``i`` and ``j`` (eq. 2).
+    """Depth at observation ``i`` from box sizes at ``i`` and ``j`` (eq. 1).
 
     ``displacement`` is ``C_Zj - C_Zi``, the camera's own motion towards the object along the
     optical axis between the two observations (positive when approaching). ``measure`` says
@@ -102,7 +102,7 @@ def optical_expansion_depth(
 
 
 class PowerLaw(BaseModel):
-    """``D = alpha * size ** beta`` (eq. 3)."""
+    """``D = alpha * size ** beta`` (eq. 2)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -309,7 +309,7 @@ def paper_position_formula(
     fov_h_deg: float = 120.0,
     fov_v_deg: float = 90.0,
 ) -> np.ndarray:
-    """The paper's eq. 4: ``X = 2 x D sin(FOVh/2) / W``, ``Y = sqrt(D^2 - X^2)``,
+    """The paper's eq. 3: ``X = 2 x D sin(FOVh/2) / W``, ``Y = sqrt(D^2 - X^2)``,
     ``Z = 2 y D sin(FOVv/2) / H``.
 
     ``x``, ``y`` are the box centre's offsets from the image centre in pixels (x to the right,
@@ -469,7 +469,7 @@ def _local_fit(along: np.ndarray, y: np.ndarray, half_window: np.ndarray) -> np.
 def _expansion_labels(
     along: np.ndarray, s: np.ndarray, measure: Measure, window: tuple[float, float]
 ) -> np.ndarray:
-    """Median eq. 2 depth of each frame against the frames of the same straight flight whose
+    """Median eq. 1 depth of each frame against the frames of the same straight flight whose
     linear size ratio is within ``window``."""
     label = np.full(s.shape, np.nan)
     f = np.nonzero(np.isfinite(s))[0]
@@ -504,8 +504,8 @@ def calibration_flight(
     by 180 / ``sweeps`` deg between sweeps so that view-dependent box errors average out.
     Only odometry and boxes make the labels: box sizes along each sweep are smoothed (local
     quadratic fit over +-``smooth_frac`` of a first distance guess; single noisy boxes would
-    otherwise enter both sides of eq. 2 and bias the exponent towards 0), then each frame is
-    labelled by eq. 2 against every frame of its sweep whose linear size ratio lies in
+    otherwise enter both sides of eq. 1 and bias the exponent towards 0), then each frame is
+    labelled by eq. 1 against every frame of its sweep whose linear size ratio lies in
     ``ratio_window`` (far enough apart for a precise label), taking the median.
     """
     name = CLASS_NAMES[cls]
@@ -572,7 +572,7 @@ def calibrate(
     altitude: float = 2.0,
     drone_measure: Measure = "width",
 ) -> CalibrationResult:
-    """Run a calibration flight per class with the synthetic detector and fit eq. 3.
+    """Run a calibration flight per class with the synthetic detector and fit eq. 2.
 
     Drones get laws on area, width and height; ``drone_measure`` is the primary one (and the
     one the optical-expansion labels use). Pillars get a width law. ``noise`` defaults to the

@@ -27,6 +27,9 @@ class _RenderedDetections:
     """Stands in for the synthetic detector inside the vision sensor: ignores the geometric
     :class:`Scene` and detects on the rendered frames of the current world instead."""
 
+    # the geometric scene is not looked at, so no body in it need be culled
+    reach = float("inf")
+
     def __init__(self, owner: RenderedSensor) -> None:
         self.owner = owner
 

@@ -36,8 +36,8 @@ from vgswarm.sim.world import WorldView
 class VisionConfig(BaseModel):
     """Settings of the whole vision chain. ``ranging_path`` None uses the shipped coefficients
     of ``camera_model``; ``position`` picks X, Y, Z from the camera model (exact) or the
-    paper's eq. 4; ``drone_measure`` overrides the coefficient file's primary box measure for
-    drones (``"area"`` is the paper's eq. 3; the shipped files use ``"width"``, see
+    paper's eq. 3; ``drone_measure`` overrides the coefficient file's primary box measure for
+    drones (``"area"`` is the paper's eq. 2; the shipped files use ``"width"``, see
     :mod:`vgswarm.perception.ranging`)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)

@@ -98,7 +98,7 @@ def test_threads_and_small_buffers_give_the_same_episode_bit_for_bit(monkeypatch
         np.testing.assert_array_equal(many.position, one.position)
         np.testing.assert_array_equal(many.state, one.state)
     # a buffer for one row at a time: every row is its own fill / log / finish pass
-    monkeypatch.setattr(compiled_controller, "_ROWS_BUFFER_ENTRIES", 1)
+    monkeypatch.setattr(compiled_controller, "ROWS_BUFFER_ENTRIES", 1)
     small = _episode(spec, 2)
     np.testing.assert_array_equal(small.position, one.position)
     np.testing.assert_array_equal(small.state, one.state)

@@ -258,7 +258,7 @@ def _scenes(rng, b=60):
     )
     radius = rng.uniform(0.1, 0.8, (b, ko))
     omask = rng.uniform(size=(b, ko)) < 0.5
-    # a pillar pair beside the target: unbalanced at the minimal level (tests/test_grn_pattern)
+    # a pillar pair beside the target: unbalanced at the minimal level (tests/unit/test_grn_pattern)
     targets[0], tmask[0], omask[0], radius[0] = 0.0, [True, False, False], False, 0.3
     obstacles[0, :2], omask[0, :2] = [[4.3, 1.0, 0.0], [4.3, -1.0, 0.0]], True
     return targets, tmask, obstacles, radius, omask
