@@ -149,6 +149,7 @@ _SCALING_CHILD = """
 import json, resource, sys, time
 import numpy as np
 from vgswarm.registry import make_controller, make_sensor
+from vgswarm.results import summarize
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
 n, perception = int(sys.argv[1]), sys.argv[2]
@@ -161,7 +162,9 @@ def wall(duration):
     s = spec(duration)
     t0 = time.perf_counter()
     ep = run_episode(s, 0, make_controller("vgrn"), make_sensor(perception, s))
-    return time.perf_counter() - t0, len(ep.time_s) - 1
+    wall = time.perf_counter() - t0
+    summarize(ep)  # the whole-episode metrics count towards the peak memory
+    return wall, len(ep.time_s) - 1
 run_episode(spec(0.1), 0, make_controller("vgrn"), make_sensor(perception, spec(0.1)))
 (short, t_short), (long, t_long) = wall(1.0), wall(4.0)
 us = 1e6 * (long - short) / ((t_long - t_short) * n)
@@ -172,9 +175,9 @@ print(json.dumps({"us_per_drone_tick": round(us, 1), "rtf": round(4.0 / long, 2)
 
 @benchmark
 def scaling(quick: bool) -> list[dict]:
-    """Marginal cost per drone-tick (a 4 s run minus a 1 s run) and peak memory as the swarm
-    grows on a ring with 3.5 m of arc a captor, so that each drone sees about as many others
-    (one core, one process per size)."""
+    """Marginal cost per drone-tick (a 4 s run minus a 1 s run) and peak memory (both runs and
+    their summaries) as the swarm grows on a ring with 3.5 m of arc a captor, so that each drone
+    sees about as many others (one core, one process per size)."""
     out = []
     for n in (100, 300) if quick else (100, 300, 1000):
         done = subprocess.run(
