@@ -109,3 +109,15 @@ def jit(fn: F) -> F:
 
     numba.config.CACHE_DIR = cache_dir()
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[return-value]
+
+
+def inline(fn: F) -> F:
+    """Compile ``fn`` into every kernel that calls it (Numba's ``inline="always"``).
+
+    For helpers called once per box with named tuples that hold arrays: a call that is not
+    inlined counts a reference to each of those arrays on the way in and out, which costs
+    more than such a helper's arithmetic. Its callers are cached, so it needs no cache itself.
+    """
+    import numba
+
+    return numba.njit(inline="always", nogil=True, error_model="numpy")(fn)  # type: ignore[return-value]

@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vgswarm.compiled import jit
+from vgswarm.compiled import inline, jit
 
 # The detector's class ids (vgswarm.perception.synthetic) and the lens models the kernels know
 # (vgswarm.perception.camera); tests check that they agree. vgswarm.perception imports this
@@ -254,7 +254,7 @@ def pillar_axis(rp, cam, az, s, d, alt, foot_ray, y1, use_ground, bearing, tmp):
     return d, False
 
 
-@jit
+@inline
 def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
     """Range row ``r`` of ``boxes`` into row ``r`` of ``out`` (:class:`Measurements`);
     ``rays`` (5, 3) and ``work`` (3, 3) are scratch."""
