@@ -18,19 +18,18 @@ import numpy as np
 
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.synthetic import (
+    ARC_SAMPLES,
+    BODY_OUTLINE,
     CLASS_OBSTACLE,
     CLASS_TARGET,
-    N_CLASSES,
+    LINE_SAMPLES,
     BodyShapes,
     DetectionTable,
     DetectorConfig,
     Scene,
+    add_false_positives,
 )
 from vgswarm.sim.world import WorldView
-
-BODY_OUTLINE = 32
-LINE_SAMPLES = 28
-ARC_SAMPLES = 4
 
 
 def detector_scene(
@@ -349,7 +348,7 @@ class DetectorReference:
             raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
         geo = self.exact_boxes(scene)
         box = geo["clipped"]
-        n, nc, m = box.shape[:3]
+        n, _, m = box.shape[:3]
         w = box[..., 2] - box[..., 0]
         h = box[..., 3] - box[..., 1]
         present = geo["exists"] & (w > 0) & (h > 0)
@@ -397,7 +396,7 @@ class DetectorReference:
             out_box, geo["gt"][ii, mm].astype(np.int64),
         )  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
-            table = self._add_false_positives(table, n, nc, rng)
+            table = add_false_positives(table, n, self.rig, noise, rng)
         return table
 
     def occlusion_free(
@@ -416,49 +415,6 @@ class DetectorReference:
             limit = self.config.occlusion_drop_fraction * max(area[i, c, mo], 1e-300)
             free[i, c, mo] = covered < limit
         return free
-
-    def _add_false_positives(
-        self, table: DetectionTable, n: int, nc: int, rng: np.random.Generator
-    ) -> DetectionTable:
-        noise = self.config.noise
-        counts = rng.poisson(noise.false_positive_rate, size=(n, nc))
-        k = int(counts.sum())
-        if k == 0:
-            return table
-        ii, cc = np.nonzero(counts)
-        rep = counts[ii, cc]
-        drone, cam = np.repeat(ii, rep), np.repeat(cc, rep)
-        cls = rng.integers(0, N_CLASSES, size=k)
-        side = np.exp(rng.uniform(np.log(noise.fp_min_px), np.log(noise.fp_max_px), size=k))
-        aspect = np.where(cls == CLASS_OBSTACLE, 0.3, 3.0)  # width / height
-        w, h = side * np.sqrt(aspect), side / np.sqrt(aspect)
-        model = self.rig.model
-        w, h = np.minimum(w, model.width), np.minimum(h, model.height)
-        cx = rng.uniform(w / 2, model.width - w / 2)
-        cy = rng.uniform(h / 2, model.height - h / 2)
-        fp = DetectionTable(
-            drone, cam, cls.astype(np.int64), np.stack([cx, cy, w, h], -1), np.full(k, -1)
-        )
-        merged = DetectionTable(
-            np.concatenate([table.drone, fp.drone]),
-            np.concatenate([table.camera, fp.camera]),
-            np.concatenate([table.cls, fp.cls]),
-            np.concatenate([table.box, fp.box]),
-            np.concatenate([table.gt, fp.gt]),
-        )
-        return merged.select(np.argsort(merged.drone, kind="stable"))
-
-
-# Outline vertices of a cut object. An ellipse's 32-gon lies within 0.5 % of its radius of the
-# ellipse; a pillar's tangent lines need more, where a lens bends them near the border.
-BODY_OUTLINE = 32
-LINE_SAMPLES = 28  # per vertical edge of a pillar
-ARC_SAMPLES = 4  # inner points per rim arc
-
-# ellipse; a pillar's tangent lines need more, where a lens bends them near the border.
-BODY_OUTLINE = 32
-LINE_SAMPLES = 28  # per vertical edge of a pillar
-ARC_SAMPLES = 4  # inner points per rim arc
 
 
 def _pillar_outline(pil: np.ndarray) -> np.ndarray:

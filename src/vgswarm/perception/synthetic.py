@@ -339,39 +339,42 @@ class SyntheticDetector:
             kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, size, u_draw, eps
         ))  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
-            table = self._add_false_positives(table, n, self.rig.n_cameras, rng)
+            table = add_false_positives(table, n, self.rig, noise, rng)
         return table
 
-    def _add_false_positives(
-        self, table: DetectionTable, n: int, nc: int, rng: np.random.Generator
-    ) -> DetectionTable:
-        noise = self.config.noise
-        counts = rng.poisson(noise.false_positive_rate, size=(n, nc))
-        k = int(counts.sum())
-        if k == 0:
-            return table
-        ii, cc = np.nonzero(counts)
-        rep = counts[ii, cc]
-        drone, cam = np.repeat(ii, rep), np.repeat(cc, rep)
-        cls = rng.integers(0, N_CLASSES, size=k)
-        side = np.exp(rng.uniform(np.log(noise.fp_min_px), np.log(noise.fp_max_px), size=k))
-        aspect = np.where(cls == CLASS_OBSTACLE, 0.3, 3.0)  # width / height
-        w, h = side * np.sqrt(aspect), side / np.sqrt(aspect)
-        model = self.rig.model
-        w, h = np.minimum(w, model.width), np.minimum(h, model.height)
-        cx = rng.uniform(w / 2, model.width - w / 2)
-        cy = rng.uniform(h / 2, model.height - h / 2)
-        fp = DetectionTable(
-            drone, cam, cls.astype(np.int64), np.stack([cx, cy, w, h], -1), np.full(k, -1)
-        )
-        merged = DetectionTable(
-            np.concatenate([table.drone, fp.drone]),
-            np.concatenate([table.camera, fp.camera]),
-            np.concatenate([table.cls, fp.cls]),
-            np.concatenate([table.box, fp.box]),
-            np.concatenate([table.gt, fp.gt]),
-        )
-        return merged.select(np.argsort(merged.drone, kind="stable"))
+
+def add_false_positives(
+    table: DetectionTable, n: int, rig: CameraRig, noise: DetectorNoise, rng: np.random.Generator
+) -> DetectionTable:
+    """``table`` with false positives added: a Poisson number per camera of each of ``n``
+    observers, of a random class and a log-uniform size, anywhere in the image (truth -1);
+    rows sorted by observer, stably."""
+    counts = rng.poisson(noise.false_positive_rate, size=(n, rig.n_cameras))
+    k = int(counts.sum())
+    if k == 0:
+        return table
+    ii, cc = np.nonzero(counts)
+    rep = counts[ii, cc]
+    drone, cam = np.repeat(ii, rep), np.repeat(cc, rep)
+    cls = rng.integers(0, N_CLASSES, size=k)
+    side = np.exp(rng.uniform(np.log(noise.fp_min_px), np.log(noise.fp_max_px), size=k))
+    aspect = np.where(cls == CLASS_OBSTACLE, 0.3, 3.0)  # width / height
+    w, h = side * np.sqrt(aspect), side / np.sqrt(aspect)
+    model = rig.model
+    w, h = np.minimum(w, model.width), np.minimum(h, model.height)
+    cx = rng.uniform(w / 2, model.width - w / 2)
+    cy = rng.uniform(h / 2, model.height - h / 2)
+    fp = DetectionTable(
+        drone, cam, cls.astype(np.int64), np.stack([cx, cy, w, h], -1), np.full(k, -1)
+    )
+    merged = DetectionTable(
+        np.concatenate([table.drone, fp.drone]),
+        np.concatenate([table.camera, fp.camera]),
+        np.concatenate([table.cls, fp.cls]),
+        np.concatenate([table.box, fp.box]),
+        np.concatenate([table.gt, fp.gt]),
+    )
+    return merged.select(np.argsort(merged.drone, kind="stable"))
 
 
 # The most angle 2 asin(r / d) covers beyond the reach (SyntheticDetector.reach).
