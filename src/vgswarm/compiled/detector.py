@@ -230,6 +230,19 @@ def _near_bodies(pos, o, radius, grid, out):
 
 
 @jit
+def _distances(pos, o, cy, sy, near, k):
+    """Distances from body ``o`` (heading cosine and sine ``cy``, ``sy``) to bodies
+    ``near[:k]``, taken in its body frame."""
+    dist = np.empty(k)
+    for s in range(k):
+        j = near[s]
+        rx, ry = _to_body(pos[j, 0] - pos[o, 0], pos[j, 1] - pos[o, 1], cy, sy)
+        rz = pos[j, 2] - pos[o, 2]
+        dist[s] = math.sqrt(rx * rx + ry * ry + rz * rz)
+    return dist
+
+
+@jit
 def _listed_bodies(pos, o, cy, sy, radius, visible, reach, far_pillar, grid, largest, near):
     """The bodies of observer ``o``'s row in ascending order: all, or with a finite ``reach``
     those that :func:`reach_test` keeps (sorted into ``near[:k]``; returns ``k``)."""
@@ -240,23 +253,15 @@ def _listed_bodies(pos, o, cy, sy, radius, visible, reach, far_pillar, grid, lar
         return b
     # The farthest body that may yield a box lies within the largest reach of any.
     k = _near_bodies(pos, o, largest, grid, near)
+    dist = _distances(pos, o, cy, sy, near, k)
     farthest = far_pillar
-    dist = np.empty(k)
     for s in range(k):
         j = near[s]
-        rx, ry = _to_body(pos[j, 0] - pos[o, 0], pos[j, 1] - pos[o, 1], cy, sy)
-        rz = pos[j, 2] - pos[o, 2]
-        dist[s] = math.sqrt(rx * rx + ry * ry + rz * rz)
         if visible[j] and j != o and dist[s] <= radius[j] * reach:
             farthest = max(farthest, dist[s])
     if farthest > largest:  # a far pillar: every body nearer than it may hide it
         k = _near_bodies(pos, o, farthest, grid, near)
-        dist = np.empty(k)
-        for s in range(k):
-            j = near[s]
-            rx, ry = _to_body(pos[j, 0] - pos[o, 0], pos[j, 1] - pos[o, 1], cy, sy)
-            rz = pos[j, 2] - pos[o, 2]
-            dist[s] = math.sqrt(rx * rx + ry * ry + rz * rz)
+        dist = _distances(pos, o, cy, sy, near, k)
     kept = 0
     for s in range(k):
         if reach_test(dist[s], radius[near[s]], reach, farthest):
