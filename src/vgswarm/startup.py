@@ -27,7 +27,7 @@ def fly_two_ticks(controller: str, perception: str) -> None:
     from vgswarm.sim.engine import run_episode
     from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
 
-    spec = builtin_scenario("random_obstacles")  # pillars, neighbours and a target
+    spec = builtin_scenario("random_obstacles")
     spec = apply_overrides(spec, {"duration_s": 2 * spec.control_dt})
     run_episode(spec, 0, make_controller(controller), make_sensor(perception, spec))
 
