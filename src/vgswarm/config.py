@@ -15,6 +15,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
+from vgswarm.realism import DEFAULT_REALISM, with_profile
+
 
 def _no_bool_for_int(value: object) -> object:
     if isinstance(value, bool):
@@ -54,8 +56,75 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+class AirframeSpec(StrictModel):
+    """A quadrotor's rigid body, rotors and autopilot (X layout; see ``docs/airframes.md``).
+
+    ``name`` is a preset (:data:`vgswarm.sim.airframes.PRESETS`) or ``custom``; a scenario may
+    give a preset's name alone (``captor.airframe = "h350"``).
+    """
+
+    name: str = "custom"
+    mass_kg: PositiveFloat
+    inertia_kgm2: tuple[PositiveFloat, PositiveFloat, PositiveFloat]
+    """Ixx, Iyy, Izz about the body's forward, left and up axes."""
+    arm_m: PositiveFloat
+    """Centre of mass to each rotor's axis."""
+    thrust_coeff: PositiveFloat
+    """Rotor thrust over rotor speed squared, N / (rad/s)^2."""
+    torque_coeff: PositiveFloat
+    """Rotor reaction torque over rotor speed squared, N m / (rad/s)^2."""
+    rotor_speed_min_rads: NonNegFloat
+    rotor_speed_max_rads: PositiveFloat
+    motor_tau_s: PositiveFloat
+    drag_coeff_xy: NonNegFloat
+    """Linear body drag along the body's forward and left axes, N per m/s of airspeed."""
+    drag_coeff_z: NonNegFloat
+    rotor_drag_coeff: NonNegFloat
+    """Each rotor's drag across its axis, N per m/s of airspeed per rad/s of rotor speed."""
+    max_tilt_deg: Annotated[Float, Field(gt=0.0, lt=90.0)]
+    attitude_gain: PositiveFloat
+    """Tilt error (rad) to body rate (rad/s), 1/s."""
+    rate_gain: PositiveFloat
+    """Body-rate error to angular acceleration, 1/s."""
+    max_body_rate_rads: PositiveFloat
+    velocity_integral_gain: NonNegFloat
+    """Integral of the velocity error to acceleration, 1/s^2 (cancels drag and steady wind)."""
+
+    @model_validator(mode="after")
+    def _can_fly(self) -> AirframeSpec:
+        if self.rotor_speed_min_rads >= self.rotor_speed_max_rads:
+            raise ValueError("airframe rotor_speed_min_rads must be below rotor_speed_max_rads")
+        thrust_to_weight = (
+            4.0 * self.thrust_coeff * self.rotor_speed_max_rads**2 / (self.mass_kg * 9.80665)
+        )
+        if thrust_to_weight < 1.2:
+            raise ValueError(
+                f"airframe {self.name!r} has a thrust-to-weight ratio of {thrust_to_weight:.2f}; "
+                "it needs at least 1.2 to hover and manoeuvre (raise thrust_coeff or "
+                "rotor_speed_max_rads, or lower mass_kg)"
+            )
+        return self
+
+
+def _airframe_preset(value: object) -> object:
+    if isinstance(value, str):
+        from vgswarm.sim.airframes import PRESETS
+
+        if value not in PRESETS:
+            raise ValueError(f"unknown airframe preset {value!r}; presets: {', '.join(PRESETS)}")
+        return {"name": value, **PRESETS[value]}
+    return value
+
+
 class VehicleSpec(StrictModel):
-    """Velocity-tracking dynamics of one kind of UAV."""
+    """How one kind of UAV flies: its limits and velocity response, and, with an ``airframe``,
+    a quadrotor rigid body flown by a cascaded autopilot (without one: a point whose velocity
+    follows the set-point as a first-order lag, the ideal model).
+
+    ``tau_s`` is the velocity response's time constant in both models (for a quadrotor, the
+    inverse of its velocity loop's gain); ``max_accel_mps2`` caps the acceleration the
+    autopilot asks for.
+    """
 
     max_speed_mps: PositiveFloat = 5.0
     max_accel_mps2: PositiveFloat = 6.0
@@ -64,6 +133,45 @@ class VehicleSpec(StrictModel):
     yaw_tau_s: PositiveFloat = 0.2
     radius_m: PositiveFloat = 0.2
     size_m: PositiveFloat = 0.35
+    airframe: Annotated[AirframeSpec | None, BeforeValidator(_airframe_preset)] = None
+
+
+class Gust(StrictModel):
+    """A discrete gust: the air's velocity rises as ``(1 - cos)`` from ``start_s`` to its peak
+    ``velocity_mps`` (world) halfway through ``duration_s`` and falls back to zero."""
+
+    start_s: NonNegFloat
+    duration_s: PositiveFloat
+    velocity_mps: Vec3
+
+
+class WindSpec(StrictModel):
+    """The air's velocity at each drone (world ENU, m/s): ``steady_mps`` plus Dryden
+    turbulence (MIL-F-8785C low-altitude forms, intensity by name, carried past each drone at
+    ``turbulence_airspeed_mps``) plus discrete ``gusts``. Only quadrotors feel it."""
+
+    steady_mps: Vec3 = (0.0, 0.0, 0.0)
+    turbulence: Literal["none", "light", "moderate", "severe"] = "none"
+    turbulence_airspeed_mps: PositiveFloat = 3.0
+    gusts: tuple[Gust, ...] = ()
+
+
+class OwnStateSpec(StrictModel):
+    """What each captor's own sensors tell it about itself, without GPS (standard deviations).
+
+    Velocity from visual-inertial odometry: white noise each control tick and a bias that
+    random-walks. Altitude from a barometer: white noise and a constant bias drawn per captor.
+    Heading from the gyro: a constant yaw-rate bias per captor, so the heading drifts. All
+    zero: the truth (the ideal model).
+    """
+
+    velocity_noise_mps: NonNegFloat = 0.0
+    velocity_bias_walk_mps: NonNegFloat = 0.0
+    """Growth of the velocity bias, m/s per square root of a second."""
+    altitude_noise_m: NonNegFloat = 0.0
+    altitude_bias_m: NonNegFloat = 0.0
+    yaw_rate_noise_dps: NonNegFloat = 0.0
+    yaw_rate_bias_dps: NonNegFloat = 0.0
 
 
 class Waypoint(StrictModel):
@@ -196,6 +304,11 @@ class ScenarioSpec(StrictModel):
     obstacles: tuple[ObstacleLayout, ...] = ()
     faults: tuple[Fault, ...] = ()
 
+    realism: Literal["ideal", "airsim", "field"] = DEFAULT_REALISM
+    """How real the world is (:mod:`vgswarm.realism`): it sets the airframes, the wind, the
+    own-state sensors and the latency wherever the scenario does not set them itself."""
+    wind: WindSpec = WindSpec()
+    own_state: OwnStateSpec = OwnStateSpec()
     sensing_range_m: PositiveFloat = 20.0
     latency_s: NonNegFloat = 0.0
     """Sensing-to-actuation latency: a command computed at t acts from t + latency_s."""
@@ -207,6 +320,11 @@ class ScenarioSpec(StrictModel):
     ring_tolerance_m: PositiveFloat = 1.0
     stop_speed_mps: PositiveFloat = 0.3
     sector_offset_deg: Float = 0.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _realism_profile(cls, data: object) -> object:
+        return with_profile(data, cls) if isinstance(data, dict) else data
 
     @field_validator("name")
     @classmethod

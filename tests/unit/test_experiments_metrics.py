@@ -130,6 +130,8 @@ def _handmade_episode() -> Episode:
         position=pos,
         velocity=vel,
         yaw=np.zeros((len(t), 5)),
+        roll=np.zeros((len(t), 5)),
+        pitch=np.zeros((len(t), 5)),
         state=state,
         failed=failed,
         kind=np.array([0, 0, 0, 0, 1], np.int8),

@@ -1,10 +1,12 @@
 """The physics sub-steps of one control tick: vehicle dynamics and contact onsets.
 
-Each sub-step tracks every body's velocity set-point as a first-order lag under acceleration
-and speed limits (:func:`track_setpoint`), its yaw-rate set-point likewise (:func:`track_yaw`),
-then, when contacts are watched, records the onsets of sphere-sphere and sphere-pillar
-contacts (:func:`record_contacts`). Only + - * /, sqrt, min, max, sin, cos and the floored
-remainder are used, which the C library and NumPy round alike.
+Each sub-step flies every body: a quadrotor through its autopilot and rigid-body dynamics
+(:mod:`vgswarm.compiled.quadrotor`), or, in the ideal model, a point whose velocity tracks its
+set-point as a first-order lag under acceleration and speed limits (:func:`track_setpoint`) and
+whose yaw rate tracks its own likewise (:func:`track_yaw`). Then, when contacts are watched,
+the onsets of sphere-sphere and sphere-pillar contacts are recorded (:func:`record_contacts`).
+The point model uses only + - * /, sqrt, min, max, sin, cos and the floored remainder, which
+the C library and NumPy round alike.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from vgswarm.compiled import jit
+from vgswarm.compiled.quadrotor import Airframe, fly, level_quaternion
 
 # Event kinds, in the order CollisionMonitor names them.
 EVENT_KINDS = ("captor-captor", "captor-target", "target-target", "captor-obstacle",
@@ -296,23 +299,49 @@ def track_yaw(bodies, i, yaw_setpoint, limits, dt):
     bodies.yaw[i] = (bodies.yaw[i] + yr[i] * dt + np.pi) % (2.0 * np.pi) - np.pi
 
 
+class Commands(NamedTuple):
+    """What the ``S`` physics steps of a tick apply: velocity set-points ``velocity (S, b, 3)``
+    in each body's command frame (rotated by its heading at each step where ``body_frame
+    (b,)``, as an autopilot in body-velocity mode does), yaw-rate set-points ``yaw_rate (S, b)``
+    and the air's velocity at each body ``wind (S, b, 3)`` (world)."""
+
+    velocity: np.ndarray
+    yaw_rate: np.ndarray
+    body_frame: np.ndarray
+    wind: np.ndarray
+
+
+class Dynamics(NamedTuple):
+    """How each body flies: the first-order model under ``limits`` (VehicleParams), or, where
+    ``quadrotor (b,)``, the rigid body of ``airframe`` (:mod:`vgswarm.compiled.quadrotor`)
+    integrated at ``inner`` steps per physics step."""
+
+    limits: tuple
+    airframe: Airframe
+    quadrotor: np.ndarray
+    inner: int
+
+
 @jit
-def advance(bodies, setpoint, yaw_setpoint, body_frame, limits, dt, contacts, touching, check,
-            events):  # fmt: skip
-    """Run ``setpoint.shape[0]`` physics steps in place: ``setpoint (S, b, 3)`` in each body's
-    command frame (rotated by its yaw at each step where ``body_frame``, as an autopilot in
-    body-velocity mode does), ``yaw_setpoint (S, b)``. With ``check``, contacts are recorded
-    after every step. Returns the body pairs in contact, the onset table (``events`` or a
-    larger copy) and its rows."""
+def advance(bodies, attitude, commands, dynamics, dt, contacts, touching, check, events):
+    """Run ``commands.velocity.shape[0]`` physics steps of ``dt`` seconds in place (bodies and
+    their ``attitude``). With ``check``, contacts are recorded after every step. Returns the
+    body pairs in contact, the onset table (``events`` or a larger copy) and its rows."""
     count = 0
-    for sub in range(setpoint.shape[0]):
+    cmd = commands
+    for sub in range(cmd.velocity.shape[0]):
         for i in range(bodies.position.shape[0]):
-            sx, sy, sz = setpoint[sub, i, 0], setpoint[sub, i, 1], setpoint[sub, i, 2]
-            if body_frame[i]:
+            sx, sy, sz = cmd.velocity[sub, i, 0], cmd.velocity[sub, i, 1], cmd.velocity[sub, i, 2]
+            if cmd.body_frame[i]:
                 c, s = math.cos(bodies.yaw[i]), math.sin(bodies.yaw[i])
                 sx, sy = sx * s + sy * c, -sx * c + sy * s
-            track_setpoint(bodies, i, sx, sy, sz, limits, dt)
-            track_yaw(bodies, i, yaw_setpoint[sub, i], limits, dt)
+            if dynamics.quadrotor[i]:
+                fly(bodies, attitude, dynamics.airframe, i, sx, sy, sz, cmd.yaw_rate[sub, i],
+                    cmd.wind[sub, i], dt, dynamics.inner)  # fmt: skip
+            else:
+                track_setpoint(bodies, i, sx, sy, sz, dynamics.limits, dt)
+                track_yaw(bodies, i, cmd.yaw_rate[sub, i], dynamics.limits, dt)
+                level_quaternion(bodies.yaw[i], attitude.quaternion[i])
         if check:
             touching, events, count = record_contacts(contacts, touching, bodies.position, sub,
                                                       events, count)  # fmt: skip

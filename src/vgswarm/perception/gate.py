@@ -29,9 +29,14 @@ class RangeGatedSensor:
         self.inner.reset(n_captors, rng)
 
     def sense(
-        self, world: WorldView, own_velocity_body: np.ndarray, yaw_rate: np.ndarray, dt: float
+        self,
+        world: WorldView,
+        own_velocity_body: np.ndarray,
+        yaw_rate: np.ndarray,
+        dt: float,
+        altitude: np.ndarray | None = None,
     ) -> Perception:
-        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt)
+        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt, altitude)
         r = self.range_m
         return replace(
             p,

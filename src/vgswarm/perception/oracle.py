@@ -32,7 +32,9 @@ class OracleSensor:
         own_velocity_body: np.ndarray,
         yaw_rate: np.ndarray,
         dt: float,
+        altitude: np.ndarray | None = None,
     ) -> Perception:
+        """Every body in range, exactly (``altitude`` is not needed: positions are true)."""
         n = world.n_captors
         me = world.position[:n]
         rel = world.position[None, :, :] - me[:, None, :]  # (n, b, 3)

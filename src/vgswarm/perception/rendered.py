@@ -74,12 +74,12 @@ class RenderedSensor:
         return self.vision.n_captors
 
     def sense(self, world: WorldView, own_velocity_body: np.ndarray, yaw_rate: np.ndarray,
-              dt: float) -> Perception:  # fmt: skip
+              dt: float, altitude: np.ndarray | None = None) -> Perception:  # fmt: skip
         """One frame for every captor, from what its rendered cameras show."""
         self._world = world
         self._tick = {"render_s": 0.0, "detect_s": 0.0}
         t0 = time.perf_counter()
-        perception = self.vision.sense(world, own_velocity_body, yaw_rate, dt)
+        perception = self.vision.sense(world, own_velocity_body, yaw_rate, dt, altitude)
         total = time.perf_counter() - t0
         self.timing["render_s"].append(self._tick["render_s"])
         self.timing["detect_s"].append(self._tick["detect_s"])

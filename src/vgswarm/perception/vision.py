@@ -5,7 +5,7 @@ and the ranging evaluation against ground truth (error over distance, table and 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -117,9 +117,11 @@ class VisionSensor:
         own_velocity_body: np.ndarray,
         yaw_rate: np.ndarray,
         dt: float,
+        altitude: np.ndarray | None = None,
     ) -> Perception:
         """One frame for every captor: ``own_velocity_body`` ``(n, 3)`` and ``yaw_rate``
-        ``(n,)`` are each captor's odometry over the last ``dt`` seconds."""
+        ``(n,)`` are each captor's odometry over the last ``dt`` seconds, ``altitude (n,)``
+        its altimeter's reading (None: the truth)."""
         if self._rng is None:
             raise RuntimeError("call VisionSensor.reset(n_captors, rng) before sensing")
         if world.n_captors != self.n_captors:
@@ -128,6 +130,8 @@ class VisionSensor:
                 f"{world.n_captors}; call reset(n_captors, rng) first"
             )
         scene = scene_from_world(world, None, self.config.detector.shapes, self.detector.reach)
+        if altitude is not None:
+            scene = replace(scene, altitude=np.ascontiguousarray(altitude, dtype=float))
         return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s)
 
     def sense_scene(

@@ -23,8 +23,17 @@ class Sensor(Protocol):
     def reset(self, n_captors: int, rng: np.random.Generator) -> None: ...
 
     def sense(
-        self, world: WorldView, own_velocity_body: np.ndarray, yaw_rate: np.ndarray, dt: float
-    ) -> Perception: ...
+        self,
+        world: WorldView,
+        own_velocity_body: np.ndarray,
+        yaw_rate: np.ndarray,
+        dt: float,
+        altitude: np.ndarray | None = None,
+    ) -> Perception:
+        """One frame for every captor. ``own_velocity_body (n, 3)``, ``yaw_rate (n,)`` and
+        ``altitude (n,)`` are what each captor's own sensors say about itself (``altitude``
+        None: the truth); ``world`` only drives the simulated cameras."""
+        ...
 
 
 @dataclass
@@ -39,6 +48,8 @@ class Episode:
     position: np.ndarray  # (T, b, 3)
     velocity: np.ndarray  # (T, b, 3)
     yaw: np.ndarray  # (T, b)
+    roll: np.ndarray  # (T, b) rad, positive right side down
+    pitch: np.ndarray  # (T, b) rad, positive nose up
     state: np.ndarray  # (T, n) Behaviour codes of captors
     failed: np.ndarray  # (T, n) bool
     kind: np.ndarray  # (b,)

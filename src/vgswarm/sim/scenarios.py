@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import tomllib
+import types
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +22,7 @@ from pydantic import BaseModel, ValidationError
 from vgswarm.config import Pillar, PillarRow, RandomPillars, ScenarioSpec, name_problem
 from vgswarm.errors import ScenarioError, first_validation_error
 from vgswarm.metrics import min_pairwise_distance
+from vgswarm.realism import profile_paths
 
 # Lanes are 10 m wide: wide enough for a 3 m safe ring to squeeze into an ellipse without
 # pushing captors onto the pillars, narrow enough that the pillars bend the pattern.
@@ -221,15 +224,27 @@ def load_scenario_file(path: str | Path) -> ScenarioSpec:
 
 
 def settable_keys(model: type[BaseModel] = ScenarioSpec, prefix: str = "") -> list[str]:
-    """Every dotted key ``--set`` accepts: scalar fields and nested model fields."""
+    """Every dotted key ``--set`` accepts: every field, and the fields of nested settings
+    (optional ones included)."""
     keys: list[str] = []
     for name, field in model.model_fields.items():
-        annotation = field.annotation
-        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-            keys.extend(settable_keys(annotation, f"{prefix}{name}."))
-        else:
-            keys.append(f"{prefix}{name}")
+        keys.append(f"{prefix}{name}")
+        nested = _nested_model(field.annotation)
+        if nested is not None:
+            keys.extend(settable_keys(nested, f"{prefix}{name}."))
     return keys
+
+
+def _nested_model(annotation: Any) -> type[BaseModel] | None:
+    """The settings model of a field typed ``Model`` or ``Model | None``, else None."""
+    options = typing.get_args(annotation) if typing.get_origin(annotation) in _UNIONS else ()
+    for option in (annotation, *options):
+        if isinstance(option, type) and issubclass(option, BaseModel):
+            return option
+    return None
+
+
+_UNIONS = (typing.Union, types.UnionType)
 
 
 def _parse_value(text: str) -> Any:
@@ -251,16 +266,43 @@ def apply_overrides(spec: ScenarioSpec, overrides: list[str] | dict[str, Any]) -
                 raise ScenarioError(f"--set expects KEY=VALUE, got {item!r}")
             items.append((key.strip(), _parse_value(value.strip())))
     valid = settable_keys()
-    data = spec.model_dump(mode="json")
+    where = f"scenario {spec.name!r} with overrides"
     for key, value in items:
         if key not in valid:
             raise ScenarioError(f"unknown scenario key {key!r}; valid keys: {', '.join(valid)}")
+        # one at a time, each validated: a later key may reach into what an earlier one set
+        # (an airframe preset, then one of its values)
+        data = spec.model_dump(mode="json")
+        if key == "realism":
+            data = _without_profile(data, spec)
         node = data
         *parents, leaf = key.split(".")
-        for part in parents:
+        for depth, part in enumerate(parents):
+            if node.get(part) is None:
+                whole = ".".join(parents[: depth + 1])
+                raise ScenarioError(
+                    f"cannot set {key!r}: {whole!r} is not set in scenario {spec.name!r}; "
+                    f"set {whole!r} first (for an airframe, a preset name)"
+                )
             node = node[part]
         node[leaf] = value
-    return validate_scenario(data, f"scenario {spec.name!r} with overrides")
+        spec = validate_scenario(data, where)
+    return spec
+
+
+def _without_profile(data: dict[str, Any], spec: ScenarioSpec) -> dict[str, Any]:
+    """``data`` without the parts that ``spec``'s realism profile gave it (those equal to what
+    the profile alone resolves them to), so that another profile fills them; parts the
+    scenario set to other values stay."""
+    reference = ScenarioSpec(name=spec.name, realism=spec.realism).model_dump(mode="json")
+    for path in profile_paths():
+        *parents, leaf = path.split(".")
+        node, ref = data, reference
+        for part in parents:
+            node, ref = node[part], ref[part]
+        if node.get(leaf) == ref.get(leaf):
+            node.pop(leaf, None)
+    return data
 
 
 def resolve_scenario(

@@ -23,7 +23,16 @@ from collections import deque
 
 import numpy as np
 
-from vgswarm.compiled.vehicles import EVENT_KINDS, Bodies, Contacts, advance, apart_for
+from vgswarm.compiled.quadrotor import roll_pitch_all
+from vgswarm.compiled.vehicles import (
+    EVENT_KINDS,
+    Bodies,
+    Commands,
+    Contacts,
+    Dynamics,
+    advance,
+    apart_for,
+)
 from vgswarm.config import ScenarioSpec
 from vgswarm.geometry import world_to_body
 from vgswarm.interface import Behaviour, Mission, Perception
@@ -31,7 +40,15 @@ from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
 from vgswarm.sim.episode import LAND_SPEED_MPS, Episode, Sensor, mission_for, vehicle_params
 from vgswarm.sim.scenarios import build_layout
 from vgswarm.sim.targets import TargetBehaviour
-from vgswarm.sim.vehicles import VehicleParams, VehicleState
+from vgswarm.sim.own_state import OwnStateSensors
+from vgswarm.sim.vehicles import (
+    VehicleParams,
+    VehicleState,
+    airframe_arrays,
+    inner_steps,
+    resting_attitude,
+)
+from vgswarm.sim.wind import WindField
 from vgswarm.sim.world import BodyKind, WorldView
 
 __all__ = ["SwarmStepper"]
@@ -67,9 +84,10 @@ class SwarmStepper:
         spec, n = self.spec, self.n
         self._wall0 = time.perf_counter()
         self.seed = int(seed)
-        layout_rng, sensor_rng, controller_rng, _spare = (
+        layout_rng, sensor_rng, controller_rng, world_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(4)
         )
+        wind_rng, own_state_rng = world_rng.spawn(2)
         self.controller_rng = controller_rng
         layout = build_layout(spec, layout_rng)
         b = n + 1
@@ -85,9 +103,14 @@ class SwarmStepper:
             yaw=np.concatenate([layout.captor_yaw, layout.target_yaw]),
             yaw_rate=np.zeros(b),
         )
+        airframe, quadrotor = airframe_arrays([(spec.captor, n), (spec.target.vehicle, 1)])
+        self.attitude = resting_attitude(self.state.yaw, airframe, quadrotor)
+        self.dynamics = Dynamics(self.params, airframe, quadrotor, inner_steps(spec.physics_dt))
+        self.wind = WindField(spec.wind, b, spec.physics_dt, spec.altitude_m, wind_rng)
         self.obstacles = np.ascontiguousarray(layout.obstacles, dtype=float)
         self.target = TargetBehaviour(spec.target)
         self.sensor.reset(n, sensor_rng)
+        self.own_state = OwnStateSensors(spec.own_state, n, own_state_rng)
         self.monitor = CollisionMonitor(n, b, len(self.obstacles))
         # Onsets of a tick; the sub-steps hand back a larger table when it fills.
         self._event_rows = np.zeros((64, 4), dtype=np.int64)
@@ -108,6 +131,7 @@ class SwarmStepper:
         self._rec_pos = np.empty((T, b, 3))
         self._rec_vel = np.empty((T, b, 3))
         self._rec_yaw = np.empty((T, b))
+        self._rec_tilt = np.empty((T, b, 2))
         self._rec_state = np.empty((T, n), dtype=np.int8)
         self._rec_failed = np.empty((T, n), dtype=bool)
         self._rec_extras: dict[str, np.ndarray] = {}
@@ -157,10 +181,11 @@ class SwarmStepper:
         self._check_ready()
         if self._perception is None:
             s, n = self.state, self.n
-            own_vel = world_to_body(s.velocity[:n], s.yaw[:n])
-            self._perception = self.sensor.sense(
-                self.world(), own_vel, s.yaw_rate[:n], self.spec.control_dt
+            dt = self.spec.control_dt
+            velocity, yaw_rate, altitude = self.own_state.read(
+                world_to_body(s.velocity[:n], s.yaw[:n]), s.yaw_rate[:n], s.position[:n, 2], dt
             )
+            self._perception = self.sensor.sense(self.world(), velocity, yaw_rate, dt, altitude)
         return self._perception
 
     # ------------------------------------------------------------------ stepping
@@ -207,6 +232,7 @@ class SwarmStepper:
 
         s = self.state
         self._rec_pos[k], self._rec_vel[k], self._rec_yaw[k] = s.position, s.velocity, s.yaw
+        self._rec_tilt[k] = self._roll_pitch()
         self._rec_state[k], self._rec_failed[k] = self._states, self.failed
         for name, values in self._note_extras.items():
             if name not in self._rec_extras:
@@ -267,10 +293,11 @@ class SwarmStepper:
         # New arrays each tick: views taken of the old state stay as they were.
         s.position, s.velocity = s.position.copy(), s.velocity.copy()
         s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
+        commands = Commands(setpoints, yaw_setpoints, self._body_frame,
+                            self.wind.next(setpoints.shape[0]))  # fmt: skip
         m.touching, self._event_rows, count = advance(
-            Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), setpoints, yaw_setpoints,
-            self._body_frame, self.params, self.spec.physics_dt, contacts, m.touching, check,
-            self._event_rows,
+            Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), self.attitude, commands,
+            self.dynamics, self.spec.physics_dt, contacts, m.touching, check, self._event_rows,
         )  # fmt: skip
         dt_phys, substeps = self.spec.physics_dt, self.spec.substeps
         for sub, kind, a, b in self._event_rows[:count].tolist():
@@ -283,7 +310,8 @@ class SwarmStepper:
         k = self.tick
         s = self.state
         pos, vel = self._rec_pos[: k + 1].copy(), self._rec_vel[: k + 1].copy()
-        yaw = self._rec_yaw[: k + 1].copy()
+        yaw, tilt = self._rec_yaw[: k + 1].copy(), self._rec_tilt[: k + 1].copy()
+        tilt[k] = self._roll_pitch()
         state, failed = self._rec_state[: k + 1].copy(), self._rec_failed[: k + 1].copy()
         pos[k], vel[k], yaw[k] = s.position, s.velocity, s.yaw
         state[k], failed[k] = self._states, self.failed
@@ -301,6 +329,8 @@ class SwarmStepper:
             position=pos,
             velocity=vel,
             yaw=yaw,
+            roll=tilt[:, :, 0],
+            pitch=tilt[:, :, 1],
             state=state,
             failed=failed,
             kind=self.kind,
@@ -313,6 +343,10 @@ class SwarmStepper:
         )
 
     # ------------------------------------------------------------------ internals
+    def _roll_pitch(self) -> np.ndarray:
+        """(b, 2) every body's roll and pitch now (rad)."""
+        return roll_pitch_all(self.attitude.quaternion, np.empty((self.n + 1, 2)))
+
     def _apply_faults(self) -> None:
         t = self.time_s
         while self._next_fault < len(self._faults) and self._faults[self._next_fault].time_s <= (

@@ -1,0 +1,51 @@
+"""What each captor's own sensors say about itself, without GPS: odometry, gyro, barometer.
+
+The truth goes in, the estimate comes out, one control tick at a time
+(:class:`~vgswarm.config.OwnStateSpec` gives the standard deviations):
+
+- velocity (body frame) from visual-inertial odometry: ``v + b + n``, the bias ``b`` a random
+  walk (``velocity_bias_walk_mps`` per square root of a second), ``n`` white;
+- yaw rate from the gyro: a constant bias drawn per captor plus white noise, so a heading
+  integrated from it drifts;
+- altitude from a barometer: a constant bias drawn per captor plus white noise.
+
+With every deviation zero it is the truth and draws nothing, so the ideal world's episodes
+do not depend on it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vgswarm.config import OwnStateSpec
+
+
+class OwnStateSensors:
+    """The own-state sensors of ``n`` captors, biases drawn from ``rng`` at construction."""
+
+    def __init__(self, spec: OwnStateSpec, n: int, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.rng = rng
+        self.exact = not any(spec.model_dump().values())
+        self.velocity_bias = np.zeros((n, 3))
+        self.yaw_rate_bias = np.zeros(n)
+        self.altitude_bias = np.zeros(n)
+        if not self.exact:
+            self.yaw_rate_bias = rng.normal(0.0, math.radians(spec.yaw_rate_bias_dps), n)
+            self.altitude_bias = rng.normal(0.0, spec.altitude_bias_m, n)
+
+    def read(
+        self, velocity_body: np.ndarray, yaw_rate: np.ndarray, altitude: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The estimates of velocity ``(n, 3)``, yaw rate ``(n,)`` and altitude ``(n,)`` from
+        their true values; ``dt`` is the time since the last reading."""
+        if self.exact:
+            return velocity_body, yaw_rate, altitude
+        s, rng, n = self.spec, self.rng, len(yaw_rate)
+        self.velocity_bias += rng.normal(0.0, s.velocity_bias_walk_mps * math.sqrt(dt), (n, 3))
+        velocity = velocity_body + self.velocity_bias + rng.normal(0.0, s.velocity_noise_mps, (n, 3))
+        turn = yaw_rate + self.yaw_rate_bias + rng.normal(0.0, math.radians(s.yaw_rate_noise_dps), n)
+        height = altitude + self.altitude_bias + rng.normal(0.0, s.altitude_noise_m, n)
+        return velocity, turn, height
