@@ -134,6 +134,7 @@ def summarize(ep: Episode) -> dict[str, Any]:
         "mean_entrapment_error_m": _round(
             float(np.nanmean(err)) if np.isfinite(err).any() else None
         ),
+        "max_tilt_deg": _round(_max_tilt_deg(ep, present), 3),
         "min_captor_separation_m": _round(
             metrics.min_pairwise_distance(ep.position[:, :n], present)
         ),
@@ -147,6 +148,13 @@ def summarize(ep: Episode) -> dict[str, Any]:
         # three significant digits: rendered perception runs at a few thousandths of real time
         "realtime_factor": float(f"{float(ep.time_s[-1]) / max(ep.wall_s, 1e-9):.3g}"),
     }
+
+
+def _max_tilt_deg(ep: Episode, present: np.ndarray) -> float:
+    """The largest angle between a working captor's z axis and the vertical."""
+    n = ep.n_captors
+    tilt = np.arccos(np.clip(np.cos(ep.roll[:, :n]) * np.cos(ep.pitch[:, :n]), -1.0, 1.0))
+    return float(np.degrees(tilt[present].max())) if present.any() else 0.0
 
 
 def resolved_config(ep: Episode, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -184,11 +192,13 @@ def trajectory_table(ep: Episode) -> pa.Table:
         "vy": ep.velocity[..., 1].ravel(),
         "vz": ep.velocity[..., 2].ravel(),
         "yaw": ep.yaw.ravel(),
+        "roll": ep.roll.ravel(),
+        "pitch": ep.pitch.ravel(),
         "state": state.ravel(),
         "state_name": np.array([s.name for s in Behaviour] + ["TARGET"])[state.ravel()],
         "failed": failed.ravel(),
     }
-    for name, values in ep.extras.items():
+    for name, values in {**ep.own_state, **ep.extras}.items():
         full = np.full((ticks, b), np.nan)
         full[:, :n] = values
         columns[name] = full.ravel()

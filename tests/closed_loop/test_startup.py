@@ -13,9 +13,10 @@ from vgswarm.experiments.trial import TrialConfig, trial_key
 runner = CliRunner()
 
 
-def test_trial_keys_do_not_depend_on_an_implementation():
-    # the key of the default trial: the same as before the kernels were chosen per run
-    assert trial_key(TrialConfig(), 0) == "ef83d8f00e4c740a"
+def test_trial_keys_are_pinned():
+    # The key of the default trial. It changes only with the scenario schema (the realism
+    # parts, for example): sweeps written before such a change then start afresh.
+    assert trial_key(TrialConfig(), 0) == "a05f9e0e3babd642"
 
 
 def test_a_trial_config_naming_kernels_is_refused():

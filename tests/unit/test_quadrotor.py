@@ -19,11 +19,13 @@ class Flight:
     def __init__(self, vehicle: VehicleSpec, yaw: float = 0.0):
         self.af, self.quad = airframe_arrays([(vehicle, 1)])
         self.attitude = resting_attitude(np.array([yaw]), self.af, self.quad)
-        self.bodies = Bodies(np.array([[0.0, 0.0, 10.0]]), np.zeros((1, 3)), np.array([yaw]),
-                             np.zeros(1))  # fmt: skip
+        self.bodies = Bodies(
+            np.array([[0.0, 0.0, 10.0]]), np.zeros((1, 3)), np.array([yaw]), np.zeros(1)
+        )
         self.limits = VehicleParams(*(np.ones(1) for _ in VehicleParams._fields))
-        self.contacts = Contacts(np.full(1, 0.2), np.ones(1, bool), np.zeros((0, 4)),
-                                 np.zeros((1, 0), bool), 1)  # fmt: skip
+        self.contacts = Contacts(
+            np.full(1, 0.2), np.ones(1, bool), np.zeros((0, 4)), np.zeros((1, 0), bool), 1
+        )
 
     def fly(self, seconds, velocity=(0.0, 0.0, 0.0), yaw_rate=0.0, wind=(0.0, 0.0, 0.0)):
         """Fly ``seconds`` with a world-frame set-point; the speed, tilt (deg) and yaw rate
@@ -31,11 +33,23 @@ class Flight:
         steps = round(seconds / DT)
         speed, tilt, turn = np.empty(steps), np.empty(steps), np.empty(steps)
         for k in range(steps):
-            commands = Commands(np.array([[velocity]], float), np.full((1, 1), yaw_rate),
-                                np.zeros(1, bool), np.array([[wind]], float))  # fmt: skip
-            advance(self.bodies, self.attitude, commands,
-                    Dynamics(self.limits, self.af, self.quad, inner_steps(DT)), DT,
-                    self.contacts, np.zeros(0, np.int64), False, np.zeros((4, 4), np.int64))  # fmt: skip
+            commands = Commands(
+                np.array([[velocity]], float),
+                np.full((1, 1), yaw_rate),
+                np.zeros(1, bool),
+                np.array([[wind]], float),
+            )
+            advance(
+                self.bodies,
+                self.attitude,
+                commands,
+                Dynamics(self.limits, self.af, self.quad, inner_steps(DT)),
+                DT,
+                self.contacts,
+                np.zeros(0, np.int64),
+                False,
+                np.zeros((4, 4), np.int64),
+            )
             speed[k] = self.bodies.velocity[0, 0]
             angles = roll_pitch_all(self.attitude.quaternion, np.empty((1, 2)))
             tilt[k] = np.degrees(np.hypot(*angles[0]))
@@ -71,8 +85,9 @@ def test_every_preset_follows_a_velocity_step_like_its_lag(preset):
 
 
 def test_the_tilt_limit_holds_when_the_acceleration_limit_is_high():
-    vehicle = VehicleSpec(airframe="airsim_quad", tau_s=0.1, max_accel_mps2=30.0,
-                          max_speed_mps=15.0)  # fmt: skip
+    vehicle = VehicleSpec(
+        airframe="airsim_quad", tau_s=0.1, max_accel_mps2=30.0, max_speed_mps=15.0
+    )
     _, tilt, _ = Flight(vehicle).fly(2.0, velocity=(15.0, 0.0, 0.0))
     limit = PRESETS["airsim_quad"]["max_tilt_deg"]
     assert limit - 3.0 < tilt.max() < limit + 1.5
@@ -94,10 +109,19 @@ def test_the_integral_holds_station_against_steady_wind():
 
 def test_a_body_frame_command_turns_with_the_heading():
     flight = Flight(VehicleSpec(airframe="airsim_quad"), yaw=np.pi / 2)  # nose north
-    commands = Commands(np.array([[[0.0, 1.0, 0.0]]]), np.zeros((1, 1)), np.ones(1, bool),
-                        np.zeros((1, 1, 3)))  # body y is the nose  # fmt: skip
+    commands = Commands(
+        np.array([[[0.0, 1.0, 0.0]]]), np.zeros((1, 1)), np.ones(1, bool), np.zeros((1, 1, 3))
+    )  # body y is the nose
     for _ in range(300):
-        advance(flight.bodies, flight.attitude, commands,
-                Dynamics(flight.limits, flight.af, flight.quad, inner_steps(DT)), DT,
-                flight.contacts, np.zeros(0, np.int64), False, np.zeros((4, 4), np.int64))  # fmt: skip
+        advance(
+            flight.bodies,
+            flight.attitude,
+            commands,
+            Dynamics(flight.limits, flight.af, flight.quad, inner_steps(DT)),
+            DT,
+            flight.contacts,
+            np.zeros(0, np.int64),
+            False,
+            np.zeros((4, 4), np.int64),
+        )
     assert flight.bodies.velocity[0, 1] > 0.9 and abs(flight.bodies.velocity[0, 0]) < 0.05

@@ -17,8 +17,9 @@ def test_profiles_set_the_same_parts():
     parts = {frozenset(p) for p in REALISM_PROFILES.values()} | {
         frozenset(REALISM_PROFILES["ideal"])
     }
-    assert len({frozenset(p) - {"captor.max_speed_mps", "captor.max_accel_mps2"}
-                for p in parts}) == 1  # fmt: skip
+    assert (
+        len({frozenset(p) - {"captor.max_speed_mps", "captor.max_accel_mps2"} for p in parts}) == 1
+    )
 
 
 def test_ideal_is_the_point_model_in_still_air():
@@ -37,8 +38,10 @@ def test_airsim_resolves_its_parts_and_keeps_the_targets_own_limits():
 
 
 def test_a_scenario_setting_wins_over_the_profile():
-    spec = validate_scenario({"name": "x", "realism": "field", "latency_s": 0.05,
-                              "captor": {"max_speed_mps": 2.5}}, "test")  # fmt: skip
+    spec = validate_scenario(
+        {"name": "x", "realism": "field", "latency_s": 0.05, "captor": {"max_speed_mps": 2.5}},
+        "test",
+    )
     assert spec.latency_s == 0.05 and spec.captor.max_speed_mps == 2.5
     assert spec.captor.airframe.name == "h350" and spec.wind.turbulence == "light"
 
@@ -60,15 +63,17 @@ def test_the_resolved_spec_round_trips():
 
 
 def test_airframe_errors_are_clear():
-    with pytest.raises(ScenarioError, match="unknown airframe preset 'nope'.*h350"):
+    with pytest.raises(ScenarioError, match=r"unknown airframe preset 'nope'.*h350"):
         apply_overrides(builtin_scenario("open"), {"captor.airframe": "nope"})
-    with pytest.raises(ScenarioError, match="'captor.airframe' is not set"):
+    with pytest.raises(ScenarioError, match=r"'captor\.airframe' is not set"):
         apply_overrides(builtin_scenario("open"), {"captor.airframe.mass_kg": 2.0})
-    with pytest.raises(ScenarioError, match="thrust-to-weight ratio of 0.4"):
-        apply_overrides(builtin_scenario("open"), {"captor.airframe": "h350",
-                                                   "captor.airframe.mass_kg": 9.0})  # fmt: skip
-    heavier = apply_overrides(builtin_scenario("open"), {"captor.airframe": "h350",
-                                                         "captor.airframe.mass_kg": 2.0})  # fmt: skip
+    with pytest.raises(ScenarioError, match=r"thrust-to-weight ratio of 0\.4"):
+        apply_overrides(
+            builtin_scenario("open"), {"captor.airframe": "h350", "captor.airframe.mass_kg": 9.0}
+        )
+    heavier = apply_overrides(
+        builtin_scenario("open"), {"captor.airframe": "h350", "captor.airframe.mass_kg": 2.0}
+    )
     assert heavier.captor.airframe.mass_kg == 2.0
 
 
@@ -91,8 +96,10 @@ def test_dryden_filters_are_low_pass():
 
 
 def test_steady_wind_and_a_gust():
-    spec = WindSpec(steady_mps=(2.0, 0.0, 0.0),
-                    gusts=({"start_s": 1.0, "duration_s": 2.0, "velocity_mps": (0, 3.0, 0)},))  # fmt: skip
+    spec = WindSpec(
+        steady_mps=(2.0, 0.0, 0.0),
+        gusts=({"start_s": 1.0, "duration_s": 2.0, "velocity_mps": (0, 3.0, 0)},),
+    )
     field = WindField(spec, 2, 0.01, 2.0, np.random.default_rng(0))
     air = field.next(400)
     assert np.all(air[:, :, 0] == 2.0)

@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
 
-from vgswarm.compiled.vehicles import Bodies, Contacts, advance
+from vgswarm.compiled.vehicles import Bodies, Commands, Contacts, Dynamics, advance
+from vgswarm.config import VehicleSpec
 from vgswarm.geometry import body_to_world, world_to_body
-from vgswarm.sim.vehicles import VehicleParams, VehicleState
+from vgswarm.sim.vehicles import VehicleParams, VehicleState, airframe_arrays, resting_attitude
 
 
 def step_vehicles(state, setpoint, yaw_setpoint, params, dt, body_frame=None):
@@ -11,12 +12,28 @@ def step_vehicles(state, setpoint, yaw_setpoint, params, dt, body_frame=None):
     ``body_frame``."""
     b = state.position.shape[0]
     frame = np.zeros(b, dtype=bool) if body_frame is None else np.asarray(body_frame, bool)
-    no_contacts = Contacts(np.zeros(b), np.zeros(b, bool), np.zeros((0, 4)),
-                           np.zeros((b, 0), bool), b)  # fmt: skip
-    advance(Bodies(state.position, state.velocity, state.yaw, state.yaw_rate),
-            np.asarray(setpoint, float).reshape(1, b, 3), np.asarray(yaw_setpoint, float)[None],
-            frame, params, dt, no_contacts, np.zeros(0, np.int64), False,
-            np.zeros((1, 4), np.int64))  # fmt: skip
+    no_contacts = Contacts(
+        np.zeros(b), np.zeros(b, bool), np.zeros((0, 4)), np.zeros((b, 0), bool), b
+    )
+    commands = Commands(
+        np.asarray(setpoint, float).reshape(1, b, 3),
+        np.asarray(yaw_setpoint, float)[None],
+        frame,
+        np.zeros((1, b, 3)),
+    )
+    airframe, _ = airframe_arrays([(VehicleSpec(), b)])
+    attitude = resting_attitude(state.yaw, airframe, np.zeros(b, bool))
+    advance(
+        Bodies(state.position, state.velocity, state.yaw, state.yaw_rate),
+        attitude,
+        commands,
+        Dynamics(params, airframe, np.zeros(b, bool), 1),
+        dt,
+        no_contacts,
+        np.zeros(0, np.int64),
+        False,
+        np.zeros((1, 4), np.int64),
+    )
 
 
 def _params(n=1, tau=0.2, accel=100.0, speed=10.0):

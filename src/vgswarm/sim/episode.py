@@ -13,6 +13,7 @@ from vgswarm.sim.collisions import CollisionEvent
 from vgswarm.sim.vehicles import VehicleParams
 from vgswarm.sim.world import WorldView
 
+OWN_STATE_COLUMNS = ("odom_vx", "odom_vy", "odom_vz", "gyro_yaw_rate", "baro_z")
 LAND_SPEED_MPS = 1.0
 """Descent speed of a captor that fails in ``land`` mode."""
 
@@ -58,6 +59,10 @@ class Episode:
     collisions: list[CollisionEvent]
     collision_counts: dict[str, int]
     extras: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (T, n)
+    own_state: dict[str, np.ndarray] = field(default_factory=dict)
+    """What each captor's own sensors said about it at each tick, name -> (T, n): ``odom_vx``,
+    ``odom_vy``, ``odom_vz`` (body frame: x right, y nose, z up), ``gyro_yaw_rate`` (rad/s),
+    ``baro_z`` (m)."""
     wall_s: float = 0.0
 
     @property

@@ -45,7 +45,11 @@ class OwnStateSensors:
             return velocity_body, yaw_rate, altitude
         s, rng, n = self.spec, self.rng, len(yaw_rate)
         self.velocity_bias += rng.normal(0.0, s.velocity_bias_walk_mps * math.sqrt(dt), (n, 3))
-        velocity = velocity_body + self.velocity_bias + rng.normal(0.0, s.velocity_noise_mps, (n, 3))
-        turn = yaw_rate + self.yaw_rate_bias + rng.normal(0.0, math.radians(s.yaw_rate_noise_dps), n)
+        velocity = (
+            velocity_body + self.velocity_bias + rng.normal(0.0, s.velocity_noise_mps, (n, 3))
+        )
+        turn = (
+            yaw_rate + self.yaw_rate_bias + rng.normal(0.0, math.radians(s.yaw_rate_noise_dps), n)
+        )
         height = altitude + self.altitude_bias + rng.normal(0.0, s.altitude_noise_m, n)
         return velocity, turn, height

@@ -37,10 +37,17 @@ from vgswarm.config import ScenarioSpec
 from vgswarm.geometry import world_to_body
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
-from vgswarm.sim.episode import LAND_SPEED_MPS, Episode, Sensor, mission_for, vehicle_params
+from vgswarm.sim.episode import (
+    LAND_SPEED_MPS,
+    OWN_STATE_COLUMNS,
+    Episode,
+    Sensor,
+    mission_for,
+    vehicle_params,
+)
+from vgswarm.sim.own_state import OwnStateSensors
 from vgswarm.sim.scenarios import build_layout
 from vgswarm.sim.targets import TargetBehaviour
-from vgswarm.sim.own_state import OwnStateSensors
 from vgswarm.sim.vehicles import (
     VehicleParams,
     VehicleState,
@@ -132,6 +139,7 @@ class SwarmStepper:
         self._rec_vel = np.empty((T, b, 3))
         self._rec_yaw = np.empty((T, b))
         self._rec_tilt = np.empty((T, b, 2))
+        self._rec_own = np.full((T, n, len(OWN_STATE_COLUMNS)), np.nan)
         self._rec_state = np.empty((T, n), dtype=np.int8)
         self._rec_failed = np.empty((T, n), dtype=bool)
         self._rec_extras: dict[str, np.ndarray] = {}
@@ -186,6 +194,7 @@ class SwarmStepper:
                 world_to_body(s.velocity[:n], s.yaw[:n]), s.yaw_rate[:n], s.position[:n, 2], dt
             )
             self._perception = self.sensor.sense(self.world(), velocity, yaw_rate, dt, altitude)
+            self._rec_own[self.tick] = np.column_stack([velocity, yaw_rate, altitude])
         return self._perception
 
     # ------------------------------------------------------------------ stepping
@@ -312,6 +321,9 @@ class SwarmStepper:
         pos, vel = self._rec_pos[: k + 1].copy(), self._rec_vel[: k + 1].copy()
         yaw, tilt = self._rec_yaw[: k + 1].copy(), self._rec_tilt[: k + 1].copy()
         tilt[k] = self._roll_pitch()
+        own = self._rec_own[: k + 1].copy()
+        if k > 0:
+            own[k] = own[k - 1]
         state, failed = self._rec_state[: k + 1].copy(), self._rec_failed[: k + 1].copy()
         pos[k], vel[k], yaw[k] = s.position, s.velocity, s.yaw
         state[k], failed[k] = self._states, self.failed
@@ -339,6 +351,7 @@ class SwarmStepper:
             collisions=list(self.monitor.events),
             collision_counts=self.monitor.counts(),
             extras=extras,
+            own_state={name: own[:, :, c] for c, name in enumerate(OWN_STATE_COLUMNS)},
             wall_s=time.perf_counter() - self._wall0,
         )
 

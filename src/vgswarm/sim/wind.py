@@ -81,7 +81,9 @@ class WindField:
         self._axes = np.array([[east[0], -east[1], 0.0], [east[1], east[0], 0.0], [0.0, 0.0, 1.0]])
         self._filters = []
         if spec.turbulence != "none":
-            for num, den in dryden_filters(spec.turbulence, altitude_m, spec.turbulence_airspeed_mps):
+            for num, den in dryden_filters(
+                spec.turbulence, altitude_m, spec.turbulence_airspeed_mps
+            ):
                 b, a, _ = signal.cont2discrete((num, den), self.dt, method="bilinear")
                 b, a = np.ravel(b), np.ravel(a)
                 self._filters.append((b, a, np.zeros((max(len(a), len(b)) - 1, self.n_bodies))))
