@@ -50,6 +50,9 @@ from vgswarm.interface import Behaviour, Command, Mission, Perception
 
 # Below this many rows per thread, handing rows to another thread costs more than it saves.
 _MIN_ROWS_PER_THREAD = 8
+BRAKE_SHARE = 0.75
+"""Braking plans on at most this share of the vehicle's acceleration limit (the rest is
+margin for the velocity loop's lag and for disturbances)."""
 
 
 @dataclass(frozen=True)
@@ -165,7 +168,9 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         leg_s=mp.search_leg_s,
         max_turn=mp.search_max_turn_rad,
         speed_gain=mp.speed_gain,
-        brake2=2.0 * mp.brake_decel,
+        # braking no harder than the vehicle can, with room for its response
+        brake2=2.0 * min(mp.brake_decel, BRAKE_SHARE * mission.max_accel),
+        lead_s=mission.response_s,
         brake_margin=mp.brake_margin_m,
         half_gain=0.5 * mp.speed_gain,
         min_speed=mission.min_speed,

@@ -9,6 +9,7 @@ There is no channel between drones: no radio, no shared map, no global positions
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Protocol
@@ -93,6 +94,11 @@ class Mission:
     safe_distance: float
     altitude: float
     sensing_range: float
+    response_s: float = 0.0
+    """How long after sensing a command is mostly in effect: the sensing-to-actuation
+    latency plus the vehicle's velocity response time (0: at once)."""
+    max_accel: float = math.inf
+    """The vehicle's acceleration limit (m/s^2), which braking must respect."""
 
 
 class Controller(Protocol):

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from vgswarm.agent import VgrnParams
+from vgswarm.agent import BRAKE_SHARE, VgrnParams
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING, FsmParams
 from vgswarm.compiled.controller import MIN_PILLAR_RADIUS_M
 from vgswarm.grn.field import prepare_sources, source_sum, sum_prepared
@@ -91,16 +91,19 @@ def eq10_velocity(theta, step, dh, k) -> np.ndarray:
     return np.column_stack([k * step * np.sin(theta), k * step * np.cos(theta), k * dh])
 
 
-def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m, gain):
+def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m, gain,
+                  lead_s=0.0):  # fmt: skip
     """Remove the horizontal velocity towards every intruder (a neighbour closer than
     ``neighbour_radius_m``, a pillar whose surface is closer than ``obstacle_margin_m``;
-    neighbours first), then push away by ``gain`` times each one's depth inside."""
+    neighbours first), then push away by ``gain`` times each one's depth inside. Both are
+    taken where they will be relative to the drone after ``lead_s`` of its own motion."""
+    lead = p.own_velocity[:, None, :2] * lead_s
+    lead = np.where(np.isfinite(lead), lead, 0.0)
+    neighbours, obstacles = p.neighbours[..., :2] - lead, p.obstacles[..., :2] - lead
     intruders = [
-        (p.neighbours[..., :2], np.where(
-            p.neighbour_mask, neighbour_radius_m - norm(p.neighbours[..., :2]), -1.0)),
-        (p.obstacles[..., :2], np.where(
-            p.obstacle_mask, obstacle_margin_m + p.obstacle_radius - norm(p.obstacles[..., :2]),
-            -1.0)),
+        (neighbours, np.where(p.neighbour_mask, neighbour_radius_m - norm(neighbours), -1.0)),
+        (obstacles, np.where(
+            p.obstacle_mask, obstacle_margin_m + p.obstacle_radius - norm(obstacles), -1.0)),
     ]  # fmt: skip
     out = velocity.copy()
     for rel, depth in intruders:
@@ -322,7 +325,13 @@ class ReferenceController:
         fp, mp, m = self.params.field, self.params.motion, self.mission
         state, offset = self.state, up["offset"]
         distance = np.abs(offset)
-        braking = np.sqrt(2.0 * mp.brake_decel * np.maximum(distance - mp.brake_margin_m, 0.0))
+        decel = min(mp.brake_decel, BRAKE_SHARE * m.max_accel)
+        room = np.maximum(distance - mp.brake_margin_m, 0.0)
+        if m.response_s > 0:  # stop in the room left after the response time
+            t = m.response_s
+            braking = decel * (np.sqrt(t * t + 2.0 * room / decel) - t)
+        else:
+            braking = np.sqrt(2.0 * decel * room)
         step = np.minimum(
             mp.speed_gain * distance, np.maximum(braking, 0.5 * mp.speed_gain * distance)
         )
@@ -349,7 +358,12 @@ class ReferenceController:
         slide = np.clip(-mp.keep_gain * along, -mp.keep_max_speed, mp.keep_max_speed)
         velocity[:, :2] += np.where(near, slide * closeness, 0.0)[:, None] * tangent
         velocity[:, :2] = safety_filter(
-            velocity[:, :2], p, mp.safety_radius_m, mp.obstacle_safety_m, mp.safety_gain
+            velocity[:, :2],
+            p,
+            mp.safety_radius_m,
+            mp.obstacle_safety_m,
+            mp.safety_gain,
+            m.response_s,
         )
         speed = norm(velocity, axis=1)
         return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]

@@ -108,6 +108,7 @@ class Settings(NamedTuple):
     safety_radius: float
     ob_safety: float
     safety_gain: float
+    lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
 
 
 class PatternSearch(NamedTuple):
@@ -206,6 +207,7 @@ class Work(NamedTuple):
     miss: np.ndarray  # rows whose C_P is searched again
     row_start: np.ndarray
     forbid: np.ndarray  # samples too close to a neighbour (0) or a pillar (1)
+    lead: np.ndarray  # (n, 2) own displacement over lead_s, by odometry
 
 
 class Widths(NamedTuple):
@@ -239,7 +241,7 @@ def work_buffers(n: int, kt: int, kn: int, ko: int, geo: Samples, threads: int):
         orad=np.ones((n, ko)), om=b(n, ko), w_pat=f((n, ko)), w_haz=f((n, ko)),
         in_pattern=b(n, ko), pob=f((n, ko, 3)), prad=np.ones((n, ko)), pm=b(n, ko),
         use_po=b(n, ko), use_ho=b(n, ko), tracking=b(n), seen=b(n), miss=b(n),
-        row_start=np.zeros(n, np.int64), forbid=b(n, 2, n_samples),
+        row_start=np.zeros(n, np.int64), forbid=b(n, 2, n_samples), lead=f((n, 2)),
     )  # fmt: skip
     size = max(points * (k1 + kn + ko), ROWS_BUFFER_ENTRIES)
     return work, [np.empty(size) for _ in range(threads)]
@@ -335,6 +337,9 @@ def sanitise(raw, s, w):
     big_k = max(width_t, 1)
     tg, tm, nb, nm, ob, om, orad = w.tg, w.tm, w.nb, w.nm, w.ob, w.om, w.orad
     for i in range(n):
+        for x in range(2):
+            ahead = raw.own_velocity[i, x] * s.lead_s
+            w.lead[i, x] = ahead if math.isfinite(ahead) else 0.0
         for j in range(big_k + 1):
             tm[i, j] = False
             _fill3(tg, i, j, 0.0)
@@ -869,7 +874,12 @@ def step_size(state, offset, along, s) -> float:
     it, braking for the distance left after the response lag (the P-law at half gain close
     to it); keeping, from the spreading pressure along the contour; searching, fixed."""
     distance = abs(offset)
-    braking = math.sqrt(s.brake2 * fmax(distance - s.brake_margin, 0.0))
+    room = fmax(distance - s.brake_margin, 0.0)
+    if s.lead_s > 0.0:  # the speed that stops in the room left after the response time
+        a, t = 0.5 * s.brake2, s.lead_s
+        braking = a * (math.sqrt(t * t + 2.0 * room / a) - t)
+    else:
+        braking = math.sqrt(s.brake2 * room)
     step = fmin(s.speed_gain * distance, fmax(braking, s.half_gain * distance))
     step = fclip(step, s.min_speed, s.max_speed)
     keep_step = fclip(s.keep_gain * abs(along), 0.0, s.keep_max)
@@ -944,20 +954,26 @@ def _push_away(vx, vy, pos, depth, use, gain):
 @step
 def safety_filter(i, w, wd, s, vx, vy):
     """Never towards a neighbour closer than ``safety_radius`` nor a pillar whose surface is
-    closer than ``ob_safety`` (neighbours first): covers the terms added after sampling."""
+    closer than ``ob_safety`` (neighbours first): covers the terms added after sampling.
+    Both are where they will be, relative to the drone, when the command takes effect (the
+    drone's own motion over ``lead_s``, by odometry, taken away)."""
     depth = np.empty(max(wd.n, wd.o))
+    ahead = np.empty((max(wd.n, wd.o), 2))
+    lx, ly = w.lead[i, 0], w.lead[i, 1]
     for j in range(wd.n):
         depth[j] = -1.0
+        ahead[j, 0], ahead[j, 1] = w.nb[i, j, 0] - lx, w.nb[i, j, 1] - ly
         if w.nm[i, j]:
-            nx, ny = w.nb[i, j, 0], w.nb[i, j, 1]
+            nx, ny = ahead[j, 0], ahead[j, 1]
             depth[j] = s.safety_radius - math.sqrt(nx * nx + ny * ny)
-    vx, vy = _push_away(vx, vy, w.nb[i], depth, w.nm[i, : wd.n], s.safety_gain)
+    vx, vy = _push_away(vx, vy, ahead, depth, w.nm[i, : wd.n], s.safety_gain)
     for j in range(wd.o):
         depth[j] = -1.0
+        ahead[j, 0], ahead[j, 1] = w.ob[i, j, 0] - lx, w.ob[i, j, 1] - ly
         if w.om[i, j]:
-            ox, oy = w.ob[i, j, 0], w.ob[i, j, 1]
+            ox, oy = ahead[j, 0], ahead[j, 1]
             depth[j] = (s.ob_safety + w.orad[i, j]) - math.sqrt(ox * ox + oy * oy)
-    return _push_away(vx, vy, w.ob[i], depth, w.om[i, : wd.o], s.safety_gain)
+    return _push_away(vx, vy, ahead, depth, w.om[i, : wd.o], s.safety_gain)
 
 
 @step

@@ -79,6 +79,8 @@ def mission_for(spec: ScenarioSpec) -> Mission:
         safe_distance=spec.safe_distance_m,
         altitude=spec.altitude_m,
         sensing_range=spec.sensing_range_m,
+        response_s=spec.latency_s + spec.captor.tau_s,
+        max_accel=spec.captor.max_accel_mps2,
     )
 
 
