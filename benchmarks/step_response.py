@@ -13,42 +13,22 @@ import argparse
 
 import numpy as np
 
-from vgswarm.compiled.quadrotor import roll_pitch_all
-from vgswarm.compiled.vehicles import Bodies, Commands, Contacts, Dynamics, advance
 from vgswarm.config import VehicleSpec
 from vgswarm.sim.airframes import PRESETS
-from vgswarm.sim.vehicles import VehicleParams, airframe_arrays, inner_steps, resting_attitude
+from vgswarm.sim.vehicles import SoloFlight
 
 DT = 0.005
 
 
 def step_response(vehicle: VehicleSpec, step: float, seconds: float = 12.0) -> dict[str, float]:
     """Fly a forward velocity step of ``step`` m/s from hover; its response figures."""
-    af, quad = airframe_arrays([(vehicle, 1)])
-    attitude = resting_attitude(np.zeros(1), af, quad)
-    bodies = Bodies(np.array([[0.0, 0.0, 20.0]]), np.zeros((1, 3)), np.zeros(1), np.zeros(1))
-    limits = VehicleParams(*(np.ones(1) for _ in VehicleParams._fields))
-    contacts = Contacts(np.ones(1), np.ones(1, bool), np.zeros((0, 4)), np.zeros((1, 0), bool), 1)
+    flight = SoloFlight(vehicle, DT, altitude_m=20.0)
     steps = round(seconds / DT)
-    commands = Commands(
-        np.array([[[step, 0.0, 0.0]]]), np.zeros((1, 1)), np.zeros(1, bool), np.zeros((1, 1, 3))
-    )
-    dynamics = Dynamics(limits, af, quad, inner_steps(DT))
     speed, tilt = np.empty(steps), np.empty(steps)
     for k in range(steps):
-        advance(
-            bodies,
-            attitude,
-            commands,
-            dynamics,
-            DT,
-            contacts,
-            np.zeros(0, np.int64),
-            False,
-            np.zeros((4, 4), np.int64),
-        )
-        speed[k] = bodies.velocity[0, 0]
-        roll, pitch = roll_pitch_all(attitude.quaternion, np.empty((1, 2)))[0]
+        flight.step((step, 0.0, 0.0))
+        speed[k] = flight.bodies.velocity[0, 0]
+        roll, pitch = flight.roll_pitch()
         tilt[k] = np.degrees(np.arccos(np.cos(roll) * np.cos(pitch)))
     t = np.arange(1, steps + 1) * DT
     outside = np.abs(speed - step) > 0.05 * step

@@ -4,28 +4,18 @@
 import numpy as np
 import pytest
 
-from vgswarm.compiled.quadrotor import roll_pitch_all
-from vgswarm.compiled.vehicles import Bodies, Commands, Contacts, Dynamics, advance
 from vgswarm.config import VehicleSpec
 from vgswarm.sim.airframes import PRESETS
-from vgswarm.sim.vehicles import VehicleParams, airframe_arrays, inner_steps, resting_attitude
+from vgswarm.sim.vehicles import SoloFlight
 
 DT = 0.01
 
 
-class Flight:
-    """One quadrotor at 10 m, level, heading east, flown step by step."""
+class Flight(SoloFlight):
+    """One quadrotor at 10 m, level, heading east."""
 
     def __init__(self, vehicle: VehicleSpec, yaw: float = 0.0):
-        self.af, self.quad = airframe_arrays([(vehicle, 1)])
-        self.attitude = resting_attitude(np.array([yaw]), self.af, self.quad)
-        self.bodies = Bodies(
-            np.array([[0.0, 0.0, 10.0]]), np.zeros((1, 3)), np.array([yaw]), np.zeros(1)
-        )
-        self.limits = VehicleParams(*(np.ones(1) for _ in VehicleParams._fields))
-        self.contacts = Contacts(
-            np.full(1, 0.2), np.ones(1, bool), np.zeros((0, 4)), np.zeros((1, 0), bool), 1
-        )
+        super().__init__(vehicle, DT, altitude_m=10.0, yaw=yaw)
 
     def fly(self, seconds, velocity=(0.0, 0.0, 0.0), yaw_rate=0.0, wind=(0.0, 0.0, 0.0)):
         """Fly ``seconds`` with a world-frame set-point; the speed, tilt (deg) and yaw rate
@@ -33,26 +23,9 @@ class Flight:
         steps = round(seconds / DT)
         speed, tilt, turn = np.empty(steps), np.empty(steps), np.empty(steps)
         for k in range(steps):
-            commands = Commands(
-                np.array([[velocity]], float),
-                np.full((1, 1), yaw_rate),
-                np.zeros(1, bool),
-                np.array([[wind]], float),
-            )
-            advance(
-                self.bodies,
-                self.attitude,
-                commands,
-                Dynamics(self.limits, self.af, self.quad, inner_steps(DT)),
-                DT,
-                self.contacts,
-                np.zeros(0, np.int64),
-                False,
-                np.zeros((4, 4), np.int64),
-            )
+            self.step(velocity, yaw_rate, wind)
             speed[k] = self.bodies.velocity[0, 0]
-            angles = roll_pitch_all(self.attitude.quaternion, np.empty((1, 2)))
-            tilt[k] = np.degrees(np.hypot(*angles[0]))
+            tilt[k] = np.degrees(np.hypot(*self.roll_pitch()))
             turn[k] = self.bodies.yaw_rate[0]
         return speed, tilt, turn
 
@@ -103,25 +76,11 @@ def test_the_integral_holds_station_against_steady_wind():
     flight.fly(40.0, wind=(4.0, 0.0, 0.0))
     assert np.linalg.norm(flight.bodies.velocity[0]) < 0.05
     # air moving east, nose east: it leans back, thrust against the air, to hold still
-    angles = roll_pitch_all(flight.attitude.quaternion, np.empty((1, 2)))
-    assert np.degrees(angles[0, 1]) > 0.5
+    assert np.degrees(flight.roll_pitch()[1]) > 0.5
 
 
 def test_a_body_frame_command_turns_with_the_heading():
     flight = Flight(VehicleSpec(airframe="airsim_quad"), yaw=np.pi / 2)  # nose north
-    commands = Commands(
-        np.array([[[0.0, 1.0, 0.0]]]), np.zeros((1, 1)), np.ones(1, bool), np.zeros((1, 1, 3))
-    )  # body y is the nose
     for _ in range(300):
-        advance(
-            flight.bodies,
-            flight.attitude,
-            commands,
-            Dynamics(flight.limits, flight.af, flight.quad, inner_steps(DT)),
-            DT,
-            flight.contacts,
-            np.zeros(0, np.int64),
-            False,
-            np.zeros((4, 4), np.int64),
-        )
+        flight.step((0.0, 1.0, 0.0), body_frame=True)  # body y is the nose
     assert flight.bodies.velocity[0, 1] > 0.9 and abs(flight.bodies.velocity[0, 0]) < 0.05

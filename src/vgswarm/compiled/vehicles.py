@@ -341,8 +341,10 @@ def advance(bodies, attitude, commands, dynamics, dt, contacts, touching, check,
             else:
                 track_setpoint(bodies, i, sx, sy, sz, dynamics.limits, dt)
                 track_yaw(bodies, i, cmd.yaw_rate[sub, i], dynamics.limits, dt)
-                level_quaternion(bodies.yaw[i], attitude.quaternion[i])
         if check:
             touching, events, count = record_contacts(contacts, touching, bodies.position, sub,
                                                       events, count)  # fmt: skip
+    for i in range(bodies.position.shape[0]):
+        if not dynamics.quadrotor[i]:  # points stay level; nothing above reads their attitude
+            level_quaternion(bodies.yaw[i], attitude.quaternion[i])
     return touching, events, count

@@ -7,10 +7,9 @@ from typing import Protocol
 
 import numpy as np
 
-from vgswarm.config import ScenarioSpec, VehicleSpec
+from vgswarm.config import ScenarioSpec
 from vgswarm.interface import Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent
-from vgswarm.sim.vehicles import VehicleParams
 from vgswarm.sim.world import WorldView
 
 OWN_STATE_COLUMNS = ("odom_vx", "odom_vy", "odom_vz", "gyro_yaw_rate", "baro_z")
@@ -81,16 +80,4 @@ def mission_for(spec: ScenarioSpec) -> Mission:
         sensing_range=spec.sensing_range_m,
         response_s=spec.latency_s + spec.captor.tau_s,
         max_accel=spec.captor.max_accel_mps2,
-    )
-
-
-def vehicle_params(vehicle: VehicleSpec, count: int) -> VehicleParams:
-    """Limits of ``count`` bodies of one vehicle kind, as arrays."""
-    full = np.full
-    return VehicleParams(
-        tau=full(count, vehicle.tau_s),
-        max_accel=full(count, vehicle.max_accel_mps2),
-        max_speed=full(count, vehicle.max_speed_mps),
-        yaw_tau=full(count, vehicle.yaw_tau_s),
-        max_yaw_rate=full(count, vehicle.max_yaw_rate_rps),
     )

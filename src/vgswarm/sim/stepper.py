@@ -43,7 +43,6 @@ from vgswarm.sim.episode import (
     Episode,
     Sensor,
     mission_for,
-    vehicle_params,
 )
 from vgswarm.sim.own_state import OwnStateSensors
 from vgswarm.sim.scenarios import build_layout
@@ -54,6 +53,7 @@ from vgswarm.sim.vehicles import (
     airframe_arrays,
     inner_steps,
     resting_attitude,
+    vehicle_params,
 )
 from vgswarm.sim.wind import WindField
 from vgswarm.sim.world import BodyKind, WorldView

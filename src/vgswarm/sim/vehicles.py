@@ -18,7 +18,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vgswarm.compiled.quadrotor import Airframe, Attitude, hover, level_quaternion
+from vgswarm.compiled.quadrotor import Airframe, Attitude, hover, level_quaternion, roll_pitch_all
+from vgswarm.compiled.vehicles import Bodies, Commands, Contacts, Dynamics, advance
 from vgswarm.config import AirframeSpec, VehicleSpec
 
 # Autopilot and rigid body run at this rate at least (the motors' and rate loop's time
@@ -53,6 +54,18 @@ class VehicleState:
         return VehicleState(
             self.position.copy(), self.velocity.copy(), self.yaw.copy(), self.yaw_rate.copy()
         )
+
+
+def vehicle_params(vehicle: VehicleSpec, count: int) -> VehicleParams:
+    """Limits of ``count`` bodies of one vehicle kind, as arrays."""
+    full = np.full
+    return VehicleParams(
+        tau=full(count, vehicle.tau_s),
+        max_accel=full(count, vehicle.max_accel_mps2),
+        max_speed=full(count, vehicle.max_speed_mps),
+        yaw_tau=full(count, vehicle.yaw_tau_s),
+        max_yaw_rate=full(count, vehicle.max_yaw_rate_rps),
+    )
 
 
 def airframe_arrays(vehicles: list[tuple[VehicleSpec, int]]) -> tuple[Airframe, np.ndarray]:
@@ -112,3 +125,34 @@ _PLACEHOLDER = AirframeSpec(
     max_tilt_deg=30.0, attitude_gain=6.0, rate_gain=20.0, max_body_rate_rads=3.0,
     velocity_integral_gain=0.0,
 )  # fmt: skip
+
+
+class SoloFlight:
+    """One vehicle alone in still or moving air, flown one physics step of ``dt`` at a time
+    from ``altitude_m`` up, level at ``yaw``: step responses and checks of the vehicle models."""
+
+    def __init__(self, vehicle: VehicleSpec, dt: float, altitude_m: float = 10.0,
+                 yaw: float = 0.0) -> None:  # fmt: skip
+        airframe, quadrotor = airframe_arrays([(vehicle, 1)])
+        self.dt = float(dt)
+        self.bodies = Bodies(np.array([[0.0, 0.0, altitude_m]]), np.zeros((1, 3)),
+                             np.array([float(yaw)]), np.zeros(1))  # fmt: skip
+        self.attitude = resting_attitude(self.bodies.yaw, airframe, quadrotor)
+        self.dynamics = Dynamics(vehicle_params(vehicle, 1), airframe, quadrotor,
+                                 inner_steps(self.dt))  # fmt: skip
+        self._contacts = Contacts(np.full(1, vehicle.radius_m), np.ones(1, bool),
+                                  np.zeros((0, 4)), np.zeros((1, 0), bool), 1)  # fmt: skip
+
+    def step(self, velocity=(0.0, 0.0, 0.0), yaw_rate: float = 0.0, wind=(0.0, 0.0, 0.0),
+             body_frame: bool = False) -> None:  # fmt: skip
+        """One physics step towards the velocity set-point (world frame, or the body frame
+        with ``body_frame``: x right, y nose), the yaw-rate set-point, in ``wind`` (world)."""
+        commands = Commands(np.array([[velocity]], float), np.full((1, 1), float(yaw_rate)),
+                            np.full(1, body_frame), np.array([[wind]], float))  # fmt: skip
+        advance(self.bodies, self.attitude, commands, self.dynamics, self.dt, self._contacts,
+                np.zeros(0, np.int64), False, np.zeros((4, 4), np.int64))  # fmt: skip
+
+    def roll_pitch(self) -> tuple[float, float]:
+        """Roll (positive right side down) and pitch (positive nose up) now, rad."""
+        roll, pitch = roll_pitch_all(self.attitude.quaternion, np.empty((1, 2)))[0]
+        return float(roll), float(pitch)

@@ -74,11 +74,13 @@ class WindField:
         self.steps = 0
         self.still = spec.turbulence == "none" and not spec.gusts and not any(spec.steady_mps)
         self._steady = np.asarray(spec.steady_mps, dtype=float)
-        east = self._steady[:2] / max(float(np.hypot(*self._steady[:2])), 1e-12)
-        if not self._steady[:2].any():
-            east = np.array([1.0, 0.0])
+        along = np.array([1.0, 0.0])  # east in still air
+        if self._steady[:2].any():
+            along = self._steady[:2] / float(np.hypot(*self._steady[:2]))
         # columns: the u (along), v (across) and w (up) directions in the world
-        self._axes = np.array([[east[0], -east[1], 0.0], [east[1], east[0], 0.0], [0.0, 0.0, 1.0]])
+        self._axes = np.array(
+            [[along[0], -along[1], 0.0], [along[1], along[0], 0.0], [0.0, 0.0, 1.0]]
+        )
         self._filters = []
         if spec.turbulence != "none":
             for num, den in dryden_filters(
