@@ -52,9 +52,9 @@ class _TimedSensor:
     def reset(self, n_captors, rng) -> None:
         self.inner.reset(n_captors, rng)
 
-    def sense(self, world, own_velocity_body, yaw_rate, dt):
+    def sense(self, world, own_velocity_body, yaw_rate, dt, altitude=None, attitude=None):
         t0 = time.perf_counter()
-        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt)
+        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt, altitude, attitude)
         self.seconds += time.perf_counter() - t0
         seen = p.target_mask.sum(1) + p.neighbour_mask.sum(1) + p.obstacle_mask.sum(1)
         self.seen += float(seen.mean())

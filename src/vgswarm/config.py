@@ -161,8 +161,10 @@ class OwnStateSpec(StrictModel):
 
     Velocity from visual-inertial odometry: white noise each control tick and a bias that
     random-walks. Altitude from a barometer: white noise and a constant bias drawn per captor.
-    Heading from the gyro: a constant yaw-rate bias per captor, so the heading drifts. All
-    zero: the truth (the ideal model).
+    Heading from the gyro: a constant yaw-rate bias per captor, so the heading drifts. Roll
+    and pitch from the AHRS, which the cameras' detections are de-rotated with: a constant
+    bias per captor and axis (gravity's direction misjudged) and white noise. All zero: the
+    truth (the ideal model).
     """
 
     velocity_noise_mps: NonNegFloat = 0.0
@@ -172,6 +174,8 @@ class OwnStateSpec(StrictModel):
     altitude_bias_m: NonNegFloat = 0.0
     yaw_rate_noise_dps: NonNegFloat = 0.0
     yaw_rate_bias_dps: NonNegFloat = 0.0
+    attitude_noise_deg: NonNegFloat = 0.0
+    attitude_bias_deg: NonNegFloat = 0.0
 
 
 class Waypoint(StrictModel):

@@ -31,6 +31,21 @@ def world_to_body(vec_world: np.ndarray, yaw: np.ndarray | float) -> np.ndarray:
     return out
 
 
+def tilt_rotation(roll: np.ndarray | float, pitch: np.ndarray | float) -> np.ndarray:
+    """Level-from-body rotations ``(..., 3, 3)`` of a body frame tilted by ``roll`` (about the
+    nose, positive right side down) and ``pitch`` (about the right axis, positive nose up):
+    ``R @ v_body`` is ``v_body`` in the level frame of the same heading. Yaw, then pitch, then
+    roll, as the autopilot's Euler angles."""
+    roll, pitch = np.broadcast_arrays(np.asarray(roll, float), np.asarray(pitch, float))
+    cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    out = np.empty((*roll.shape, 3, 3))
+    # R = R_x(pitch) @ R_y(roll): body x right, y nose, z up.
+    out[..., 0, 0], out[..., 0, 1], out[..., 0, 2] = cr, 0.0, sr
+    out[..., 1, 0], out[..., 1, 1], out[..., 1, 2] = sp * sr, cp, -sp * cr
+    out[..., 2, 0], out[..., 2, 1], out[..., 2, 2] = -cp * sr, sp, cp * cr
+    return out
+
+
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

@@ -115,6 +115,13 @@ EPISODES = {
         builtin_scenario("faults"), {"duration_s": 3.0, "faults": EARLY_FAULTS}
     ),
     "captors_30": lambda: swarm_spec(30, 1.0),
+    # quadrotors: body-fixed cameras tilted by the flight
+    "open_airsim": lambda: apply_overrides(
+        builtin_scenario("open"), {"duration_s": 3.0, "realism": "airsim"}
+    ),
+    "parallel_lanes_airsim": lambda: apply_overrides(
+        builtin_scenario("parallel_lanes"), {"duration_s": 3.0, "realism": "airsim"}
+    ),
 }
 
 

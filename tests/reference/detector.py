@@ -9,6 +9,9 @@ area (coverage: the sum of the overlaps, in object order), or when it is narrowe
 ``min_box_px``. Then the noise: misses, jitter and view bias per kept box, false positives per
 camera, drawn in the order the compiled detector draws them.
 
+The cameras are fixed to the body: an observer whose scene has a ``tilt`` sees every object
+as its dense outline through its tilted cameras, clipped to the image.
+
 No culling and no fast paths: every body is projected in every camera it may appear in.
 """
 
@@ -82,7 +85,23 @@ def detector_scene(
         pillar_mask=np.ones((n, p), dtype=bool),
         pillar_gt=np.repeat(np.arange(p)[None, :], n, axis=0),
         altitude=po[:, 2].copy(),
+        tilt=_observer_tilt(world, obs),
     )
+
+
+def _observer_tilt(world: WorldView, obs: np.ndarray) -> np.ndarray | None:
+    """Level-from-body rotations of tilted observers (None when all fly level)."""
+    if world.tilt is None or not np.any(np.asarray(world.tilt)[obs] != 0.0):
+        return None
+    roll, pitch = np.asarray(world.tilt, dtype=float)[obs].T
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    zero = np.zeros_like(roll)
+    # pitch about the right axis, after roll about the nose: R_x(pitch) @ R_y(roll)
+    r_x = np.stack([np.stack([zero + 1, zero, zero], -1), np.stack([zero, cp, -sp], -1),
+                    np.stack([zero, sp, cp], -1)], -2)  # fmt: skip
+    r_y = np.stack([np.stack([cr, zero, sr], -1), np.stack([zero, zero + 1, zero], -1),
+                    np.stack([-sr, zero, cr], -1)], -2)  # fmt: skip
+    return r_x @ r_y
 
 
 class DetectorReference:
@@ -119,6 +138,7 @@ class DetectorReference:
         ])  # fmt: skip
         rays = model.unproject(border, clip=True)
         self._max_azimuth = float(np.nanmax(np.abs(np.arctan2(rays[:, 0], rays[:, 2]))))
+        self._max_off_axis = float(np.nanmax(np.arccos(np.clip(rays[:, 2], -1.0, 1.0))))
         # Top border as tan(elevation) against azimuth: clips vertical pillar lines to the
         # part in view, so that boxes bound what is visible, not what lies beyond the border.
         # Where the image corner has a ray (fisheye: equidistant), the corners reach further
@@ -214,6 +234,8 @@ class DetectorReference:
         """Noise-free geometry: unclipped and clipped edge boxes ``[u0, v0, u1, v1]`` ``(n,
         cams, M, 4)`` of all bodies then pillars, their class and ground truth ``(n, M)``,
         depth ``(n, M)`` and whether each is in each camera's view ``(n, cams, M)``."""
+        if scene.tilt is not None:
+            return self._tilted_boxes(scene)
         pts, outside, half, depth, basis = self._samples(scene)
         n, m = pts.shape[:2]
         nc = self.rig.n_cameras
@@ -294,6 +316,53 @@ class DetectorReference:
             "gt": np.asarray(gt),
             "exists": seen,
         }
+
+    def _tilted_boxes(self, scene: Scene) -> dict[str, np.ndarray]:
+        """:meth:`exact_boxes` of tilted observers: each object's outline (level frame)
+        through camera ``c`` of observer ``i`` as ``p @ tilt[i] @ body_to_cam[c].T``, its box
+        the outline's bounding box, trimmed to the part inside the image."""
+        _, outside, half, depth, (o, e1, e2) = self._samples(scene)
+        n, m = outside.shape
+        nb, nc = scene.rel_pos.shape[1], self.rig.n_cameras
+        cls, gt, exists = scene.cls, scene.gt, scene.mask
+        centre_x, centre_y = scene.rel_pos[..., 0], scene.rel_pos[..., 1]
+        if m > nb:
+            pil = scene.pillars
+            depth = np.concatenate([depth, np.hypot(pil[..., 0], pil[..., 1]) - pil[..., 2]], 1)
+            cls = np.concatenate([cls, np.full(pil.shape[:2], CLASS_OBSTACLE)], axis=1)
+            gt = np.concatenate([gt, scene.pillar_gt], axis=1)
+            exists = np.concatenate([exists, scene.pillar_mask], axis=1)
+            centre_x = np.concatenate([centre_x, pil[..., 0]], axis=1)
+            centre_y = np.concatenate([centre_y, pil[..., 1]], axis=1)
+        exists = exists & outside
+        # A camera turned by the tilt angle sees within the image's widest off-axis angle plus
+        # that angle of its level axis, so within as much azimuth of its mount.
+        tilt = np.asarray(scene.tilt, dtype=float)
+        angle = np.arccos(np.clip(0.5 * (np.trace(tilt, axis1=1, axis2=2) - 1.0), -1.0, 1.0))
+        off = np.arctan2(centre_x, centre_y)[:, None, :] - self._mount[None, :, None]
+        off = np.abs((off + np.pi) % (2 * np.pi) - np.pi)
+        limit = self._max_off_axis + angle[:, None, None]
+        cand = exists[:, None, :] & (off <= limit + half[:, None, :] + 0.02)
+        model = self.rig.model
+        w, h = float(model.width), float(model.height)
+        raw = np.zeros((n, nc, m, 4))
+        clipped = np.zeros((n, nc, m, 4))
+        seen = np.zeros((n, nc, m), dtype=bool)
+        for i, c, mo in zip(*np.nonzero(cand), strict=True):
+            if mo < nb:
+                pts = (o[i, mo] + self._dense_cos[:, None] * e1[i, mo]
+                       + self._dense_sin[:, None] * e2[i, mo])  # fmt: skip
+            else:
+                pts = _pillar_outline(scene.pillars[i, mo - nb][None])[0]
+            pix = model.project_extended(pts @ (tilt[i] @ self._cam_to_cam[c]))
+            box = np.concatenate([pix.min(axis=0), pix.max(axis=0)])
+            vis, inside = detector_visible_outline_box(pix, w, h, self._corner_ray)
+            moved_in = (vis > 0.0) & (vis < self._hi)
+            raw[i, c, mo] = np.where(moved_in, vis, box)
+            clipped[i, c, mo] = vis
+            seen[i, c, mo] = inside
+        return {"raw": raw, "clipped": clipped, "depth": depth, "cls": np.asarray(cls),
+                "gt": np.asarray(gt), "exists": seen}  # fmt: skip
 
     def _trim_cut(
         self, scene: Scene, basis: tuple[np.ndarray, ...], ii: np.ndarray, cc: np.ndarray,

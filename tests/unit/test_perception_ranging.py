@@ -1,5 +1,6 @@
 """Optical expansion, the power-law fit, coefficients files, the depth filter, positions."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -171,3 +172,38 @@ def test_ranger_positions_from_exact_boxes(position: str) -> None:
     np.testing.assert_allclose(meas.pos[obs], [[-2.0, -12.0, 0.0]] * obs.sum(), atol=0.25)
     np.testing.assert_allclose(meas.radius[obs], 0.5, atol=0.03)
     assert np.all(meas.reliable[drones])
+
+
+@pytest.mark.parametrize("position", ["camera", "paper"])
+def test_tilted_cameras_are_derotated_by_the_attitude_estimate(position: str) -> None:
+    """A captor rolled 20 deg and pitched -15 deg (braking hard) ranges what its body-fixed
+    cameras see as well as a level one once its AHRS's roll and pitch de-rotate the rays;
+    taken for level, the same boxes put the drones metres off and the pillar off its place."""
+    rig = CameraRig()
+    det = SyntheticDetector(rig, DetectorConfig(noise=DetectorNoise.none()))
+    ranger = Ranger(rig, RangingModel.default(), position=position)
+    bearings = np.deg2rad(np.arange(0, 360, 30))
+    bodies = [(6 * np.sin(b), 6 * np.cos(b), ALT, 0) for b in bearings[::2]]
+    bodies += [(9 * np.sin(b), 9 * np.cos(b), ALT, 1) for b in bearings[1::2]]
+    level_world = make_world(bodies, [(-2.0, -12.0, 0.5, 8.0)])
+    attitude = np.deg2rad([[20.0, -15.0]])
+    tilt = np.zeros((level_world.position.shape[0], 2))
+    tilt[0] = attitude[0]
+    world = dataclasses.replace(level_world, tilt=tilt)
+    table = det.detect(scene_from_world(world, [0]))
+    truth = world.position - world.position[0]
+    drones = table.cls != CLASS_OBSTACLE
+    assert drones.sum() >= 10 and (~drones).any()
+
+    def errors(meas):
+        whole = drones & meas.reliable  # boxes the border cuts are not ranged by their size
+        err = np.linalg.norm(meas.pos[whole] - truth[table.gt[whole]], axis=1)
+        pillar = np.linalg.norm(meas.pos[~drones, :2] - [-2.0, -12.0], axis=1)
+        return err / np.linalg.norm(truth[table.gt[whole]], axis=1), pillar
+
+    rel, pillar = errors(ranger.measure(table, np.array([ALT]), attitude))
+    assert rel.size >= 10
+    assert rel.max() < (0.03 if position == "camera" else 0.12)
+    assert pillar.max() < 0.5
+    rel_level, pillar_level = errors(ranger.measure(table, np.array([ALT])))
+    assert rel_level.max() > 0.2 and pillar_level.max() > 2.0

@@ -119,8 +119,8 @@ def test_wind_is_the_same_for_the_same_seed_and_still_air_draws_nothing():
 def test_exact_own_state_is_the_truth_and_draws_nothing():
     rng = np.random.default_rng(3)
     sensors = OwnStateSensors(OwnStateSpec(), 2, rng)
-    v, w, h = np.ones((2, 3)), np.zeros(2), np.full(2, 2.0)
-    assert sensors.read(v, w, h, 0.05) == (v, w, h)
+    v, w, h, a = np.ones((2, 3)), np.zeros(2), np.full(2, 2.0), np.full((2, 2), 0.1)
+    assert sensors.read(v, w, h, a, 0.05) == (v, w, h, a)
     assert rng.random() == np.random.default_rng(3).random()
 
 
@@ -128,6 +128,21 @@ def test_odometry_bias_walks_and_altimeter_bias_holds():
     spec = OwnStateSpec(velocity_bias_walk_mps=0.1, altitude_bias_m=0.5)
     sensors = OwnStateSensors(spec, 4000, np.random.default_rng(0))
     for _ in range(100):  # 5 s
-        v, _, h = sensors.read(np.zeros((4000, 3)), np.zeros(4000), np.full(4000, 2.0), 0.05)
+        v, _, h, a = sensors.read(
+            np.zeros((4000, 3)), np.zeros(4000), np.full(4000, 2.0), np.zeros((4000, 2)), 0.05
+        )
     assert v.std() == pytest.approx(0.1 * np.sqrt(5.0), rel=0.05)
     assert (h - 2.0).std() == pytest.approx(0.5, rel=0.05)
+    assert not a.any()  # no AHRS error asked for
+
+
+def test_ahrs_bias_holds_and_noise_is_white():
+    spec = OwnStateSpec(attitude_bias_deg=1.0, attitude_noise_deg=0.2)
+    sensors = OwnStateSensors(spec, 4000, np.random.default_rng(1))
+    tilt = np.full((4000, 2), 0.3)
+    reads = [sensors.read(np.zeros((4000, 3)), np.zeros(4000), np.zeros(4000), tilt, 0.05)[3]
+             for _ in range(2)]  # fmt: skip
+    error = np.rad2deg(reads[0] - tilt)
+    assert error.std() == pytest.approx(np.hypot(1.0, 0.2), rel=0.05)
+    # the bias is the same in both readings: their difference is the noise alone
+    assert np.rad2deg(reads[1] - reads[0]).std() == pytest.approx(0.2 * np.sqrt(2), rel=0.05)

@@ -200,3 +200,53 @@ def test_boxes_agree_with_the_synthetic_detector() -> None:
             assert abs((box[3] - box[1]) - h) <= 1.0 + 0.1 * h
             compared += 1
     assert compared >= 4
+
+
+def test_tilted_cameras_agree_with_the_synthetic_detector() -> None:
+    """Body-fixed cameras: captors rolled and pitched by up to 26 deg see the rendered drones
+    and pillars where the synthetic detector puts them (within a few pixels); the level
+    detector misses them by tens of pixels."""
+    from vgswarm.perception.synthetic import (
+        DetectorConfig,
+        DetectorNoise,
+        SyntheticDetector,
+        scene_from_world,
+    )
+    from vgswarm.sim.world import WorldView
+
+    rng = np.random.default_rng(4)
+    n = 6
+    pos = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-8, 8, n), rng.uniform(1.5, 3, n)])
+    kind = np.array([0, 0, 0, 0, 0, 1])
+    tilt = np.zeros((n, 2))
+    tilt[:5] = rng.uniform(-0.45, 0.45, (5, 2))
+    args = (0.0, pos, np.zeros((n, 3)), rng.uniform(0, 6, n), kind, np.full(n, 0.3),
+            np.where(kind == 1, 0.9, 0.35), np.ones(n, bool),
+            np.array([[4.0, 3.0, 0.3, 6.0], [-5.0, 2.0, 0.4, 6.0]]), 5)  # fmt: skip
+    world, level = WorldView(*args, tilt=tilt), WorldView(*args)
+    rig = CameraRig()
+    syn = SyntheticDetector(rig, DetectorConfig(noise=DetectorNoise.none()))
+    scene = RenderScene.from_world(world)
+    labels = [object_boxes(rig, scene, o) for o in range(5)]
+
+    def offsets(table):
+        out = []
+        for o, b in enumerate(labels):
+            for c, g, cls, box in zip(b["camera"], b["gt"], b["cls"], b["box"], strict=True):
+                m = (table.drone == o) & (table.camera == c) & (table.gt == g) & (table.cls == cls)
+                if not m.any():
+                    out.append((np.inf, np.inf, np.inf))
+                    continue
+                cx, cy, w, _ = table.box[m][0]
+                out.append((abs(0.5 * (box[0] + box[2]) - cx), abs(0.5 * (box[1] + box[3]) - cy),
+                            abs((box[2] - box[0]) - w) / max(w, 1.0)))  # fmt: skip
+        return np.array(out)
+
+    tilted = offsets(syn.detect(scene_from_world(world)))
+    assert len(tilted) >= 30
+    assert np.isfinite(tilted).all()  # every rendered object is detected
+    # box centres, px (heights differ most: flat mesh against ellipsoid)
+    assert tilted[:, :2].max() < 3.0 and np.median(tilted[:, :2]) < 0.5
+    assert np.median(tilted[:, 2]) < 0.03  # widths: mesh against ellipsoid
+    flat = offsets(syn.detect(scene_from_world(level)))
+    assert np.nanmax(np.where(np.isfinite(flat), flat, np.nan)[:, :2]) > 50.0

@@ -10,6 +10,11 @@ The steps, in the order a tick runs them (paper IV-A, the detector's boxes):
 4. :func:`trim_to_view` - a box the image border cuts, trimmed to the part of the object in view
    (a dense outline clipped to the image, :func:`visible_outline_box`).
 5. :func:`occlusion_free` - the occlusion rule, then :func:`keep_boxes` the minimum size.
+
+The cameras are fixed to the body. An observer whose body is tilted (the scene's ``tilt``,
+level-from-body rotations) sees through :func:`tilted_cameras`, and every box it sees is the
+box of the object's dense outline clipped to the image (step 4's outline, for every box): the
+few silhouette samples of step 3 sit on a box's extremes only in a level view.
 6. :func:`apply_noise` - jitter, view bias and misses on the kept boxes (the random numbers come
    from NumPy, in the order the detector draws them).
 
@@ -54,6 +59,7 @@ class Lens(NamedTuple):
     pinhole_cos2: float
     max_azimuth: float  # widest azimuth off a camera's axis that lands in its image
     corner_ray: bool  # whether the image corners see a ray
+    max_off_axis: float  # widest angle off a camera's axis that lands in its image
 
 
 class Rig(NamedTuple):
@@ -408,17 +414,24 @@ def _pillar(s, i, p):
 
 
 @jit
-def list_candidates(s, lo, hi, lens, mount, reach):
+def list_candidates(s, lo, hi, lens, mount, reach, tilt_angle):
     """The (observer, camera, object) triples of observers ``lo..hi-1`` whose object exists,
     may lie in that camera's view and passes :func:`reach_test`, in that order; and each
-    one's depth. Returns ``(cand (k, 3), depth (k,))``."""
+    one's depth. Returns ``(cand (k, 3), depth (k,))``.
+
+    A tilted observer (``tilt_angle[i - lo]``, empty for level ones) turns each camera's axis
+    by at most its tilt angle from the level axis, and a ray within angle ``a`` of a level
+    direction lies within azimuth ``a`` of it: what it sees lies within the image's widest
+    angle off the axis plus the tilt, in azimuth, of the camera's mount."""
     nb, m, nc = s.rel_pos.shape[1], s.rel_pos.shape[1] + s.pillars.shape[1], mount.shape[0]
     cand = np.empty(((hi - lo) * nc * m, 3), dtype=np.int64)
     depth = np.empty((hi - lo) * nc * m)
     dist, half, bearing, radius = np.empty(m), np.empty(m), np.empty(m), np.zeros(m)
     exists = np.empty(m, dtype=np.bool_)
     k = 0
+    tilted = tilt_angle.shape[0] > 0
     for i in range(lo, hi):
+        limit = lens.max_off_axis + tilt_angle[i - lo] if tilted else lens.max_azimuth
         farthest = -np.inf
         for mo in range(m):
             if mo < nb:
@@ -439,7 +452,7 @@ def list_candidates(s, lo, hi, lens, mount, reach):
                 if mo < nb and not reach_test(dist[mo], radius[mo], reach, farthest):
                     continue
                 off = _azimuth_offset(bearing[mo] - mount[c])
-                if not off <= lens.max_azimuth + half[mo] + 0.02:
+                if not off <= limit + half[mo] + 0.02:
                     continue
                 cand[k, 0], cand[k, 1], cand[k, 2] = i, c, mo
                 depth[k] = dist[mo]
@@ -846,9 +859,38 @@ def occlusion_free(group, box, present, depth, fraction):
 
 
 @jit
-def object_boxes(s, cand, lens, rig, shapes):
+def tilted_cameras(tilt, rot, lo, hi):
+    """The cameras of tilted observers ``lo..hi-1``: ``cams[i - lo, c] = tilt[i] @ rot[c]``
+    takes level-frame points to camera ``c``'s frame as ``p @ cams[i - lo, c]`` (``tilt``:
+    level-from-body rotations), and each observer's tilt angle."""
+    nc = rot.shape[0]
+    cams, angle = np.empty((hi - lo, nc, 3, 3)), np.empty(hi - lo)
+    for i in range(lo, hi):
+        t = tilt[i]
+        for c in range(nc):
+            for a in range(3):
+                for b in range(3):
+                    cams[i - lo, c, a, b] = (t[a, 0] * rot[c, 0, b] + t[a, 1] * rot[c, 1, b]
+                                             + t[a, 2] * rot[c, 2, b])  # fmt: skip
+        cos_angle = 0.5 * (t[0, 0] + t[1, 1] + t[2, 2] - 1.0)
+        angle[i - lo] = math.acos(min(max(cos_angle, -1.0), 1.0))
+    return cams, angle
+
+
+@jit
+def outline_extent(pix, k, box):
+    """``box`` ``[u0, v0, u1, v1, 0]``: the bounding box of outline ``pix[:k]``."""
+    box[0], box[1], box[2], box[3], box[4] = np.inf, np.inf, -np.inf, -np.inf, 0.0
+    for q in range(k):
+        box[0], box[1] = min(box[0], pix[q, 0]), min(box[1], pix[q, 1])
+        box[2], box[3] = max(box[2], pix[q, 0]), max(box[3], pix[q, 1])
+
+
+@jit
+def object_boxes(s, cand, lens, rig, shapes, cams, lo):
     """Each candidate's box ``[u0, v0, u1, v1, inside]``, trimmed where the border cuts it,
-    and that box clipped to the image."""
+    and that box clipped to the image. ``cams`` (:func:`tilted_cameras` of observers from
+    ``lo``; empty: level observers) are the tilted observers' cameras."""
     k, nb = cand.shape[0], s.rel_pos.shape[1]
     raw, clipped = np.empty((k, 5)), np.empty((k, 4))
     longest = max(
@@ -856,9 +898,21 @@ def object_boxes(s, cand, lens, rig, shapes):
     )
     pix, elev = np.empty((longest, 2)), np.empty(shapes.line_s.shape[0])
     hi = (lens.width, lens.height, lens.width, lens.height)
+    tilted = cams.shape[0] > 0
     for j in range(k):
         i, c, mo = cand[j, 0], cand[j, 1], cand[j, 2]
         box = raw[j]
+        if tilted:
+            rot = cams[i - lo]
+            if mo < nb:
+                n_pix = body_outline(_body(s, i, mo), c, rot, shapes.outline_cos,
+                                     shapes.outline_sin, lens, pix)  # fmt: skip
+            else:
+                n_pix = pillar_outline(_pillar(s, i, mo - nb), c, rot, shapes.line_s,
+                                       shapes.arc_in, lens, elev, pix)  # fmt: skip
+            outline_extent(pix, n_pix, box)
+            trim_to_view(pix, n_pix, lens, box, clipped[j])
+            continue
         if mo < nb:
             body = _body(s, i, mo)
             body_silhouette_box(body, c, rig.rot, shapes.ellipse_cos, shapes.ellipse_sin, lens,
@@ -882,13 +936,18 @@ def object_boxes(s, cand, lens, rig, shapes):
 
 
 @jit
-def keep_boxes(s, lo, hi, lens, rig, shapes, limits):
+def keep_boxes(s, lo, hi, lens, rig, shapes, limits, tilt):
     """The noise-free boxes observers ``lo..hi-1`` keep, in (observer, camera, object) order:
     ``(observer, camera, object, class, truth, clipped box, unclipped box)``; the unclipped box
-    has the edges the border trimming moved in their new place."""
-    cand, depth = list_candidates(s, lo, hi, lens, rig.mount, limits.reach)
+    has the edges the border trimming moved in their new place. ``tilt`` ``(n, 3, 3)``: the
+    observers' level-from-body rotations (empty: level)."""
+    if tilt.shape[0] > 0:
+        cams, angle = tilted_cameras(tilt, rig.rot, lo, hi)
+    else:
+        cams, angle = np.empty((0, rig.rot.shape[0], 3, 3)), np.empty(0)
+    cand, depth = list_candidates(s, lo, hi, lens, rig.mount, limits.reach, angle)
     k, nb, nc = cand.shape[0], s.rel_pos.shape[1], rig.rot.shape[0]
-    raw, clipped = object_boxes(s, cand, lens, rig, shapes)
+    raw, clipped = object_boxes(s, cand, lens, rig, shapes, cams, lo)
     present, group = np.empty(k, dtype=np.bool_), np.empty(k, dtype=np.int64)
     for j in range(k):
         bw, bh = clipped[j, 2] - clipped[j, 0], clipped[j, 3] - clipped[j, 1]

@@ -112,6 +112,7 @@ class Odometry(NamedTuple):
     prediction: np.ndarray  # (30,) kalman_prediction(dt)
     altitude: np.ndarray  # (n,) or a dummy
     has_altitude: bool
+    tilt: np.ndarray  # (n, 3, 3) level-from-body rotations from the AHRS, or (0, 3, 3): level
 
 
 class Features(NamedTuple):
@@ -911,7 +912,7 @@ def range_boxes(frame, r0, r1, odo, rp, feat):
     out = Measurements(np.empty((m, 3)), np.empty(m), np.empty((m, 3)), np.empty(m, np.bool_),
                        np.empty(m), np.empty(m, np.bool_), np.empty(m), np.empty((m, 2)),
                        np.empty((m, 2), np.bool_))  # fmt: skip
-    measure_rows(rp, boxes, odo.altitude, odo.has_altitude, out)
+    measure_rows(rp, boxes, odo.altitude, odo.has_altitude, odo.tilt, out)
     f, box = feat.f, boxes.box
     for k in range(m):
         r = r0 + k

@@ -5,6 +5,10 @@ the size measure it is ranged by (:func:`choose_measure`), the power law ``D = a
 (eq. 2, :func:`power_law`), the position along the centre ray or by the paper's eq. 3
 (:func:`paper_ray`), and for pillars the axis point at eye level, ranged from the foot when it
 is in view (:func:`pillar_axis`). The ranger's settings travel as one :class:`RangerParams`.
+
+The cameras are fixed to the body: a drone whose attitude estimate (AHRS roll and pitch) is
+given has its rays de-rotated into the level frame of its heading (:func:`level_rays`) before
+bearings, azimuths and the foot's depression are read off them.
 """
 
 from __future__ import annotations
@@ -151,6 +155,84 @@ def rotate(r, x, out):
 
 
 @jit
+def leveller(rp, cam, tilt, out):
+    """``out`` (3, 3): camera ``cam``'s rays to the same camera levelled, ``body_to_cam @ tilt
+    @ cam_to_body`` (``tilt``: the drone's level-from-body rotation)."""
+    b2c, c2b = rp.body_to_cam[cam], rp.cam_to_body[cam]
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for a in range(3):
+                for b in range(3):
+                    acc += b2c[i, a] * tilt[a, b] * c2b[b, j]
+            out[i, j] = acc
+
+
+@jit
+def level_rays(m, rays, k0, k1, tmp):
+    """Rays ``rays[k0:k1]`` (camera frame) through leveller ``m`` (:func:`leveller`)."""
+    for k in range(k0, k1):
+        rotate(m, rays[k], tmp)
+        rays[k, 0], rays[k, 1], rays[k, 2] = tmp[0], tmp[1], tmp[2]
+
+
+@jit
+def image_roll(rp, level, ray):
+    """The angle (rad) by which a tilted camera's image is turned at ``ray`` (camera frame):
+    that of the level frame's down direction from the image's +v axis, taken through the lens
+    a small step along it (``level``: :func:`leveller`)."""
+    eps = 1e-3
+    # level down (+y of the level camera) in the tilted camera: row 1 of the leveller
+    u0, v0 = project(rp, ray[0], ray[1], ray[2])
+    u1, v1 = project(rp, ray[0] + eps * level[1, 0], ray[1] + eps * level[1, 1],
+                     ray[2] + eps * level[1, 2])  # fmt: skip
+    if not (math.isfinite(u0) and math.isfinite(u1)):
+        return 0.0
+    return math.atan2(u1 - u0, v1 - v0)
+
+
+@jit
+def slanted_pillar_rays(rp, box, roll, cut_tb, rays):
+    """The side and foot rays (``rays[1]``, ``rays[2]``, ``rays[4]``) of a pillar in an image
+    turned by ``roll``: the pillar is a band slanted by ``roll`` whose box ``W x H`` has
+    ``W = w c + L s`` and ``H = L c + w s`` (``w`` its width across, ``L`` its length; a band
+    cut by the top or bottom border: ``W = w / c + H s / c``). Its sides are sampled where the
+    box's mid-height crosses them, its foot at the lowest point of its axis; a box too
+    ill-conditioned to unpick (beyond 35 deg of roll) keeps its midpoints."""
+    bx, by, bw, bh = box[0], box[1], box[2], box[3]
+    c, s = abs(math.cos(roll)), abs(math.sin(roll))
+    den = c * c - s * s
+    if den < 0.34:
+        return
+    w = bw * c - bh * s if cut_tb else (bw * c - bh * s) / den
+    if not w > 0.0:
+        return
+    half_u = 0.5 * w / c
+    unproject(rp, bx - half_u, by, rays[1])
+    unproject(rp, bx + half_u, by, rays[2])
+    v_foot = by + 0.5 * bh - 0.5 * w * s
+    unproject(rp, bx + (v_foot - by) * math.tan(roll), v_foot, rays[4])
+
+
+@jit
+def level_box_size(w, h, roll):
+    """The sides ``(w, h)`` of a drone's box as a level camera would see them, from its box
+    ``w x h`` in an image turned by ``roll``: a drone seen from near its own height is an
+    ellipse whose axes are level and vertical, and the box of that ellipse turned by ``roll``
+    has ``w^2 = c^2 A^2 + s^2 B^2``, ``h^2 = s^2 A^2 + c^2 B^2`` (A, B the sides wanted).
+    Beyond 35 deg of roll the solution is too ill-conditioned: the box is kept."""
+    c2, s2 = math.cos(roll) ** 2, math.sin(roll) ** 2
+    den = c2 - s2
+    if den < 0.34:
+        return w, h
+    a2 = (c2 * w * w - s2 * h * h) / den
+    b2 = (c2 * h * h - s2 * w * w) / den
+    if not (a2 > 0.0 and b2 > 0.0):
+        return w, h
+    return math.sqrt(a2), math.sqrt(b2)
+
+
+@jit
 def power_law(log_alpha, beta, size):
     """Eq. 2, ``D = alpha A^beta``, of a box size (area, width or height)."""
     return math.exp(log_alpha + beta * math.log(fmax(size, 1e-9)))
@@ -255,9 +337,10 @@ def pillar_axis(rp, cam, az, s, d, alt, foot_ray, y1, use_ground, bearing, tmp):
 
 
 @inline
-def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
+def measure_box(rp, boxes, r, altitude, has_altitude, tilt, any_obs, out, rays, work):
     """Range row ``r`` of ``boxes`` into row ``r`` of ``out`` (:class:`Measurements`);
-    ``rays`` (5, 3) and ``work`` (3, 3) are scratch."""
+    ``tilt`` ``(drones, 3, 3)`` the drones' level-from-body rotations (empty: level cameras);
+    ``rays`` (5, 3) and ``work`` (6, 3) are scratch."""
     c, cam = boxes.cls[r], boxes.camera[r]
     is_obs = c == CLASS_OBSTACLE
     bx, by, bw, bh = boxes.box[r, 0], boxes.box[r, 1], boxes.box[r, 2], boxes.box[r, 3]
@@ -270,10 +353,21 @@ def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
     # Only the rays something reads: the centre ray gives a drone's bearing, the top and
     # bottom ones its height (for the measure or a cut box's test), the bottom one a
     # pillar's foot.
-    need_h = measure != MEASURE_WIDTH or (not is_obs and (cut_lr or cut_tb))
+    tilted = tilt.shape[0] > 0
+    # A tilted drone's box is de-rotated (:func:`level_box_size`): it needs both sides.
+    need_h = (measure != MEASURE_WIDTH or (not is_obs and (cut_lr or cut_tb))
+              or (tilted and not is_obs))  # fmt: skip
     use_ground = rp.ground_ranging and has_altitude
-    box_rays(rp, boxes.box[r], is_obs, not is_obs and not rp.paper_position, need_h,
-             need_h or (is_obs and use_ground), rays)  # fmt: skip
+    box_rays(rp, boxes.box[r], is_obs, tilted or not (is_obs or rp.paper_position),
+             need_h, need_h or (is_obs and use_ground), rays)  # fmt: skip
+    ray_cam, b, tmp, level = work[0], work[1], work[2], work[3:6]
+    roll = 0.0
+    if tilted:
+        leveller(rp, cam, tilt[boxes.drone[r]], level)
+        roll = image_roll(rp, level, rays[0])
+        if is_obs:
+            slanted_pillar_rays(rp, boxes.box[r], roll, cut_tb, rays)
+        level_rays(level, rays, 0, 5, tmp)
     dw0, dw1, dw2 = rays[1, 0] - rays[2, 0], rays[1, 1] - rays[2, 1], rays[1, 2] - rays[2, 2]
     chord_w = math.sqrt(dw0 * dw0 + dw1 * dw1 + dw2 * dw2)
     h_eq = np.nan
@@ -287,6 +381,8 @@ def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
         az_r = math.atan2(rays[2, 0], rays[2, 2])
         chord_w = 2 * math.sin(fmax(az_r - az_l, 0.0) / 2)
     w_eq = rp.fx * chord_w
+    if roll != 0.0 and not (is_obs or cut_lr or cut_tb):
+        w_eq, h_eq = level_box_size(w_eq, h_eq, roll)
     rel = (not cut_lr) if is_obs else drone_box_whole(rp, c, cut_lr, cut_tb, w_eq, h_eq)
     rel = rel and not missing
     if measure == MEASURE_AREA:
@@ -296,9 +392,10 @@ def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
     else:
         size = h_eq
     d = power_law(rp.log_alpha[c, measure], rp.beta[c, measure], size)
-    ray_cam, b, tmp = work[0], work[1], work[2]
     if rp.paper_position:
         paper_ray(rp, bx, by, d, is_obs, ray_cam)
+        if tilted:
+            level_rays(level, work, 0, 1, tmp)
     else:
         for k in range(3):
             ray_cam[k] = rays[0, k]
@@ -323,12 +420,14 @@ def measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work):
 
 
 @jit
-def measure_rows(rp, boxes, altitude, has_altitude, out):
-    """Range every row of ``boxes`` into ``out`` (:class:`Measurements`)."""
+def measure_rows(rp, boxes, altitude, has_altitude, tilt, out):
+    """Range every row of ``boxes`` into ``out`` (:class:`Measurements`); ``tilt``: each
+    drone's level-from-body rotation ``(drones, 3, 3)`` from its attitude estimate (empty:
+    level cameras)."""
     m = boxes.box.shape[0]
     any_obs = False
     for r in range(m):
         any_obs |= boxes.cls[r] == CLASS_OBSTACLE
-    rays, work = np.empty((5, 3)), np.empty((3, 3))
+    rays, work = np.empty((5, 3)), np.empty((6, 3))
     for r in range(m):
-        measure_box(rp, boxes, r, altitude, has_altitude, any_obs, out, rays, work)
+        measure_box(rp, boxes, r, altitude, has_altitude, tilt, any_obs, out, rays, work)

@@ -35,8 +35,9 @@ class RangeGatedSensor:
         yaw_rate: np.ndarray,
         dt: float,
         altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
     ) -> Perception:
-        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt, altitude)
+        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt, altitude, attitude)
         r = self.range_m
         return replace(
             p,

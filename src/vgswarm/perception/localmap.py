@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from vgswarm.compiled import BlockRunner, check_threads
 from vgswarm.compiled import localmap as kernels
 from vgswarm.perception.camera import CameraRig
-from vgswarm.perception.ranging import Ranger
+from vgswarm.perception.ranging import Ranger, tilt_matrices
 from vgswarm.perception.synthetic import N_CLASSES, DetectionTable
 
 log = logging.getLogger(__name__)
@@ -233,12 +233,14 @@ class LocalMap:
         yaw_rate: np.ndarray,
         dt: float,
         altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
     ) -> None:
         """Update all maps with one frame of detections and the odometry since the last one.
 
         ``own_velocity`` ``(n, 3)`` is the body-frame velocity and ``yaw_rate`` ``(n,)`` the
         turn rate (CCW) over the last ``dt`` seconds; ``altitude`` ``(n,)`` (altimeter) lets
-        pillars be ranged from their foot.
+        pillars be ranged from their foot; ``attitude`` ``(n, 2)`` (AHRS roll and pitch)
+        de-rotates the body-fixed cameras' detections (None: level cameras).
         """
         n, dt = self.n, float(dt)
         odometry = kernels.Odometry(
@@ -247,7 +249,7 @@ class LocalMap:
             kernels.kalman_prediction(dt) if dt > 0 else _NO_PREDICTION,
             np.zeros(max(n, 1)) if altitude is None
             else np.ascontiguousarray(altitude, dtype=float).reshape(-1),
-            altitude is not None,
+            altitude is not None, tilt_matrices(attitude),
         )  # fmt: skip
         counters = np.array([self.next_id, 0, 0, 0, 0], dtype=np.int64)
         kernels.step(self.store, det, odometry, self.params, self.ranger.params, self.runner,

@@ -33,8 +33,10 @@ class OracleSensor:
         yaw_rate: np.ndarray,
         dt: float,
         altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
     ) -> Perception:
-        """Every body in range, exactly (``altitude`` is not needed: positions are true)."""
+        """Every body in range, exactly (``altitude`` and ``attitude`` are not needed:
+        positions are true)."""
         n = world.n_captors
         me = world.position[:n]
         rel = world.position[None, :, :] - me[:, None, :]  # (n, b, 3)

@@ -50,6 +50,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from vgswarm.compiled.ranging import LENS_KINDS, Boxes, Measurements, RangerParams, measure_rows
 from vgswarm.errors import first_validation_error
+from vgswarm.geometry import tilt_rotation
 from vgswarm.perception.camera import (
     CAMERA_KINDS,
     DEFAULT_CAMERA_KIND,
@@ -371,17 +372,37 @@ class Ranger:
             body_to_cam=np.ascontiguousarray(rig.body_to_cam, dtype=float),
         )  # fmt: skip
 
-    def measure(self, det: DetectionTable, altitude: np.ndarray | None = None) -> Measurements:
+    def measure(
+        self,
+        det: DetectionTable,
+        altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
+    ) -> Measurements:
         """Range every detection of a validated table; ``altitude`` (per drone, from its
-        altimeter) enables ground ranging of pillars."""
+        altimeter) enables ground ranging of pillars; ``attitude`` (per drone, its AHRS's
+        roll and pitch) de-rotates its body-fixed cameras' rays (None: level cameras)."""
         out = Measurements.empty(det.n)
         i64 = np.int64
         boxes = Boxes(np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4),
                       np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.camera, i64),
                       np.ascontiguousarray(det.drone, i64))  # fmt: skip
         alt = np.zeros(1) if altitude is None else np.ascontiguousarray(altitude, dtype=float)
-        measure_rows(self.params, boxes, alt, altitude is not None, out)
+        measure_rows(self.params, boxes, alt, altitude is not None, tilt_matrices(attitude), out)
         return out
+
+
+def tilt_matrices(attitude: np.ndarray | None) -> np.ndarray:
+    """Level-from-body rotations ``(n, 3, 3)`` of roll and pitch estimates ``(n, 2)``, as the
+    ranging kernels take them (None: an empty array, level cameras)."""
+    if attitude is None:
+        return _LEVEL
+    a = np.asarray(attitude, dtype=float).reshape(-1, 2)
+    if not np.isfinite(a).all():
+        raise ValueError("attitude estimates must be finite")
+    return np.ascontiguousarray(tilt_rotation(a[:, 0], a[:, 1]))
+
+
+_LEVEL = np.zeros((0, 3, 3))
 
 
 # -- calibration -----------------------------------------------------------------------------

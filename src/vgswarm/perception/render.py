@@ -34,6 +34,7 @@ from functools import cache, partial
 
 import numpy as np
 
+from vgswarm.geometry import tilt_rotation
 from vgswarm.perception.camera import CameraModel, CameraRig
 from vgswarm.perception.synthetic import CLASS_CAPTOR, CLASS_OBSTACLE, CLASS_TARGET
 from vgswarm.sim.world import WorldView
@@ -123,14 +124,7 @@ def yaw_rotation(yaw: np.ndarray, pitch: np.ndarray | None = None,
         return rz
     p = np.zeros_like(yaw) if pitch is None else np.asarray(pitch, dtype=float)
     r = np.zeros_like(yaw) if roll is None else np.asarray(roll, dtype=float)
-    cp, sp, cr, sr = np.cos(p), np.sin(p), np.cos(r), np.sin(r)
-    rx = np.zeros((*yaw.shape, 3, 3))
-    rx[..., 0, 0] = 1.0
-    rx[..., 1, 1], rx[..., 1, 2], rx[..., 2, 1], rx[..., 2, 2] = cp, -sp, sp, cp
-    ry = np.zeros((*yaw.shape, 3, 3))
-    ry[..., 1, 1] = 1.0
-    ry[..., 0, 0], ry[..., 0, 2], ry[..., 2, 0], ry[..., 2, 2] = cr, sr, -sr, cr
-    return rz @ rx @ ry
+    return rz @ tilt_rotation(r, p)
 
 
 @dataclass(frozen=True)
@@ -147,10 +141,17 @@ class RenderScene:
 
     @classmethod
     def from_world(cls, world: WorldView) -> RenderScene:
-        """The scene of a simulator snapshot (level flight: yaw only)."""
+        """The scene of a simulator snapshot: bodies turned by their yaw, and tilted where the
+        world models their attitude (:attr:`WorldView.tilt`)."""
+        yaw = np.asarray(world.yaw, dtype=float)
+        if world.tilt is None:
+            rotation = yaw_rotation(yaw)
+        else:
+            tilt = np.asarray(world.tilt, dtype=float)
+            rotation = yaw_rotation(yaw, tilt[:, 1], tilt[:, 0])
         return cls(
             position=np.asarray(world.position, dtype=float),
-            rotation=yaw_rotation(np.asarray(world.yaw, dtype=float)),
+            rotation=rotation,
             kind=np.asarray(world.kind, dtype=np.int64),
             size=np.asarray(world.size, dtype=float),
             visible=np.asarray(world.visible, dtype=bool),

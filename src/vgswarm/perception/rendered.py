@@ -74,12 +74,15 @@ class RenderedSensor:
         return self.vision.n_captors
 
     def sense(self, world: WorldView, own_velocity_body: np.ndarray, yaw_rate: np.ndarray,
-              dt: float, altitude: np.ndarray | None = None) -> Perception:  # fmt: skip
-        """One frame for every captor, from what its rendered cameras show."""
+              dt: float, altitude: np.ndarray | None = None,
+              attitude: np.ndarray | None = None) -> Perception:  # fmt: skip
+        """One frame for every captor, from what its rendered cameras show (tilted with the
+        bodies where the world models their attitude)."""
         self._world = world
         self._tick = {"render_s": 0.0, "detect_s": 0.0}
         t0 = time.perf_counter()
-        perception = self.vision.sense(world, own_velocity_body, yaw_rate, dt, altitude)
+        perception = self.vision.sense(world, own_velocity_body, yaw_rate, dt, altitude,
+                                       attitude)  # fmt: skip
         total = time.perf_counter() - t0
         self.timing["render_s"].append(self._tick["render_s"])
         self.timing["detect_s"].append(self._tick["detect_s"])

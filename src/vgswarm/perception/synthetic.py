@@ -37,6 +37,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
+from vgswarm.geometry import tilt_rotation
 from vgswarm.perception.camera import THETA_LIMIT, CameraModel, CameraRig, extended_lens_scale
 from vgswarm.sim.world import WorldView
 
@@ -158,6 +159,9 @@ class Scene:
     pillar_mask: np.ndarray  # (n, P) bool
     pillar_gt: np.ndarray  # (n, P) obstacle index
     altitude: np.ndarray  # (n,) observer height above the ground
+    tilt: np.ndarray | None = None
+    """(n, 3, 3) each observer's level-from-body rotation (:func:`~vgswarm.geometry.
+    tilt_rotation`): its body-fixed cameras tilt with it. None: level cameras."""
 
     @property
     def n_observers(self) -> int:
@@ -188,7 +192,11 @@ def scene_from_world(
         c(world.obstacles, f64).reshape(-1, 4),
         np.array([shapes.target_height_ratio, shapes.captor_height_ratio]), float(reach),
     )  # fmt: skip
-    return Scene(*arrays, altitude=altitude)
+    tilt = None
+    roll_pitch = None if world.tilt is None else np.asarray(world.tilt, dtype=float)[obs]
+    if roll_pitch is not None and np.any(roll_pitch != 0.0):
+        tilt = np.ascontiguousarray(tilt_rotation(roll_pitch[:, 0], roll_pitch[:, 1]))
+    return Scene(*arrays, altitude=altitude, tilt=tilt)
 
 
 @dataclass(frozen=True, slots=True)
@@ -325,7 +333,10 @@ class SyntheticDetector:
         n = scene.n_observers
         blocks = row_blocks(n, self.threads, kernels.MIN_OBSERVERS_PER_THREAD)
         lens, rig = self._camera
-        jobs = [(arrays, lo, hi, lens, rig, self._shapes, limits) for lo, hi in blocks]
+        tilt = _NO_TILT if scene.tilt is None else np.ascontiguousarray(scene.tilt, dtype=float)
+        if tilt.shape[0] not in (0, n):
+            raise ValueError(f"scene.tilt has {tilt.shape[0]} rows for {n} observers")
+        jobs = [(arrays, lo, hi, lens, rig, self._shapes, limits, tilt) for lo, hi in blocks]
         parts = self._runner.map(kernels.keep_boxes, jobs)
         kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts, strict=True)))
         k = kept[0].shape[0]
@@ -377,6 +388,7 @@ def add_false_positives(
     return merged.select(np.argsort(merged.drone, kind="stable"))
 
 
+_NO_TILT = np.zeros((0, 3, 3))
 # The most angle 2 asin(r / d) covers beyond the reach (SyntheticDetector.reach).
 _SPREAD = 0.1
 
@@ -426,6 +438,7 @@ def _camera_constants(rig: CameraRig, kernels):
     ])  # fmt: skip
     rays = model.unproject(border, clip=True)
     max_azimuth = float(np.nanmax(np.abs(np.arctan2(rays[:, 0], rays[:, 2]))))
+    max_off_axis = float(np.nanmax(np.arccos(np.clip(rays[:, 2], -1.0, 1.0))))
     # Top border as tan(elevation) against azimuth: clips vertical pillar lines to the part in
     # view. Where the image corner has a ray (fisheye: equidistant), the corners reach further
     # round than the side borders at eye level (71.5 deg against 60 deg for the default lens),
@@ -446,7 +459,7 @@ def _camera_constants(rig: CameraRig, kernels):
     lens = kernels.Lens(
         kernels.LENS_CODES[model.kind], model.fx, model.fy, model.cx, model.cy,
         float(model.width), float(model.height), limit, float(np.cos(limit) ** 2), max_azimuth,
-        corner_ray,
+        corner_ray, max_off_axis,
     )  # fmt: skip
     return lens, kernels.Rig(
         np.ascontiguousarray(np.swapaxes(rig.body_to_cam, -1, -2), dtype=float),

@@ -118,10 +118,12 @@ class VisionSensor:
         yaw_rate: np.ndarray,
         dt: float,
         altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
     ) -> Perception:
         """One frame for every captor: ``own_velocity_body`` ``(n, 3)`` and ``yaw_rate``
         ``(n,)`` are each captor's odometry over the last ``dt`` seconds, ``altitude (n,)``
-        its altimeter's reading (None: the truth)."""
+        its altimeter's reading (None: the truth), ``attitude (n, 2)`` its AHRS's roll and
+        pitch, which de-rotate what its body-fixed cameras see (None: level cameras)."""
         if self._rng is None:
             raise RuntimeError("call VisionSensor.reset(n_captors, rng) before sensing")
         if world.n_captors != self.n_captors:
@@ -132,7 +134,7 @@ class VisionSensor:
         scene = scene_from_world(world, None, self.config.detector.shapes, self.detector.reach)
         if altitude is not None:
             scene = replace(scene, altitude=np.ascontiguousarray(altitude, dtype=float))
-        return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s)
+        return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s, attitude)
 
     def sense_scene(
         self,
@@ -141,8 +143,10 @@ class VisionSensor:
         yaw_rate: np.ndarray,
         dt: float,
         time_s: float = 0.0,
+        attitude: np.ndarray | None = None,
     ) -> Perception:
-        """Like :meth:`sense` for a ready-made :class:`Scene` (one row per observer)."""
+        """Like :meth:`sense` for a ready-made :class:`Scene` (one row per observer; its
+        ``tilt`` is the cameras' true tilt, ``attitude`` the AHRS's estimate of it)."""
         if self._rng is None:
             raise RuntimeError("call VisionSensor.reset(n_captors, rng) before sensing")
         if scene.n_observers != self.n_captors:
@@ -151,7 +155,7 @@ class VisionSensor:
         w = np.asarray(yaw_rate, dtype=float).reshape(self.n_captors)
         det = self.detector.detect(scene, self._rng)
         self.last_detections = det
-        self.map.step(det, v, w, dt, scene.altitude)
+        self.map.step(det, v, w, dt, scene.altitude, attitude)
         return self._perception(time_s, v, w)
 
     def _perception(

@@ -12,7 +12,9 @@ from vgswarm.interface import Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent
 from vgswarm.sim.world import WorldView
 
-OWN_STATE_COLUMNS = ("odom_vx", "odom_vy", "odom_vz", "gyro_yaw_rate", "baro_z")
+OWN_STATE_COLUMNS = (
+    "odom_vx", "odom_vy", "odom_vz", "gyro_yaw_rate", "baro_z", "ahrs_roll", "ahrs_pitch",
+)  # fmt: skip
 LAND_SPEED_MPS = 1.0
 """Descent speed of a captor that fails in ``land`` mode."""
 
@@ -29,10 +31,12 @@ class Sensor(Protocol):
         yaw_rate: np.ndarray,
         dt: float,
         altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
     ) -> Perception:
-        """One frame for every captor. ``own_velocity_body (n, 3)``, ``yaw_rate (n,)`` and
-        ``altitude (n,)`` are what each captor's own sensors say about itself (``altitude``
-        None: the truth); ``world`` only drives the simulated cameras."""
+        """One frame for every captor. ``own_velocity_body (n, 3)``, ``yaw_rate (n,)``,
+        ``altitude (n,)`` and ``attitude (n, 2)`` (roll, pitch) are what each captor's own
+        sensors say about itself (``altitude`` None: the truth; ``attitude`` None: level
+        cameras); ``world`` only drives the simulated cameras."""
         ...
 
 
@@ -61,7 +65,7 @@ class Episode:
     own_state: dict[str, np.ndarray] = field(default_factory=dict)
     """What each captor's own sensors said about it at each tick, name -> (T, n): ``odom_vx``,
     ``odom_vy``, ``odom_vz`` (body frame: x right, y nose, z up), ``gyro_yaw_rate`` (rad/s),
-    ``baro_z`` (m)."""
+    ``baro_z`` (m), ``ahrs_roll``, ``ahrs_pitch`` (rad)."""
     wall_s: float = 0.0
 
     @property

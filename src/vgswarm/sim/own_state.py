@@ -7,7 +7,8 @@ The truth goes in, the estimate comes out, one control tick at a time
   walk (``velocity_bias_walk_mps`` per square root of a second), ``n`` white;
 - yaw rate from the gyro: a constant bias drawn per captor plus white noise, so a heading
   integrated from it drifts;
-- altitude from a barometer: a constant bias drawn per captor plus white noise.
+- altitude from a barometer: a constant bias drawn per captor plus white noise;
+- roll and pitch from the AHRS: a constant bias drawn per captor and axis plus white noise.
 
 With every deviation zero it is the truth and draws nothing, so the ideal world's episodes
 do not depend on it.
@@ -32,17 +33,25 @@ class OwnStateSensors:
         self.velocity_bias = np.zeros((n, 3))
         self.yaw_rate_bias = np.zeros(n)
         self.altitude_bias = np.zeros(n)
+        self.tilt_bias = np.zeros((n, 2))
         if not self.exact:
             self.yaw_rate_bias = rng.normal(0.0, math.radians(spec.yaw_rate_bias_dps), n)
             self.altitude_bias = rng.normal(0.0, spec.altitude_bias_m, n)
+            self.tilt_bias = rng.normal(0.0, math.radians(spec.attitude_bias_deg), (n, 2))
 
     def read(
-        self, velocity_body: np.ndarray, yaw_rate: np.ndarray, altitude: np.ndarray, dt: float
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The estimates of velocity ``(n, 3)``, yaw rate ``(n,)`` and altitude ``(n,)`` from
-        their true values; ``dt`` is the time since the last reading."""
+        self,
+        velocity_body: np.ndarray,
+        yaw_rate: np.ndarray,
+        altitude: np.ndarray,
+        tilt: np.ndarray,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The estimates of velocity ``(n, 3)``, yaw rate ``(n,)``, altitude ``(n,)`` and roll
+        and pitch ``(n, 2)`` from their true values; ``dt`` is the time since the last
+        reading."""
         if self.exact:
-            return velocity_body, yaw_rate, altitude
+            return velocity_body, yaw_rate, altitude, tilt
         s, rng, n = self.spec, self.rng, len(yaw_rate)
         self.velocity_bias += rng.normal(0.0, s.velocity_bias_walk_mps * math.sqrt(dt), (n, 3))
         velocity = (
@@ -52,4 +61,7 @@ class OwnStateSensors:
             yaw_rate + self.yaw_rate_bias + rng.normal(0.0, math.radians(s.yaw_rate_noise_dps), n)
         )
         height = altitude + self.altitude_bias + rng.normal(0.0, s.altitude_noise_m, n)
-        return velocity, turn, height
+        attitude = tilt + self.tilt_bias
+        if s.attitude_noise_deg > 0:
+            attitude = attitude + rng.normal(0.0, math.radians(s.attitude_noise_deg), (n, 2))
+        return velocity, turn, height, attitude

@@ -112,6 +112,9 @@ class SwarmStepper:
         )
         airframe, quadrotor = airframe_arrays([(spec.captor, n), (spec.target.vehicle, 1)])
         self.attitude = resting_attitude(self.state.yaw, airframe, quadrotor)
+        # Bodies with an attitude tilt their cameras; point bodies fly level.
+        self._tilted = bool(quadrotor.any())
+        self._tilted_captors = bool(quadrotor[:n].any())
         self.dynamics = Dynamics(self.params, airframe, quadrotor, inner_steps(spec.physics_dt))
         self.wind = WindField(spec.wind, b, spec.physics_dt, spec.altitude_m, wind_rng)
         self.obstacles = np.ascontiguousarray(layout.obstacles, dtype=float)
@@ -182,6 +185,7 @@ class SwarmStepper:
             visible=self.visible,
             obstacles=self.obstacles,
             n_captors=self.n,
+            tilt=self._roll_pitch() if self._tilted else None,
         )
 
     def perception(self) -> Perception:
@@ -190,11 +194,17 @@ class SwarmStepper:
         if self._perception is None:
             s, n = self.state, self.n
             dt = self.spec.control_dt
-            velocity, yaw_rate, altitude = self.own_state.read(
-                world_to_body(s.velocity[:n], s.yaw[:n]), s.yaw_rate[:n], s.position[:n, 2], dt
-            )
-            self._perception = self.sensor.sense(self.world(), velocity, yaw_rate, dt, altitude)
-            self._rec_own[self.tick] = np.column_stack([velocity, yaw_rate, altitude])
+            world = self.world()
+            true_tilt = world.tilt[:n] if world.tilt is not None else np.zeros((n, 2))
+            velocity, yaw_rate, altitude, attitude = self.own_state.read(
+                world_to_body(s.velocity[:n], s.yaw[:n]), s.yaw_rate[:n], s.position[:n, 2],
+                true_tilt, dt,
+            )  # fmt: skip
+            self._perception = self.sensor.sense(
+                world, velocity, yaw_rate, dt, altitude,
+                attitude if self._tilted_captors else None,
+            )  # fmt: skip
+            self._rec_own[self.tick] = np.column_stack([velocity, yaw_rate, altitude, attitude])
         return self._perception
 
     # ------------------------------------------------------------------ stepping

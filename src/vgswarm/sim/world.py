@@ -32,6 +32,9 @@ class WorldView:
     visible: np.ndarray  # (b,) bool
     obstacles: np.ndarray  # (k, 4)
     n_captors: int
+    tilt: np.ndarray | None = None
+    """(b, 2) roll and pitch (rad, :func:`~vgswarm.geometry.tilt_rotation`) of bodies whose
+    attitude is modelled: body-fixed cameras tilt with them. None: level flight."""
 
     @property
     def captor_slice(self) -> slice:
