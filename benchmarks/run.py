@@ -108,16 +108,20 @@ def _rtf(spec, perception: str, repeats: int, threads: int = 1) -> dict:
 @benchmark
 def realtime(quick: bool) -> list[dict]:
     """Real-time factor of the full pipeline at 20 Hz, one core, as the swarm grows; for 30 and
-    100 captors also on two cores (``_2threads``: ``--threads 2``)."""
+    100 captors also on two cores (``_2threads``: ``--threads 2``). ``rtf_open_4`` is the
+    ideal world (point vehicles, level cameras); ``rtf_open_4_airsim`` the default realism
+    (quadrotors flown at 500 Hz inside, tilted cameras, own-state noise)."""
     out = []
     perception = _perception()
     duration = 10.0 if quick else 20.0
-    spec = apply_overrides(builtin_scenario("open"), {"duration_s": duration})
-    for sensor_name in dict.fromkeys([perception, "oracle"]):
+    runs = [("rtf_open_4", perception, "ideal"), ("rtf_open_4_airsim", perception, "airsim"),
+            ("rtf_open_4_oracle", "oracle", "ideal")]  # fmt: skip
+    for name, sensor_name, realism in runs:
+        spec = apply_overrides(builtin_scenario("open"),
+                               {"duration_s": duration, "realism": realism})  # fmt: skip
         r = _rtf(spec, sensor_name, 1 if quick else 3)
-        name = "rtf_open_4" if sensor_name == perception else f"rtf_open_4_{sensor_name}"
         out.append({"name": name, "value": r.pop("rtf"), "unit": "x real time",
-                    "perception": sensor_name, **r})  # fmt: skip
+                    "perception": sensor_name, "realism": realism, **r})  # fmt: skip
     for n in (10, 30, 100):
         # The ring must fit the swarm: about 1.5 m of arc per captor.
         safe = max(4.0, 1.5 * n / (2 * np.pi))

@@ -316,6 +316,12 @@ class ScenarioSpec(StrictModel):
     sensing_range_m: PositiveFloat = 20.0
     latency_s: NonNegFloat = 0.0
     """Sensing-to-actuation latency: a command computed at t acts from t + latency_s."""
+    camera_hz: PositiveFloat | None = None
+    """Frames per second of every camera (None: a frame at every control tick)."""
+    detector_hz: PositiveFloat | None = None
+    """Detections per second: each time, the detector takes the newest camera frame, and
+    between its outputs each captor's local map coasts on odometry (None: every frame, at
+    most one per control tick)."""
     start_delay_s: NonNegFloat = 0.0
     """Captors hover (state INIT) until this time, then start their mission."""
 
@@ -356,6 +362,12 @@ class ScenarioSpec(StrictModel):
                 f"duration_s {self.duration_s:g} s at control_hz {self.control_hz:g} is "
                 f"{round(ticks)} control ticks; at most {MAX_CONTROL_TICKS} control ticks"
             )
+        frames = self.camera_hz if self.camera_hz is not None else self.control_hz
+        if self.detector_hz is not None and self.detector_hz > min(frames, self.control_hz) + 1e-9:
+            raise ValueError(
+                f"detector_hz {self.detector_hz:g} exceeds the camera rate ({frames:g} Hz) or "
+                f"the control rate ({self.control_hz:g} Hz); it takes at most one frame a tick"
+            )
         if self.min_speed_mps > self.captor.max_speed_mps:
             raise ValueError("min_speed_mps must not exceed captor.max_speed_mps")
         for fault in self.faults:
@@ -370,6 +382,14 @@ class ScenarioSpec(StrictModel):
     def ticks(self) -> int:
         """Control ticks of the episode: ``duration_s * control_hz`` to the nearest whole."""
         return max(1, round(self.duration_s * self.control_hz))
+
+    @property
+    def detection_hz(self) -> float:
+        """How often the captors get new detections: the detector's rate, else the camera's,
+        at most the control rate."""
+        if self.detector_hz is not None:
+            return self.detector_hz
+        return min(self.camera_hz or self.control_hz, self.control_hz)
 
     @property
     def control_dt(self) -> float:

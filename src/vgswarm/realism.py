@@ -69,7 +69,7 @@ REALISM_PROFILES: dict[str, dict[str, Any]] = {
         "latency_s": 0.3,
     },
 }
-DEFAULT_REALISM = "ideal"
+DEFAULT_REALISM = "airsim"
 
 
 def with_profile(data: dict[str, Any], model: type[BaseModel]) -> dict[str, Any]:

@@ -30,8 +30,10 @@ DISCRETE = slice(kernels.CLS, kernels.ACT + 1)
 CONTINUOUS = slice(kernels.POS, kernels.RAD + 1)
 
 
-def _spec(name: str, captors: int = 0, duration: float = 2.0):
+def _spec(name: str, captors: int = 0, duration: float = 2.0, realism: str | None = None):
     overrides: dict = {"duration_s": duration}
+    if realism is not None:
+        overrides["realism"] = realism
     if captors:
         # As benchmarks/run.py builds rtf_captors_N.
         safe = max(4.0, 1.5 * captors / (2 * np.pi))
@@ -48,20 +50,28 @@ def _spec(name: str, captors: int = 0, duration: float = 2.0):
 _RECORDINGS: dict[tuple, tuple] = {}
 
 
-def record(name: str, captors: int = 0, duration: float = 2.0, camera_model: str | None = None):
-    """The vision sensor of an episode and every ``map.step`` call it made."""
-    key = (name, captors, duration, camera_model)
+def record(
+    name: str,
+    captors: int = 0,
+    duration: float = 2.0,
+    camera_model: str | None = None,
+    realism: str | None = None,
+):
+    """The vision sensor of an episode and every ``map.step`` call it made (the default
+    realism: quadrotors, so tilted cameras and attitude estimates; ``ideal``: level)."""
+    key = (name, captors, duration, camera_model, realism)
     if key not in _RECORDINGS:
-        spec = _spec(name, captors, duration)
+        spec = _spec(name, captors, duration, realism)
         sensor = make_sensor("vision", spec, camera_model=camera_model)
         vision = sensor.inner
         calls = []
         step = vision.map.step
 
-        def recording_step(det, v, w, dt, altitude=None):
+        def recording_step(det, v, w, dt, altitude=None, attitude=None):
             calls.append((det, v.copy(), w.copy(), dt, None if altitude is None else
-                          np.array(altitude)))  # fmt: skip
-            step(det, v, w, dt, altitude)
+                          np.array(altitude), None if attitude is None else
+                          np.array(attitude)))  # fmt: skip
+            step(det, v, w, dt, altitude, attitude)
 
         vision.map.step = recording_step
         run_episode(spec, 0, make_controller("vgrn"), sensor)
@@ -108,20 +118,22 @@ def assert_same_maps(a: reference.LocalMap, b: LocalMap, tick: int) -> None:
 
 def replay(vision, n: int, calls, config: LocalMapConfig | None = None) -> tuple:
     a, b = maps(vision, n, config)
-    for tick, (det, v, w, dt, alt) in enumerate(calls):
-        a.step(det, v, w, dt, alt)
-        b.step(det, v, w, dt, alt)
+    for tick, (det, v, w, dt, alt, att) in enumerate(calls):
+        a.step(det, v, w, dt, alt, att)
+        b.step(det, v, w, dt, alt, att)
         assert_same_maps(a, b, tick)
     return a, b
 
 
 @pytest.mark.parametrize(
-    ("name", "captors"),
-    [("open", 0), ("random_obstacles", 0), ("parallel_lanes", 0), ("conical_lanes", 0),
-     ("swarm10", 30), ("faults", 0)],
+    ("name", "captors", "realism"),
+    [("open", 0, None), ("random_obstacles", 0, None), ("parallel_lanes", 0, None),
+     ("conical_lanes", 0, None), ("swarm10", 30, None), ("faults", 0, None),
+     ("random_obstacles", 0, "ideal"), ("parallel_lanes", 0, "ideal")],
 )  # fmt: skip
-def test_map_matches_reference_on_episodes(name: str, captors: int) -> None:
-    n, vision, calls = record(name, captors)
+def test_map_matches_reference_on_episodes(name: str, captors: int, realism: str | None) -> None:
+    n, vision, calls = record(name, captors, realism=realism)
+    assert (calls[-1][5] is None) == (realism == "ideal")
     a, _ = replay(vision, n, calls)
     assert a.active.any()
 
@@ -136,16 +148,16 @@ def test_map_matches_reference_with_other_settings() -> None:
     """A small map (full maps evict), no depth filter, no confirmation delay, no altitude."""
     n, vision, calls = record("parallel_lanes")
     config = LocalMapConfig(max_tracks=6, filter_depth=False, confirm_hits=1, lost_frames=3)
-    replay(vision, n, [(d, v, w, dt, None) for d, v, w, dt, _ in calls], config)
+    replay(vision, n, [(d, v, w, dt, None, att) for d, v, w, dt, _, att in calls], config)
     replay(vision, n, calls, config)
 
 
 def test_perception_is_the_same() -> None:
     n, vision, calls = record("random_obstacles")
     a, b = maps(vision, n)
-    for det, v, w, dt, alt in calls:
-        a.step(det, v, w, dt, alt)
-        b.step(det, v, w, dt, alt)
+    for det, v, w, dt, alt, att in calls:
+        a.step(det, v, w, dt, alt, att)
+        b.step(det, v, w, dt, alt, att)
     sensor_map = vision.map
     try:
         vision.map = a
@@ -189,16 +201,16 @@ def test_bad_input_is_counted_alike(caplog: pytest.LogCaptureFixture) -> None:
     rng = np.random.default_rng(3)
     # Every third table garbled, every third only shuffled (clean boxes out of drone order).
     garbled = []
-    for t, (det, v, w, dt, alt) in enumerate(calls):
+    for t, (det, v, w, dt, alt, att) in enumerate(calls):
         if t % 3 == 1:
             det = _garble(det, n, rng)
         elif t % 3 == 2:
             det = det.select(rng.permutation(det.n))
-        garbled.append((det, v, w, dt, alt))
+        garbled.append((det, v, w, dt, alt, att))
     a, _ = maps(vision, n)
     with caplog.at_level(logging.WARNING, logger="vgswarm.perception.localmap"):
-        for det, v, w, dt, alt in garbled:
-            a.step(det, v, w, dt, alt)
+        for det, v, w, dt, alt, att in garbled:
+            a.step(det, v, w, dt, alt, att)
     reference_log = [r.getMessage() for r in caplog.records]
     assert len(reference_log) == 4  # one warning per reason, the first time only
     caplog.clear()
@@ -215,14 +227,14 @@ def test_empty_tables_blind_spells_and_reacquisition() -> None:
     seeing again; all drones blind for a few frames."""
     n, vision, calls = record("open", 0, 3.0)
     edited = []
-    for t, (det, v, w, dt, alt) in enumerate(calls):
+    for t, (det, v, w, dt, alt, att) in enumerate(calls):
         if 5 <= t < 9:
             det = DetectionTable.empty()
         elif 12 <= t < 40:
             det = det.select(np.nonzero(det.drone != 0)[0])
         elif 42 <= t < 47:
             det = det.select(np.nonzero(det.drone != 1)[0])
-        edited.append((det, v, w, dt, alt))
+        edited.append((det, v, w, dt, alt, att))
     _, b = replay(vision, n, edited)
     assert b.active[0].any()
 
@@ -230,8 +242,8 @@ def test_empty_tables_blind_spells_and_reacquisition() -> None:
 def test_zero_time_step_and_turns() -> None:
     """dt = 0 skips the depth prediction; fast turns move boxes across cameras."""
     n, vision, calls = record("random_obstacles")
-    edited = [(d, v, w + (3.0 if t % 4 == 0 else 0.0), 0.0 if t % 7 == 3 else dt, alt)
-              for t, (d, v, w, dt, alt) in enumerate(calls)]  # fmt: skip
+    edited = [(d, v, w + (3.0 if t % 4 == 0 else 0.0), 0.0 if t % 7 == 3 else dt, alt, att)
+              for t, (d, v, w, dt, alt, att) in enumerate(calls)]  # fmt: skip
     replay(vision, n, edited)
 
 
@@ -240,9 +252,9 @@ def test_failed_drones_and_reset() -> None:
     a, b = replay(vision, n, calls)
     a.reset(n)
     b.reset(n)
-    for tick, (det, v, w, dt, alt) in enumerate(calls[:10]):
-        a.step(det, v, w, dt, alt)
-        b.step(det, v, w, dt, alt)
+    for tick, (det, v, w, dt, alt, att) in enumerate(calls[:10]):
+        a.step(det, v, w, dt, alt, att)
+        b.step(det, v, w, dt, alt, att)
         assert_same_maps(a, b, tick)
 
 

@@ -92,28 +92,54 @@ def eq10_velocity(theta, step, dh, k) -> np.ndarray:
 
 
 def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m, gain,
-                  lead_s=0.0):  # fmt: skip
+                  lead_s=0.0, brake2=np.inf):  # fmt: skip
     """Remove the horizontal velocity towards every intruder (a neighbour closer than
     ``neighbour_radius_m``, a pillar whose surface is closer than ``obstacle_margin_m``;
-    neighbours first), then push away by ``gain`` times each one's depth inside. Both are
-    taken where they will be relative to the drone after ``lead_s`` of its own motion."""
-    lead = p.own_velocity[:, None, :2] * lead_s
+    neighbours first), then push away by ``gain`` times each one's depth inside.
+
+    With a response time ``lead_s``, the velocity towards each is cut to the speed that
+    still stops, braking at ``brake2 / 2`` after ``lead_s``, within the room left to its
+    radius: from the nearer of where it is and where it will be when a command takes effect
+    (the drone's own motion over ``lead_s`` taken away); half of that room for a neighbour,
+    which brakes for the other half."""
+    lead = p.own_velocity[:, :2] * lead_s
     lead = np.where(np.isfinite(lead), lead, 0.0)
-    neighbours, obstacles = p.neighbours[..., :2] - lead, p.obstacles[..., :2] - lead
-    intruders = [
-        (neighbours, np.where(p.neighbour_mask, neighbour_radius_m - norm(neighbours), -1.0)),
-        (obstacles, np.where(
-            p.obstacle_mask, obstacle_margin_m + p.obstacle_radius - norm(obstacles), -1.0)),
-    ]  # fmt: skip
     out = velocity.copy()
-    for rel, depth in intruders:
-        inside = depth > 0
-        unit = np.where(inside[..., None], rel / np.maximum(norm(rel, keepdims=True), 1e-9), 0.0)
-        for k in range(rel.shape[1]):
-            towards = np.sum(out * unit[:, k], axis=1)
-            out -= np.where(inside[:, k] & (towards > 0), towards, 0.0)[:, None] * unit[:, k]
-        out -= np.sum(gain * np.where(inside, depth, 0.0)[..., None] * unit, axis=1)
+    neighbour_radius = np.full(p.neighbour_mask.shape, neighbour_radius_m)
+    pillar_radius = obstacle_margin_m + p.obstacle_radius
+    kinds = ((p.neighbours, p.neighbour_mask, neighbour_radius, 0.5),
+             (p.obstacles, p.obstacle_mask, pillar_radius, 1.0))  # fmt: skip
+    for i in range(out.shape[0]):
+        v = out[i].copy()
+        for positions, mask, radius, share in kinds:
+            push = np.zeros(2)
+            for k in np.nonzero(mask[i])[0]:
+                now = positions[i, k, :2]
+                dist = float(np.hypot(*now))
+                depth = radius[i, k] - dist
+                room = -depth
+                if lead_s > 0:
+                    room = share * (min(dist, float(np.hypot(*(now - lead[i])))) - radius[i, k])
+                unit = now / max(dist, 1e-9)
+                towards = float(v @ unit)
+                allowed = _stoppable(room, lead_s, brake2)
+                if towards > allowed:
+                    v = v - (towards - allowed) * unit
+                if depth > 0:
+                    push += gain * depth * unit
+            v = v - push
+        out[i] = v
     return out
+
+
+def _stoppable(room: float, lead_s: float, brake2: float) -> float:
+    """Fastest approach that stops within ``room`` after ``lead_s``, braking at brake2 / 2."""
+    if not room > 0:
+        return 0.0
+    if not lead_s > 0:
+        return np.inf
+    a = 0.5 * brake2
+    return a * (np.sqrt(lead_s**2 + 2 * room / a) - lead_s)
 
 
 def central_gradient(probe: np.ndarray, h: float) -> np.ndarray:
@@ -364,6 +390,7 @@ class ReferenceController:
             mp.obstacle_safety_m,
             mp.safety_gain,
             m.response_s,
+            2.0 * min(mp.brake_decel, BRAKE_SHARE * m.max_accel),
         )
         speed = norm(velocity, axis=1)
         return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]

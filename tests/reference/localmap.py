@@ -279,12 +279,14 @@ class LocalMap:
         yaw_rate: np.ndarray,
         dt: float,
         altitude: np.ndarray | None = None,
+        attitude: np.ndarray | None = None,
     ) -> None:
         """Update all maps with one frame of detections and the odometry since the last one.
 
         ``own_velocity`` ``(n, 3)`` is the body-frame velocity and ``yaw_rate`` ``(n,)`` the
         turn rate (CCW) over the last ``dt`` seconds; ``altitude`` ``(n,)`` (altimeter) lets
-        pillars be ranged from their foot.
+        pillars be ranged from their foot; ``attitude`` ``(n, 2)`` (AHRS roll and pitch)
+        de-rotates the body-fixed cameras' rays.
         """
         c = self.config
         det = validate_detections(det, self.rig, self.n, self.rejections, c.border_tol_px)
@@ -294,7 +296,7 @@ class LocalMap:
             self._propagate(act, np.asarray(own_velocity, float), np.asarray(yaw_rate, float), dt)
             st[..., _LOST] += act
         if det.n:
-            self._associate(det, measure(self.ranger, det, altitude))
+            self._associate(det, measure(self.ranger, det, altitude, attitude))
             self._drop_duplicate_pillars()
         lost = st[..., _LOST]
         forget = (st[..., _ACT] > 0) & (

@@ -5,6 +5,9 @@ Rays through a box's centre and edges give its equivalent width and height; the 
 ``D = alpha A^beta`` (paper eq. 2) of the class's measure gives its range; the position lies
 along the centre ray (or follows eq. 3); a pillar is put at its axis at eye level, ranged from
 its foot when that is in view. The depth filter's prediction and update close the module.
+
+Body-fixed cameras: with an attitude estimate, each box's rays are turned into the level
+camera of the same heading (:func:`tilted_rays`) before anything is read off them.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 
 from vgswarm.compiled.ranging import Measurements
-from vgswarm.geometry import norm
+from vgswarm.geometry import norm, tilt_rotation
 from vgswarm.perception.ranging import BORDER_TOL_PX, Ranger, box_rays, paper_position_formula
 from vgswarm.perception.synthetic import CLASS_OBSTACLE, DetectionTable
 
@@ -33,11 +36,83 @@ def pillar_width_distance(ranger: Ranger, sin_half: np.ndarray) -> np.ndarray:
     return np.exp(la + beta * np.log(np.maximum(w_eq, 1e-9)))
 
 
+# Box centre, left, right, top and bottom edge midpoints, as offsets in box sides.
+_MIDPOINTS = np.array([[0.0, 0.0], [-0.5, 0.0], [0.5, 0.0], [0.0, -0.5], [0.0, 0.5]])
+
+
+def tilted_rays(
+    ranger: Ranger, det: DetectionTable, attitude: np.ndarray, cut: np.ndarray
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """:func:`box_rays` of boxes seen by tilted cameras, in the level camera of each drone's
+    heading, and those levellers ``(m, 3, 3)``. The image is turned at each box by the angle
+    of the level down direction; a drone's box ``w x h`` (not cut by the border) is the box of
+    a level ellipse turned by it, a pillar's a slanted band, whose sides are sampled at the
+    box's mid-height and its foot at the lowest point of its axis."""
+    model = ranger.rig.model
+    tilt = tilt_rotation(*np.asarray(attitude, dtype=float)[det.drone].T)
+    level = ranger.rig.body_to_cam[det.camera] @ tilt @ ranger.rig.cam_to_body[det.camera]
+    g = box_rays(det.box, model, det.cls)
+    is_obs = det.cls == CLASS_OBSTACLE
+    bx, by, bw, bh = det.box.T
+    rays = np.empty((det.n, 5, 3))
+    rays[:, 0], rays[:, 4] = g["centre"], g["bottom"]
+    pix = det.box[:, None, :2] + _MIDPOINTS * det.box[:, None, 2:]
+    sides = model.unproject(pix, clip=True)
+    rays[:, 1:4] = sides[:, 1:4]
+    w_eq, h_eq = model.fx * g["chord_w"], g["h_eq"].copy()
+    for r in range(det.n):
+        centre = rays[r, 0]
+        u0, v0 = model.project(centre)
+        u1, v1 = model.project(centre + 1e-3 * level[r, 1])
+        roll = np.arctan2(u1 - u0, v1 - v0) if np.isfinite([u0, u1]).all() else 0.0
+        c, sn = abs(np.cos(roll)), abs(np.sin(roll))
+        conditioned = c * c - sn * sn >= 0.34
+        if is_obs[r]:
+            # the level rule's samples (box_rays) unless the band can be unpicked
+            y0, y1 = by[r] - bh[r] / 2, by[r] + bh[r] / 2
+            eye = min(max(model.cy, y0), y1)
+            end = y0 if abs(y0 - model.cy) > abs(y1 - model.cy) else y1
+            x0, x1 = bx[r] - bw[r] / 2, bx[r] + bw[r] / 2
+            rays[r, 1] = model.unproject(np.array([x0, eye if x0 < model.cx else end]), clip=True)
+            rays[r, 2] = model.unproject(np.array([x1, eye if x1 > model.cx else end]), clip=True)
+            w = bw[r] * c - bh[r] * sn if cut[r] else (bw[r] * c - bh[r] * sn) / (c * c - sn * sn)
+            if conditioned and w > 0:
+                half_u = 0.5 * w / c
+                v_foot = by[r] + 0.5 * bh[r] - 0.5 * w * sn
+                rays[r, 1] = model.unproject(np.array([bx[r] - half_u, by[r]]), clip=True)
+                rays[r, 2] = model.unproject(np.array([bx[r] + half_u, by[r]]), clip=True)
+                rays[r, 4] = model.unproject(
+                    np.array([bx[r] + (v_foot - by[r]) * np.tan(roll), v_foot]), clip=True
+                )
+        elif not cut[r] and roll != 0.0 and conditioned:
+            den = c * c - sn * sn
+            a2 = (c * c * w_eq[r] ** 2 - sn * sn * h_eq[r] ** 2) / den
+            b2 = (c * c * h_eq[r] ** 2 - sn * sn * w_eq[r] ** 2) / den
+            if a2 > 0 and b2 > 0:
+                w_eq[r], h_eq[r] = np.sqrt(a2), np.sqrt(b2)
+    rays = np.einsum("mij,mkj->mki", level, rays)
+    out = {"centre": rays[:, 0], "bottom": rays[:, 4], "w_eq": w_eq, "h_eq": h_eq,
+           "chord_w": g["chord_w"]}  # fmt: skip
+    if is_obs.any():
+        az_l = np.arctan2(rays[:, 1, 0], rays[:, 1, 2])
+        az_r = np.arctan2(rays[:, 2, 0], rays[:, 2, 2])
+        chord = 2 * np.sin(np.maximum(az_r - az_l, 0.0) / 2)
+        out["chord_w"] = np.where(is_obs, chord, g["chord_w"])
+        out["w_eq"] = np.where(is_obs, model.fx * chord, w_eq)
+        out["axis_azimuth"] = 0.5 * (az_l + az_r)
+        out["edge_azimuth"] = np.stack([az_l, az_r], axis=-1)
+    return out, level
+
+
 def measure(
-    ranger: Ranger, det: DetectionTable, altitude: np.ndarray | None = None
+    ranger: Ranger,
+    det: DetectionTable,
+    altitude: np.ndarray | None = None,
+    attitude: np.ndarray | None = None,
 ) -> Measurements:
     """Range every detection; ``altitude`` (per drone, from its altimeter) enables ground
-    ranging of pillars."""
+    ranging of pillars; ``attitude`` (per drone, AHRS roll and pitch) de-rotates the rays of
+    its body-fixed cameras."""
     p = ranger.params
     cam_model = ranger.rig.model
     box, cls = det.box, det.cls
@@ -47,9 +122,13 @@ def measure(
     half_h = box[:, 3] / 2
     y0, y1 = box[:, 1] - half_h, box[:, 1] + half_h
     x0, x1 = box[:, 0] - box[:, 2] / 2, box[:, 0] + box[:, 2] / 2
-    g = box_rays(box, cam_model, cls)
     cut_lr = (x0 <= BORDER_TOL_PX) | (x1 >= cam_model.width - BORDER_TOL_PX)
     cut_tb = (y0 <= BORDER_TOL_PX) | (y1 >= cam_model.height - BORDER_TOL_PX)
+    level = None
+    if attitude is None:
+        g = box_rays(box, cam_model, cls)
+    else:
+        g, level = tilted_rays(ranger, det, attitude, np.where(is_obs, cut_tb, cut_lr | cut_tb))
     if p.drone_measure < 0:
         measure = p.primary[cls]
     else:
@@ -86,6 +165,8 @@ def measure(
         ray_cam = np.empty_like(local)
         ray_cam[:, 0], ray_cam[:, 1], ray_cam[:, 2] = local[:, 0], -local[:, 2], local[:, 1]
         ray_cam /= np.maximum(norm(ray_cam, axis=-1, keepdims=True), 1e-300)
+        if level is not None:
+            ray_cam = np.einsum("mij,mj->mi", level, ray_cam)
     else:
         ray_cam = g["centre"]
     bearing = np.einsum("mij,mj->mi", rot, ray_cam)

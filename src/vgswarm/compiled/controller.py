@@ -876,8 +876,7 @@ def step_size(state, offset, along, s) -> float:
     distance = abs(offset)
     room = fmax(distance - s.brake_margin, 0.0)
     if s.lead_s > 0.0:  # the speed that stops in the room left after the response time
-        a, t = 0.5 * s.brake2, s.lead_s
-        braking = a * (math.sqrt(t * t + 2.0 * room / a) - t)
+        braking = stoppable_speed(room, s)
     else:
         braking = math.sqrt(s.brake2 * room)
     step = fmin(s.speed_gain * distance, fmax(braking, s.half_gain * distance))
@@ -920,24 +919,50 @@ def eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk):
     return vx, vy, vz
 
 
+# Each of two neighbours closing on each other brakes for half the gap.
+NEIGHBOUR_SHARE = 0.5
+
+
 @jit
-def _push_away(vx, vy, pos, depth, use, gain):
-    """One kind of intruder: remove the velocity towards each, then push away from all by
-    ``gain`` times their depth inside the safety radius."""
+def stoppable_speed(room, s):
+    """The fastest approach that still stops within ``room`` after the response time
+    ``lead_s``, braking at ``brake2 / 2``: ``a (sqrt(T^2 + 2 room / a) - T)``. Without a
+    response time: any speed short of the room, none beyond it."""
+    if not room > 0.0:
+        return 0.0
+    if not s.lead_s > 0.0:
+        return math.inf
+    a, t = 0.5 * s.brake2, s.lead_s
+    return a * (math.sqrt(t * t + 2.0 * room / a) - t)
+
+
+@jit
+def _limit_towards(vx, vy, x, y, allowed):
+    """The velocity with its part towards ``(x, y)`` cut to ``allowed``."""
+    m = fmax(math.sqrt(x * x + y * y), 1e-9)
+    ux, uy = x / m, y / m
+    towards = vx * ux + vy * uy
+    if towards > allowed:
+        excess = towards - allowed
+        vx -= excess * ux
+        vy -= excess * uy
+    return vx, vy
+
+
+@jit
+def _push_away(vx, vy, now, room, depth, use, gain, s):
+    """One kind of intruder: cut the velocity towards each one to the speed that still stops
+    in its room (:func:`stoppable_speed`; none once inside its safety radius), then push
+    away from all by ``gain`` times their depth inside the radius."""
     for k in range(use.size):
-        if use[k] and depth[k] > 0:
-            m = fmax(math.sqrt(pos[k, 0] * pos[k, 0] + pos[k, 1] * pos[k, 1]), 1e-9)
-            ux, uy = pos[k, 0] / m, pos[k, 1] / m
-            towards = vx * ux + vy * uy
-            if towards > 0:
-                vx -= towards * ux
-                vy -= towards * uy
+        if use[k]:
+            vx, vy = _limit_towards(vx, vy, now[k, 0], now[k, 1], stoppable_speed(room[k], s))
     px, py = 0.0, 0.0
     started = False
     for k in range(use.size):
         if use[k] and depth[k] > 0:
-            m = fmax(math.sqrt(pos[k, 0] * pos[k, 0] + pos[k, 1] * pos[k, 1]), 1e-9)
-            ux, uy = pos[k, 0] / m, pos[k, 1] / m
+            m = fmax(math.sqrt(now[k, 0] * now[k, 0] + now[k, 1] * now[k, 1]), 1e-9)
+            ux, uy = now[k, 0] / m, now[k, 1] / m
             push = gain * depth[k]
             if started:
                 px += push * ux
@@ -952,28 +977,41 @@ def _push_away(vx, vy, pos, depth, use, gain):
 
 
 @step
+def _guard_intruder(k, x, y, radius, share, lx, ly, s, now, room, depth):
+    """Intruder ``k`` at ``(x, y)`` with safety radius ``radius``: its depth inside the
+    radius, and the room the drone has to stop short of it: from the nearer of where it is
+    and where it will be once a command takes effect (the drone's own motion ``(lx, ly)``
+    over ``lead_s`` taken away), ``share`` of it (a neighbour flying the same rule brakes
+    for the rest)."""
+    now[k, 0], now[k, 1] = x, y
+    dist = math.sqrt(x * x + y * y)
+    depth[k] = radius - dist
+    room[k] = -depth[k]
+    if s.lead_s > 0.0:
+        later = math.sqrt((x - lx) * (x - lx) + (y - ly) * (y - ly))
+        room[k] = share * (fmin(dist, later) - radius)
+
+
+@step
 def safety_filter(i, w, wd, s, vx, vy):
     """Never towards a neighbour closer than ``safety_radius`` nor a pillar whose surface is
     closer than ``ob_safety`` (neighbours first): covers the terms added after sampling.
-    Both are where they will be, relative to the drone, when the command takes effect (the
-    drone's own motion over ``lead_s``, by odometry, taken away)."""
-    depth = np.empty(max(wd.n, wd.o))
-    ahead = np.empty((max(wd.n, wd.o), 2))
+    With a response time (``lead_s``) no faster towards one than the drone can still stop
+    from before it is that close, judged also where it will be when a command takes effect
+    (:func:`_guard_intruder`)."""
+    k_max = max(wd.n, wd.o)
+    depth, room, now = np.empty(k_max), np.empty(k_max), np.empty((k_max, 2))
     lx, ly = w.lead[i, 0], w.lead[i, 1]
     for j in range(wd.n):
-        depth[j] = -1.0
-        ahead[j, 0], ahead[j, 1] = w.nb[i, j, 0] - lx, w.nb[i, j, 1] - ly
         if w.nm[i, j]:
-            nx, ny = ahead[j, 0], ahead[j, 1]
-            depth[j] = s.safety_radius - math.sqrt(nx * nx + ny * ny)
-    vx, vy = _push_away(vx, vy, ahead, depth, w.nm[i, : wd.n], s.safety_gain)
+            _guard_intruder(j, w.nb[i, j, 0], w.nb[i, j, 1], s.safety_radius, NEIGHBOUR_SHARE,
+                            lx, ly, s, now, room, depth)  # fmt: skip
+    vx, vy = _push_away(vx, vy, now, room, depth, w.nm[i, : wd.n], s.safety_gain, s)
     for j in range(wd.o):
-        depth[j] = -1.0
-        ahead[j, 0], ahead[j, 1] = w.ob[i, j, 0] - lx, w.ob[i, j, 1] - ly
         if w.om[i, j]:
-            ox, oy = ahead[j, 0], ahead[j, 1]
-            depth[j] = (s.ob_safety + w.orad[i, j]) - math.sqrt(ox * ox + oy * oy)
-    return _push_away(vx, vy, ahead, depth, w.om[i, : wd.o], s.safety_gain)
+            _guard_intruder(j, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j], 1.0,
+                            lx, ly, s, now, room, depth)  # fmt: skip
+    return _push_away(vx, vy, now, room, depth, w.om[i, : wd.o], s.safety_gain, s)
 
 
 @step

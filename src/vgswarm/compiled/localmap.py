@@ -287,10 +287,11 @@ def kalman_predict(rec, pred, accel, kf):
 
 
 @jit
-def propagate(store, odo, mp, rp, lo, hi):
+def propagate(store, odo, mp, rp, lo, hi, frame):
     """Move every live object of drones lo..hi-1 by the drone's own motion (a CCW turn of the
     body turns the objects' body-frame coordinates clockwise; pillars stay at eye level),
-    predict its box and depth, and count a miss (undone when a box updates it)."""
+    predict its box and depth, and, on a ``frame`` tick, count a miss (undone when a box
+    updates it)."""
     t_max = store.shape[1] - 1
     kf, o, p = np.empty(5), np.empty(3), np.empty(3)
     for i in range(lo, hi):
@@ -312,7 +313,8 @@ def propagate(store, odo, mp, rp, lo, hi):
                 kalman_predict(rec, odo.prediction, mp.accel[int(rec[CLS])], kf)
             scale = fmax(rec[D], 0.05) / d_new
             rec[POS], rec[POS + 1], rec[POS + 2] = p[0] * scale, p[1] * scale, p[2] * scale
-            rec[LOST] += 1.0
+            if frame:
+                rec[LOST] += 1.0
 
 
 # -- de-duplication across cameras -------------------------------------------------------------
@@ -936,7 +938,7 @@ def range_boxes(frame, r0, r1, odo, rp, feat):
 def step_block(lo, hi, store, frame, odo, mp, rp, feat) -> bool:
     """Propagation, ranging, de-duplication and association of drones lo..hi-1. Returns
     whether every one of them has a free slot for each of its new objects."""
-    propagate(store, odo, mp, rp, lo, hi)
+    propagate(store, odo, mp, rp, lo, hi, True)
     r0, r1 = frame.first[lo], frame.first[hi]
     if r1 == r0:
         return True  # no box: nothing new to make room for
@@ -1091,6 +1093,13 @@ def step(store, det, odometry: Odometry, mp: MapParams, rp: RangerParams,
     if m > 0:
         update_tracks(store, frame, feat, room, mp, counters)
     expire(store, mp)
+
+
+@jit
+def coast(store, odometry, mp, rp):
+    """A tick without a frame: every drone's objects move by its own motion only (no miss
+    counted, nothing forgotten)."""
+    propagate(store, odometry, mp, rp, 0, store.shape[0], False)
 
 
 # -- read-out --------------------------------------------------------------------------------

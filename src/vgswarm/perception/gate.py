@@ -37,7 +37,18 @@ class RangeGatedSensor:
         altitude: np.ndarray | None = None,
         attitude: np.ndarray | None = None,
     ) -> Perception:
-        p = self.inner.sense(world, own_velocity_body, yaw_rate, dt, altitude, attitude)
+        return self._gate(self.inner.sense(world, own_velocity_body, yaw_rate, dt, altitude,
+                                           attitude))  # fmt: skip
+
+    def coast(
+        self, time_s: float, own_velocity_body: np.ndarray, yaw_rate: np.ndarray, dt: float
+    ) -> Perception | None:
+        """The inner sensor's tick without a new frame, gated (None: it cannot coast)."""
+        coast = getattr(self.inner, "coast", None)
+        return None if coast is None else self._gate(coast(time_s, own_velocity_body, yaw_rate,
+                                                           dt))  # fmt: skip
+
+    def _gate(self, p: Perception) -> Perception:
         r = self.range_m
         return replace(
             p,

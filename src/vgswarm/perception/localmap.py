@@ -242,15 +242,7 @@ class LocalMap:
         pillars be ranged from their foot; ``attitude`` ``(n, 2)`` (AHRS roll and pitch)
         de-rotates the body-fixed cameras' detections (None: level cameras).
         """
-        n, dt = self.n, float(dt)
-        odometry = kernels.Odometry(
-            np.ascontiguousarray(own_velocity, dtype=float).reshape(n, 3),
-            np.ascontiguousarray(yaw_rate, dtype=float).reshape(n), dt,
-            kernels.kalman_prediction(dt) if dt > 0 else _NO_PREDICTION,
-            np.zeros(max(n, 1)) if altitude is None
-            else np.ascontiguousarray(altitude, dtype=float).reshape(-1),
-            altitude is not None, tilt_matrices(attitude),
-        )  # fmt: skip
+        odometry = self._odometry(own_velocity, yaw_rate, dt, altitude, attitude)
         counters = np.array([self.next_id, 0, 0, 0, 0], dtype=np.int64)
         kernels.step(self.store, det, odometry, self.params, self.ranger.params, self.runner,
                      counters)  # fmt: skip
@@ -263,6 +255,23 @@ class LocalMap:
                                 "BoxRejections.%s; further ones are counted silently)", k, name,
                                 name)  # fmt: skip
                 setattr(rej, name, getattr(rej, name) + k)
+
+    def coast(self, own_velocity: np.ndarray, yaw_rate: np.ndarray, dt: float) -> None:
+        """A tick without a new frame (the detector runs slower than the controller): every
+        object moves by the drone's own motion over ``dt``; no miss is counted."""
+        kernels.coast(self.store, self._odometry(own_velocity, yaw_rate, dt, None, None),
+                      self.params, self.ranger.params)  # fmt: skip
+
+    def _odometry(self, own_velocity, yaw_rate, dt, altitude, attitude) -> kernels.Odometry:
+        n, dt = self.n, float(dt)
+        return kernels.Odometry(
+            np.ascontiguousarray(own_velocity, dtype=float).reshape(n, 3),
+            np.ascontiguousarray(yaw_rate, dtype=float).reshape(n), dt,
+            kernels.kalman_prediction(dt) if dt > 0 else _NO_PREDICTION,
+            np.zeros(max(n, 1)) if altitude is None
+            else np.ascontiguousarray(altitude, dtype=float).reshape(-1),
+            altitude is not None, tilt_matrices(attitude),
+        )  # fmt: skip
 
     # -- read-out -------------------------------------------------------------------------
     def nearest(self, cls: int, k_max: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

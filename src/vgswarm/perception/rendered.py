@@ -90,6 +90,12 @@ class RenderedSensor:
         self.timing["total_s"].append(total)
         return perception
 
+    def coast(self, time_s: float, own_velocity_body: np.ndarray, yaw_rate: np.ndarray,
+              dt: float) -> Perception:  # fmt: skip
+        """A tick without a new detector output (:meth:`VisionSensor.coast`): nothing is
+        rendered."""
+        return self.vision.coast(time_s, own_velocity_body, yaw_rate, dt)
+
     @property
     def last_detections(self) -> DetectionTable:
         return self.vision.last_detections

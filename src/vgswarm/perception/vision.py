@@ -158,6 +158,19 @@ class VisionSensor:
         self.map.step(det, v, w, dt, scene.altitude, attitude)
         return self._perception(time_s, v, w)
 
+    def coast(
+        self, time_s: float, own_velocity_body: np.ndarray, yaw_rate: np.ndarray, dt: float
+    ) -> Perception:
+        """A tick without a new detector output: each captor's map moves by its odometry
+        (:meth:`LocalMap.coast`) and reports what it holds."""
+        if self._rng is None:
+            raise RuntimeError("call VisionSensor.reset(n_captors, rng) before sensing")
+        v = np.asarray(own_velocity_body, dtype=float).reshape(self.n_captors, 3)
+        w = np.asarray(yaw_rate, dtype=float).reshape(self.n_captors)
+        self.map.coast(v, w, dt)
+        self.last_detections = DetectionTable.empty()
+        return self._perception(time_s, v, w)
+
     def _perception(
         self, time_s: float, own_velocity: np.ndarray, yaw_rate: np.ndarray
     ) -> Perception:

@@ -102,9 +102,9 @@ _BUILTIN: dict[str, dict[str, Any]] = {
         "d0": 15.0,
         "start_spread_deg": 30.0,
         "sensing_range_m": 12.0,
-        "latency_s": 0.25,
         "start_delay_s": 10.0,
-        "captor": {"max_speed_mps": 1.0, "max_accel_mps2": 2.0},
+        # H350-class captors at 1 m/s, image delay, drift and wind: the field profile
+        "realism": "field",
     },
     "swarm10": {
         "description": "Ten captors entrap one static target (paper Fig. 14).",

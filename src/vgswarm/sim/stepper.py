@@ -18,8 +18,10 @@ record the metrics and replay tools read.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -34,7 +36,7 @@ from vgswarm.compiled.vehicles import (
     apart_for,
 )
 from vgswarm.config import ScenarioSpec
-from vgswarm.geometry import world_to_body
+from vgswarm.geometry import world_to_body, wrap_angle
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
 from vgswarm.sim.episode import (
@@ -150,6 +152,8 @@ class SwarmStepper:
         self._note_extras: dict[str, np.ndarray] = {}
         self.tick = 0
         self._perception: Perception | None = None
+        self._held: Perception | None = None
+        self._last_frame = -1
         self._ready = True
         self._apply_faults()
 
@@ -200,10 +204,21 @@ class SwarmStepper:
                 world_to_body(s.velocity[:n], s.yaw[:n]), s.yaw_rate[:n], s.position[:n, 2],
                 true_tilt, dt,
             )  # fmt: skip
-            self._perception = self.sensor.sense(
-                world, velocity, yaw_rate, dt, altitude,
-                attitude if self._tilted_captors else None,
-            )  # fmt: skip
+            frame = math.floor(self.time_s * self.spec.detection_hz + 1e-9)
+            coast = getattr(self.sensor, "coast", None)
+            held = None
+            if frame <= self._last_frame and self._held is not None:
+                # No new detector output: the maps coast on odometry (a sensor that cannot
+                # coast holds what it last reported).
+                held = None if coast is None else coast(self.time_s, velocity, yaw_rate, dt)
+                held = self._held if held is None else held
+            else:
+                self._last_frame = frame
+                held = self.sensor.sense(
+                    self._frame_world(world), velocity, yaw_rate, dt, altitude,
+                    attitude if self._tilted_captors else None,
+                )  # fmt: skip
+            self._perception = self._held = held
             self._rec_own[self.tick] = np.column_stack([velocity, yaw_rate, altitude, attitude])
         return self._perception
 
@@ -366,6 +381,36 @@ class SwarmStepper:
         )
 
     # ------------------------------------------------------------------ internals
+    def _frame_world(self, now: WorldView) -> WorldView:
+        """The world as the newest camera frame saw it: at the last multiple of the camera
+        period, the bodies between their recorded states (``now`` when it falls on this tick)."""
+        if self.spec.camera_hz is None:
+            return now
+        dt = self.spec.control_dt
+        shot = math.floor(self.time_s * self.spec.camera_hz + 1e-9) / self.spec.camera_hz
+        ago = (self.time_s - shot) / dt  # control ticks
+        if ago < 1e-9 or self.tick == 0:
+            return now
+        at = max(self.tick - ago, 0.0)
+        a = min(math.floor(at), self.tick - 1)
+        f = at - a
+
+        def between(recorded: np.ndarray, current: np.ndarray) -> np.ndarray:
+            later = current if a + 1 >= self.tick else recorded[a + 1]
+            return recorded[a] + f * (later - recorded[a])
+
+        yaw_a = self._rec_yaw[a]
+        yaw_b = now.yaw if a + 1 >= self.tick else self._rec_yaw[a + 1]
+        tilt = None if now.tilt is None else between(self._rec_tilt, now.tilt)
+        return replace(
+            now,
+            time_s=shot,
+            position=between(self._rec_pos, now.position),
+            velocity=between(self._rec_vel, now.velocity),
+            yaw=yaw_a + f * wrap_angle(yaw_b - yaw_a),
+            tilt=tilt,
+        )
+
     def _roll_pitch(self) -> np.ndarray:
         """(b, 2) every body's roll and pitch now (rad)."""
         return roll_pitch_all(self.attitude.quaternion, np.empty((self.n + 1, 2)))
