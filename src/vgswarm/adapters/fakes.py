@@ -4,8 +4,10 @@
   chosen by the OS) implementing the calls :class:`~vgswarm.adapters.airsim.AirSimSwarm` uses,
   with small deterministic answers; every call is appended to a JSON-lines log.
 * :class:`FakePx4`: a MAVLink peer on loopback UDP (a thread, ``pymavlink``) that behaves like a
-  PX4 autopilot as far as offboard control goes: HEARTBEAT with PX4 custom modes, telemetry
-  (LOCAL_POSITION_NED, ATTITUDE), COMMAND_ACK for arming and mode changes, and a record of every
+  PX4 autopilot as far as offboard control goes: HEARTBEAT with PX4 custom main and sub modes,
+  telemetry (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS), COMMAND_ACK for
+  arming, mode changes and message requests, PX4's offboard rules (a setpoint stream of more than
+  a second before OFFBOARD, Hold when it stops, only frames 1 and 8), and a record of every
   SET_POSITION_TARGET_LOCAL_NED it received.
 
 Neither models flight: the fake AirSim integrates commanded velocities exactly; the fake PX4
@@ -255,40 +257,106 @@ class FakeAirSimServer:
 
 # ---------------------------------------------------------------------------------- PX4
 PX4_MAIN_MODE_POSCTL = 3
+PX4_MAIN_MODE_AUTO = 4
 PX4_MAIN_MODE_OFFBOARD = 6
+PX4_AUTO_SUB_MODE_LOITER = 3  # AUTO.LOITER: what PX4 and MAVSDK call "Hold"
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_NED = 8
+# PX4's receiver (mavlink_receiver.cpp) accepts only these frames in SET_POSITION_TARGET_LOCAL_NED;
+# anything else is dropped with "coordinate frame unsupported" and is not even a keep-alive.
+PX4_SETPOINT_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED)
+# PX4 SITL's default home (Zurich), for GLOBAL_POSITION_INT.
+HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
+_EARTH_RADIUS_M = 6_378_137.0
+# PX4 v1.14, official release: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE.
+PX4_FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 
 
 class FakePx4:
     """A fake PX4 on loopback UDP (bound to a free port), run in a thread.
 
-    ``address`` is what an adapter connects to (``udpout:127.0.0.1:PORT``). Set ``velocity_ned``,
-    ``yaw`` and ``yaw_rate`` to change the telemetry it streams. After :meth:`close`, ``events``
-    is the ordered list of what it received: ``("arm", bool)``, ``("mode", main_mode)``,
-    ``("setpoint", msg_dict)``; ``setpoints`` holds the SET_POSITION_TARGET_LOCAL_NED dicts.
+    Behaves like PX4 where offboard control is concerned:
+
+    * OFFBOARD (``MAV_CMD_DO_SET_MODE``, main mode 6) is refused unless setpoints have been
+      streaming without a gap for more than ``prestream_s`` (PX4: more than 1 s);
+    * in OFFBOARD, ``offboard_loss_s`` without a setpoint (PX4's ``COM_OF_LOSS_T``) switches to
+      Hold (AUTO.LOITER), PX4's offboard-loss failsafe without RC;
+    * SET_POSITION_TARGET_LOCAL_NED in frames other than LOCAL_NED (1) and BODY_NED (8) is
+      dropped (recorded in ``ignored``) and does not keep offboard alive;
+    * HEARTBEAT at ``heartbeat_hz`` with the PX4 custom main *and* sub mode;
+      LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS and EXTENDED_SYS_STATE
+      at ``rate_hz`` (SYS_STATUS at 2 Hz), each changeable with ``MAV_CMD_SET_MESSAGE_INTERVAL``;
+      AUTOPILOT_VERSION on ``MAV_CMD_REQUEST_MESSAGE`` or
+      ``MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES``; COMMAND_ACK for every COMMAND_LONG/INT.
+
+    ``address`` is what an adapter connects to (``udpout:127.0.0.1:PORT``). With ``send_to``, the
+    fake streams from start-up to ``127.0.0.1:send_to``, as PX4 SITL streams to the offboard API
+    port 14540: connect with ``udpin:127.0.0.1:<send_to>`` (``listen_address``). Set
+    ``velocity_ned``, ``position_ned``, ``yaw`` and ``yaw_rate`` to change the telemetry (the fake
+    does not fly), :meth:`set_mode` to switch modes as a pilot would, :meth:`mute` to stop
+    sending. ``events`` is the ordered list of what happened: ``("arm", bool)``,
+    ``("mode", main_mode)``, ``("setpoint", msg_dict)``, ``("failsafe", reason)``;
+    ``setpoints`` holds the accepted SET_POSITION_TARGET_LOCAL_NED dicts.
     """
 
-    def __init__(self, system: int = 1, refuse_arm: bool = False, rate_hz: float = 50.0) -> None:
+    def __init__(
+        self,
+        system: int = 1,
+        refuse_arm: bool = False,
+        rate_hz: float = 50.0,
+        heartbeat_hz: float = 1.0,
+        send_to: int | None = None,
+        prestream_s: float = 1.0,
+        offboard_loss_s: float = 0.5,
+    ) -> None:
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink import mavutil
 
         self._mavutil = mavutil
+        mavlink = mavutil.mavlink
         self.system = system
         self.refuse_arm = refuse_arm
         self.rate_hz = rate_hz
+        self.prestream_s = float(prestream_s)
+        self.offboard_loss_s = float(offboard_loss_s)
         self.conn = mavutil.mavlink_connection(
             "udpin:127.0.0.1:0", source_system=system, source_component=1, dialect="common"
         )
         self.port = int(self.conn.port.getsockname()[1])
         self.address = f"udpout:127.0.0.1:{self.port}"
+        self.listen_address = None if send_to is None else f"udpin:127.0.0.1:{int(send_to)}"
+        if send_to is not None:
+            # pymavlink's udpin writes to every client it knows: make the offboard port one.
+            peer = ("127.0.0.1", int(send_to))
+            self.conn.clients.add(peer)
+            self.conn.clients_last_alive[peer] = time.time()
         self.velocity_ned = (0.0, 0.0, 0.0)
         self.position_ned = (0.0, 0.0, -2.0)
         self.yaw = 0.0
         self.yaw_rate = 0.0
         self.armed = False
         self.main_mode = PX4_MAIN_MODE_POSCTL
+        self.sub_mode = 0
         self.events: list[tuple[str, Any]] = []
         self.setpoints: list[dict[str, Any]] = []
+        self.ignored: list[dict[str, Any]] = []
+        self.commands: list[tuple[int, tuple[float, ...]]] = []
         self.offboard_since: int | None = None
+        # Period (s) of each streamed message; None: not streamed (SET_MESSAGE_INTERVAL -1).
+        fast = 1.0 / rate_hz
+        self.intervals: dict[int, float | None] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0 / heartbeat_hz,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: fast,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: fast,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.5,
+        }
+        self._defaults = dict(self.intervals)
+        self._next_tx = dict.fromkeys(self.intervals, 0.0)
+        self._stream_since: float | None = None  # start of the current unbroken setpoint stream
+        self._last_setpoint = -math.inf
+        self._muted = threading.Event()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True, name="fake-px4")
@@ -307,71 +375,200 @@ class FakePx4:
             self._thread.join(timeout=5)
         self.conn.close()
 
+    def mute(self, muted: bool = True) -> None:
+        """Stop (or resume) sending anything, as a vehicle whose link went down."""
+        if muted:
+            self._muted.set()
+        else:
+            self._muted.clear()
+
+    def set_mode(self, main_mode: int, sub_mode: int = 0) -> None:
+        """Switch mode on the vehicle's side (a pilot taking over, a failsafe)."""
+        with self._lock:
+            self.main_mode, self.sub_mode = int(main_mode), int(sub_mode)
+            self.events.append(("mode", self.main_mode))
+
+    @property
+    def custom_mode(self) -> int:
+        """PX4's HEARTBEAT custom_mode: sub mode in bits 24-31, main mode in bits 16-23."""
+        return (self.sub_mode << 24) | (self.main_mode << 16)
+
+    # ------------------------------------------------------------------ loop
     def _loop(self) -> None:
         mavlink = self._mavutil.mavlink
-        period = 1.0 / self.rate_hz
-        next_tx = 0.0
         while not self._stop.is_set():
-            msg = self.conn.recv_match(blocking=True, timeout=period / 2)
-            if msg is not None:
+            msg = self.conn.recv_match(blocking=True, timeout=0.005)
+            while msg is not None:
                 self._handle(msg, mavlink)
+                msg = self.conn.recv_match(blocking=False)
             now = time.monotonic()
-            # Stream only once a client is known (udpin learns it from the first packet).
-            if now >= next_tx and self._peer_known():
-                next_tx = now + period
-                self._send_telemetry(mavlink, now)
+            self._offboard_watchdog(now)
+            if self._muted.is_set() or not self._peer_known():
+                continue  # udpin learns a client from its first packet (or from send_to)
+            for msg_id, period in self.intervals.items():
+                if period is not None and now >= self._next_tx[msg_id]:
+                    self._next_tx[msg_id] = now + period
+                    self._send(msg_id, mavlink, now)
 
     def _peer_known(self) -> bool:
-        return bool(getattr(self.conn, "clients", None) or getattr(self.conn, "last_address", None))
+        return bool(self.conn.clients)
 
-    def _send_telemetry(self, mavlink, now: float) -> None:
-        ms = int((now - self._t0) * 1000)
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        custom = self.main_mode << 16
+    def _offboard_watchdog(self, now: float) -> None:
+        with self._lock:
+            if now - self._last_setpoint > self.offboard_loss_s:
+                self._stream_since = None
+            if self.main_mode == PX4_MAIN_MODE_OFFBOARD and self._stream_since is None:
+                self.main_mode, self.sub_mode = PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LOITER
+                self.events.append(("failsafe", "offboard setpoints lost"))
+                self.events.append(("mode", self.main_mode))
+
+    def _send(self, msg_id: int, mavlink, now: float) -> None:
         mav = self.conn.mav
-        mav.heartbeat_send(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
-            base,
-            custom,
-            mavlink.MAV_STATE_ACTIVE,
-        )
-        mav.local_position_ned_send(ms, *self.position_ned, *self.velocity_ned)
-        mav.attitude_send(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, self.yaw_rate)
+        ms = int((now - self._t0) * 1000)
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if self.armed:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+            mav.heartbeat_send(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self.custom_mode, state
+            )
+        elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            mav.local_position_ned_send(ms, *self.position_ned, *self.velocity_ned)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            mav.attitude_send(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, self.yaw_rate)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            n, e, d = self.position_ned
+            vn, ve, vd = self.velocity_ned
+            lat = HOME_LAT_DEG + math.degrees(n / _EARTH_RADIUS_M)
+            lon = HOME_LON_DEG + math.degrees(
+                e / (_EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG)))
+            )
+            hdg = round(math.degrees(self.yaw) % 360.0 * 100) % 36000
+            mav.global_position_int_send(
+                ms,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round((HOME_ALT_M - d) * 1000),
+                round(-d * 1000),
+                round(vn * 100),
+                round(ve * 100),
+                round(vd * 100),
+                hdg,
+            )
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = (
+                mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+                | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            )
+            # 12.15 V, 1.2 A, 90 % battery; all sensors present, enabled and healthy.
+            mav.sys_status_send(sensors, sensors, sensors, 200, 12150, 120, 90, 0, 0, 0, 0, 0, 0)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed = (
+                mavlink.MAV_LANDED_STATE_IN_AIR
+                if self.armed
+                else mavlink.MAV_LANDED_STATE_ON_GROUND
+            )
+            mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (
+                mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            )
+            zeros8 = [0] * 8
+            mav.autopilot_version_send(
+                caps, PX4_FLIGHT_SW_VERSION, 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, self.system
+            )
 
+    # ------------------------------------------------------------------ receiving
     def _handle(self, msg, mavlink) -> None:
         kind = msg.get_type()
         if kind == "COMMAND_LONG":
-            if msg.target_system not in (0, self.system):
-                return
-            result = mavlink.MAV_RESULT_ACCEPTED
-            if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-                if self.refuse_arm and msg.param1 > 0.5:
-                    result = mavlink.MAV_RESULT_DENIED
-                else:
-                    self.armed = msg.param1 > 0.5
-                    self.events.append(("arm", self.armed))
-            elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
-                main = int(msg.param2)
-                # PX4 rejects OFFBOARD unless setpoints are already streaming.
-                if main == PX4_MAIN_MODE_OFFBOARD and not self.setpoints:
-                    result = mavlink.MAV_RESULT_DENIED
-                else:
-                    self.main_mode = main
-                    self.events.append(("mode", main))
-                    if main == PX4_MAIN_MODE_OFFBOARD:
-                        self.offboard_since = len(self.setpoints)
-            else:
-                result = mavlink.MAV_RESULT_UNSUPPORTED
-            self.conn.mav.command_ack_send(msg.command, result)
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6)
+            self._command(msg, msg.command, params, mavlink)
+        elif kind == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y)
+            self._command(msg, msg.command, params, mavlink)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             if msg.target_system not in (0, self.system):
                 return
             d = msg.to_dict()
-            d["received_mode"] = self.main_mode
-            d["received_armed"] = self.armed
             with self._lock:
+                if msg.coordinate_frame not in PX4_SETPOINT_FRAMES:
+                    self.ignored.append(d)
+                    return
+                now = time.monotonic()
+                if self._stream_since is None:
+                    self._stream_since = now
+                self._last_setpoint = now
+                d["received_mode"] = self.main_mode
+                d["received_armed"] = self.armed
                 self.setpoints.append(d)
                 self.events.append(("setpoint", d))
+
+    def _command(self, msg, command: int, params: tuple[float, ...], mavlink) -> None:
+        if msg.target_system not in (0, self.system):
+            return
+        self.commands.append((int(command), tuple(float(p) for p in params)))
+        send_after: int | None = None
+        result = mavlink.MAV_RESULT_ACCEPTED
+        with self._lock:
+            if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                if self.refuse_arm and params[0] > 0.5:
+                    result = mavlink.MAV_RESULT_DENIED
+                else:
+                    self.armed = params[0] > 0.5
+                    self.events.append(("arm", self.armed))
+            elif command == mavlink.MAV_CMD_DO_SET_MODE:
+                result = self._set_mode(int(params[0]), int(params[1]), int(params[2]), mavlink)
+            elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                msg_id, interval_us = int(params[0]), params[1]
+                if msg_id not in self.intervals:
+                    result = mavlink.MAV_RESULT_DENIED
+                elif interval_us < 0:
+                    self.intervals[msg_id] = None
+                elif interval_us == 0:
+                    self.intervals[msg_id] = self._defaults[msg_id]
+                else:
+                    self.intervals[msg_id] = interval_us * 1e-6
+            elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+                msg_id = int(params[0])
+                if msg_id in self.intervals or msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                    send_after = msg_id
+                else:
+                    result = mavlink.MAV_RESULT_DENIED
+            elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                send_after = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            else:
+                result = mavlink.MAV_RESULT_UNSUPPORTED
+        self.conn.mav.command_ack_send(
+            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        if send_after is not None:
+            self._send(send_after, mavlink, time.monotonic())
+
+    def _set_mode(self, base: int, main: int, sub: int, mavlink) -> int:
+        if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mavlink.MAV_RESULT_UNSUPPORTED  # only PX4 custom modes are modelled
+        if main == PX4_MAIN_MODE_OFFBOARD:
+            # PX4 switches to OFFBOARD only on a setpoint stream older than about a second.
+            now = time.monotonic()
+            streaming = self._stream_since is not None and now - self._last_setpoint <= (
+                self.offboard_loss_s
+            )
+            if not streaming or now - self._stream_since <= self.prestream_s:
+                return mavlink.MAV_RESULT_DENIED
+        # Only AUTO has sub modes; PX4 keeps the one asked for (MAVSDK's Hold: AUTO.LOITER).
+        self.main_mode, self.sub_mode = main, sub if main == PX4_MAIN_MODE_AUTO else 0
+        self.events.append(("mode", main))
+        if main == PX4_MAIN_MODE_OFFBOARD:
+            self.offboard_since = len(self.setpoints)
+        return mavlink.MAV_RESULT_ACCEPTED

@@ -5,21 +5,28 @@ One :class:`Px4Link` per vehicle (PX4 SITL instance ``i`` listens for offboard A
 and ATTITUDE, and sends SET_POSITION_TARGET_LOCAL_NED velocity setpoints in one of
 
 * ``frame="body"`` (default): ``MAV_FRAME_BODY_NED``, velocity + yaw rate (like MAVSDK's
-  ``VelocityBodyYawspeed``); ``frame="body_offset"`` uses ``MAV_FRAME_BODY_OFFSET_NED``;
+  ``VelocityBodyYawspeed``);
 * ``frame="ned"``: ``MAV_FRAME_LOCAL_NED``, velocity + absolute yaw (like MAVSDK's
   ``VelocityNedYaw``): the body command is rotated by the measured yaw and the yaw setpoint is
   the measured yaw advanced by ``yaw_rate * control_dt``.
 
+These are the only two frames PX4 accepts in SET_POSITION_TARGET_LOCAL_NED; it drops others
+(``MAV_FRAME_BODY_OFFSET_NED`` included) without counting them as offboard keep-alives, so they
+are refused here.
+
 :class:`Px4Swarm` runs a controller on many links: :meth:`Px4Swarm.start` streams zero setpoints,
 arms each vehicle (``MAV_CMD_COMPONENT_ARM_DISARM``, waiting for COMMAND_ACK) and switches it to
-OFFBOARD (``MAV_CMD_DO_SET_MODE``, PX4 custom main mode 6, waiting for COMMAND_ACK) while still
-streaming; :meth:`Px4Swarm.step` reads telemetry into ``Perception.own_velocity`` /
-``own_yaw_rate``, calls the controller and sends the setpoints. A vehicle whose perception has
-not been fresh for ``perception_timeout_s`` is sent zero velocity and zero yaw rate (hold) until
-perception returns.
+OFFBOARD (``MAV_CMD_DO_SET_MODE``, PX4 custom main mode 6, waiting for COMMAND_ACK and for a
+HEARTBEAT showing it) while still streaming; :meth:`Px4Swarm.step` reads telemetry into
+``Perception.own_velocity`` / ``own_yaw_rate``, calls the controller and sends the setpoints. A
+vehicle whose perception has not been fresh for ``perception_timeout_s`` is sent zero velocity
+and zero yaw rate (hold) until perception returns. A vehicle that leaves OFFBOARD, disarms or
+whose heartbeat stops for ``heartbeat_timeout_s`` is a *fault*: it is held and never re-engaged,
+and :meth:`Px4Swarm.step` raises :class:`Px4Error` (``on_fault="raise"``) or flies on without
+it (``on_fault="hold"``, reported in :attr:`Px4Swarm.faults`).
 
-Written on ``pymavlink`` (pure Python, the ``px4`` extra). MAVSDK 4.x (the native binding) was
-not used: see docs/px4.md.
+Written on ``pymavlink`` (pure Python, the ``px4`` extra); checked against MAVSDK 4.x in both
+directions (tests/closed_loop/test_px4_mavsdk.py, docs/px4.md).
 """
 
 from __future__ import annotations
@@ -43,14 +50,37 @@ from vgswarm.adapters.common import (
 from vgswarm.interface import Command, Controller, Mission, Perception
 
 PX4_MAIN_MODE_OFFBOARD = 6
+PX4_MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+}
+PX4_AUTO_SUB_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_OFFSET_NED = 9
-FRAMES = {
-    "ned": MAV_FRAME_LOCAL_NED,
-    "body": MAV_FRAME_BODY_NED,
-    "body_offset": MAV_FRAME_BODY_OFFSET_NED,
+MAV_FRAME_BODY_OFFSET_NED = 9  # not accepted by PX4: refused (see _REFUSED_FRAMES)
+FRAMES = {"ned": MAV_FRAME_LOCAL_NED, "body": MAV_FRAME_BODY_NED}
+_REFUSED_FRAMES = {
+    "body_offset": "MAV_FRAME_BODY_OFFSET_NED (9) is dropped by PX4's receiver of "
+    "SET_POSITION_TARGET_LOCAL_NED ('coordinate frame unsupported'), so the vehicle would fall "
+    "out of offboard; "
+    "use frame='body' (MAV_FRAME_BODY_NED, 8) for body-frame velocities"
 }
+ON_FAULT = ("raise", "hold")
 
 # POSITION_TARGET_TYPEMASK bits: ignore x, y, z (1, 2, 4), ax, ay, az (64, 128, 256), yaw
 # (1024), yaw rate (2048). Velocity bits (8, 16, 32) stay clear: velocity is used.
@@ -61,7 +91,23 @@ TYPE_MASK_VELOCITY_YAW = _IGNORE_POSITION | _IGNORE_ACCEL | 2048  # 2503
 
 
 class Px4Error(RuntimeError):
-    """A vehicle did not answer, refused a command or dropped out of offboard."""
+    """A vehicle did not answer, refused a command, dropped out of offboard or went silent.
+
+    ``faults`` maps the index of each faulty vehicle to what happened (empty for errors of a
+    single command).
+    """
+
+    def __init__(self, message: str, faults: dict[int, str] | None = None) -> None:
+        super().__init__(message)
+        self.faults = dict(faults or {})
+
+
+def mode_name(main_mode: int, sub_mode: int = 0) -> str:
+    """A PX4 custom mode as text, e.g. ``OFFBOARD`` or ``AUTO.LOITER``."""
+    name = PX4_MAIN_MODES.get(main_mode, f"mode {main_mode}")
+    if main_mode == 4 and sub_mode:
+        name += "." + PX4_AUTO_SUB_MODES.get(sub_mode, str(sub_mode))
+    return name
 
 
 def _mavutil():
@@ -81,6 +127,7 @@ class VehicleState:
     heartbeat_s: float = -np.inf  # monotonic time of the last HEARTBEAT
     armed: bool = False
     main_mode: int = 0
+    sub_mode: int = 0
     position_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
     velocity_ned: np.ndarray = field(default_factory=lambda: np.zeros(3))
     yaw: float = 0.0
@@ -106,6 +153,8 @@ class Px4Link:
         source_system: int = 245,
         ack_timeout_s: float = 3.0,
     ) -> None:
+        if frame in _REFUSED_FRAMES:
+            raise ValueError(f"frame {frame!r}: {_REFUSED_FRAMES[frame]}")
         if frame not in FRAMES:
             raise ValueError(f"frame {frame!r}: choose one of {sorted(FRAMES)}")
         self._mu = _mavutil()
@@ -148,6 +197,7 @@ class Px4Link:
             st.heartbeat_s = time.monotonic()
             st.armed = bool(msg.base_mode & self.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             st.main_mode = (msg.custom_mode >> 16) & 0xFF
+            st.sub_mode = (msg.custom_mode >> 24) & 0xFF
             return
         if st.system and src != st.system:
             return
@@ -173,7 +223,18 @@ class Px4Link:
                 self.mavlink.MAV_STATE_ACTIVE,
             )
 
+    @property
+    def mode(self) -> str:
+        """The vehicle's mode as its last HEARTBEAT reported it (``OFFBOARD``, ``AUTO.LOITER``)."""
+        return mode_name(self.state.main_mode, self.state.sub_mode)
+
+    @property
+    def in_offboard(self) -> bool:
+        """Armed and in OFFBOARD at the last HEARTBEAT."""
+        return self.state.armed and self.state.main_mode == PX4_MAIN_MODE_OFFBOARD
+
     def wait_heartbeat(self, timeout_s: float = 10.0) -> None:
+        """Wait for the vehicle's first HEARTBEAT; :class:`Px4Error` after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         while self.state.heartbeat_s == -np.inf:
             if time.monotonic() > deadline:
@@ -283,6 +344,13 @@ class Px4Swarm:
     a per-vehicle bool mask, or ``None`` (nothing fresh). Own motion in it is overwritten by
     telemetry. Vehicles without fresh perception for ``perception_timeout_s`` hold (zero
     velocity); ``failsafe`` tells which did at the last tick.
+
+    Each tick also checks every vehicle: still armed and in OFFBOARD at its last HEARTBEAT, and a
+    HEARTBEAT within ``heartbeat_timeout_s`` (PX4 sends one a second; 3 s is MAVSDK's
+    connection timeout). A vehicle failing either is held from then on (zero setpoints, no
+    attempt to re-engage OFFBOARD: the pilot or PX4's failsafe has it) and recorded in
+    ``faults``; with ``on_fault="raise"`` the tick then raises :class:`Px4Error` naming them,
+    with ``"hold"`` the others fly on.
     """
 
     def __init__(
@@ -292,47 +360,119 @@ class Px4Swarm:
         mission: Mission,
         perception_source: PerceptionSource,
         perception_timeout_s: float = 0.5,
-        prestream_s: float = 1.0,
+        prestream_s: float = 1.5,
+        heartbeat_timeout_s: float = 3.0,
+        on_fault: str = "raise",
         seed: int = 0,
     ) -> None:
+        if on_fault not in ON_FAULT:
+            raise ValueError(f"on_fault {on_fault!r}: choose one of {list(ON_FAULT)}")
+        if heartbeat_timeout_s <= 0:
+            raise ValueError(f"heartbeat_timeout_s must be positive, not {heartbeat_timeout_s}")
         self.links = list(links)
         self.controller = controller
         self.mission = mission
         self.perception_source = perception_source
         self.perception_timeout_s = float(perception_timeout_s)
+        # PX4 (v1.14 docs) switches to OFFBOARD only after more than 1 s of setpoints.
         self.prestream_s = float(prestream_s)
+        self.heartbeat_timeout_s = float(heartbeat_timeout_s)
+        self.on_fault = on_fault
         self.rng = np.random.default_rng(seed)
         n = len(self.links)
         self.last_fresh = np.full(n, time.monotonic())
         self.failsafe = np.zeros(n, dtype=bool)
+        self.faults: dict[int, str] = {}
         self._t0 = time.monotonic()
         self._next_tick = None
 
+    @property
+    def lost(self) -> np.ndarray:
+        """Which vehicles had a fault (left OFFBOARD, disarmed, went silent): ``(n,)`` bool."""
+        mask = np.zeros(len(self.links), dtype=bool)
+        mask[list(self.faults)] = True
+        return mask
+
     def start(self, heartbeat_timeout_s: float = 10.0) -> None:
-        """Wait for heartbeats, stream zero setpoints, arm, switch to OFFBOARD; reset controller."""
+        """Wait for heartbeats, run the controller once (warm-up), stream zero setpoints, arm,
+        switch to OFFBOARD and wait until every vehicle's HEARTBEAT shows it armed in OFFBOARD;
+        reset the controller."""
         for link in self.links:
             link.wait_heartbeat(heartbeat_timeout_s)
-        end = time.monotonic() + self.prestream_s
-        while True:  # PX4 only accepts OFFBOARD after it has been receiving setpoints
-            for link in self.links:
-                link.hold()
-                link.pump()
-            if time.monotonic() >= end:
-                break
-            time.sleep(min(0.05, self.mission.control_dt))
+        # One tick before flying: a first act() may compile kernels for many seconds, far longer
+        # than PX4 waits for the next setpoint in OFFBOARD (COM_OF_LOSS_T).
+        n = len(self.links)
+        self.controller.reset(n, self.mission, self.rng)
+        motions = [link.motion() for link in self.links]
+        self.controller.act(empty_perception(n, 0.0, motions), np.ones(n, dtype=bool))
+        self._stream_for(self.prestream_s)
         for link in self.links:
             link.arm(True)
         for link in self.links:
             link.set_offboard()
+        # The ACK comes before the next HEARTBEAT: wait for it so that step() judges the mode
+        # on what the vehicle reports, not on a heartbeat sent before the switch.
+        wait_s = max(link.ack_timeout_s for link in self.links)
+        self._stream_for(wait_s, until=lambda: all(link.in_offboard for link in self.links))
+        slow = [i for i, link in enumerate(self.links) if not link.in_offboard]
+        if slow:
+            what = ", ".join(
+                f"vehicle {i} ({self.links[i].address}): {self._describe(i)}" for i in slow
+            )
+            raise Px4Error(
+                f"OFFBOARD accepted but not reported by HEARTBEAT within {wait_s} s: {what}",
+                {i: self._describe(i) for i in slow},
+            )
         self.controller.reset(len(self.links), self.mission, self.rng)
         self._t0 = time.monotonic()
         self.last_fresh[:] = self._t0
         self.failsafe[:] = False
+        self.faults = {}
+
+    def _stream_for(self, seconds: float, until: Callable[[], bool] | None = None) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            for link in self.links:
+                link.hold()
+                link.pump()
+            if time.monotonic() >= end or (until is not None and until()):
+                return
+            time.sleep(min(0.05, self.mission.control_dt))
+
+    def _describe(self, i: int) -> str:
+        st = self.links[i].state
+        return f"{'armed' if st.armed else 'disarmed'}, mode {self.links[i].mode}"
+
+    def check(self) -> dict[int, str]:
+        """New faults since the last check: ``{vehicle: what happened}`` (also in ``faults``)."""
+        now = time.monotonic()
+        new: dict[int, str] = {}
+        for i, link in enumerate(self.links):
+            if i in self.faults:
+                continue
+            silent = now - link.state.heartbeat_s
+            if silent > self.heartbeat_timeout_s:
+                new[i] = f"no HEARTBEAT for {silent:.1f} s (timeout {self.heartbeat_timeout_s} s)"
+            elif not link.state.armed:
+                new[i] = f"disarmed (mode {link.mode})"
+            elif link.state.main_mode != PX4_MAIN_MODE_OFFBOARD:
+                new[i] = f"left OFFBOARD, now in {link.mode}"
+        self.faults.update(new)
+        return new
 
     def step(self) -> Command:
-        """Read telemetry, sense, act, send; then sleep to keep the control rate."""
+        """Read telemetry, check modes and heartbeats, sense, act, send; then sleep to keep
+        the control rate. Raises :class:`Px4Error` on a fault when ``on_fault="raise"``."""
         for link in self.links:
             link.pump()
+        new = self.check()
+        if new and self.on_fault == "raise":
+            for link in self.links:  # leave every vehicle holding, not flying the last command
+                link.hold()
+            what = "; ".join(
+                f"vehicle {i} ({self.links[i].address}): {why}" for i, why in sorted(new.items())
+            )
+            raise Px4Error(f"stopped flying: {what}", self.faults)
         now = time.monotonic()
         t = now - self._t0
         motions = [link.motion() for link in self.links]
@@ -346,7 +486,7 @@ class Px4Swarm:
             perception, fresh = got, np.ones(n, dtype=bool)
         perception = with_own_motion(perception, motions)
         self.last_fresh[fresh] = now
-        self.failsafe = now - self.last_fresh > self.perception_timeout_s
+        self.failsafe = (now - self.last_fresh > self.perception_timeout_s) | self.lost
         active = ~self.failsafe
         command = self.controller.act(perception, active)
         for i, link in enumerate(self.links):
@@ -369,9 +509,11 @@ class Px4Swarm:
             self._next_tick = now
 
     def run(self, ticks: int) -> list[Command]:
+        """``ticks`` calls of :meth:`step`."""
         return [self.step() for _ in range(ticks)]
 
     def stop(self) -> None:
-        """Hold every vehicle (PX4 switches to its failsafe/hold when setpoints stop)."""
+        """Send every vehicle one hold setpoint; when the stream then stops, PX4 leaves
+        OFFBOARD by its offboard-loss failsafe (``COM_OF_LOSS_T``, then ``COM_OBL_RC_ACT``)."""
         for link in self.links:
             link.hold()
