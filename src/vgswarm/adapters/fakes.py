@@ -270,6 +270,7 @@ HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
 _EARTH_RADIUS_M = 6_378_137.0
 # PX4 v1.14, official release: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE.
 PX4_FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
+_ON_REQUEST = (148, 242)  # AUTOPILOT_VERSION, HOME_POSITION: sent only when asked for
 
 
 class FakePx4:
@@ -286,8 +287,8 @@ class FakePx4:
     * HEARTBEAT at ``heartbeat_hz`` with the PX4 custom main *and* sub mode;
       LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS and EXTENDED_SYS_STATE
       at ``rate_hz`` (SYS_STATUS at 2 Hz), each changeable with ``MAV_CMD_SET_MESSAGE_INTERVAL``;
-      AUTOPILOT_VERSION on ``MAV_CMD_REQUEST_MESSAGE`` or
-      ``MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES``; COMMAND_ACK for every COMMAND_LONG/INT.
+      AUTOPILOT_VERSION and HOME_POSITION on ``MAV_CMD_REQUEST_MESSAGE`` (the former also on
+      ``MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES``); COMMAND_ACK for every COMMAND_LONG/INT.
 
     ``address`` is what an adapter connects to (``udpout:127.0.0.1:PORT``). With ``send_to``, the
     fake streams from start-up to ``127.0.0.1:send_to``, as PX4 SITL streams to the offboard API
@@ -463,6 +464,7 @@ class FakePx4:
                 | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
                 | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                 | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+                | mavlink.MAV_SYS_STATUS_PREARM_CHECK  # PX4: pre-arm checks pass (armable)
             )
             # 12.15 V, 1.2 A, 90 % battery; all sensors present, enabled and healthy.
             mav.sys_status_send(sensors, sensors, sensors, 200, 12150, 120, 90, 0, 0, 0, 0, 0, 0)
@@ -473,6 +475,10 @@ class FakePx4:
                 else mavlink.MAV_LANDED_STATE_ON_GROUND
             )
             mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon = round(HOME_LAT_DEG * 1e7), round(HOME_LON_DEG * 1e7)
+            q = [1.0, 0.0, 0.0, 0.0]
+            mav.home_position_send(lat, lon, round(HOME_ALT_M * 1000), 0, 0, 0, q, 0, 0, 0)
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (
                 mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -541,7 +547,7 @@ class FakePx4:
                     self.intervals[msg_id] = interval_us * 1e-6
             elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
                 msg_id = int(params[0])
-                if msg_id in self.intervals or msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                if msg_id in self.intervals or msg_id in _ON_REQUEST:
                     send_after = msg_id
                 else:
                     result = mavlink.MAV_RESULT_DENIED
