@@ -15,6 +15,9 @@
   a fault they are ignored, exactly as in :func:`vgswarm.sim.engine.run_episode`.
 * **Reward** (:mod:`vgswarm.rl.reward`): progress towards the ring, sector coverage, success,
   minus collisions.
+* **Rendering**: ``render_mode="rgb_array"`` (what Stable-Baselines3's ``make_vec_env`` asks
+  for) makes :meth:`VgSwarmParallelEnv.render` return a top view (:mod:`vgswarm.rl.render`) as
+  an ``(H, W, 3)`` uint8 array; ``None`` (default) renders nothing; other modes are refused.
 * **Seeding**: ``reset(seed=s)`` gives the episode ``vgswarm run --seed s`` gives (same layout,
   sensor noise and, for :class:`~vgswarm.rl.policies.VgrnPolicy`, controller stream).
   ``reset()`` without a seed draws the next episode's seed from the generator of the last
@@ -39,6 +42,7 @@ from vgswarm.config import ScenarioSpec
 from vgswarm.interface import Behaviour, Mission
 from vgswarm.registry import make_sensor
 from vgswarm.rl.observation import ObservationLayout
+from vgswarm.rl.render import RENDER_MODES, TopView, check_render_mode
 from vgswarm.rl.reward import RewardConfig, collisions_per_captor, reward_terms, ring_status
 from vgswarm.sim.engine import Episode, Sensor
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
@@ -62,7 +66,7 @@ class VgSwarmParallelEnv(ParallelEnv):
 
     metadata: ClassVar[dict[str, Any]] = {
         "name": "vgswarm_entrap_v0",
-        "render_modes": [],
+        "render_modes": list(RENDER_MODES),
         "is_parallelizable": True,
     }
 
@@ -77,13 +81,10 @@ class VgSwarmParallelEnv(ParallelEnv):
         terminate_on_success: bool = False,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError(
-                f"render_mode {render_mode!r} is not supported; record the episode instead "
-                "(env.episode() with vgswarm.viz.rerun_replay.write_rerun)"
-            )
-        self.render_mode = None
+        self.render_mode = check_render_mode(render_mode)
         self.spec: ScenarioSpec = resolve_spec(scenario, overrides)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.spec.control_dt)}
+        self._view = TopView(self.spec) if self.render_mode == "rgb_array" else None
         if isinstance(perception, str):
             sensor = make_sensor(perception, self.spec)
         else:
@@ -105,6 +106,7 @@ class VgSwarmParallelEnv(ParallelEnv):
         }
         b = n + 1
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(6 * b,), dtype=np.float32)
+        self._covered = 0
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
 
@@ -147,6 +149,10 @@ class VgSwarmParallelEnv(ParallelEnv):
             self.spec, st.state.position, st.state.velocity, st.failed
         )
         zero = np.zeros(st.n, dtype=int)
+        self._covered = covered
+        if self._view is not None:
+            self._view.reset()
+            self._view.record(st.state.position)
         return self._observations(self.agents), self._infos(self.agents, on_ring, covered, zero)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -177,7 +183,9 @@ class VgSwarmParallelEnv(ParallelEnv):
             covered,
             collisions,
         )
-        self._error = error
+        self._error, self._covered = error, covered
+        if self._view is not None:
+            self._view.record(st.state.position)
         live = list(self.agents)
         success = covered == 3
         rewards = {a: float(terms.total[self._index[a]]) for a in live}
@@ -191,12 +199,21 @@ class VgSwarmParallelEnv(ParallelEnv):
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
 
-    def render(self) -> None:
-        """No live rendering: record the episode (``episode()``) and replay it instead."""
-        return None
+    def render(self) -> np.ndarray | None:
+        """With ``render_mode="rgb_array"``: the top view now, ``(H, W, 3)`` uint8; else None."""
+        if self._view is None:
+            return None
+        if not hasattr(self.stepper, "state"):
+            raise RuntimeError("call reset() before render()")
+        st = self.stepper
+        return self._view.frame(
+            st.state.position, st.failed, st.obstacles, st.time_s, self._covered
+        )
 
     def close(self) -> None:
-        """Nothing to release."""
+        """Release the renderer's figure (nothing else is held)."""
+        if self._view is not None:
+            self._view.close()
 
     def state(self) -> np.ndarray:
         """Global state for centralised training: world positions then velocities of every

@@ -7,6 +7,12 @@ by ``others`` (default :class:`~vgswarm.rl.policies.VgrnPolicy`) on its own obse
 Observation, action and reward of the learner are those of
 :class:`~vgswarm.rl.env.VgSwarmParallelEnv`. The episode terminates when the learner's captor
 fails (or, with ``terminate_on_success``, on success) and truncates at the scenario duration.
+``render_mode="rgb_array"`` (Stable-Baselines3's ``make_vec_env`` default) renders a top view.
+
+Subprocess vector environments (``SubprocVecEnv``, ``gymnasium.vector.AsyncVectorEnv``) build
+the environment in fresh processes that have not imported :mod:`vgswarm.rl`: pass the id as
+``"vgswarm.rl:vgswarm/Entrap-v0"`` so that Gymnasium imports the module (and registers the id)
+there first.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from vgswarm.config import ScenarioSpec
 from vgswarm.rl.env import VgSwarmParallelEnv
 from vgswarm.rl.observation import ObservationLayout
 from vgswarm.rl.policies import Policy, VgrnPolicy
+from vgswarm.rl.render import RENDER_MODES
 from vgswarm.rl.reward import RewardConfig
 from vgswarm.sim.engine import Episode
 
@@ -32,7 +39,7 @@ _SEED_RANGE = 2**31 - 1
 class EntrapEnv(gym.Env):
     """One captor of ``scenario`` as a Gymnasium agent (module docstring)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": list(RENDER_MODES)}
 
     def __init__(
         self,
@@ -61,7 +68,8 @@ class EntrapEnv(gym.Env):
                 f"captor {captor} out of range: the scenario has "
                 f"{len(self.parallel.possible_agents)} captors"
             )
-        self.render_mode = None
+        self.render_mode = self.parallel.render_mode
+        self.metadata = self.parallel.metadata
         self.agent = self.parallel.possible_agents[captor]
         self.others = others or VgrnPolicy()
         self.observation_space = self.parallel.observation_space(self.agent)
@@ -101,8 +109,13 @@ class EntrapEnv(gym.Env):
             infos[self.agent],
         )
 
-    def render(self) -> None:
-        return None
+    def render(self) -> np.ndarray | None:
+        """With ``render_mode="rgb_array"``: the top view (every captor, the target, the ring)
+        as ``(H, W, 3)`` uint8; else None."""
+        return self.parallel.render()
+
+    def close(self) -> None:
+        self.parallel.close()
 
     def episode(self) -> Episode:
         """The episode so far, in the engine's record format."""
