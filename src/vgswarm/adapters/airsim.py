@@ -11,8 +11,11 @@ One control tick (:meth:`AirSimSwarm.step`), for ``n`` captors named ``vehicles`
     simContinueForTime(control_dt); poll simIsPaused() until the server paused again
 
 Everything goes through :class:`vgswarm.adapters.rpc.RpcClient` (msgpack-RPC over TCP, the
-``airsim`` extra needs only ``msgpack``), so neither ``cosysairsim`` nor ``rpc-msgpack``
-(tornado 4) is needed. :func:`settings` writes the matching multi-vehicle ``settings.json``.
+``airsim`` extra needs only ``msgpack``), so neither the official ``cosysairsim`` client nor
+its ``rpc-msgpack`` transport (msgpack >= 1.0 and tornado >= 6.1) is needed; the ``dev`` extra
+installs them to check the fake server against the official client. :func:`settings` writes the
+matching multi-vehicle ``settings.json``. Images are requested uncompressed by default (raw BGR,
+no PNG encoding on the server); ``compress=True`` (the official client's default) gets PNG.
 """
 
 from __future__ import annotations

@@ -1,8 +1,11 @@
 """Fake peers that speak the real protocols, for tests and for trying the adapters offline.
 
 * :class:`FakeAirSimServer`: a msgpack-RPC server in a separate process (TCP, loopback, port
-  chosen by the OS) implementing the calls :class:`~vgswarm.adapters.airsim.AirSimSwarm` uses,
-  with small deterministic answers; every call is appended to a JSON-lines log.
+  chosen by the OS) implementing the calls :class:`~vgswarm.adapters.airsim.AirSimSwarm` and the
+  official ``cosysairsim`` client's basics use (connection checks, API control, arming, the
+  simulation clock, velocity moves answered when they end or are superseded, state, pose, raw
+  and PNG images, reset; ``''`` for the default vehicle), with small deterministic answers;
+  every call is appended to a JSON-lines log.
 * :class:`FakePx4`: a MAVLink peer on loopback UDP (a thread, ``pymavlink``) that behaves like a
   PX4 autopilot as far as offboard control goes: HEARTBEAT with PX4 custom main and sub modes,
   telemetry (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS), COMMAND_ACK for
@@ -28,94 +31,244 @@ from typing import Any
 
 # ---------------------------------------------------------------------------------- AirSim
 _IMAGE_W, _IMAGE_H = 8, 6
+# What a Cosys-AirSim 3.x server reports; the official client (cosysairsim 3.5) is version 4 and
+# wants a server of at least 4 in confirmConnection.
+AIRSIM_SERVER_VERSION = 4
+AIRSIM_MIN_CLIENT_VERSION = 4
+AIRSIM_FRAME_S = 1.0 / 60.0  # one rendered frame, for simContinueForFrames
+_TAKEOFF_S = 1.0  # how long the fake's takeoff and land take (simulated)
 
 
 def _vec(x: float, y: float, z: float) -> dict[str, float]:
     return {"x_val": float(x), "y_val": float(y), "z_val": float(z)}
 
 
+def _quat_yaw(yaw: float) -> dict[str, float]:
+    return {"w_val": math.cos(yaw / 2), "x_val": 0.0, "y_val": 0.0, "z_val": math.sin(yaw / 2)}
+
+
+class _Task:
+    """A motion call in progress: answered when it ends (``True``) or is superseded
+    (``False``), as AirSim's ``SingleTaskCall`` + ``waitForFunction`` do."""
+
+    def __init__(self, reply: Any, end_ns: int, on_end: Any = None) -> None:
+        self.reply, self.end_ns, self.on_end = reply, end_ns, on_end
+
+
 class _AirSimWorld:
-    """The fake server's state: vehicles moved exactly by their last velocity command."""
+    """The fake server's state: vehicles moved exactly by their current velocity command.
+
+    Simulated time advances by ``simContinueForTime``/``simContinueForFrames`` and, while not
+    paused, with the wall clock (:meth:`tick`). Motion calls (``moveByVelocity*``, ``takeoff``,
+    ``land``, ``hover``) are answered only when they end or the next motion call for the same
+    vehicle supersedes them: ``handle`` returns :data:`_LATER` for them and the server sends the
+    answer through the task's ``reply``.
+    """
 
     def __init__(self, vehicles: list[str]) -> None:
+        self.names = list(vehicles)
+        self.time_ns = 0
+        self.paused = False
+        self.tasks: dict[str, _Task] = {}
+        self._wall = time.monotonic()
+        self.reset_state()
+
+    def reset_state(self) -> None:
         self.vehicles = {
             v: {
                 "pos": [0.0, 2.0 * i, -2.0],
-                "vel": [0.0, 0.0, 0.0],
+                "vel": [0.0, 0.0, 0.0],  # FRD body frame (body=True) or NED (body=False)
+                "body": True,
                 "yaw": 0.0,
                 "yaw_rate": 0.0,
                 "api": False,
                 "armed": False,
             }
-            for i, v in enumerate(vehicles)
+            for i, v in enumerate(self.names)
         }
-        self.time_ns = 0
-        self.paused = False
 
-    def handle(self, method: str, params: list) -> Any:
+    # ------------------------------------------------------------------ dispatch
+    def handle(self, method: str, params: list, reply: Any = None) -> Any:
         fn = getattr(self, "rpc_" + method, None)
         if fn is None:
             raise KeyError(f"rpc method {method} not found")
+        if method in _MOTION_CALLS:
+            return fn(*params, reply=reply)
         return fn(*params)
 
+    def vehicle(self, name: str) -> dict[str, Any]:
+        """``''`` is the default vehicle (the first in settings), as in AirSim."""
+        if name == "":
+            name = self.names[0]
+        try:
+            return self.vehicles[name]
+        except KeyError:
+            raise KeyError(f"vehicle {name!r} not found (the server has {self.names})") from None
+
+    def _name(self, name: str) -> str:
+        self.vehicle(name)
+        return name or self.names[0]
+
+    # ------------------------------------------------------------------ time
+    def tick(self) -> None:
+        """Advance with the wall clock while the simulation runs (AirSim's ClockSpeed 1)."""
+        now = time.monotonic()
+        if not self.paused:
+            self.advance(now - self._wall)
+        self._wall = now
+
+    def advance(self, seconds: float) -> None:
+        """Move every vehicle by ``seconds`` of simulated time, ending tasks on the way."""
+        end_ns = self.time_ns + round(seconds * 1e9)
+        while True:
+            due = [(t.end_ns, n) for n, t in self.tasks.items() if t.end_ns <= end_ns]
+            stop_ns = min(due)[0] if due else end_ns
+            self._integrate((stop_ns - self.time_ns) * 1e-9)
+            self.time_ns = stop_ns
+            if not due:
+                return
+            for when, name in sorted(due):
+                if when == stop_ns:
+                    self._finish(name, True)
+
+    def _integrate(self, dt: float) -> None:
+        for v in self.vehicles.values():
+            if v["body"]:
+                c, s = math.cos(v["yaw"]), math.sin(v["yaw"])
+                fwd, right, down = v["vel"]
+                north, east = c * fwd - s * right, s * fwd + c * right
+            else:
+                north, east, down = v["vel"]
+            v["pos"][0] += north * dt
+            v["pos"][1] += east * dt
+            v["pos"][2] += down * dt
+            v["yaw"] += v["yaw_rate"] * dt
+
+    def _finish(self, name: str, completed: bool) -> None:
+        task = self.tasks.pop(name, None)
+        if task is None:
+            return
+        v = self.vehicles[name]
+        if completed:
+            # A finished move leaves the vehicle hovering where it is.
+            v["vel"], v["yaw_rate"] = [0.0, 0.0, 0.0], 0.0
+            if task.on_end is not None:
+                task.on_end(v)
+        if task.reply is not None:
+            task.reply(completed)
+
+    def _start_task(self, name: str, duration_s: float, reply: Any, on_end: Any = None) -> object:
+        self._finish(name, False)  # the new motion call supersedes the running one
+        end_ns = self.time_ns + max(0, round(float(duration_s) * 1e9))
+        self.tasks[name] = _Task(reply, end_ns, on_end)
+        if end_ns == self.time_ns:
+            self._finish(name, True)
+        return _LATER
+
+    def _require_api(self, name: str) -> dict[str, Any]:
+        v = self.vehicle(name)
+        if not v["api"]:
+            raise RuntimeError(f"{self._name(name)}: API control is not enabled")
+        return v
+
+    # ------------------------------------------------------------------ connection
     def rpc_ping(self) -> bool:
         return True
 
+    def rpc_getServerVersion(self) -> int:
+        return AIRSIM_SERVER_VERSION
+
+    def rpc_getMinRequiredClientVersion(self) -> int:
+        return AIRSIM_MIN_CLIENT_VERSION
+
     def rpc_listVehicles(self) -> list[str]:
-        return list(self.vehicles)
+        return list(self.names)
 
-    def rpc_enableApiControl(self, enabled: bool, name: str) -> None:
-        self.vehicles[name]["api"] = bool(enabled)
+    def rpc_reset(self) -> None:
+        """Vehicles back to their start, API control and arming released (as AirSim does)."""
+        for name in list(self.tasks):
+            self._finish(name, False)
+        self.reset_state()
 
-    def rpc_armDisarm(self, arm: bool, name: str) -> bool:
-        self.vehicles[name]["armed"] = bool(arm)
+    # ------------------------------------------------------------------ vehicle
+    def rpc_enableApiControl(self, enabled: bool, name: str = "") -> None:
+        self.vehicle(name)["api"] = bool(enabled)
+
+    def rpc_isApiControlEnabled(self, name: str = "") -> bool:
+        return bool(self.vehicle(name)["api"])
+
+    def rpc_armDisarm(self, arm: bool, name: str = "") -> bool:
+        self.vehicle(name)["armed"] = bool(arm)
         return True
 
+    # ------------------------------------------------------------------ simulation clock
     def rpc_simPause(self, paused: bool) -> None:
+        self.tick()
         self.paused = bool(paused)
 
     def rpc_simIsPaused(self) -> bool:
         return self.paused
 
     def rpc_simContinueForTime(self, seconds: float) -> None:
-        for v in self.vehicles.values():
-            c, s = math.cos(v["yaw"]), math.sin(v["yaw"])
-            fwd, right, down = v["vel"]
-            v["pos"][0] += (c * fwd - s * right) * seconds
-            v["pos"][1] += (s * fwd + c * right) * seconds
-            v["pos"][2] += down * seconds
-            v["yaw"] += v["yaw_rate"] * seconds
-        self.time_ns += round(seconds * 1e9)
+        self.tick()
+        self.advance(float(seconds))
         self.paused = True
 
-    def rpc_takeoff(self, timeout_s: float, name: str) -> bool:
-        self.vehicles[name]["pos"][2] = -3.0
-        return True
+    def rpc_simContinueForFrames(self, frames: int) -> None:
+        self.tick()
+        self.advance(int(frames) * AIRSIM_FRAME_S)
+        self.paused = True
 
-    def rpc_land(self, timeout_s: float, name: str) -> bool:
-        self.vehicles[name]["pos"][2] = 0.0
-        return True
+    # ------------------------------------------------------------------ motion (answered later)
+    def rpc_takeoff(self, timeout_s: float, name: str = "", reply: Any = None) -> object:
+        self._require_api(name)
 
-    def rpc_moveByVelocityBodyFrame(self, vx, vy, vz, duration, drivetrain, yaw_mode, name):
-        v = self.vehicles[name]
-        if not v["api"]:
-            raise RuntimeError(f"{name}: API control is not enabled")
-        v["vel"] = [float(vx), float(vy), float(vz)]
+        def up(v):
+            v["pos"][2] = -3.0
+
+        return self._start_task(self._name(name), min(float(timeout_s), _TAKEOFF_S), reply, up)
+
+    def rpc_land(self, timeout_s: float, name: str = "", reply: Any = None) -> object:
+        self._require_api(name)
+
+        def down(v):
+            v["pos"][2] = 0.0
+
+        return self._start_task(self._name(name), min(float(timeout_s), _TAKEOFF_S), reply, down)
+
+    def rpc_hover(self, name: str = "", reply: Any = None) -> object:
+        v = self._require_api(name)
+        v["vel"], v["yaw_rate"] = [0.0, 0.0, 0.0], 0.0
+        return self._start_task(self._name(name), 0.0, reply)
+
+    def _velocity(self, frd_or_ned, body, duration, yaw_mode, name, reply) -> object:
+        v = self._require_api(name)
+        v["vel"], v["body"] = [float(c) for c in frd_or_ned], body
         v["yaw_rate"] = math.radians(yaw_mode["yaw_or_rate"]) if yaw_mode["is_rate"] else 0.0
+        return self._start_task(self._name(name), duration, reply)
 
-    def rpc_getMultirotorState(self, name: str) -> dict[str, Any]:
-        v = self.vehicles[name]
+    def rpc_moveByVelocityBodyFrame(
+        self, vx, vy, vz, duration, drivetrain, yaw_mode, name="", reply=None
+    ):
+        return self._velocity((vx, vy, vz), True, duration, yaw_mode, name, reply)
+
+    def rpc_moveByVelocity(self, vx, vy, vz, duration, drivetrain, yaw_mode, name="", reply=None):
+        return self._velocity((vx, vy, vz), False, duration, yaw_mode, name, reply)
+
+    # ------------------------------------------------------------------ state
+    def _ned_velocity(self, v: dict[str, Any]) -> tuple[float, float, float]:
+        if not v["body"]:
+            return tuple(v["vel"])
         c, s = math.cos(v["yaw"]), math.sin(v["yaw"])
         fwd, right, down = v["vel"]
+        return (c * fwd - s * right, s * fwd + c * right, down)
+
+    def rpc_getMultirotorState(self, name: str = "") -> dict[str, Any]:
+        v = self.vehicle(name)
         kin = {
             "position": _vec(*v["pos"]),
-            "orientation": {
-                "w_val": math.cos(v["yaw"] / 2),
-                "x_val": 0.0,
-                "y_val": 0.0,
-                "z_val": math.sin(v["yaw"] / 2),
-            },
-            "linear_velocity": _vec(c * fwd - s * right, s * fwd + c * right, down),
+            "orientation": _quat_yaw(v["yaw"]),
+            "linear_velocity": _vec(*self._ned_velocity(v)),
             "angular_velocity": _vec(0.0, 0.0, v["yaw_rate"]),
             "linear_acceleration": _vec(0, 0, 0),
             "angular_acceleration": _vec(0, 0, 0),
@@ -129,66 +282,136 @@ class _AirSimWorld:
             "can_arm": True,
         }
 
-    def rpc_simGetImages(self, requests: list[dict], name: str) -> list[dict[str, Any]]:
-        index = list(self.vehicles).index(name)
+    def rpc_simGetVehiclePose(self, name: str = "") -> dict[str, Any]:
+        v = self.vehicle(name)
+        return {"position": _vec(*v["pos"]), "orientation": _quat_yaw(v["yaw"])}
+
+    # ------------------------------------------------------------------ images
+    def _pixels(self, name: str, camera: int) -> bytes:
+        """Deterministic raw BGR pixels (like Unreal): B, G, R = vehicle, camera, column."""
+        index = self.names.index(self._name(name))
+        row = b"".join(bytes((index, camera, col)) for col in range(_IMAGE_W))
+        return row * _IMAGE_H
+
+    @staticmethod
+    def _png(bgr: bytes) -> bytes:
+        import io
+
+        from PIL import Image
+
+        # Real servers compress RGB into PNG (the decoded image is RGB, not BGR).
+        rgb = bytearray(bgr)
+        rgb[0::3], rgb[2::3] = bgr[2::3], bgr[0::3]
+        buf = io.BytesIO()
+        Image.frombytes("RGB", (_IMAGE_W, _IMAGE_H), bytes(rgb)).save(buf, format="PNG")
+        return buf.getvalue()
+
+    def rpc_simGetImage(
+        self, camera_name: str, image_type: int, name: str = "", annotation_name: str = ""
+    ) -> bytes:
+        """One compressed (PNG) image, as AirSim's simGetImage returns it."""
+        self.vehicle(name)
+        return self._png(self._pixels(name, _camera_index(camera_name)))
+
+    def rpc_simGetImages(self, requests: list[dict], name: str = "") -> list[dict[str, Any]]:
+        self.vehicle(name)
         out = []
         for k, req in enumerate(requests):
-            # Deterministic pixels: B, G, R = vehicle, camera, column (raw BGR, like Unreal).
-            data = bytearray()
-            for _row in range(_IMAGE_H):
-                for col in range(_IMAGE_W):
-                    data += bytes((index, k, col))
+            data = self._pixels(name, k)
+            compress = bool(req.get("compress", True))
             out.append(
                 {
-                    "image_data_uint8": bytes(data),
+                    "image_data_uint8": self._png(data) if compress else data,
                     "image_data_float": [],
                     "camera_name": req["camera_name"],
                     "camera_position": _vec(0, 0, 0),
-                    "camera_orientation": {"w_val": 1.0, "x_val": 0.0, "y_val": 0.0, "z_val": 0.0},
+                    "camera_orientation": _quat_yaw(0.0),
                     "time_stamp": self.time_ns,
                     "message": "",
                     "pixels_as_float": False,
-                    "compress": False,
+                    "compress": compress,
                     "width": _IMAGE_W,
                     "height": _IMAGE_H,
                     "image_type": req["image_type"],
+                    "annotation_name": req.get("annotation_name", ""),
                 }
             )
         return out
 
 
+_LATER = object()  # a motion call: the answer is sent when the motion ends or is superseded
+_MOTION_CALLS = frozenset({"takeoff", "land", "hover", "moveByVelocityBodyFrame", "moveByVelocity"})
+
+
+def _camera_index(camera_name: str) -> int:
+    names = ("front", "right", "back", "left")
+    return names.index(camera_name) if camera_name in names else 0
+
+
 def _serve_airsim(sock: socket.socket, vehicles: list[str], log_path: str) -> None:
+    """Serve every connection from one thread (select), so that a motion call left unanswered
+    does not hold up the calls behind it, as rpclib's worker threads do not."""
+    import select
+
     import msgpack
 
     world = _AirSimWorld(vehicles)
+    unpackers: dict[socket.socket, Any] = {}
+    sock.setblocking(False)
+
+    def send(conn: socket.socket, msgid: int, error: Any, result: Any) -> None:
+        try:
+            conn.sendall(msgpack.packb([1, msgid, error, result], use_bin_type=True))
+        except OSError:
+            pass  # the client went away; its pending answers go nowhere
+
     with open(log_path, "a", encoding="utf-8") as log:
         while True:
-            try:
-                conn, _ = sock.accept()
-            except OSError:
-                return
-            unpacker = msgpack.Unpacker(raw=False)
-            with conn:
-                while True:
+            readable, _, _ = select.select([sock, *unpackers], [], [], 0.002)
+            world.tick()
+            for s in readable:
+                if s is sock:
                     try:
-                        chunk = conn.recv(1 << 16)
+                        conn, _ = sock.accept()
                     except OSError:
-                        break
-                    if not chunk:
-                        break
-                    unpacker.feed(chunk)
-                    for message in unpacker:
+                        return
+                    conn.setblocking(True)
+                    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                    unpackers[conn] = msgpack.Unpacker(raw=False)
+                    continue
+                try:
+                    chunk = s.recv(1 << 16)
+                except OSError:
+                    chunk = b""
+                if not chunk:
+                    unpackers.pop(s)
+                    s.close()
+                    continue
+                unpackers[s].feed(chunk)
+                for message in unpackers[s]:
+                    if message[0] == 2:  # a notification: [2, method, params], no answer
+                        _kind, method, params = message
+                        msgid = None
+                    else:
                         _kind, msgid, method, params = message
-                        log.write(json.dumps({"method": method, "params": params}) + "\n")
-                        log.flush()
-                        if method == "__shutdown__":
-                            conn.sendall(msgpack.packb([1, msgid, None, None]))
-                            return
-                        try:
-                            reply = [1, msgid, None, world.handle(method, params)]
-                        except Exception as err:  # the error travels back, as rpclib's does
-                            reply = [1, msgid, f"{type(err).__name__}: {err}", None]
-                        conn.sendall(msgpack.packb(reply, use_bin_type=True))
+                    log.write(json.dumps({"method": method, "params": params}) + "\n")
+                    log.flush()
+                    if method == "__shutdown__":
+                        send(s, msgid, None, None)
+                        return
+
+                    def reply(result, conn=s, msgid=msgid):
+                        if msgid is not None:
+                            send(conn, msgid, None, result)
+
+                    try:
+                        result = world.handle(method, params, reply)
+                    except Exception as err:  # the error travels back, as rpclib's does
+                        if msgid is not None:
+                            send(s, msgid, f"{type(err).__name__}: {err}", None)
+                        continue
+                    if result is not _LATER and msgid is not None:
+                        send(s, msgid, None, result)
 
 
 def _airsim_main(port_queue, vehicles: list[str], log_path: str) -> None:
