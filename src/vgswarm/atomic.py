@@ -16,21 +16,62 @@ from typing import Any
 from vgswarm.errors import ConfigError
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C (:func:`sigterm_as_interrupt`): every clean-up that Ctrl-C
+    runs also runs for it; commands exit with 143 (128 + SIGTERM) instead of 130."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`Terminated` (main thread only; elsewhere a
+    no-op): a scheduler's or ``kill``'s stop ends a command as Ctrl-C does, not abruptly."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except (ValueError, AttributeError):  # not the main thread, or no SIGTERM on this OS
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupt_exit_code(err: BaseException) -> int:
+    """The shell's exit code for an interruption: 143 for SIGTERM, 130 for Ctrl-C."""
+    return 143 if isinstance(err, Terminated) else 130
+
+
 @contextlib.contextmanager
 def deferred_interrupts() -> Iterator[None]:
-    """Hold Ctrl-C until the block ends (only in the main thread; elsewhere a no-op)."""
-    received: list[Any] = []
+    """Hold Ctrl-C and SIGTERM until the block ends (only in the main thread; elsewhere a
+    no-op); then Ctrl-C raises KeyboardInterrupt and SIGTERM goes to the handler it would
+    have reached."""
+    received: list[int] = []
+    held = [signal.SIGINT] + ([signal.SIGTERM] if hasattr(signal, "SIGTERM") else [])
     try:
-        previous = signal.signal(signal.SIGINT, lambda *args: received.append(args))
+        previous = {
+            s: signal.signal(s, lambda signum, frame: received.append(signum)) for s in held
+        }
     except ValueError:  # not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
-        if received:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if signal.SIGINT in received:
             raise KeyboardInterrupt
+        if received:  # SIGTERM: its own handler (Terminated), or the default (the end)
+            handler = previous[signal.SIGTERM]
+            if callable(handler):
+                handler(signal.SIGTERM, None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGTERM)
 
 
 def ensure_writable_dir(path: Path) -> Path:

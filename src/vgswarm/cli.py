@@ -10,26 +10,83 @@ from typing import Annotated
 
 import typer
 
+from vgswarm import __version__
+from vgswarm.cliutil import (
+    check_out_dir,
+    check_out_file,
+    created_folders,
+    names_help,
+    out_parser,
+)
+from vgswarm.cliutil import fail as _fail
 from vgswarm.errors import VgswarmError
+from vgswarm.registry import CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_PERCEPTION, SENSORS
+from vgswarm.sim.scenarios import scenario_names
 
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     help="Vision-based GRN swarm entrapment: simulate, evaluate, reproduce the paper.",
     pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+SCENARIO_HELP = names_help("Built-in scenario", scenario_names(), "open")
+CONTROLLER_HELP = names_help("Controller", list(CONTROLLERS), DEFAULT_CONTROLLER)
+PERCEPTION_HELP = names_help(
+    "Perception (rendered needs the vision extra)", list(SENSORS), DEFAULT_PERCEPTION
 )
 
 
-def _fail(message: str, code: int = 2) -> None:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"vgswarm {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool | None,
+        typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
+    ] = None,
+) -> None:
+    """Vision-based GRN swarm entrapment: simulate, evaluate, reproduce the paper.
+
+    Scenario files and every --set key: docs/scenarios.md (or `vgswarm scenarios --keys`).
+    """
 
 
 @app.command("scenarios")
-def scenarios_cmd() -> None:
+def scenarios_cmd(
+    show: Annotated[
+        str | None,
+        typer.Option(
+            "--show",
+            metavar="NAME",
+            help="Print every setting of scenario NAME as a scenario file (YAML) to start from.",
+        ),
+    ] = None,
+    keys: Annotated[
+        bool, typer.Option("--keys", help="Print the scenario-file and --set reference.")
+    ] = False,
+) -> None:
     """List the built-in scenarios with one-line descriptions."""
-    from vgswarm.sim.scenarios import builtin_scenario, scenario_names
+    from vgswarm.sim.scenarios import builtin_scenario, scenario_file_text
 
+    if show is not None and keys:
+        _fail("give either --show or --keys, not both")
+    if keys:
+        from vgswarm.scenario_reference import reference_markdown
+
+        typer.echo(reference_markdown(), nl=False)
+        return
+    if show is not None:
+        try:
+            typer.echo(scenario_file_text(builtin_scenario(show)), nl=False)
+        except VgswarmError as err:
+            _fail(str(err))
+        return
     names = scenario_names()
     width = max(len(n) for n in names)
     for name in names:
@@ -38,7 +95,9 @@ def scenarios_cmd() -> None:
 
 @app.command("run")
 def run_cmd(
-    scenario: Annotated[str | None, typer.Option(help="Built-in scenario name.")] = None,
+    scenario: Annotated[
+        str | None, typer.Option(help=SCENARIO_HELP, show_default=False)
+    ] = None,
     scenario_file: Annotated[
         Path | None, typer.Option(help="TOML or YAML scenario file (instead of --scenario).")
     ] = None,
@@ -48,8 +107,8 @@ def run_cmd(
     ] = None,
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same episode.")] = 0,
     duration: Annotated[float | None, typer.Option(help="Episode length (s).")] = None,
-    controller: Annotated[str | None, typer.Option(help="Controller name.")] = None,
-    perception: Annotated[str | None, typer.Option(help="Perception name.")] = None,
+    controller: Annotated[str | None, typer.Option(help=CONTROLLER_HELP)] = None,
+    perception: Annotated[str | None, typer.Option(help=PERCEPTION_HELP)] = None,
     ranging: Annotated[
         Path | None, typer.Option(help="Ranging calibration file (from `vgswarm calibrate`).")
     ] = None,
@@ -69,22 +128,27 @@ def run_cmd(
     ] = 1,
     out: Annotated[
         Path | None,
-        typer.Option(help="Output directory (an older run's outputs in it are replaced)."),
+        typer.Option(
+            parser=out_parser(),
+            metavar="DIR",
+            help="Output directory (an older run's outputs in it are replaced). "
+            "[default: runs/SCENARIO-CONTROLLER-seedSEED]",
+        ),
     ] = None,
     record: Annotated[
-        Path | None, typer.Option(help="Also write a Rerun recording (.rrd) of the episode.")
+        Path | None,
+        typer.Option(
+            parser=out_parser("--record"),
+            metavar="FILE.rrd",
+            help="Also write a Rerun recording (.rrd) of the episode.",
+        ),
     ] = None,
     json_: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Run one episode and write trajectory, config, summary and a picture."""
-    from vgswarm.registry import (
-        DEFAULT_CONTROLLER,
-        DEFAULT_PERCEPTION,
-        make_controller,
-        make_sensor,
-    )
-    from vgswarm.results import write_run
+    from vgswarm.registry import make_controller, make_sensor
+    from vgswarm.results import outcome_text, write_run
     from vgswarm.sim.engine import run_episode
     from vgswarm.sim.scenarios import apply_overrides, resolve_scenario
 
@@ -94,63 +158,67 @@ def run_cmd(
         _fail("give either --scenario or --scenario-file, not both")
     if seed < 0:
         _fail(f"--seed must be a non-negative integer, got {seed}")
-    try:
-        spec = resolve_scenario(scenario, scenario_file, set_ or [])
-        if duration is not None:
-            spec = apply_overrides(spec, {"duration_s": duration})
-        ctrl = make_controller(controller or DEFAULT_CONTROLLER, threads=threads)
-        sensor = make_sensor(
-            perception or DEFAULT_PERCEPTION,
-            spec,
-            None if ranging is None else str(ranging),
-            camera_model=camera_model,
-            threads=threads,
-        )
-        out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
-        from vgswarm.atomic import ensure_writable_dir
+    from vgswarm.atomic import interrupt_exit_code, sigterm_as_interrupt
 
-        ensure_writable_dir(out_dir)
-        if record is not None:
-            # checked before the episode runs: a long run must not end in a lost recording
-            if record.suffix != ".rrd":
-                _fail(f"--record expects a .rrd file name, got {str(record)!r}")
-            if importlib.util.find_spec("rerun") is None:
-                _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
-            ensure_writable_dir(record.parent)
-        from importlib.metadata import version
+    # SIGTERM (a scheduler's stop) ends the run as Ctrl-C does
+    with sigterm_as_interrupt(), created_folders() as folders:
+        try:
+            spec = resolve_scenario(scenario, scenario_file, set_ or [])
+            if duration is not None:
+                spec = apply_overrides(spec, {"duration_s": duration})
+            ctrl = make_controller(controller or DEFAULT_CONTROLLER, threads=threads)
+            sensor = make_sensor(
+                perception or DEFAULT_PERCEPTION,
+                spec,
+                None if ranging is None else str(ranging),
+                camera_model=camera_model,
+                threads=threads,
+            )
+            out_dir = out or Path("runs") / f"{spec.name}-{ctrl.name}-seed{seed}"
+            # checked before the episode runs: a long run must not end in a lost output
+            check_out_dir(out_dir)
+            if record is not None:
+                if record.suffix != ".rrd":
+                    _fail(f"--record expects a .rrd file name, got {str(record)!r}")
+                if importlib.util.find_spec("rerun") is None:
+                    _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
+                check_out_file(record, "--record")
+            folders.make(out_dir)
+            from importlib.metadata import version
 
-        from vgswarm.startup import compile_once
+            from vgswarm.startup import compile_once
 
-        compile_once(lambda message: typer.echo(message, err=True))
-        episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
-        extra = {**(_sensor_config(sensor) or {}), "numba": version("numba")}
-        if threads > 1:
-            extra["threads"] = threads
-        if record is not None:
-            try:
-                from vgswarm.viz.rerun_replay import record_episode
-            except ImportError:
-                _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
-            extra = {**(extra or {}), "replay": record_episode(episode, record)}
-        timing = _stage_timing(sensor)
-        summary = write_run(
-            episode,
-            out_dir,
-            extra_config=extra,
-            extra_summary={"perception_timing_ms": timing} if timing else None,
-        )
-    except VgswarmError as err:
-        _fail(str(err))
-    except KeyboardInterrupt:
-        _fail("interrupted; no results were written", code=130)
+            compile_once(lambda message: typer.echo(message, err=True))
+            episode = run_episode(spec, seed, ctrl, sensor, progress=progress and not json_)
+            extra = {**(_sensor_config(sensor) or {}), "numba": version("numba")}
+            if threads > 1:
+                extra["threads"] = threads
+            if record is not None:
+                try:
+                    from vgswarm.viz.rerun_replay import record_episode
+                except ImportError:
+                    _fail("--record needs the viz extra: pip install 'vgswarm[viz]'")
+                folders.make(record.parent)
+                extra = {**(extra or {}), "replay": record_episode(episode, record)}
+            timing = _stage_timing(sensor)
+            summary = write_run(
+                episode,
+                out_dir,
+                extra_config=extra,
+                extra_summary={"perception_timing_ms": timing} if timing else None,
+            )
+        except VgswarmError as err:
+            _fail(str(err))
+        except KeyboardInterrupt as err:
+            how = "terminated" if interrupt_exit_code(err) == 143 else "interrupted"
+            _fail(f"{how}; no results were written", code=interrupt_exit_code(err))
     if json_:
         typer.echo(json.dumps(summary, indent=2))
     else:
-        succ = summary["success_time_s"]
-        outcome = f"entrapped at {succ:.2f} s" if succ is not None else "not entrapped"
         typer.echo(
-            f"{spec.name} seed {seed}: {outcome}, {summary['collisions']} collisions, "
-            f"{summary['realtime_factor']}x real time -> {out_dir}"
+            f"{spec.name} seed {seed}: {outcome_text(summary)}; {summary['collisions']} "
+            f"captor collisions; {summary['realtime_factor']}x real time after "
+            f"{summary['startup_s']:.1f} s start-up -> {out_dir}"
         )
 
 

@@ -93,6 +93,23 @@ def true_pattern_radii(ep: Episode, recompute_m: float = 0.25) -> tuple[np.ndarr
     return angles, radii
 
 
+# ``collisions`` in summary.json counts the collisions of captors: with each other, with the
+# target and with pillars; ``collisions_by_kind`` also has the target's with pillars
+CAPTOR_COLLISION_KINDS: tuple[str, ...] = ("captor-captor", "captor-target", "captor-obstacle")
+
+
+def outcome_text(summary: dict[str, Any]) -> str:
+    """Both success criteria in words: "ring: entrapped at 4.20 s, pattern: not entrapped"."""
+
+    def one(t: float | None) -> str:
+        return "not entrapped" if t is None else f"entrapped at {t:.2f} s"
+
+    return (
+        f"ring: {one(summary.get('success_time_s'))}, "
+        f"pattern: {one(summary.get('pattern_success_time_s'))}"
+    )
+
+
 def _round(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not np.isfinite(x) else round(float(x), nd)
 
@@ -118,7 +135,8 @@ def summarize(ep: Episode) -> dict[str, Any]:
         "perception": ep.sensor,
         "duration_s": float(ep.time_s[-1]),
         "captors": n,
-        "collisions": sum(v for k, v in ep.collision_counts.items() if k.startswith("captor")),
+        "collisions": sum(ep.collision_counts.get(k, 0) for k in CAPTOR_COLLISION_KINDS),
+        "collisions_counted": list(CAPTOR_COLLISION_KINDS),
         "collisions_by_kind": ep.collision_counts,
         "success_time_s": _round(success_time, 3),
         "success_time_max_gap_s": _round(metrics.first_time(ep.time_s, series["max_gap"]), 3),
@@ -145,9 +163,21 @@ def summarize(ep: Episode) -> dict[str, Any]:
             "sector_offset_deg": ep.spec.sector_offset_deg,
         },
         "wall_s": round(ep.wall_s, 3),
-        # three significant digits: rendered perception runs at a few thousandths of real time
-        "realtime_factor": float(f"{float(ep.time_s[-1]) / max(ep.wall_s, 1e-9):.3g}"),
+        "startup_s": round(ep.startup_s, 3),
+        "realtime_factor": _realtime_factor(ep),
     }
+
+
+def _realtime_factor(ep: Episode) -> float:
+    """Simulated over wall time after start-up (set-up and the first control tick, which loads
+    the compiled kernels): the rate a longer episode runs at. Three significant digits:
+    rendered perception runs at a few thousandths of real time."""
+    simulated = float(ep.time_s[-1])
+    wall = ep.wall_s
+    if len(ep.time_s) > 2 and 0.0 < ep.startup_s < ep.wall_s:
+        simulated -= float(ep.time_s[1] - ep.time_s[0])  # the first tick is start-up
+        wall -= ep.startup_s
+    return float(f"{simulated / max(wall, 1e-9):.3g}")
 
 
 def _max_tilt_deg(ep: Episode, present: np.ndarray) -> float:

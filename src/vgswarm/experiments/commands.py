@@ -48,16 +48,21 @@ def parse_distances(text: str) -> list[float]:
 
 
 def _resumable(out_dir: Path, run):
-    """Run a sweep: bad input or Ctrl-C end with one line; finished trials stay for a rerun."""
+    """Run a sweep: bad input, Ctrl-C or SIGTERM end with one line; finished trials stay for a
+    rerun. SIGTERM ends it as Ctrl-C does (workers killed), with exit code 143."""
+    from vgswarm.atomic import interrupt_exit_code, sigterm_as_interrupt
+
     try:
-        return run()
+        with sigterm_as_interrupt():
+            return run()
     except VgswarmError as err:
         _fail(str(err))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        how = "terminated" if interrupt_exit_code(err) == 143 else "interrupted"
         _fail(
-            f"interrupted; finished trials are kept in {out_dir / 'trials'}: rerun the same "
+            f"{how}; finished trials are kept in {out_dir / 'trials'}: rerun the same "
             "command to resume",
-            code=130,
+            code=interrupt_exit_code(err),
         )
 
 

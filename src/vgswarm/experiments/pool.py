@@ -11,15 +11,26 @@ depends on how the block ends:
   then waited at exit, forever, for a worker that never got its stop signal.
 
 Workers ignore SIGINT: a Ctrl-C to the whole process group and a SIGINT to the parent alone
-(``kill -INT``, ``timeout -s INT``, schedulers) end a sweep the same way, through the parent.
+(``kill -INT``, ``timeout -s INT``, schedulers) end a sweep the same way, through the parent;
+the sweep commands turn SIGTERM into the same interruption
+(:func:`~vgswarm.atomic.sigterm_as_interrupt`).
+
+Workers also end by themselves when the parent dies without ending them (SIGKILL, a crash): on
+Linux the kernel kills them at once (``PR_SET_PDEATHSIG``); everywhere, a watchdog thread in
+each worker sees the parent gone (its parent process id changes) within
+:data:`PARENT_POLL_S` and exits.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import ctypes
+import ctypes.util
 import multiprocessing
+import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -29,15 +40,43 @@ from vgswarm.atomic import deferred_interrupts
 
 # how long to wait for a terminated worker (then SIGKILL) and for the pool's manager thread
 _TERMINATE_WAIT_S = 3.0
+# how often a worker's watchdog checks that its parent is alive
+PARENT_POLL_S = 0.5
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _init_worker() -> None:
-    """Worker initializer: the parent handles Ctrl-C and ends the workers itself.
+def _die_with_parent_linux() -> None:
+    """Ask the kernel to SIGKILL this process when its parent dies (Linux; else nothing)."""
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError, TypeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Exit this process as soon as its parent is no longer ``parent_pid`` (it died: the
+    orphan is re-parented). Runs in a daemon thread of each worker."""
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)  # no clean-up: nothing of a trial in flight is kept anyway
+
+
+def _init_worker(parent_pid: int | None = None) -> None:
+    """Worker initializer: the parent handles Ctrl-C and ends the workers itself; a worker
+    whose parent ``parent_pid`` dies exits (module docstring).
 
     Progress bars in a worker (disabled ones included) get a thread lock: tqdm's default, a
     named semaphore, would be reported as leaked by the resource tracker once a worker is killed.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        _die_with_parent_linux()
+        if os.getppid() != parent_pid:  # the parent died before the line above
+            os._exit(1)
+        threading.Thread(
+            target=_watch_parent, args=(parent_pid,), name="vgswarm-parent-watchdog", daemon=True
+        ).start()
     from tqdm import tqdm
 
     tqdm.set_lock(threading.RLock())
@@ -48,7 +87,9 @@ def process_pool(workers: int) -> Iterator[cf.ProcessPoolExecutor]:
     """A pool of ``workers`` spawned processes (module docstring for how it ends)."""
     ctx = multiprocessing.get_context("spawn")
     before = set(multiprocessing.active_children())
-    pool = cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker)
+    pool = cf.ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),)
+    )
     try:
         yield pool
         pool.shutdown(wait=True)

@@ -8,9 +8,12 @@ Layout of a sweep directory::
 Each trial's file is named by :func:`~vgswarm.experiments.trial.trial_key` (a hash of the
 resolved scenario, controller, perception and seed) and appears only once it is complete. A
 rerun lists the directory, skips those keys and runs the rest: an interrupted sweep loses only
-the trials in flight and never duplicates a row. ``pyarrow.dataset.dataset(DIR / "trials")``
-(or :func:`load_results`) reads them all as one table. One directory serves one sweep: a sweep
-whose plan does not include every stored trial (other settings, fewer runs) is refused
+the trials in flight and never duplicates a row. :func:`load_results` (or
+``pyarrow.dataset.dataset(DIR / "trials")``) reads them all as one table. A sweep reads only
+the ``*.parquet`` files there, one at a time: one that cannot be read (truncated, empty, not a
+trial) is moved to ``DIR/trials/_damaged/`` with a one-line warning, and its trial runs again;
+other files (a ``README.txt``) are left alone. One directory serves one sweep: a sweep whose
+plan does not include every stored trial (other settings, fewer runs) is refused
 (:func:`check_same_sweep`); the same sweep resumes and a larger one extends.
 
 Seeds: :func:`trial_seeds` derives run ``i``'s seed from ``SeedSequence(root_seed).spawn(...)[i]``
@@ -21,10 +24,11 @@ directly reusable as ``vgswarm run --seed``.
 
 Backends, all through one loop (submit, then consume results as they complete):
 ``serial`` (in this process), ``processes`` (``concurrent.futures.ProcessPoolExecutor``,
-``spawn`` start method, default all cores; Ctrl-C or SIGINT to the parent alone kills the
-workers at once, see :mod:`vgswarm.experiments.pool`) and ``dask`` (a ``distributed`` client's
-executor: a local cluster, or an existing scheduler given by ``dask_address``, which must answer
-within :data:`DASK_CONNECT_TIMEOUT_S`).
+``spawn`` start method, default all cores; Ctrl-C, or SIGINT or SIGTERM to the parent alone,
+kills the workers at once, and workers exit by themselves when the parent dies, see
+:mod:`vgswarm.experiments.pool`) and ``dask`` (a ``distributed`` client's executor: a local
+cluster, or an existing scheduler given by ``dask_address``, which must answer within
+:data:`DASK_CONNECT_TIMEOUT_S`).
 """
 
 from __future__ import annotations
@@ -44,7 +48,6 @@ from typing import Any, Literal
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
@@ -57,6 +60,8 @@ from vgswarm.experiments.trial import RECORD_SCHEMA, TrialConfig, run_trial, tri
 Backend = Literal["serial", "processes", "dask"]
 BACKENDS: tuple[str, ...] = ("serial", "processes", "dask")
 TRIALS_DIR = "trials"
+# where unreadable trial files are moved (pyarrow.dataset skips names starting with "_")
+DAMAGED_DIR = "_damaged"
 SWEEP_FILE = "sweep.json"
 # how long a client waits for an existing dask scheduler (distributed's default is 30 s)
 DASK_CONNECT_TIMEOUT_S = 10.0
@@ -99,27 +104,81 @@ def plan_trials(configs: Sequence[TrialConfig], seeds: Sequence[int]) -> list[Tr
     return trials
 
 
-def finished_keys(out_dir: Path) -> set[str]:
-    """Keys of the trials already stored under ``out_dir``."""
-    folder = Path(out_dir) / TRIALS_DIR
+def _trial_files(folder: Path) -> list[Path]:
+    """The trial files of ``folder``: ``*.parquet`` directly in it, not hidden (temporary)."""
     if not folder.is_dir():
-        return set()
-    return {p.stem for p in folder.glob("*.parquet") if not p.name.startswith(".")}
+        return []
+    return sorted(
+        p for p in folder.glob("*.parquet") if not p.name.startswith((".", "_")) and p.is_file()
+    )
+
+
+def finished_keys(out_dir: Path) -> set[str]:
+    """Keys of the trials already stored under ``out_dir`` (by file name; see
+    :func:`set_aside_damaged` for files that cannot be read)."""
+    return {p.stem for p in _trial_files(Path(out_dir) / TRIALS_DIR)}
+
+
+def read_trial_file(path: Path) -> pa.Table | None:
+    """The one-row record stored in ``path``, or None if it is not a readable trial file
+    (truncated, empty, another kind of file, other columns, or a row of another key)."""
+    try:
+        table = pq.read_table(path)
+        table = table.select(list(RECORD_SCHEMA.names)).cast(RECORD_SCHEMA)
+    except (OSError, ValueError, KeyError, pa.ArrowException):
+        return None
+    if table.num_rows != 1 or table.column("trial_key")[0].as_py() != Path(path).stem:
+        return None
+    return table
+
+
+def set_aside_damaged(out_dir: Path, say: Callable[[str], None] | None = None) -> list[Path]:
+    """Move the unreadable trial files of ``out_dir`` into ``trials/_damaged/``; return where
+    they went. Their trials count as not run, so the next sweep runs them again.
+
+    ``_damaged`` starts with ``_``, which ``pyarrow.dataset`` skips, so the folder stays
+    readable as one dataset. ``say`` gets one line naming the files (default: stderr).
+    """
+    folder = Path(out_dir) / TRIALS_DIR
+    damaged = [p for p in _trial_files(folder) if read_trial_file(p) is None]
+    if not damaged:
+        return []
+    aside = folder / DAMAGED_DIR
+    aside.mkdir(exist_ok=True)
+    moved = []
+    for path in damaged:
+        target = aside / path.name
+        for i in range(1, 1000):  # never overwrite a file set aside before
+            if not target.exists():
+                break
+            target = aside / f"{path.stem}.{i}{path.suffix}"
+        os.replace(path, target)
+        moved.append(target)
+    names = ", ".join(p.name for p in damaged[:5]) + (" ..." if len(damaged) > 5 else "")
+    many = len(damaged) > 1
+    message = (
+        f"warning: {len(damaged)} unreadable trial file{'s' if many else ''} ({names}) moved "
+        f"to {aside}; {'their trials run' if many else 'its trial runs'} again"
+    )
+    (say or (lambda m: print(m, file=sys.stderr)))(message)
+    return moved
 
 
 def load_results(out_dir: Path, keys: Iterable[str] | None = None) -> pa.Table:
-    """Stored records as one table: the given ``keys`` in that order, or all sorted by key."""
-    folder = Path(out_dir) / TRIALS_DIR
-    if not folder.is_dir():
+    """Stored records as one table: the given ``keys`` in that order, or all sorted by key.
+
+    Files are read one at a time; one that cannot be read is left out (:func:`run_sweep` sets
+    such files aside before it runs).
+    """
+    tables = {}
+    for path in _trial_files(Path(out_dir) / TRIALS_DIR):
+        table = read_trial_file(path)
+        if table is not None:
+            tables[path.stem] = table
+    order = sorted(tables) if keys is None else [k for k in keys if k in tables]
+    if not order:
         return RECORD_SCHEMA.empty_table()
-    table = ds.dataset(folder, schema=RECORD_SCHEMA, format="parquet").to_table()
-    stored = table.column("trial_key").to_pylist()
-    if keys is None:
-        order = sorted(range(len(stored)), key=stored.__getitem__)
-    else:
-        where = {k: i for i, k in enumerate(stored)}
-        order = [where[k] for k in keys if k in where]
-    return table.take(pa.array(order, type=pa.int64()))
+    return pa.concat_tables([tables[k] for k in order])
 
 
 def check_same_sweep(out_dir: Path, planned: set[str], stored: set[str] | None = None) -> None:
@@ -304,6 +363,7 @@ def run_sweep(
     workers = resolve_workers(workers)
     out_dir = ensure_writable_dir(Path(out_dir))
     trials = plan_trials(configs, seeds)
+    set_aside_damaged(out_dir)
     done = finished_keys(out_dir)
     check_same_sweep(out_dir, {t.key for t in trials}, done)
     folder = ensure_writable_dir(out_dir / TRIALS_DIR)
@@ -380,6 +440,8 @@ def run_recorded_sweep(
 ) -> pa.Table:
     """:func:`run_sweep` with ``settings`` (less its ``command``) stored beside the trials, and
     the sweep's wall time, trial count and trials run now (not resumed) added to ``settings``."""
+    if Path(out_dir).is_dir():
+        set_aside_damaged(out_dir)  # before counting what is stored, so that they count as not run
     before = len(finished_keys(out_dir))
     t0 = time.perf_counter()
     records = run_sweep(

@@ -8,6 +8,8 @@ run's seed, so a seed fixes the episode bit for bit.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from tqdm import tqdm
 
@@ -43,6 +45,8 @@ def run_episode(
 ) -> Episode:
     """Simulate ``spec`` with ``seed``; ``controller`` drives every captor."""
     name = getattr(controller, "name", type(controller).__name__)
+    t0 = time.perf_counter()
+    startup_s = None
     world = SwarmStepper(spec, sensor, name)
     world.reset(seed)
     controller.reset(spec.captors, world.mission, world.controller_rng)
@@ -54,5 +58,9 @@ def run_episode(
             _check_command(cmd, spec.captors, name, world.time_s)
             world.annotate(cmd.state, cmd.extras)
             world.step(cmd.velocity, cmd.yaw_rate)
+            if startup_s is None:
+                startup_s = time.perf_counter() - t0
             bar.update(1)
-    return world.episode()
+    episode = world.episode()
+    episode.startup_s = min(startup_s or 0.0, episode.wall_s)
+    return episode

@@ -63,6 +63,9 @@ class Episode:
     ``odom_vy``, ``odom_vz`` (body frame: x right, y nose, z up), ``gyro_yaw_rate`` (rad/s),
     ``baro_z`` (m)."""
     wall_s: float = 0.0
+    startup_s: float = 0.0
+    """Of ``wall_s``, the set-up and the first control tick (which loads the compiled
+    kernels): what every episode pays once, whatever its length."""
 
     @property
     def n_captors(self) -> int:

@@ -173,8 +173,47 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key given twice in one mapping (as TOML does; PyYAML
+    would silently keep the last value). Keys merged in with ``<<`` may still be overridden."""
+
+    def construct_mapping(self, node: yaml.Node, deep: bool = False) -> dict[Any, Any]:
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[Any, yaml.Node] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:  # an unhashable key: PyYAML reports it itself
+                    continue
+                if first is not None:
+                    raise yaml.constructor.ConstructorError(
+                        None,
+                        None,
+                        f"duplicate key {key!r} (line {key_node.start_mark.line + 1}; first at "
+                        f"line {first.start_mark.line + 1})",
+                        key_node.start_mark,
+                    )
+                seen[key] = key_node
+        return super().construct_mapping(node, deep=deep)
+
+
+def _parse_text(text: str, suffix: str) -> Any:
+    """TOML or YAML text as data; an empty file (or one of comments only) is an empty table
+    in both."""
+    if suffix == ".toml":
+        return tomllib.loads(text)
+    data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: no arbitrary objects
+    return {} if data is None else data
+
+
 def load_scenario_file(path: str | Path) -> ScenarioSpec:
     """Read a user scenario from TOML (``.toml``) or YAML (``.yaml``/``.yml``), UTF-8 text.
+
+    Both formats read the same: a key given twice is refused, and an empty file is a scenario
+    of default values (named after the file).
 
     ``base`` names a built-in scenario whose values the file's override (deep-merged). The
     scenario is named ``name`` if the file sets it, else after the file's stem (never after the
@@ -196,7 +235,10 @@ def load_scenario_file(path: str | Path) -> ScenarioSpec:
     except OSError as err:
         raise ScenarioError(f"{where} cannot be read: {err.strerror or err}") from None
     try:
-        data = tomllib.loads(text) if suffix == ".toml" else yaml.safe_load(text)
+        data = _parse_text(text, suffix)
+    except yaml.constructor.ConstructorError as err:
+        detail = err.problem or str(err).splitlines()[0]
+        raise ScenarioError(f"{where} is not valid {suffix[1:]}: {detail}") from None
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
         detail = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ScenarioError(f"{where} is not valid {suffix[1:]}: {detail}") from None
@@ -221,6 +263,32 @@ def load_scenario_file(path: str | Path) -> ScenarioSpec:
             )
         data["name"] = path.stem
     return validate_scenario(data, where)
+
+
+class _FileDumper(yaml.SafeDumper):
+    """Lists of numbers on one line (``position: [0.0, 0.0, 2.0]``), as a person writes them."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+    flow = all(isinstance(v, int | float | str | bool) or v is None for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_FileDumper.add_representer(list, _represent_list)
+
+
+def scenario_file_text(spec: ScenarioSpec) -> str:
+    """Every setting of ``spec`` as the text of a YAML scenario file (``vgswarm scenarios
+    --show``). It leaves out ``name``: saved as ``FILE.yaml``, the scenario is named ``FILE``,
+    so that its results do not land in the built-in scenario's folders."""
+    data = spec.model_dump(mode="json")
+    data.pop("name")
+    head = (
+        f"# Every setting of the built-in scenario {spec.name!r} (docs/scenarios.md describes "
+        "each key).\n# Save as FILE.yaml, edit, run: vgswarm run --scenario-file FILE.yaml\n"
+    )
+    body = yaml.dump(data, Dumper=_FileDumper, sort_keys=False, allow_unicode=True, width=96)
+    return head + body
 
 
 def settable_keys(model: type[BaseModel] = ScenarioSpec, prefix: str = "") -> list[str]:
@@ -371,6 +439,15 @@ def _random_pillars(
 
 
 def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator):
+    """Start positions and yaws of the captors: on an arc of ``start_spread_deg`` around
+    ``start_bearing_deg`` at average distance ``d0``, one bearing slot each.
+
+    First, up to 200 draws of every captor at once, bearings jittered by up to 0.35 of a slot,
+    each draw kept only if every pair is ``start_min_separation_m`` apart. Where that fails
+    (hundreds of captors on a tight arc), :func:`_spaced_starts` places them so that the
+    separation holds by construction. Layouts that the first way finds are unchanged by the
+    second, so seeds keep their layouts.
+    """
     n = spec.captors
     spread = np.deg2rad(spec.start_spread_deg)
     centre = np.deg2rad(spec.start_bearing_deg)
@@ -386,15 +463,107 @@ def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Gen
         xy = target_xy + dist[:, None] * np.column_stack([np.cos(bearings), np.sin(bearings)])
         closest = min_pairwise_distance(xy[None], np.ones((1, n), dtype=bool))
         if np.all(dist > spec.safe_distance_m * 0.5) and closest >= spec.start_min_separation_m:
-            z = spec.altitude_m + rng.uniform(-spec.altitude_jitter_m, spec.altitude_jitter_m, n)
-            to_target = target_xy - xy
-            yaw = np.arctan2(to_target[:, 1], to_target[:, 0])
-            return np.column_stack([xy, z]), yaw
-    raise ScenarioError(
-        f"cannot place {n} captors at average distance d0={spec.d0} m within a "
-        f"{spec.start_spread_deg} deg spread keeping {spec.start_min_separation_m} m apart; "
-        "raise d0 or start_spread_deg"
+            return _with_altitude_and_yaw(spec, xy, target_xy, rng)
+    xy = _spaced_starts(spec, target_xy, rng)
+    return _with_altitude_and_yaw(spec, xy, target_xy, rng)
+
+
+def _with_altitude_and_yaw(
+    spec: ScenarioSpec, xy: np.ndarray, target_xy: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    n = len(xy)
+    z = spec.altitude_m + rng.uniform(-spec.altitude_jitter_m, spec.altitude_jitter_m, n)
+    to_target = target_xy - xy
+    yaw = np.arctan2(to_target[:, 1], to_target[:, 0])
+    return np.column_stack([xy, z]), yaw
+
+
+def _arc_gap(separation: float, radius: float) -> float:
+    """The bearing difference (rad) at which two points at ``radius`` or farther from the
+    centre are at least ``separation`` apart."""
+    return 2.0 * float(np.arcsin(min(1.0, separation / (2.0 * radius))))
+
+
+def _spaced_starts(
+    spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """Captors whose separation holds by construction: distances jittered as usual, and each
+    bearing jittered within its own slot, by at most what keeps neighbours ``g`` apart, where
+    ``g`` is the bearing gap that gives ``start_min_separation_m`` at the smallest distance
+    (two points at least ``r`` from the centre and ``g`` apart in bearing are at least
+    ``2 r sin(g / 2)`` apart). ScenarioError, saying what would fit, where even evenly spaced
+    bearings are too close."""
+    n = spec.captors
+    spread = np.deg2rad(spec.start_spread_deg)
+    centre = np.deg2rad(spec.start_bearing_deg)
+    sep = spec.start_min_separation_m
+    jitter = spec.start_jitter_m
+    # the smallest distance recentring can give: one captor at -jitter, shifted by up to jitter
+    nearest = spec.d0 - 2.0 * jitter * (n - 1) / n if n > 1 else spec.d0
+    # n equal slots; on a full circle the two ends' slots are neighbours too, as wide
+    slots = spread / n
+    need = _arc_gap(sep, nearest) if nearest > sep / 2 else np.inf
+    if n > 1 and (spread == 0.0 or slots < need or nearest <= spec.safe_distance_m * 0.5):
+        raise ScenarioError(_placement_advice(spec, nearest))
+    dist = spec.d0 + rng.uniform(-jitter, jitter, n)
+    dist = dist - dist.mean() + spec.d0
+    if n == 1:
+        bearings = np.full(1, centre)
+    else:
+        # each captor stays within +-amp of its slot's centre: neighbours >= slots - 2 amp
+        amp = min(0.35 * slots, max(0.0, (slots - need) / 2.0))
+        bearings = centre - spread / 2 + (spread / n) * (np.arange(n) + 0.5)
+        bearings = bearings + rng.uniform(-1.0, 1.0, n) * amp
+    return target_xy + dist[:, None] * np.column_stack([np.cos(bearings), np.sin(bearings)])
+
+
+def _placement_advice(spec: ScenarioSpec, nearest: float) -> str:
+    """Why the captors cannot be placed, and the d0, spread or count that would fit."""
+    n = spec.captors
+    sep = spec.start_min_separation_m
+    margin = spec.d0 - nearest  # how much nearer than d0 the distance jitter may bring one
+    spread = np.deg2rad(spec.start_spread_deg)
+    slot = spread / n
+    fits = []
+    if spread > 0:
+        # the nearest captor must sit where one slot of bearing spans the separation
+        radius = sep / (2.0 * np.sin(min(np.pi / 2, slot / 2.0)))
+        d0_needed = max(radius, spec.safe_distance_m * 0.5) + margin
+        fits.append(f"d0 >= {np.ceil(d0_needed * 10) / 10:g} m")
+    if nearest > max(sep / 2, spec.safe_distance_m * 0.5):
+        per = _arc_gap(sep, nearest)
+        spread_needed = float(np.degrees(per * n))
+        if spread_needed <= 360.0 and spread_needed > spec.start_spread_deg:
+            fits.append(f"start_spread_deg >= {np.ceil(spread_needed):g}")
+        count = max(1, int(np.floor(spread / per + 1e-9)))
+        fits.append(f"at most {count} captor{'s' if count > 1 else ''}")
+    return (
+        f"cannot place {n} captors at average distance d0={spec.d0:g} m within a "
+        f"{spec.start_spread_deg:g} deg spread keeping {sep:g} m apart: that leaves "
+        f"{spec.d0 * slot:.2f} m of arc each at d0, and the nearest start distance is "
+        f"{nearest:.2f} m (start_jitter_m={spec.start_jitter_m:g}); what would fit: "
+        + ", or ".join(fits)
     )
+
+
+def start_overlaps(
+    position: np.ndarray, radius: np.ndarray, obstacles: np.ndarray, n_captors: int
+) -> list[str]:
+    """Bodies that start touching a pillar (they would collide at once), one line each."""
+    problems = []
+    for i, (p, r) in enumerate(zip(position, radius, strict=True)):
+        if len(obstacles) == 0:
+            break
+        gap = np.hypot(*(obstacles[:, :2] - p[:2]).T) - obstacles[:, 2] - r
+        hit = np.flatnonzero((gap < 0.0) & (p[2] - r < obstacles[:, 3]))
+        if len(hit):
+            j = int(hit[np.argmin(gap[hit])])
+            x, y, pr = obstacles[j, :3]
+            body = f"captor {i}" if i < n_captors else "the target"
+            problems.append(
+                f"{body} starts inside the pillar at ({x:g}, {y:g}) m of radius {pr:g} m"
+            )
+    return problems
 
 
 def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
@@ -408,6 +577,15 @@ def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
         elif isinstance(layout, PillarRow):
             fixed.append(row_pillars(layout))
     obstacles = np.vstack(fixed)
+    # placed pillars and rows first, checked before the random ones (which keep clear)
+    radius = np.array([spec.captor.radius_m] * spec.captors + [spec.target.vehicle.radius_m])
+    overlaps = start_overlaps(np.vstack([captor_pos, target_pos]), radius, obstacles, spec.captors)
+    if overlaps:
+        more = f" (and {len(overlaps) - 1} more)" if len(overlaps) > 1 else ""
+        raise ScenarioError(
+            f"scenario {spec.name!r}: {overlaps[0]}{more}; it would collide at once: move the "
+            "obstacle, or the start (target.position, d0, start_bearing_deg, start_spread_deg)"
+        )
     keep_clear = np.vstack([target_pos[:, :2], captor_pos[:, :2]])
     for layout in spec.obstacles:
         if isinstance(layout, RandomPillars):

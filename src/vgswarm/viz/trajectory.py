@@ -96,8 +96,9 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
     ax.grid(alpha=0.3)
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
-    succ = summary.get("success_time_s")
-    outcome = f"entrapped at {succ:.2f} s" if succ is not None else "not entrapped"
+    from vgswarm.results import outcome_text
+
+    outcome = outcome_text(summary)
     ax.set_title(
         f"{ep.spec.name} | {ep.controller} + {ep.sensor} | seed {ep.seed}\n"
         f"{outcome}; collisions {summary.get('collisions', 0)}",
