@@ -95,9 +95,7 @@ def scenarios_cmd(
 
 @app.command("run")
 def run_cmd(
-    scenario: Annotated[
-        str | None, typer.Option(help=SCENARIO_HELP, show_default=False)
-    ] = None,
+    scenario: Annotated[str | None, typer.Option(help=SCENARIO_HELP, show_default=False)] = None,
     scenario_file: Annotated[
         Path | None, typer.Option(help="TOML or YAML scenario file (instead of --scenario).")
     ] = None,
@@ -147,8 +145,9 @@ def run_cmd(
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Run one episode and write trajectory, config, summary and a picture."""
+    from vgswarm.metrics import outcome_text
     from vgswarm.registry import make_controller, make_sensor
-    from vgswarm.results import outcome_text, write_run
+    from vgswarm.results import write_run
     from vgswarm.sim.engine import run_episode
     from vgswarm.sim.scenarios import apply_overrides, resolve_scenario
 
@@ -245,17 +244,20 @@ def _stage_timing(sensor: object) -> dict[str, float] | None:
 
 @app.command("figures")
 def figures_cmd(
-    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("docs/figures"),
+    out: Annotated[
+        Path, typer.Option(parser=out_parser(), metavar="DIR", help="Output directory.")
+    ] = Path("runs/figures"),
 ) -> None:
     """Draw the V-GRN field and pattern gallery (open, pillar, lanes, cone)."""
-    from vgswarm.atomic import ensure_writable_dir
     from vgswarm.viz.field import field_gallery
 
-    try:
-        ensure_writable_dir(out)
-    except VgswarmError as err:
-        _fail(str(err))
-    info = field_gallery(out / "vgrn_fields.png")
+    with created_folders() as folders:
+        try:
+            check_out_dir(out)
+            folders.make(out)
+        except VgswarmError as err:
+            _fail(str(err))
+        info = field_gallery(out / "vgrn_fields.png")
     for name, item in info.items():
         typer.echo(
             f"{name:<20} C_P={item['level']:.4f} feasible={item['feasible']} "
@@ -266,9 +268,12 @@ def figures_cmd(
 
 @app.command("calibrate")
 def calibrate_cmd(
-    out: Annotated[Path, typer.Option(help="Where to write the coefficients (JSON).")] = Path(
-        "ranging.json"
-    ),
+    out: Annotated[
+        Path,
+        typer.Option(
+            parser=out_parser(), metavar="FILE", help="Where to write the coefficients (JSON)."
+        ),
+    ] = Path("ranging.json"),
     camera_model: Annotated[str, typer.Option(help="pinhole, equidistant or sine.")] = (
         "equidistant"
     ),
@@ -289,15 +294,16 @@ def calibrate_cmd(
         preset = DetectorNoise.preset(noise)
     except (KeyError, ValueError) as err:
         _fail(f"--noise: {err}")
-    if out.parent and not out.parent.exists():
-        _fail(f"directory of --out {str(out.parent)!r} does not exist")
-    try:
-        result = calibrate(camera_model, noise=preset, seed=seed)
-        result.model.save(out)
-    except ValueError as err:
-        _fail(str(err))
-    except OSError as err:
-        _fail(f"cannot write {str(out)!r}: {err.strerror}")
+    with created_folders() as folders:
+        try:
+            check_out_file(out)
+            result = calibrate(camera_model, noise=preset, seed=seed)
+            folders.make(out.parent)
+            result.model.save(out)
+        except ValueError as err:  # VgswarmError included
+            _fail(str(err))
+        except OSError as err:
+            _fail(f"cannot write {str(out)!r}: {err.strerror}")
     report = json.loads(out.read_text())
     if json_:
         typer.echo(json.dumps(report, indent=2))
@@ -310,7 +316,9 @@ def calibrate_cmd(
 
 @app.command("eval-ranging")
 def eval_ranging_cmd(
-    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/eval-ranging"),
+    out: Annotated[
+        Path, typer.Option(parser=out_parser(), metavar="DIR", help="Output directory.")
+    ] = Path("runs/eval-ranging"),
     ranging: Annotated[Path | None, typer.Option(help="Ranging calibration file.")] = None,
     noise: Annotated[str, typer.Option(help="Detector noise preset: default or none.")] = (
         "default"
@@ -319,25 +327,27 @@ def eval_ranging_cmd(
     json_: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
 ) -> None:
     """Position error of the vision chain against ground truth over 0-15 m, all bearings."""
-    from vgswarm.atomic import ensure_writable_dir, write_json_atomic
+    from vgswarm.atomic import write_json_atomic
     from vgswarm.perception.ranging import RangingModelError
     from vgswarm.perception.vision import VisionConfig, evaluate_ranging, plot_ranging_errors
 
     if seed < 0:
         _fail(f"--seed must be a non-negative integer, got {seed}")
 
-    try:
-        ensure_writable_dir(out)
-        config = VisionConfig(ranging_path=None if ranging is None else str(ranging))
-        config = config.with_noise(noise)
-        evaluation = evaluate_ranging(config, seed=seed)
-    except VgswarmError as err:
-        _fail(str(err))
-    except (RangingModelError, KeyError, ValueError, OSError) as err:
-        _fail(str(err))
-    evaluation.to_csv(out / "ranging_error.csv")
-    plot_ranging_errors(evaluation, out / "ranging_error.png")
-    write_json_atomic(out / "summary.json", evaluation.to_dict())
+    with created_folders() as folders:
+        try:
+            check_out_dir(out)
+            config = VisionConfig(ranging_path=None if ranging is None else str(ranging))
+            config = config.with_noise(noise)
+            evaluation = evaluate_ranging(config, seed=seed)
+            folders.make(out)
+        except VgswarmError as err:
+            _fail(str(err))
+        except (RangingModelError, KeyError, ValueError, OSError) as err:
+            _fail(str(err))
+        evaluation.to_csv(out / "ranging_error.csv")
+        plot_ranging_errors(evaluation, out / "ranging_error.png")
+        write_json_atomic(out / "summary.json", evaluation.to_dict())
     summary = evaluation.summary
     if json_:
         typer.echo(json.dumps(summary, indent=2))

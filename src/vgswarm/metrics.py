@@ -16,6 +16,8 @@ captors leave no angular gap over 120 deg; it implies the paper's criterion.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -174,3 +176,16 @@ def wilson_interval(
     low = np.where(n > 0, np.clip(centre - half, 0.0, 1.0), np.nan)
     high = np.where(n > 0, np.clip(centre + half, 0.0, 1.0), np.nan)
     return low, high
+
+
+def outcome_text(summary: dict[str, Any]) -> str:
+    """Both success criteria of a run's summary in words, the ring's (the paper's) first:
+    "ring: entrapped at 4.20 s, pattern: not entrapped"."""
+
+    def one(t: float | None) -> str:
+        return "not entrapped" if t is None else f"entrapped at {t:.2f} s"
+
+    return (
+        f"ring: {one(summary.get('success_time_s'))}, "
+        f"pattern: {one(summary.get('pattern_success_time_s'))}"
+    )

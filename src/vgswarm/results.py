@@ -98,18 +98,6 @@ def true_pattern_radii(ep: Episode, recompute_m: float = 0.25) -> tuple[np.ndarr
 CAPTOR_COLLISION_KINDS: tuple[str, ...] = ("captor-captor", "captor-target", "captor-obstacle")
 
 
-def outcome_text(summary: dict[str, Any]) -> str:
-    """Both success criteria in words: "ring: entrapped at 4.20 s, pattern: not entrapped"."""
-
-    def one(t: float | None) -> str:
-        return "not entrapped" if t is None else f"entrapped at {t:.2f} s"
-
-    return (
-        f"ring: {one(summary.get('success_time_s'))}, "
-        f"pattern: {one(summary.get('pattern_success_time_s'))}"
-    )
-
-
 def _round(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not np.isfinite(x) else round(float(x), nd)
 

@@ -10,6 +10,7 @@ import numpy as np
 import typer
 
 from vgswarm.atomic import ensure_writable_dir
+from vgswarm.cliutil import check_out_dir, created_folders, out_parser
 from vgswarm.errors import VgswarmError
 
 
@@ -47,7 +48,9 @@ def register(app: typer.Typer) -> None:
         scenario: Annotated[str, typer.Option(help="Built-in scenario name.")] = "open",
         time: Annotated[float, typer.Option("--time", help="Scenario time (s).")] = 0.0,
         seed: Annotated[int, typer.Option(help="Episode seed.")] = 0,
-        out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/render"),
+        out: Annotated[
+            Path, typer.Option(parser=out_parser(), metavar="DIR", help="Output directory.")
+        ] = Path("runs/render"),
         set_: Annotated[list[str] | None, typer.Option("--set", help="KEY=VALUE override.")] = None,
         drones: Annotated[str, typer.Option(help="Captor indices, e.g. 0,2 (default: all).")] = "",
     ) -> None:
@@ -64,7 +67,7 @@ def register(app: typer.Typer) -> None:
         except ValueError:
             _fail(f"--drones expects comma-separated captor indices, got {drones!r}")
         try:
-            ensure_writable_dir(out)
+            check_out_dir(out)
             world = world_at(scenario, time, seed, set_)
         except (VgswarmError, ValueError) as exc:
             _fail(str(exc))
@@ -76,6 +79,11 @@ def register(app: typer.Typer) -> None:
         renderer = Renderer()
         scene = RenderScene.from_world(world)
         frames = renderer.render(scene, obs)
+        try:
+            # made once the frames exist: a missing extra (the renderer) leaves no folder
+            ensure_writable_dir(out)
+        except VgswarmError as exc:
+            _fail(str(exc))
         boxes = {}
         for o, f in zip(obs, frames, strict=True):
             save_png(str(out / f"drone{o}_stitched.png"), f)
@@ -94,7 +102,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("dataset")
     def dataset_cmd(
-        out: Annotated[Path, typer.Option(help="Dataset directory.")] = Path("data/vgdet"),
+        out: Annotated[
+            Path, typer.Option(parser=out_parser(), metavar="DIR", help="Dataset directory.")
+        ] = Path("data/vgdet"),
         seed: Annotated[int, typer.Option(help="Dataset seed (splits derive from it).")] = 0,
         train: Annotated[int, typer.Option(help="Training frames (x crops each).")] = 500,
         val: Annotated[int, typer.Option(help="Validation frames (x crops each).")] = 50,
@@ -112,7 +122,9 @@ def register(app: typer.Typer) -> None:
         cfg = DatasetConfig(seed=seed, train_frames=train, val_frames=val, test_frames=test,
                             crop=crop)  # fmt: skip
         try:
-            path = generate(out, cfg, resume=resume)
+            check_out_dir(out)
+            with created_folders(out):  # removed again if a missing extra stops it
+                path = generate(out, cfg, resume=resume)
         except VgswarmError as err:
             _fail(str(err))
         except OSError as err:

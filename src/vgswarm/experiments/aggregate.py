@@ -77,6 +77,25 @@ def fmt(value: Any, decimals: int = 1, empty: str = "-") -> str:
     return f"{float(value):.{decimals}f}"
 
 
+def text_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """Columns aligned for a terminal: the first left-aligned, the others right-aligned."""
+    widths = [max(len(str(c)) for c in col) for col in zip(head, *rows, strict=True)]
+
+    def line(cells: Sequence[str]) -> str:
+        first = f"{cells[0]:<{widths[0]}}"
+        rest = [f"{c:>{w}}" for c, w in zip(cells[1:], widths[1:], strict=True)]
+        return "  ".join([first, *rest]).rstrip()
+
+    return "\n".join([line(head), *(line(r) for r in rows)]) + "\n"
+
+
+def pct_ci(pct: float | None, lo: float | None, hi: float | None) -> str:
+    """``"80 (38-96)"``: a rate and its interval, in percent."""
+    if pct is None:
+        return "-"
+    return f"{pct:.0f} ({lo:.0f}-{hi:.0f})"
+
+
 def parallel_map(
     fn: Callable[..., Any], calls: Sequence[tuple], workers: int, progress: Callable | None = None
 ) -> list[Any]:

@@ -11,7 +11,9 @@ from typing import Annotated
 
 import typer
 
+from vgswarm.cliutil import check_out_dir, check_out_file, created_folders, names_help, out_parser
 from vgswarm.errors import VgswarmError
+from vgswarm.registry import CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_PERCEPTION, SENSORS
 
 # The sweep commands share how they run: one definition of each option.
 BackendOption = Annotated[str, typer.Option(help="serial, processes or dask.")]
@@ -20,6 +22,22 @@ DaskAddressOption = Annotated[
     str | None, typer.Option(help="Dask scheduler address (default: a local cluster).")
 ]
 ProgressOption = Annotated[bool, typer.Option(help="Show a progress bar.")]
+
+
+ControllerOption = Annotated[
+    str | None, typer.Option(help=names_help("Controller", list(CONTROLLERS), DEFAULT_CONTROLLER))
+]
+PerceptionOption = Annotated[
+    str | None,
+    typer.Option(help=names_help("Perception", list(SENSORS), DEFAULT_PERCEPTION)),
+]
+
+
+def _out_option(default: str | None) -> object:
+    shown = f" [default: {default}]" if default else ""
+    return typer.Option(
+        parser=out_parser(), metavar="DIR", show_default=False, help=f"Output directory.{shown}"
+    )
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -49,21 +67,27 @@ def parse_distances(text: str) -> list[float]:
 
 def _resumable(out_dir: Path, run):
     """Run a sweep: bad input, Ctrl-C or SIGTERM end with one line; finished trials stay for a
-    rerun. SIGTERM ends it as Ctrl-C does (workers killed), with exit code 143."""
+    rerun. SIGTERM ends it as Ctrl-C does (workers killed), with exit code 143. A sweep that
+    fails before it stores anything leaves no folder behind."""
     from vgswarm.atomic import interrupt_exit_code, sigterm_as_interrupt
 
     try:
-        with sigterm_as_interrupt():
-            return run()
+        check_out_dir(out_dir)
     except VgswarmError as err:
         _fail(str(err))
-    except KeyboardInterrupt as err:
-        how = "terminated" if interrupt_exit_code(err) == 143 else "interrupted"
-        _fail(
-            f"{how}; finished trials are kept in {out_dir / 'trials'}: rerun the same "
-            "command to resume",
-            code=interrupt_exit_code(err),
-        )
+    with created_folders(out_dir):
+        try:
+            with sigterm_as_interrupt():
+                return run()
+        except VgswarmError as err:
+            _fail(str(err))
+        except KeyboardInterrupt as err:
+            how = "terminated" if interrupt_exit_code(err) == 143 else "interrupted"
+            _fail(
+                f"{how}; finished trials are kept in {out_dir / 'trials'}: rerun the same "
+                "command to resume",
+                code=interrupt_exit_code(err),
+            )
 
 
 def table1_cmd(
@@ -71,17 +95,15 @@ def table1_cmd(
     distances: Annotated[
         str, typer.Option(help="Initial average distances d0 (m), comma-separated.")
     ] = "6,10,14",
-    perception: Annotated[
-        str | None, typer.Option(help="Perception name (default: the registry's).")
-    ] = None,
-    controller: Annotated[str | None, typer.Option(help="Controller: vgrn or baseline.")] = None,
+    perception: PerceptionOption = None,
+    controller: ControllerOption = None,
     root_seed: Annotated[
         int, typer.Option(help="Root seed; every trial seed derives from it.")
     ] = 0,
     duration: Annotated[
         float, typer.Option(help="Episode length (s); 15 s covers the 14 s horizon.")
     ] = 15.0,
-    out: Annotated[Path | None, typer.Option(help="Output directory.")] = None,
+    out: Annotated[Path | None, _out_option("runs/table1-CONTROLLER-PERCEPTION")] = None,
     backend: BackendOption = "processes",
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
@@ -94,7 +116,7 @@ def table1_cmd(
     Each trial is kept as DIR/trials/KEY.parquet: rerun the same command to resume.
     """
     from vgswarm.experiments.runner import BACKENDS
-    from vgswarm.experiments.table1 import run_table1, table1_csv
+    from vgswarm.experiments.table1 import run_table1, table1_text
 
     if runs < 1:
         _fail(f"--runs must be at least 1, got {runs}")
@@ -110,8 +132,6 @@ def table1_cmd(
         d0 = parse_distances(distances)
     except ValueError as err:
         _fail(str(err))
-    from vgswarm.registry import DEFAULT_CONTROLLER, DEFAULT_PERCEPTION
-
     controller = controller or DEFAULT_CONTROLLER
     perception = perception or DEFAULT_PERCEPTION
     out_dir = out or Path("runs") / f"table1-{controller}-{perception}"
@@ -131,29 +151,40 @@ def table1_cmd(
             progress=progress,
         ),
     )
-    typer.echo(table1_csv(result.rows), nl=False)
-    typer.echo(f"-> {out_dir}/table1.csv, table1.md, table1_success.png")
+    typer.echo(table1_text(result.rows, result.settings), nl=False)
+    typer.echo(f"-> {out_dir}/table1.csv (every column), table1.md, table1_success.png")
 
 
 def animate_cmd(
     run_dir: Annotated[Path, typer.Argument(help="A directory written by `vgswarm run`.")],
     out: Annotated[
-        Path | None, typer.Option(help="Output .gif or .mp4 (default RUN_DIR/animation.gif).")
+        Path | None,
+        typer.Option(
+            parser=out_parser(),
+            metavar="FILE",
+            help="Output .gif or .mp4 (default RUN_DIR/animation.gif).",
+        ),
     ] = None,
     fps: Annotated[float, typer.Option(help="Frames per second.")] = 10.0,
     every: Annotated[
         int | None, typer.Option(help="Draw every K-th control tick (default: real time).")
     ] = None,
+    progress: ProgressOption = True,
 ) -> None:
     """Render a run as a top-view animation (GIF; MP4 needs ffmpeg)."""
+    from vgswarm.atomic import interrupt_exit_code, sigterm_as_interrupt
     from vgswarm.viz.animate import animate_run
 
-    try:
-        path = animate_run(run_dir, out, fps=fps, every=every)
-    except VgswarmError as err:
-        _fail(str(err))
-    except KeyboardInterrupt:
-        _fail("interrupted; no animation was written", code=130)
+    with created_folders() as folders, sigterm_as_interrupt():
+        try:
+            if out is not None:
+                check_out_file(out)
+                folders.track(out.parent)
+            path = animate_run(run_dir, out, fps=fps, every=every, progress=progress)
+        except VgswarmError as err:
+            _fail(str(err))
+        except KeyboardInterrupt as err:
+            _fail("interrupted; no animation was written", code=interrupt_exit_code(err))
     typer.echo(f"-> {path}")
 
 
@@ -189,7 +220,7 @@ def _command_line(name: str, options: dict[str, object]) -> str:
 
 
 def suite_cmd(
-    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/suite"),
+    out: Annotated[Path, _out_option("runs/suite")] = Path("runs/suite"),
     seeds: Annotated[int, typer.Option(help="Seeds (runs) per scenario and method.")] = 3,
     root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
     scenarios: Annotated[
@@ -208,7 +239,7 @@ def suite_cmd(
     Writes DIR/report.md (figures first, then the per-scenario and comparison tables),
     DIR/figures/, DIR/suite.csv, DIR/results.parquet and sweep.json. Rerun to resume.
     """
-    from vgswarm.experiments.suite import run_suite
+    from vgswarm.experiments.suite import run_suite, suite_text
 
     _check_sweep_options(seeds, root_seed, workers, backend)
     names = None
@@ -240,6 +271,7 @@ def suite_cmd(
         ),
     )
     s = result.settings
+    typer.echo(suite_text(result.rows), nl=False)
     typer.echo(
         f"{s['trials']} trials ({s['trials_run']} run now) in {s['sweep_wall_s']:.0f} s, "
         f"figures in {s['episodes_wall_s'] + s['figures_wall_s']:.0f} s"
@@ -248,7 +280,7 @@ def suite_cmd(
 
 
 def robustness_cmd(
-    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/robustness"),
+    out: Annotated[Path, _out_option("runs/robustness")] = Path("runs/robustness"),
     seeds: Annotated[int, typer.Option(help="Seeds (runs) per level.")] = 5,
     root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
     factors: Annotated[
@@ -269,7 +301,7 @@ def robustness_cmd(
     Factors: detection miss probability, box noise, sensing latency, failed captors. Writes
     DIR/robustness.csv (long format), robustness.md, robustness.png, results.parquet.
     """
-    from vgswarm.experiments.robustness import robustness_csv, run_robustness
+    from vgswarm.experiments.robustness import robustness_text, run_robustness
 
     _check_sweep_options(seeds, root_seed, workers, backend)
     names = None
@@ -300,8 +332,8 @@ def robustness_cmd(
             command=command,
         ),
     )
-    typer.echo(robustness_csv(result.rows), nl=False)
-    typer.echo(f"-> {out}/robustness.csv, robustness.md, robustness.png")
+    typer.echo(robustness_text(result.rows, result.settings), nl=False)
+    typer.echo(f"-> {out}/robustness.csv (every column), robustness.md, robustness.png")
 
 
 def register(app: typer.Typer) -> None:

@@ -200,6 +200,38 @@ def robustness_csv(rows: Sequence[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def duration_note(duration_s: float) -> str | None:
+    """The note for episodes that end before the horizon, else None."""
+    if duration_s >= HORIZON_S:
+        return None
+    return (
+        f"Note: episodes of {duration_s:g} s end before the {HORIZON_S:g} s horizon; rates by "
+        f"{HORIZON_S:g} s are lower bounds."
+    )
+
+
+def robustness_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
+    """The table for a terminal (what ``vgswarm robustness`` prints), with its notes."""
+    head = ["factor", "level", "runs", f"<= {HORIZON_S:g} s % (95 % CI)", "within episode %",
+            "median time (s)", "collisions", "error (m)"]  # fmt: skip
+    cells = [
+        [r["factor"], f"{r['level']:g}", str(r["runs"]),
+         agg.pct_ci(r["success_10s_pct"], r["success_10s_lo_pct"], r["success_10s_hi_pct"]),
+         agg.fmt(r["success_pct"], 0), agg.fmt(r["median_success_time_s"], 2),
+         str(r["collisions"]), agg.fmt(r["entrapment_error_m"], 3)]
+        for r in rows
+    ]  # fmt: skip
+    notes = [
+        f"Scenario {SCENARIO} (d0 = {D0_M:g} m), V-GRN + vision, {settings['seeds_count']} seeds "
+        f"per level, episodes of {settings['duration_s']:g} s. Success: the ring criterion; "
+        f"failed_captors flies {FAULT_CAPTORS} captors; error: eq. 11 at the end.",
+    ]
+    note = duration_note(settings["duration_s"])
+    if note:
+        notes.append(note)
+    return agg.text_table(head, cells) + "\n".join(notes) + "\n"
+
+
 def robustness_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     lines = [
         "# Robustness: scenario `open`, d0 = 10 m, V-GRN + vision",
@@ -226,12 +258,9 @@ def robustness_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]
             f"{agg.fmt(r['success_pct'], 0)} | {agg.fmt(r['median_success_time_s'], 2)} | "
             f"{r['collisions']} | {agg.fmt(r['entrapment_error_m'], 3)} |"
         )
-    if settings["duration_s"] < HORIZON_S:
-        lines += [
-            "",
-            f"Note: episodes of {settings['duration_s']:g} s end before the {HORIZON_S:g} s "
-            f"horizon; rates by {HORIZON_S:g} s are lower bounds.",
-        ]
+    note = duration_note(settings["duration_s"])
+    if note:
+        lines += ["", note]
     ran = describe_backend(settings["backend"], settings["workers"], settings.get("dask_address"))
     lines += [
         "",

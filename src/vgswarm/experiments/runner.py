@@ -242,13 +242,7 @@ def _executor(backend: str, workers: int, dask_address: str | None) -> Iterator[
         with process_pool(workers) as pool:
             yield pool
     elif backend == "dask":
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise ConfigError(
-                "backend 'dask' needs dask.distributed; install it with "
-                "`pip install 'vgswarm[cluster]'` (or `pip install 'dask[distributed]'`)"
-            ) from None
+        Client, LocalCluster = _distributed()
         if dask_address:
             client = _connect(Client, dask_address)
             cluster = None
@@ -271,6 +265,18 @@ def _executor(backend: str, workers: int, dask_address: str | None) -> Iterator[
                 cluster.close()
     else:
         raise ConfigError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+
+
+def _distributed() -> tuple[Any, Any]:
+    """``distributed``'s Client and LocalCluster; ConfigError naming the extra without it."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ConfigError(
+            "backend 'dask' needs dask.distributed; install it with "
+            "`pip install 'vgswarm[cluster]'` (or `pip install 'dask[distributed]'`)"
+        ) from None
+    return Client, LocalCluster
 
 
 def _connect(client_class: Any, address: str) -> Any:
@@ -361,6 +367,8 @@ def run_sweep(
     if not configs or not seeds:
         raise ConfigError("a sweep needs at least one config and one seed")
     workers = resolve_workers(workers)
+    if backend == "dask":
+        _distributed()  # before anything is written: a missing extra leaves no folder behind
     out_dir = ensure_writable_dir(Path(out_dir))
     trials = plan_trials(configs, seeds)
     set_aside_damaged(out_dir)

@@ -201,6 +201,24 @@ def suite_csv(rows: Sequence[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def suite_text(rows: Sequence[dict[str, Any]]) -> str:
+    """The per-scenario table for a terminal (what ``vgswarm suite`` prints), both criteria."""
+    head = ["scenario", "method", "runs", "ring success % (95 % CI)", "median time (s)",
+            "pattern success %", "median pattern time (s)", "collisions"]  # fmt: skip
+    cells = [
+        [r["scenario"], r["method"], str(r["runs"]),
+         agg.pct_ci(r["success_pct"], r["success_lo_pct"], r["success_hi_pct"]),
+         agg.fmt(r["median_success_time_s"], 2), agg.fmt(r["pattern_success_pct"], 0),
+         agg.fmt(r["median_pattern_success_time_s"], 2), str(r["collisions"])]
+        for r in rows
+    ]  # fmt: skip
+    note = (
+        "Success within the episode: ring = the paper's criterion (3 m ring), pattern = the "
+        "true V-GRN pattern (an ellipse in lanes); collisions of captors, summed."
+    )
+    return agg.text_table(head, cells) + note + "\n"
+
+
 # ------------------------------------------------------------------------------ figure episodes
 
 

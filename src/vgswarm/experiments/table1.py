@@ -35,6 +35,7 @@ import pyarrow as pa
 from vgswarm import metrics
 from vgswarm.atomic import write_files_atomically
 from vgswarm.errors import ConfigError
+from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import Backend, run_sweep, trial_seeds
 from vgswarm.experiments.trial import TrialConfig
 
@@ -169,6 +170,44 @@ def table1_csv(rows: Sequence[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def duration_note(duration_s: float) -> str | None:
+    """The note for episodes that end before the last horizon, else None."""
+    if duration_s >= max(HORIZONS_S):
+        return None
+    return (
+        f"Note: episodes of {duration_s:g} s end before the last horizon; rates at later "
+        "horizons are lower bounds."
+    )
+
+
+def table1_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
+    """The table for a terminal (what ``vgswarm table1`` prints), with its notes."""
+    head = ["d0 (m)", "runs", *(f"<= {h} s % (95 % CI)" for h in HORIZONS_S)]
+    head += ["speed (m/s)", "median time (s)", "error (m)", "collisions"]
+    cells = []
+    for r in rows:
+        cells.append(
+            [f"{r['d0_m']:g}", str(r["runs"])]
+            + [
+                agg.pct_ci(r[f"success_{h}s_pct"], r[f"success_{h}s_lo_pct"],
+                           r[f"success_{h}s_hi_pct"])
+                for h in HORIZONS_S
+            ]
+            + [agg.fmt(r["avg_speed_mps"], 2), agg.fmt(r["median_success_time_s"], 2),
+               agg.fmt(r["entrapment_error_m"], 3), str(r["collisions"])]
+        )  # fmt: skip
+    notes = [
+        f"Scenario {SCENARIO}, {settings['controller']} + {settings['perception']}, episodes of "
+        f"{settings['duration_s']:g} s. Success: the ring criterion (paper Fig. 8) by each "
+        "horizon; speed from first detection to success; error: eq. 11 at the end; collisions "
+        "of captors, summed.",
+    ]
+    note = duration_note(settings["duration_s"])
+    if note:
+        notes.append(note)
+    return agg.text_table(head, cells) + "\n".join(notes) + "\n"
+
+
 def _pct_cell(row: dict[str, Any], h: int) -> str:
     if row[f"success_{h}s_pct"] is None:
         return "-"
@@ -217,12 +256,9 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
         "captor speed from first detection to success. Entrapment error: paper eq. 11 at the end "
         "of the episode, mean over runs.",
     ]
-    if settings["duration_s"] < max(HORIZONS_S):
-        lines += [
-            "",
-            f"Note: episodes of {settings['duration_s']:g} s end before the last horizon; rates "
-            "at later horizons are lower bounds.",
-        ]
+    note = duration_note(settings["duration_s"])
+    if note:
+        lines += ["", note]
     return "\n".join(lines) + "\n"
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from matplotlib.collections import PatchCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
+from tqdm import tqdm
 
 from vgswarm.atomic import ensure_writable_dir
 from vgswarm.errors import ConfigError
@@ -178,11 +179,13 @@ def animate_run(
     fps: float = 10.0,
     every: int | None = None,
     dpi: int = 90,
+    progress: bool = False,
 ) -> Path:
     """Render the episode in ``run_dir`` to ``out`` (default ``run_dir/animation.gif``).
 
     ``every``: draw every K-th control tick (default: real-time playback at ``fps``, i.e.
-    ``round(control_hz / fps)``). The last tick is always drawn. Returns the written path.
+    ``round(control_hz / fps)``). The last tick is always drawn. ``progress``: a progress bar
+    of the frames on stderr. Missing folders of ``out`` are created. Returns the written path.
     """
     if not np.isfinite(fps) or fps <= 0:
         raise ConfigError(f"fps must be positive, got {fps}")
@@ -193,8 +196,8 @@ def animate_run(
     suffix = _check_format(out)
     # the run first: with the default output inside it, a missing run is the error to report
     config, traj, summary = _load_run(run_dir)
-    if not out.parent.is_dir():
-        raise ConfigError(f"output folder {str(out.parent)!r} does not exist")
+    if out.is_dir():
+        raise ConfigError(f"output {str(out)!r} is a folder; give a .gif or .mp4 file name")
     ensure_writable_dir(out.parent)
 
     scenario = config.get("scenario", {})
@@ -273,6 +276,7 @@ def animate_run(
     )
     fig.tight_layout()
     success = summary.get("success_time_s")
+    pattern_success = summary.get("pattern_success_time_s")
     names = [b.name.lower() for b in Behaviour]
 
     dynamic = [pattern_line, ring, *trails, target_trail, dots, target_dot, label]
@@ -293,6 +297,10 @@ def animate_run(
         sink = _GifSink(tmp, fps, (sink_palette * 255).round().astype(np.uint8))
     else:
         sink = _Mp4Sink(tmp, fps, (width, height))
+    bar = tqdm(
+        total=len(frames), disable=not progress, unit="frame", desc="animate", leave=False,
+        dynamic_ncols=True,
+    )  # fmt: skip
     try:
         for f, k in enumerate(frames):
             for i, c in enumerate(captors):
@@ -308,16 +316,21 @@ def animate_run(
             text = f"t = {time_s[k]:5.2f} s\n" + " ".join(
                 f"{names[s][:4]}:{counts[s]}" for s in np.flatnonzero(counts)
             )
+            # both criteria: in lanes the pattern (an ellipse) is met while the ring never is
             if success is not None and time_s[k] >= success - 1e-9:
-                text += f"\nentrapped at {success:.2f} s"
+                text += f"\nring: entrapped at {success:.2f} s"
+            if pattern_success is not None and time_s[k] >= pattern_success - 1e-9:
+                text += f"\npattern: entrapped at {pattern_success:.2f} s"
             label.set_text(text)
             canvas.restore_region(background)
             for artist in sorted(dynamic, key=lambda a: a.get_zorder()):
                 ax.draw_artist(artist)
             sink.add(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+            bar.update(1)
         sink.close()
         os.replace(tmp, out)
     finally:
+        bar.close()
         plt.close(fig)
         tmp.unlink(missing_ok=True)
     return out

@@ -96,7 +96,7 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
     ax.grid(alpha=0.3)
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
-    from vgswarm.results import outcome_text
+    from vgswarm.metrics import outcome_text
 
     outcome = outcome_text(summary)
     ax.set_title(
