@@ -130,7 +130,7 @@ def run_cmd(
             parser=out_parser(),
             metavar="DIR",
             help="Output directory (an older run's outputs in it are replaced). "
-            "[default: runs/SCENARIO-CONTROLLER-seedSEED]",
+            "Default: runs/SCENARIO-CONTROLLER-seedSEED.",
         ),
     ] = None,
     record: Annotated[

@@ -132,7 +132,7 @@ def created_folders(*paths: Path | None) -> Iterator[Folders]:
 def names_help(what: str, names: list[str], default: str | None) -> str:
     """Help text listing the choices of an option and its default."""
     text = f"{what}: {', '.join(names)}."
-    return text if default is None else f"{text} [default: {default}]"
+    return text if default is None else f"{text} Default: {default}."
 
 
 def _hide_flag_types() -> None:

@@ -112,7 +112,8 @@ def test_sigint_to_the_parent_alone_exits_130_at_once_and_resumes(tmp_path):
     table = load_results(out)
     keys = table.column("trial_key").to_pylist()
     assert table.num_rows == 3 and len(set(keys)) == 3 and set(keys) == finished_keys(out)
-    assert "6,3," in res.stdout.decode()  # table1.csv: d0 = 6 m, 3 runs
+    # the table printed: d0 = 6 m, 3 runs
+    assert any(line.split()[:2] == ["6", "3"] for line in res.stdout.decode().splitlines())
 
 
 def _boom() -> None:

@@ -71,7 +71,14 @@ def test_cli_table1_writes_exact_columns(tmp_path):
     assert header[:7] == LEADING
     assert header[7:13] == BOUNDS
     assert header == list(COLUMNS)
-    assert res.stdout.splitlines()[0] == ",".join(COLUMNS)
+    # stdout: a readable table (every column is in the file), one row per d0, and its notes
+    lines = res.stdout.splitlines()
+    assert lines[0].split() == ["d0", "m", "runs", "<=", "6", "s", "%", "<=", "10", "s", "%",
+                                "<=", "14", "s", "%", "speed", "m/s", "median", "s", "error",
+                                "m", "collisions"]  # fmt: skip
+    assert [line.split()[:2] for line in lines[1:3]] == [["6", "1"], ["10", "1"]]
+    assert "episodes of 0.5 s end before the last horizon" in res.stdout
+    assert "," not in "".join(lines[:3])  # not the raw CSV
     assert len(list((out / "trials").glob("*.parquet"))) == 2
     # rerunning resumes: nothing new to run, same table
     again = _invoke(

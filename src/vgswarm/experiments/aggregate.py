@@ -12,6 +12,7 @@ Definitions (the same everywhere in the reports):
 from __future__ import annotations
 
 import concurrent.futures as cf
+import textwrap
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -87,6 +88,11 @@ def text_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
         return "  ".join([first, *rest]).rstrip()
 
     return "\n".join([line(head), *(line(r) for r in rows)]) + "\n"
+
+
+def wrapped(paragraphs: Sequence[str], width: int = 96) -> str:
+    """Notes under a terminal table, each paragraph wrapped to ``width``."""
+    return "".join(textwrap.fill(p, width) + "\n" for p in paragraphs)
 
 
 def pct_ci(pct: float | None, lo: float | None, hi: float | None) -> str:

@@ -34,7 +34,7 @@ PerceptionOption = Annotated[
 
 
 def _out_option(default: str | None) -> object:
-    shown = f" [default: {default}]" if default else ""
+    shown = f" Default: {default}." if default else ""
     return typer.Option(
         parser=out_parser(), metavar="DIR", show_default=False, help=f"Output directory.{shown}"
     )

@@ -212,8 +212,8 @@ def duration_note(duration_s: float) -> str | None:
 
 def robustness_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     """The table for a terminal (what ``vgswarm robustness`` prints), with its notes."""
-    head = ["factor", "level", "runs", f"<= {HORIZON_S:g} s % (95 % CI)", "within episode %",
-            "median time (s)", "collisions", "error (m)"]  # fmt: skip
+    head = ["factor", "level", "runs", f"<= {HORIZON_S:g} s %", "episode %", "median s",
+            "collisions", "error m"]  # fmt: skip
     cells = [
         [r["factor"], f"{r['level']:g}", str(r["runs"]),
          agg.pct_ci(r["success_10s_pct"], r["success_10s_lo_pct"], r["success_10s_hi_pct"]),
@@ -223,13 +223,15 @@ def robustness_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
     ]  # fmt: skip
     notes = [
         f"Scenario {SCENARIO} (d0 = {D0_M:g} m), V-GRN + vision, {settings['seeds_count']} seeds "
-        f"per level, episodes of {settings['duration_s']:g} s. Success: the ring criterion; "
-        f"failed_captors flies {FAULT_CAPTORS} captors; error: eq. 11 at the end.",
+        f"per level, episodes of {settings['duration_s']:g} s. Success: runs entrapped (ring "
+        f"criterion) by {HORIZON_S:g} s, in % (95 % Wilson interval), and within the episode; "
+        f"median time to success; failed_captors flies {FAULT_CAPTORS} captors; error: eq. 11 "
+        "at the end.",
     ]
     note = duration_note(settings["duration_s"])
     if note:
         notes.append(note)
-    return agg.text_table(head, cells) + "\n".join(notes) + "\n"
+    return agg.text_table(head, cells) + agg.wrapped(notes)
 
 
 def robustness_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:

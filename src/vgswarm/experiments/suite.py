@@ -203,8 +203,8 @@ def suite_csv(rows: Sequence[dict[str, Any]]) -> str:
 
 def suite_text(rows: Sequence[dict[str, Any]]) -> str:
     """The per-scenario table for a terminal (what ``vgswarm suite`` prints), both criteria."""
-    head = ["scenario", "method", "runs", "ring success % (95 % CI)", "median time (s)",
-            "pattern success %", "median pattern time (s)", "collisions"]  # fmt: skip
+    head = ["scenario", "method", "runs", "ring %", "median s", "pattern %", "median s",
+            "collisions"]  # fmt: skip
     cells = [
         [r["scenario"], r["method"], str(r["runs"]),
          agg.pct_ci(r["success_pct"], r["success_lo_pct"], r["success_hi_pct"]),
@@ -213,10 +213,11 @@ def suite_text(rows: Sequence[dict[str, Any]]) -> str:
         for r in rows
     ]  # fmt: skip
     note = (
-        "Success within the episode: ring = the paper's criterion (3 m ring), pattern = the "
-        "true V-GRN pattern (an ellipse in lanes); collisions of captors, summed."
+        "Runs entrapped within the episode, in % (95 % Wilson interval), and the median time "
+        "to it: ring = the paper's criterion (the safe ring), pattern = the true V-GRN pattern "
+        "(an ellipse in lanes, a droplet in a cone); collisions of captors, summed."
     )
-    return agg.text_table(head, cells) + note + "\n"
+    return agg.text_table(head, cells) + agg.wrapped([note])
 
 
 # ------------------------------------------------------------------------------ figure episodes

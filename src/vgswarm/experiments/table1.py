@@ -182,8 +182,8 @@ def duration_note(duration_s: float) -> str | None:
 
 def table1_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     """The table for a terminal (what ``vgswarm table1`` prints), with its notes."""
-    head = ["d0 (m)", "runs", *(f"<= {h} s % (95 % CI)" for h in HORIZONS_S)]
-    head += ["speed (m/s)", "median time (s)", "error (m)", "collisions"]
+    head = ["d0 m", "runs", *(f"<= {h} s %" for h in HORIZONS_S)]
+    head += ["speed m/s", "median s", "error m", "collisions"]
     cells = []
     for r in rows:
         cells.append(
@@ -198,14 +198,14 @@ def table1_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str
         )  # fmt: skip
     notes = [
         f"Scenario {SCENARIO}, {settings['controller']} + {settings['perception']}, episodes of "
-        f"{settings['duration_s']:g} s. Success: the ring criterion (paper Fig. 8) by each "
-        "horizon; speed from first detection to success; error: eq. 11 at the end; collisions "
-        "of captors, summed.",
+        f"{settings['duration_s']:g} s. Success: runs entrapped (ring criterion, paper Fig. 8) "
+        "by each horizon, in % (95 % Wilson interval); median time to success; speed from "
+        "first detection to success; error: eq. 11 at the end; collisions of captors, summed.",
     ]
     note = duration_note(settings["duration_s"])
     if note:
         notes.append(note)
-    return agg.text_table(head, cells) + "\n".join(notes) + "\n"
+    return agg.text_table(head, cells) + agg.wrapped(notes)
 
 
 def _pct_cell(row: dict[str, Any], h: int) -> str:
