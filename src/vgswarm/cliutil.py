@@ -9,7 +9,7 @@ failed command created are removed again if they are still empty.
 from __future__ import annotations
 
 import contextlib
-import os
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
@@ -38,22 +38,21 @@ def out_parser(option: str = "--out") -> Callable[[str], Path]:
 
 
 def _writable_ancestor(path: Path, option: str) -> None:
-    """Refuse ``path`` when its nearest existing ancestor is a file or cannot be written."""
+    """Refuse ``path`` when its nearest existing ancestor is a file or does not accept files
+    (probed with a temporary file, which also catches read-only and special file systems)."""
     ancestor = path
-    while not ancestor.exists():
-        if ancestor.parent == ancestor:
-            break
+    while not ancestor.exists() and ancestor.parent != ancestor:
         ancestor = ancestor.parent
     if ancestor.exists() and not ancestor.is_dir():
         raise ConfigError(
             f"{option} {str(path)!r} cannot be created: {str(ancestor)!r} is a file, not a folder"
         )
-    target = ancestor if ancestor.exists() else Path(".")
-    if not os.access(target, os.W_OK | os.X_OK):
+    try:
+        tempfile.NamedTemporaryFile(dir=ancestor, prefix=".probe-", delete=True).close()
+    except OSError as err:
         raise ConfigError(
-            f"output directory {str(path)!r} cannot be written: no permission to write in "
-            f"{str(target)!r}"
-        )
+            f"output directory {str(path)!r} cannot be written: {err.strerror or err}"
+        ) from None
 
 
 def check_out_dir(path: Path, option: str = "--out") -> Path:
@@ -121,10 +120,12 @@ def created_folders(*paths: Path | None) -> Iterator[Folders]:
         folders.track(path)
     try:
         yield folders
-    except KeyboardInterrupt:
-        raise
     except BaseException as err:
-        if not (isinstance(err, typer.Exit) and err.exit_code == 0):
+        # an interruption, or the exit that reports one, keeps them; so does a clean exit
+        interrupted = isinstance(err, KeyboardInterrupt) or isinstance(
+            err.__context__, KeyboardInterrupt
+        )
+        if not interrupted and not (isinstance(err, typer.Exit) and err.exit_code == 0):
             folders.remove_empty()
         raise
 

@@ -143,6 +143,11 @@ def _wait_for(condition, proc: subprocess.Popen, what: str, timeout: float = 60)
         time.sleep(0.05)
 
 
+def _finished(out: Path) -> list[Path]:
+    # not the hidden temporary file a record is written to before it is renamed
+    return [p for p in (out / "trials").glob("*.parquet") if not p.name.startswith(".")]
+
+
 def _workers(pids: Path) -> list[int]:
     return [int(p.name) for p in pids.iterdir()]
 
@@ -151,7 +156,7 @@ def _workers(pids: Path) -> list[int]:
 def test_sigterm_ends_the_sweep_like_ctrl_c_with_exit_143(tmp_path):
     proc, pids, out = _start(tmp_path, fast=True)
     try:
-        _wait_for(lambda: list((out / "trials").glob("*.parquet")), proc, "a trial finished")
+        _wait_for(lambda: _finished(out), proc, "a trial finished")
         _wait_for(lambda: len(_workers(pids)) == 2, proc, "two workers in slow trials")
         os.kill(proc.pid, signal.SIGTERM)
         try:
@@ -165,7 +170,7 @@ def test_sigterm_ends_the_sweep_like_ctrl_c_with_exit_143(tmp_path):
     text = err.decode()
     assert proc.returncode == 143, text
     assert "error: terminated; finished trials are kept" in text and "Traceback" not in text
-    assert len(list((out / "trials").glob("*.parquet"))) == 1
+    assert len(_finished(out)) == 1
     assert not any(_alive(pid) for pid in _workers(pids))
 
 

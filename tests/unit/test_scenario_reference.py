@@ -8,7 +8,12 @@ from typer.testing import CliRunner
 
 from vgswarm.cli import app
 from vgswarm.scenario_reference import reference_markdown
-from vgswarm.sim.scenarios import builtin_scenario, load_scenario_file, scenario_names, settable_keys
+from vgswarm.sim.scenarios import (
+    builtin_scenario,
+    load_scenario_file,
+    scenario_names,
+    settable_keys,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGE = ROOT / "docs" / "scenarios.md"

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+import vgswarm.experiments.aggregate as agg
 from vgswarm import metrics
 from vgswarm.atomic import write_files_atomically
 from vgswarm.errors import ConfigError
-from vgswarm.experiments import aggregate as agg
 from vgswarm.experiments.runner import Backend, run_sweep, trial_seeds
 from vgswarm.experiments.trial import TrialConfig
 
