@@ -26,7 +26,8 @@ from vgswarm.sim.scenarios import scenario_names
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
-    help="Vision-based GRN swarm entrapment: simulate, evaluate, reproduce the paper.",
+    help="Vision-based GRN swarm entrapment: simulate, evaluate, reproduce the paper.\n\n"
+    "Scenario files and every --set key: docs/scenarios.md, or `vgswarm scenarios --keys`.",
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -51,10 +52,7 @@ def _main(
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
     ] = None,
 ) -> None:
-    """Vision-based GRN swarm entrapment: simulate, evaluate, reproduce the paper.
-
-    Scenario files and every --set key: docs/scenarios.md (or `vgswarm scenarios --keys`).
-    """
+    """The options before any command (``--version``)."""
 
 
 @app.command("scenarios")

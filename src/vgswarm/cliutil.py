@@ -60,7 +60,8 @@ def check_out_dir(path: Path, option: str = "--out") -> Path:
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(
-            f"{option} {str(path)!r} is a file; give a folder (outputs are written into it)"
+            f"{option} {str(path)!r} cannot be written: it is a file, not a folder (outputs are "
+            "written into it)"
         )
     _writable_ancestor(path, option)
     return path

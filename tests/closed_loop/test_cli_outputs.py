@@ -56,8 +56,11 @@ def test_run_line_and_summary_explain_themselves(tmp_path, monkeypatch):
     )
     # the real-time factor is over the ticks after start-up (set-up and the first tick)
     assert 0 < summary["startup_s"] < summary["wall_s"]
-    steady = (summary["duration_s"] - 0.05) / (summary["wall_s"] - summary["startup_s"])
-    assert summary["realtime_factor"] == pytest.approx(steady, rel=0.02)
+    # (both times are rounded to the millisecond in summary.json)
+    simulated, steady_s = summary["duration_s"] - 0.05, summary["wall_s"] - summary["startup_s"]
+    low, high = simulated / (steady_s + 0.001), simulated / max(steady_s - 0.001, 1e-6)
+    assert low * 0.99 <= summary["realtime_factor"] <= high * 1.01
+    assert summary["realtime_factor"] > summary["duration_s"] / summary["wall_s"]
 
 
 def test_a_pillar_on_the_target_is_refused(tmp_path):
@@ -120,10 +123,11 @@ def test_out_is_checked_alike_in_every_command(args, tmp_path):
     a_file = tmp_path / "taken"
     a_file.write_text("")
     res = runner.invoke(app, [*args, "--out", str(a_file / "sub")])
-    _one_line_error(res, "is a file, not a folder")
+    _one_line_error(res, "cannot be created: ")
+    assert "is a file, not a folder" in res.output
     if args[0] != "calibrate":  # calibrate writes a file: a file there is replaced
         res = runner.invoke(app, [*args, "--out", str(a_file)])
-        _one_line_error(res, "is a file")
+        _one_line_error(res, "cannot be written: it is a file, not a folder")
 
 
 def test_file_outputs_refuse_a_folder_and_make_their_parents(tmp_path):
