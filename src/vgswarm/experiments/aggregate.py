@@ -12,6 +12,7 @@ Definitions (the same everywhere in the reports):
 from __future__ import annotations
 
 import concurrent.futures as cf
+import textwrap
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -75,6 +76,30 @@ def fmt(value: Any, decimals: int = 1, empty: str = "-") -> str:
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
         return str(int(value))
     return f"{float(value):.{decimals}f}"
+
+
+def text_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """Columns aligned for a terminal: the first left-aligned, the others right-aligned."""
+    widths = [max(len(str(c)) for c in col) for col in zip(head, *rows, strict=True)]
+
+    def line(cells: Sequence[str]) -> str:
+        first = f"{cells[0]:<{widths[0]}}"
+        rest = [f"{c:>{w}}" for c, w in zip(cells[1:], widths[1:], strict=True)]
+        return "  ".join([first, *rest]).rstrip()
+
+    return "\n".join([line(head), *(line(r) for r in rows)]) + "\n"
+
+
+def wrapped(paragraphs: Sequence[str], width: int = 96) -> str:
+    """Notes under a terminal table, each paragraph wrapped to ``width``."""
+    return "".join(textwrap.fill(p, width) + "\n" for p in paragraphs)
+
+
+def pct_ci(pct: float | None, lo: float | None, hi: float | None) -> str:
+    """``"80 (38-96)"``: a rate and its interval, in percent."""
+    if pct is None:
+        return "-"
+    return f"{pct:.0f} ({lo:.0f}-{hi:.0f})"
 
 
 def parallel_map(

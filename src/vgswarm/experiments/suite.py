@@ -201,6 +201,25 @@ def suite_csv(rows: Sequence[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
+def suite_text(rows: Sequence[dict[str, Any]]) -> str:
+    """The per-scenario table for a terminal (what ``vgswarm suite`` prints), both criteria."""
+    head = ["scenario", "method", "runs", "ring %", "median s", "pattern %", "median s",
+            "collisions"]  # fmt: skip
+    cells = [
+        [r["scenario"], r["method"], str(r["runs"]),
+         agg.pct_ci(r["success_pct"], r["success_lo_pct"], r["success_hi_pct"]),
+         agg.fmt(r["median_success_time_s"], 2), agg.fmt(r["pattern_success_pct"], 0),
+         agg.fmt(r["median_pattern_success_time_s"], 2), str(r["collisions"])]
+        for r in rows
+    ]  # fmt: skip
+    note = (
+        "Runs entrapped within the episode, in % (95 % Wilson interval), and the median time "
+        "to it: ring = the paper's criterion (the safe ring), pattern = the true V-GRN pattern "
+        "(an ellipse in lanes, a droplet in a cone); collisions of captors, summed."
+    )
+    return agg.text_table(head, cells) + agg.wrapped([note])
+
+
 # ------------------------------------------------------------------------------ figure episodes
 
 
