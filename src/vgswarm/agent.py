@@ -85,6 +85,8 @@ class MotionParams:
     safety_radius_m: float = 1.1  # centre distance to a neighbour where the safety filter acts
     obstacle_safety_m: float = 0.6  # surface distance to a pillar where it acts
     safety_gain: float = 2.0  # 1/s push away inside the safety radius
+    # no faster towards a target than still stops this share of the safe distance from it
+    target_keep_out_share: float = 0.5
     vertical_gain: float = 1.0  # the k of eq. 10 on dh
     k: float = 1.0  # the scaling factor k of eq. 10
     gradient_step_m: float = 0.05
@@ -188,6 +190,7 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         safety_radius=mp.safety_radius_m,
         ob_safety=mp.obstacle_safety_m,
         safety_gain=mp.safety_gain,
+        target_keep_out=mp.target_keep_out_share * mission.safe_distance,
     )
     # one type per field: an int where a float was would compile the kernels anew
     return kernels.Settings(**{k: float(v) for k, v in values.items()})

@@ -175,7 +175,9 @@ class OwnStateSpec(StrictModel):
     yaw_rate_noise_dps: NonNegFloat = 0.0
     yaw_rate_bias_dps: NonNegFloat = 0.0
     attitude_noise_deg: NonNegFloat = 0.0
+    """White noise on the AHRS's roll and pitch, each tick."""
     attitude_bias_deg: NonNegFloat = 0.0
+    """Constant error of the AHRS's roll and pitch, drawn per captor and axis."""
 
 
 class Waypoint(StrictModel):

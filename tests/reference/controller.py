@@ -92,10 +92,11 @@ def eq10_velocity(theta, step, dh, k) -> np.ndarray:
 
 
 def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m, gain,
-                  lead_s=0.0, brake2=np.inf):  # fmt: skip
+                  lead_s=0.0, brake2=np.inf, target_keep_out_m=0.0):  # fmt: skip
     """Remove the horizontal velocity towards every intruder (a neighbour closer than
-    ``neighbour_radius_m``, a pillar whose surface is closer than ``obstacle_margin_m``;
-    neighbours first), then push away by ``gain`` times each one's depth inside.
+    ``neighbour_radius_m``, a pillar whose surface is closer than ``obstacle_margin_m``, a
+    target closer than ``target_keep_out_m``; in that order), then push away by ``gain``
+    times each one's depth inside.
 
     With a response time ``lead_s``, the velocity towards each is cut to the speed that
     still stops, braking at ``brake2 / 2`` after ``lead_s``, within the room left to its
@@ -107,8 +108,10 @@ def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m
     out = velocity.copy()
     neighbour_radius = np.full(p.neighbour_mask.shape, neighbour_radius_m)
     pillar_radius = obstacle_margin_m + p.obstacle_radius
+    target_radius = np.full(p.target_mask.shape, target_keep_out_m)
     kinds = ((p.neighbours, p.neighbour_mask, neighbour_radius, 0.5),
-             (p.obstacles, p.obstacle_mask, pillar_radius, 1.0))  # fmt: skip
+             (p.obstacles, p.obstacle_mask, pillar_radius, 1.0),
+             (p.targets, p.target_mask, target_radius, 1.0))  # fmt: skip
     for i in range(out.shape[0]):
         v = out[i].copy()
         for positions, mask, radius, share in kinds:
@@ -391,6 +394,7 @@ class ReferenceController:
             mp.safety_gain,
             m.response_s,
             2.0 * min(mp.brake_decel, BRAKE_SHARE * m.max_accel),
+            mp.target_keep_out_share * m.safe_distance,
         )
         speed = norm(velocity, axis=1)
         return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]

@@ -108,6 +108,7 @@ class Settings(NamedTuple):
     safety_radius: float
     ob_safety: float
     safety_gain: float
+    target_keep_out: float  # centre distance from a target the drone can always stop short of
     lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
 
 
@@ -994,12 +995,13 @@ def _guard_intruder(k, x, y, radius, share, lx, ly, s, now, room, depth):
 
 @step
 def safety_filter(i, w, wd, s, vx, vy):
-    """Never towards a neighbour closer than ``safety_radius`` nor a pillar whose surface is
-    closer than ``ob_safety`` (neighbours first): covers the terms added after sampling.
-    With a response time (``lead_s``) no faster towards one than the drone can still stop
-    from before it is that close, judged also where it will be when a command takes effect
+    """Never towards a neighbour closer than ``safety_radius``, a pillar whose surface is
+    closer than ``ob_safety`` or a target closer than ``target_keep_out`` (neighbours, then
+    pillars, then targets): covers the terms added after sampling. With a response time
+    (``lead_s``) no faster towards one than the drone can still stop from before it is that
+    close, judged also where it will be when a command takes effect
     (:func:`_guard_intruder`)."""
-    k_max = max(wd.n, wd.o)
+    k_max = max(wd.n, wd.o, wd.k1)
     depth, room, now = np.empty(k_max), np.empty(k_max), np.empty((k_max, 2))
     lx, ly = w.lead[i, 0], w.lead[i, 1]
     for j in range(wd.n):
@@ -1011,7 +1013,13 @@ def safety_filter(i, w, wd, s, vx, vy):
         if w.om[i, j]:
             _guard_intruder(j, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j], 1.0,
                             lx, ly, s, now, room, depth)  # fmt: skip
-    return _push_away(vx, vy, now, room, depth, w.om[i, : wd.o], s.safety_gain, s)
+    vx, vy = _push_away(vx, vy, now, room, depth, w.om[i, : wd.o], s.safety_gain, s)
+    seen = wd.k1 - 1  # the last column is the remembered target, not one in view
+    for j in range(seen):
+        if w.tm[i, j]:
+            _guard_intruder(j, w.tg[i, j, 0], w.tg[i, j, 1], s.target_keep_out, 1.0, lx, ly, s,
+                            now, room, depth)  # fmt: skip
+    return _push_away(vx, vy, now, room, depth, w.tm[i, :seen], s.safety_gain, s)
 
 
 @step
