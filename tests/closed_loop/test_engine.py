@@ -43,8 +43,9 @@ def test_baseline_surrounds_static_target_without_collisions():
 
 
 def test_latency_delays_the_first_motion():
-    fast = _run("open", 0, duration_s=1.0)
-    slow = _run("open", 0, duration_s=1.0, latency_s=0.5)
+    # the point vehicle: it moves as soon as a command acts
+    fast = _run("open", 0, duration_s=1.0, realism="ideal")
+    slow = _run("open", 0, duration_s=1.0, realism="ideal", latency_s=0.5)
     speed = lambda ep: np.linalg.norm(ep.velocity[:, 0], axis=1)  # noqa: E731
     t_fast = ep_time = fast.time_s[np.argmax(speed(fast) > 0.05)]
     t_slow = slow.time_s[np.argmax(speed(slow) > 0.05)]

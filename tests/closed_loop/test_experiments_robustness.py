@@ -18,6 +18,7 @@ from vgswarm.experiments.robustness import (
     run_robustness,
 )
 from vgswarm.experiments.trial import TrialConfig, run_trial, trial_key
+from vgswarm.sim.scenarios import builtin_scenario
 
 LEADING = ["factor", "level", "runs", "success_10s_pct", "success_10s_lo_pct",
            "success_10s_hi_pct", "median_success_time_s"]  # fmt: skip
@@ -55,7 +56,12 @@ def test_levels_map_to_configs():
     nominal = level_config(FACTORS["miss_floor"], 0.01)
     assert nominal.perception_noise == {}  # the default level is the default detector
     assert level_config(FACTORS["edge_sigma_frac"], 0.03) == nominal
-    assert trial_key(level_config(FACTORS["latency_s"], 0.0), 1) == trial_key(nominal, 1)
+    default_latency = builtin_scenario("open").latency_s  # the realism profile's
+    assert default_latency in FACTORS["latency_s"].levels
+    assert trial_key(level_config(FACTORS["latency_s"], default_latency), 1) == trial_key(
+        nominal, 1
+    )
+    assert trial_key(level_config(FACTORS["latency_s"], 0.0), 1) != trial_key(nominal, 1)
     assert level_config(FACTORS["miss_floor"], 0.4).perception_noise == {"miss_floor": 0.4}
     assert level_config(FACTORS["latency_s"], 0.5).resolve().latency_s == 0.5
     spec = level_config(FACTORS["failed_captors"], 2).resolve()
@@ -65,7 +71,8 @@ def test_levels_map_to_configs():
 
 
 def test_robustness_csv_plot_and_cli(tmp_path):
-    levels = {"miss_floor": [0.01, 0.5], "latency_s": [0.0, 0.25], "failed_captors": [1]}
+    latency = builtin_scenario("open").latency_s  # the default level, shared with miss_floor's
+    levels = {"miss_floor": [0.01, 0.5], "latency_s": [latency, 0.25], "failed_captors": [1]}
     result = run_robustness(
         tmp_path / "r", seeds=1, levels=levels, factors=list(levels), duration_s=1.0,
         backend="serial", progress=False,
@@ -74,7 +81,7 @@ def test_robustness_csv_plot_and_cli(tmp_path):
         rows = list(csv.DictReader(fh))
     assert list(rows[0])[:7] == LEADING and list(rows[0]) == list(CSV_COLUMNS)
     assert [(r["factor"], r["level"]) for r in rows] == [
-        ("miss_floor", "0.01"), ("miss_floor", "0.5"), ("latency_s", "0"),
+        ("miss_floor", "0.01"), ("miss_floor", "0.5"), ("latency_s", f"{latency:g}"),
         ("latency_s", "0.25"), ("failed_captors", "1"),
     ]  # fmt: skip
     assert all(r["runs"] == "1" for r in rows)

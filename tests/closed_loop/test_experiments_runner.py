@@ -34,16 +34,16 @@ def _comparable(table):
 
 
 def test_run_trial_record():
-    config = TrialConfig(scenario="open", overrides={"d0": 6, "duration_s": 6.0})
+    config = TrialConfig(scenario="open", overrides={"d0": 6, "duration_s": 9.0})
     record = run_trial(config, 3)
     assert tuple(record) == RECORD_COLUMNS
     assert record["scenario"] == "open" and record["seed"] == 3
     assert record["controller"] == "vgrn" and record["perception"] == DEFAULT_PERCEPTION
-    assert json.loads(record["overrides"]) == {"d0": 6, "duration_s": 6.0}
-    assert record["d0_m"] == 6.0 and record["duration_s"] == pytest.approx(6.0)
+    assert json.loads(record["overrides"]) == {"d0": 6, "duration_s": 9.0}
+    assert record["d0_m"] == 6.0 and record["duration_s"] == pytest.approx(9.0)
     assert record["trial_key"] == trial_key(config, 3)
-    # the open scenario from 6 m entraps within 6 s (docs/vgrn.md: median 4.5 s)
-    assert 0.0 < record["first_detection_s"] < record["success_time_s"] <= 6.0
+    # the open scenario from 6 m entraps within 9 s (airsim quadrotors: median 6.0 s)
+    assert 0.0 < record["first_detection_s"] < record["success_time_s"] <= 9.0
     assert record["time_from_detection_s"] == pytest.approx(
         record["success_time_s"] - record["first_detection_s"], abs=1e-3
     )

@@ -37,14 +37,14 @@ def _read_csv(path):
 
 
 def test_same_root_seed_same_table(tmp_path):
-    # 6.5 s episodes: long enough for d0 = 6 m to entrap, so the table holds real numbers
-    kw = {"runs": 2, "distances": (6.0, 8.0), "duration_s": 6.5, "progress": False}
+    # 10.5 s episodes: long enough for d0 = 6 m to entrap, so the table holds real numbers
+    kw = {"runs": 2, "distances": (6.0, 8.0), "duration_s": 10.5, "progress": False}
     a = run_table1(tmp_path / "a", backend="serial", **kw)
     b = run_table1(tmp_path / "b", backend="processes", workers=2, **kw)
     text_a = (tmp_path / "a" / "table1.csv").read_text()
     assert text_a == (tmp_path / "b" / "table1.csv").read_text()
     assert a.rows == b.rows
-    assert a.rows[0]["success_6s_pct"] > 0  # at least one run from 6 m entrapped by 6 s
+    assert a.rows[0]["success_10s_pct"] > 0  # at least one run from 6 m entrapped by 10 s
     c = run_table1(tmp_path / "c", backend="serial", root_seed=1, **kw)
     assert c.records.column("seed").to_pylist() != a.records.column("seed").to_pylist()
 

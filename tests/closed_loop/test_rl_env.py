@@ -130,14 +130,14 @@ def test_reward_terms():
 
 
 def test_random_and_vgrn_policies_run_and_vgrn_entraps_through_the_env():
-    spec = apply_overrides(builtin_scenario("open"), {"d0": 6.0, "duration_s": 6.0})
+    spec = apply_overrides(builtin_scenario("open"), {"d0": 6.0, "duration_s": 9.0})
     random = rollout(parallel_env(spec), RandomPolicy(seed=1), seed=0)
-    assert random.steps == 120 and random.episode.controller == "random"
+    assert random.steps == 180 and random.episode.controller == "random"
     assert summarize(random.episode)["success_time_s"] is None
     vgrn = rollout(parallel_env(spec), VgrnPolicy(), seed=0)
     summary = summarize(vgrn.episode)
     assert summary["controller"] == "vgrn" and summary["perception"] == "vision"
-    assert summary["success_time_s"] is not None and summary["success_time_s"] <= 6.0
+    assert summary["success_time_s"] is not None and summary["success_time_s"] <= 9.0
     assert summary["collisions"] == 0
     assert "c_p" in vgrn.episode.extras
     assert (vgrn.episode.state[-1] == Behaviour.KEEPING).sum() >= 3

@@ -59,8 +59,10 @@ def test_camera_frames_show_the_world_when_they_were_taken():
     spec, ep, log = _fly({"camera_hz": 7.0})
     dt = spec.control_dt
     times = np.array([w.time_s for w in log["worlds"]])
-    ticks = np.arange(len(times)) * dt
-    np.testing.assert_allclose(times, np.floor(ticks * 7.0 + 1e-9) / 7.0, atol=1e-9)
+    # one detection per camera frame, of the world when the frame was shot
+    frames = np.unique(np.floor(np.arange(spec.ticks) * dt * 7.0 + 1e-9)) / 7.0
+    np.testing.assert_allclose(times, frames, atol=1e-9)
+    assert len(log["worlds"]) + len(log["coasts"]) == spec.ticks
     # the frame's bodies lie between the recorded states of the ticks around it
     for w in log["worlds"][1:]:
         at = w.time_s / dt

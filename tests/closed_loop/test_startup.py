@@ -16,7 +16,7 @@ runner = CliRunner()
 def test_trial_keys_are_pinned():
     # The key of the default trial. It changes only with the scenario schema (the realism
     # parts, for example): sweeps written before such a change then start afresh.
-    assert trial_key(TrialConfig(), 0) == "a05f9e0e3babd642"
+    assert trial_key(TrialConfig(), 0) == "c6e26a915f80b5bb"
 
 
 def test_a_trial_config_naming_kernels_is_refused():

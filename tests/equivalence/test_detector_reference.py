@@ -334,6 +334,9 @@ def test_culled_rows_hold_what_may_be_seen() -> None:
 def assert_same_scene(a: Scene, b: Scene) -> None:
     for f in dataclasses.fields(Scene):
         got, want = getattr(b, f.name), getattr(a, f.name)
+        if want is None or got is None:  # level observers
+            assert got is None and want is None, f.name
+            continue
         assert got.shape == want.shape and got.dtype == want.dtype, f.name
         if want.dtype.kind == "f":
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f.name)

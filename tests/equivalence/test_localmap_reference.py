@@ -274,11 +274,11 @@ def test_ranging_matches_reference() -> None:
         Ranger(rig, partial),
     ]
     for ranger in rangers:
-        for det, _, _, _, alt in calls[::4]:
+        for det, _, _, _, alt, att in calls[::4]:
             det = reference.validate_detections(det, rig, n, BoxRejections())
-            for altitude in (alt, None):
-                a = reference_ranging.measure(ranger, det, altitude)
-                b = ranger.measure(det, altitude)
+            for altitude, attitude in ((alt, att), (None, att), (alt, None)):
+                a = reference_ranging.measure(ranger, det, altitude, attitude)
+                b = ranger.measure(det, altitude, attitude)
                 for field in ("pos", "dist", "bearing", "radius", "sin_half", "edge_azimuth"):
                     np.testing.assert_allclose(getattr(b, field), getattr(a, field), rtol=1e-9,
                                                atol=1e-9, err_msg=field)  # fmt: skip

@@ -65,7 +65,9 @@ def _assert_same(a, b):
     ],
 )
 def test_episodes_are_bit_identical(scenario, overrides):
-    spec = apply_overrides(builtin_scenario(scenario), {"duration_s": 4.0, **overrides})
+    # the point vehicles of the ideal world (the quadrotor has its own reference test)
+    spec = apply_overrides(builtin_scenario(scenario),
+                           {"realism": "ideal", "duration_s": 4.0, **overrides})  # fmt: skip
     a, b = _run(ReferenceStepper, spec), _run(SwarmStepper, spec)
     _assert_same(a, b)
     engine = run_episode(spec, 2, make_controller("vgrn"), make_sensor("oracle", spec))
@@ -94,7 +96,13 @@ def _random_flight(stepper_cls, spec, seed=0, ticks=300):
 def test_contact_onsets_match_in_a_crowd_of_pillars():
     spec = apply_overrides(
         builtin_scenario("random_obstacles"),
-        {"duration_s": 15.0, "faults": FAULTS, "d0": 3.0, "safe_distance_m": 1.0},
+        {
+            "realism": "ideal",
+            "duration_s": 15.0,
+            "faults": FAULTS,
+            "d0": 3.0,
+            "safe_distance_m": 1.0,
+        },
     )
     a, b = _random_flight(ReferenceStepper, spec), _random_flight(SwarmStepper, spec)
     kinds = {e.kind for e in a.collisions}
@@ -106,7 +114,8 @@ def test_event_table_grows_when_a_tick_holds_many_onsets():
     """Captors packed on one spot: every pair touches at once, more onsets than the first
     table's rows."""
     spec = apply_overrides(
-        builtin_scenario("open"), {"duration_s": 0.2, "captors": 16, "start_spread_deg": 360.0}
+        builtin_scenario("open"),
+        {"realism": "ideal", "duration_s": 0.2, "captors": 16, "start_spread_deg": 360.0},
     )
     runs = []
     for cls in (ReferenceStepper, SwarmStepper):

@@ -66,7 +66,8 @@ def test_airframe_errors_are_clear():
     with pytest.raises(ScenarioError, match=r"unknown airframe preset 'nope'.*h350"):
         apply_overrides(builtin_scenario("open"), {"captor.airframe": "nope"})
     with pytest.raises(ScenarioError, match=r"'captor\.airframe' is not set"):
-        apply_overrides(builtin_scenario("open"), {"captor.airframe.mass_kg": 2.0})
+        apply_overrides(builtin_scenario("open"), {"realism": "ideal",
+                                                    "captor.airframe.mass_kg": 2.0})  # fmt: skip
     with pytest.raises(ScenarioError, match=r"thrust-to-weight ratio of 0\.4"):
         apply_overrides(
             builtin_scenario("open"), {"captor.airframe": "h350", "captor.airframe.mass_kg": 9.0}

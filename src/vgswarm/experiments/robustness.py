@@ -8,13 +8,14 @@ stay at their defaults:
   (:class:`~vgswarm.perception.synthetic.DetectorNoise`; default 0.01; misses still rise for
   small boxes on top of it);
 * ``edge_sigma_frac``: box edge noise as a fraction of the box side (default 0.03);
-* ``latency_s``: sensing-to-actuation latency (scenario field; default 0);
+* ``latency_s``: sensing-to-actuation latency (scenario field; default the realism profile's,
+  0.1 s under ``airsim``);
 * ``failed_captors``: how many captors fail (land, stay visible) at ``FAULT_TIME_S``. This
   factor flies **6 captors** (spread 90 deg, like scenario ``faults``) at every level, so that
   three can still fill the paper's three sectors when three have failed.
 
-The level equal to a default is run with that default itself (empty noise override), so the
-three perception factors share their nominal trials. Writes::
+The level equal to a default is run with that default itself (no override), so the three
+perception factors and the latency share their nominal trials. Writes::
 
     DIR/robustness.csv      long format, one row per (factor, level): CSV_COLUMNS
     DIR/robustness.md       the same as tables, with settings and definitions
@@ -49,6 +50,7 @@ from vgswarm.experiments.runner import (
     trial_seeds,
 )
 from vgswarm.experiments.trial import TrialConfig, trial_key
+from vgswarm.sim.scenarios import builtin_scenario
 
 SCENARIO = "open"
 D0_M = 10.0
@@ -75,7 +77,7 @@ FACTORS: dict[str, Factor] = {
                (0.01, 0.1, 0.2, 0.4, 0.6, 0.8)),
         Factor("edge_sigma_frac", "box edge noise (fraction of side)", "noise",
                (0.03, 0.06, 0.1, 0.2, 0.3)),
-        Factor("latency_s", "sensing latency (s)", "scenario", (0.0, 0.1, 0.25, 0.5, 1.0)),
+        Factor("latency_s", "sensing latency (s)", "scenario", (0.0, 0.1, 0.3, 0.5, 1.0)),
         Factor("failed_captors", f"failed captors (of {FAULT_CAPTORS})", "faults",
                (0, 1, 2, 3)),
     )
@@ -121,7 +123,8 @@ def level_config(
         if not np.isclose(level, getattr(DetectorNoise(), factor.name)):
             noise = {factor.name: float(level)}
     elif factor.kind == "scenario":
-        overrides[factor.name] = float(level)
+        if not np.isclose(level, getattr(builtin_scenario(SCENARIO), factor.name)):
+            overrides[factor.name] = float(level)
     elif factor.kind == "faults":
         k = int(level)
         if k != level or not 0 <= k < FAULT_CAPTORS:
