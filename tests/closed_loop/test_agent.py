@@ -1,5 +1,7 @@
 """The V-GRN controller: hand-made motion cases, memory, and closed-loop behaviour."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from vgswarm.errors import ConfigError
 from vgswarm.grn.motion import SamplingParams, sample_points
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.perception.oracle import OracleSensor
+from vgswarm.registry import make_controller, make_sensor
 from vgswarm.results import success_series, summarize
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
@@ -107,6 +110,36 @@ def test_keeping_drone_on_the_ring_moves_away_from_a_close_neighbour():
         cmd = c.act(p, np.ones(1, bool))
     assert cmd.state[0] == Behaviour.KEEPING
     assert cmd.velocity[0, 0] > 0.2  # to the right, away from the neighbour
+
+
+def test_no_faster_towards_a_neighbour_than_still_stops():
+    """A sluggish, delayed drone (0.8 s response, 2 m/s^2) flying at 3 m/s at a neighbour
+    2.5 m ahead is told to head no further towards it: it could not stop short. Without a
+    response time it is told to go on (the target lies beyond)."""
+    sluggish = dataclasses.replace(MISSION, response_s=0.8, max_accel=2.0)
+    p = perception(target=(4.0, 12.0, 0.0), neighbours=[(0.0, 2.5, 0.0)],
+                   velocity=(0.0, 3.0, 0.0))  # fmt: skip
+    towards = {}
+    for name, mission in (("sluggish", sluggish), ("instant", MISSION)):
+        c = VgrnController()
+        c.reset(1, mission, np.random.default_rng(0))
+        c.act(perception(n=1), np.ones(1, bool))  # leave INIT
+        towards[name] = c.act(p, np.ones(1, bool)).velocity[0, 1]  # the nose points at it
+    assert towards["sluggish"] <= 1e-9 < 0.5 < towards["instant"]
+
+
+@pytest.mark.parametrize("seed", [0, 3, 4])
+def test_a_sluggish_delayed_quadrotor_touches_nothing(seed):
+    """2 m/s^2, a 0.5 s velocity response and 0.3 s latency on AirSim's quadrotor, cameras
+    and all: these seeds touched the target before the safety filter braked for the room."""
+    spec = apply_overrides(builtin_scenario("open"), {
+        "realism": "airsim", "d0": 10.0, "duration_s": 20.0, "captor.max_accel_mps2": 2.0,
+        "captor.tau_s": 0.5, "latency_s": 0.3,
+    })  # fmt: skip
+    summary = summarize(run_episode(spec, seed, make_controller("vgrn"),
+                                    make_sensor("vision", spec)))  # fmt: skip
+    assert sum(summary["collisions_by_kind"].values()) == 0
+    assert summary["success_time_s"] is not None
 
 
 def test_memory_keeps_tracking_then_searches_where_it_was_seen():
