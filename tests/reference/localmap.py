@@ -327,6 +327,8 @@ class LocalMap:
         rec[:, 3:5] += pix[1] - pix[0]
         rec[:, 5:7] *= (d_old / d_new)[:, None]
         rec[:, _D] = d_new
+        # A record already missed coasts on the drone's motion alone: no range rate.
+        rec[rec[:, _LOST] > 0, _KF.start + 1] = 0.0
         if dt > 0:
             accel = self._accel[rec[:, _CLS].astype(np.int64)]
             rec[:, _KF] = kalman_predict(rec[:, _KF], dt, accel)

@@ -291,7 +291,9 @@ def propagate(store, odo, mp, rp, lo, hi, frame):
     """Move every live object of drones lo..hi-1 by the drone's own motion (a CCW turn of the
     body turns the objects' body-frame coordinates clockwise; pillars stay at eye level),
     predict its box and depth, and, on a ``frame`` tick, count a miss (undone when a box
-    updates it)."""
+    updates it). An object already missed coasts on the drone's motion alone: its range
+    rate, last measured before the miss, is not carried on (a rate left by a swapped or
+    lost track would walk the object into the drone)."""
     t_max = store.shape[1] - 1
     kf, o, p = np.empty(5), np.empty(3), np.empty(3)
     for i in range(lo, hi):
@@ -309,6 +311,8 @@ def propagate(store, odo, mp, rp, lo, hi, frame):
             p[2] = 0.0 if rec[CLS] == CLASS_OBSTACLE else p2
             d_new = _moved_box(rp, rec, o, p)
             rec[D] = d_new
+            if rec[LOST] > 0:
+                rec[KF + 1] = 0.0
             if odo.dt > 0:
                 kalman_predict(rec, odo.prediction, mp.accel[int(rec[CLS])], kf)
             scale = fmax(rec[D], 0.05) / d_new

@@ -108,6 +108,13 @@ def table1_cmd(
     workers: WorkersOption = None,
     dask_address: DaskAddressOption = None,
     progress: ProgressOption = True,
+    realism: Annotated[
+        str | None,
+        typer.Option(
+            help="Realism profile: ideal, airsim or field. Default: the scenario's "
+            "(airsim); another profile adds -REALISM to the default --out."
+        ),
+    ] = None,
 ) -> None:
     """Reproduce paper Table 1: success at 6/10/14 s and speed against d0 (scenario open).
 
@@ -134,7 +141,12 @@ def table1_cmd(
         _fail(str(err))
     controller = controller or DEFAULT_CONTROLLER
     perception = perception or DEFAULT_PERCEPTION
-    out_dir = out or Path("runs") / f"table1-{controller}-{perception}"
+    from vgswarm.realism import DEFAULT_REALISM, REALISM_PROFILES
+
+    if realism is not None and realism not in REALISM_PROFILES:
+        _fail(f"--realism must be one of {', '.join(REALISM_PROFILES)}, got {realism!r}")
+    suffix = "" if realism in (None, DEFAULT_REALISM) else f"-{realism}"
+    out_dir = out or Path("runs") / f"table1-{controller}-{perception}{suffix}"
     result = _resumable(
         out_dir,
         lambda: run_table1(
@@ -149,6 +161,7 @@ def table1_cmd(
             workers=workers,
             dask_address=dask_address,
             progress=progress,
+            realism=realism,
         ),
     )
     typer.echo(table1_text(result.rows, result.settings), nl=False)

@@ -89,12 +89,15 @@ def table1_configs(
     controller: str,
     perception: str,
     duration_s: float = DEFAULT_DURATION_S,
+    realism: str | None = None,
 ) -> list[TrialConfig]:
-    """One trial config per initial distance (scenario ``open``, ``d0`` and duration set)."""
+    """One trial config per initial distance (scenario ``open``, ``d0`` and duration set; the
+    realism profile too when one is given, else the scenario's default)."""
+    extra = {} if realism is None else {"realism": realism}
     return [
         TrialConfig(
             scenario=SCENARIO,
-            overrides={"d0": float(d), "duration_s": float(duration_s)},
+            overrides={"d0": float(d), "duration_s": float(duration_s), **extra},
             controller=controller,
             perception=perception,
         )
@@ -197,7 +200,8 @@ def table1_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str
                agg.fmt(r["entrapment_error_m"], 3), str(r["collisions"])]
         )  # fmt: skip
     notes = [
-        f"Scenario {SCENARIO}, {settings['controller']} + {settings['perception']}, episodes of "
+        f"Scenario {SCENARIO}, {settings['controller']} + {settings['perception']}, realism "
+        f"{settings.get('realism', 'airsim')}, episodes of "
         f"{settings['duration_s']:g} s. Success: runs entrapped (ring criterion, paper Fig. 8) "
         "by each horizon, in % (95 % Wilson interval); median time to success; speed from "
         "first detection to success; error: eq. 11 at the end; collisions of captors, summed.",
@@ -227,7 +231,8 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
         "# Table 1: success rate against the initial average distance",
         "",
         f"Ours: scenario `{SCENARIO}`, controller `{settings['controller']}`, perception "
-        f"`{settings['perception']}`, {settings['runs']} runs per row, episodes of "
+        f"`{settings['perception']}`, realism `{settings.get('realism', 'airsim')}`, "
+        f"{settings['runs']} runs per row, episodes of "
         f"{settings['duration_s']:g} s, root seed {settings['root_seed']}. Paper: AirSim, "
         "vision, more than 20 runs per row.",
         "",
@@ -313,9 +318,17 @@ def run_table1(
     workers: int | None = None,
     dask_address: str | None = None,
     progress: bool = True,
+    realism: str | None = None,
 ) -> Table1:
-    """Run (or resume) the Table 1 sweep into ``out_dir`` and write CSV, Markdown and plot."""
+    """Run (or resume) the Table 1 sweep into ``out_dir`` and write CSV, Markdown and plot;
+    ``realism`` replaces the scenario's realism profile (:mod:`vgswarm.realism`)."""
+    from vgswarm.realism import DEFAULT_REALISM, REALISM_PROFILES
     from vgswarm.registry import DEFAULT_CONTROLLER, DEFAULT_PERCEPTION
+
+    if realism is not None and realism not in REALISM_PROFILES:
+        raise ConfigError(
+            f"unknown realism {realism!r}; choose one of {', '.join(REALISM_PROFILES)}"
+        )
 
     if runs < 1:
         raise ConfigError(f"runs must be at least 1, got {runs}")
@@ -335,8 +348,10 @@ def run_table1(
         "perception": perception or DEFAULT_PERCEPTION,
         "root_seed": root_seed,
         "duration_s": float(duration_s),
+        "realism": realism or DEFAULT_REALISM,
     }
-    configs = table1_configs(distances, settings["controller"], settings["perception"], duration_s)
+    configs = table1_configs(distances, settings["controller"], settings["perception"], duration_s,
+                             realism)  # fmt: skip
     records = run_sweep(
         configs,
         trial_seeds(root_seed, runs),
