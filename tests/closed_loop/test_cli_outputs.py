@@ -60,7 +60,8 @@ def test_run_line_and_summary_explain_themselves(tmp_path, monkeypatch):
     simulated, steady_s = summary["duration_s"] - 0.05, summary["wall_s"] - summary["startup_s"]
     low, high = simulated / (steady_s + 0.001), simulated / max(steady_s - 0.001, 1e-6)
     assert low * 0.99 <= summary["realtime_factor"] <= high * 1.01
-    assert summary["realtime_factor"] > summary["duration_s"] / summary["wall_s"]
+    # the same ticks over the whole wall time, start-up included, run slower
+    assert summary["realtime_factor"] >= simulated / (summary["wall_s"] + 0.001)
 
 
 def test_a_pillar_on_the_target_is_refused(tmp_path):
