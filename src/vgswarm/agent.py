@@ -283,6 +283,7 @@ class VgrnController:
         self._cache_widths = (-1, -1)  # no cached row yet
         self._shape: tuple[int, ...] = ()
         self._no_yaw = np.zeros(n_drones)
+        self._no_k0 = np.ones(0)
 
     def act(self, perception: Perception, active: np.ndarray) -> Command:
         n = perception.n_drones
@@ -324,8 +325,13 @@ class VgrnController:
         f64, contiguous = np.float64, np.ascontiguousarray
         radius = contiguous(p.obstacle_radius, dtype=f64)
         obstacle_mask = contiguous(p.obstacle_mask, dtype=bool)
-        k0_pattern, k0_hazard = np.ones(radius.shape), np.ones(radius.shape)
-        if obstacle_mask.any():
+        if not obstacle_mask.any():
+            # no pillar seen: the kernels read no K0, so one array of ones serves every tick
+            if self._no_k0.shape != radius.shape:
+                self._no_k0 = np.ones(radius.shape)
+            k0_pattern = k0_hazard = self._no_k0
+        else:
+            k0_pattern, k0_hazard = np.ones(radius.shape), np.ones(radius.shape)
             r = np.maximum(radius[obstacle_mask], kernels.MIN_PILLAR_RADIUS_M)
             k0_pattern[obstacle_mask] = scipy.special.k0(r / self.params.field.obstacle_length_m)
             k0_hazard[obstacle_mask] = scipy.special.k0(r / self.params.motion.hazard_length_m)

@@ -36,12 +36,14 @@ def check_threads(threads: int) -> int:
     return threads
 
 
-def row_blocks(n: int, threads: int, min_rows: int) -> list[tuple[int, int]]:
+@functools.lru_cache(maxsize=64)
+def row_blocks(n: int, threads: int, min_rows: int) -> tuple[tuple[int, int], ...]:
     """``(lo, hi)`` of contiguous blocks of ``n`` rows, one per thread, each of at least
-    ``min_rows`` rows (so fewer blocks where there are few rows)."""
+    ``min_rows`` rows (so fewer blocks where there are few rows). Cached: every tick asks
+    again for the same few."""
     parts = min(threads, max(n // min_rows, 1))
     bounds = [n * k // parts for k in range(parts + 1)]
-    return list(itertools.pairwise(bounds))
+    return tuple(itertools.pairwise(bounds))
 
 
 class BlockRunner:

@@ -30,6 +30,7 @@ probability rises as boxes shrink; a hard minimum box side; rare false positives
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -173,8 +174,10 @@ def scene_from_world(
     observers: np.ndarray | None = None,
     shapes: BodyShapes | None = None,
     reach: float = math.inf,
+    altitude: np.ndarray | None = None,
 ) -> Scene:
-    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``.
+    """The scene each of ``observers`` (body indices; default: all captors) faces in ``world``,
+    at their true heights above the ground or at ``altitude`` (their altimeters' readings).
 
     Row ``i`` lists the bodies in ascending order (``gt``), the observer itself masked. With
     a finite ``reach`` (:attr:`SyntheticDetector.reach` of the detector that will see it) a
@@ -186,17 +189,23 @@ def scene_from_world(
     shapes = shapes or BodyShapes()
     c, f64 = np.ascontiguousarray, np.float64
     obs = np.arange(world.n_captors) if observers is None else np.asarray(observers)
-    arrays, altitude = kernels.scene_rows(
+    arrays, height = kernels.scene_rows(
         c(world.position, f64).reshape(-1, 3), c(world.yaw, f64), c(obs, np.int64).reshape(-1),
         c(world.kind, np.int64), c(world.size, f64), c(world.visible, np.bool_),
-        c(world.obstacles, f64).reshape(-1, 4),
-        np.array([shapes.target_height_ratio, shapes.captor_height_ratio]), float(reach),
+        c(world.obstacles, f64).reshape(-1, 4), _height_ratios(shapes), float(reach),
     )  # fmt: skip
     tilt = None
     roll_pitch = None if world.tilt is None else np.asarray(world.tilt, dtype=float)[obs]
     if roll_pitch is not None and np.any(roll_pitch != 0.0):
         tilt = np.ascontiguousarray(tilt_rotation(roll_pitch[:, 0], roll_pitch[:, 1]))
+    altitude = height if altitude is None else c(altitude, dtype=f64)
     return Scene(*arrays, altitude=altitude, tilt=tilt)
+
+
+@functools.lru_cache(maxsize=8)
+def _height_ratios(shapes: BodyShapes) -> np.ndarray:
+    """The kernels' table of height ratios by body kind (target, captor), made once a shape."""
+    return np.array([shapes.target_height_ratio, shapes.captor_height_ratio])
 
 
 @dataclass(frozen=True, slots=True)
@@ -287,6 +296,7 @@ class SyntheticDetector:
         corner = math.hypot(model.cx / model.fx, model.cy / model.fy)
         self._lens_scale = min(model.fx, model.fy) * extended_lens_scale(model, corner, _SPREAD)
         self._config_seen: DetectorConfig | None = None
+        self._image_size = np.array([float(model.width), float(model.height)])
 
     @property
     def reach(self) -> float:
@@ -345,9 +355,8 @@ class SyntheticDetector:
         else:
             u_draw = rng.random(k)
             eps = rng.standard_normal((k, 4))
-        size = np.array([lens.width, lens.height])
         table = DetectionTable(*kernels.apply_noise(
-            kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, size, u_draw, eps
+            kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, self._image_size, u_draw, eps
         ))  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
             table = add_false_positives(table, n, self.rig, noise, rng)

@@ -5,7 +5,7 @@ and the ranging evaluation against ground truth (error over distance, table and 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -131,9 +131,8 @@ class VisionSensor:
                 f"VisionSensor was reset for {self.n_captors} captors but the world has "
                 f"{world.n_captors}; call reset(n_captors, rng) first"
             )
-        scene = scene_from_world(world, None, self.config.detector.shapes, self.detector.reach)
-        if altitude is not None:
-            scene = replace(scene, altitude=np.ascontiguousarray(altitude, dtype=float))
+        scene = scene_from_world(world, None, self.config.detector.shapes, self.detector.reach,
+                                 altitude)  # fmt: skip
         return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s, attitude)
 
     def sense_scene(

@@ -8,6 +8,7 @@ run's seed, so a seed fixes the episode bit for bit.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -27,6 +28,8 @@ def _check_command(cmd: Command, n: int, controller: str, time_s: float) -> None
             f"controller {controller!r} returned commands of shapes {cmd.velocity.shape}, "
             f"{cmd.yaw_rate.shape}, {cmd.state.shape}; expected ({n}, 3), ({n},), ({n},)"
         )
+    if math.isfinite(cmd.velocity.sum() + cmd.yaw_rate.sum()):
+        return  # one sum is finite when every term is: the common case in one pass
     bad = ~(np.isfinite(cmd.velocity).all(axis=1) & np.isfinite(cmd.yaw_rate))
     if bad.any():
         raise RuntimeError(

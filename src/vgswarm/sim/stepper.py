@@ -81,6 +81,9 @@ class SwarmStepper:
         self.n = spec.captors
         self.ticks = spec.ticks
         self.mission: Mission = mission_for(spec)
+        # the spec's derived rates, read several times a tick
+        self._control_dt, self._physics_dt = spec.control_dt, spec.physics_dt
+        self._substeps, self._detection_hz = spec.substeps, spec.detection_hz
         self._ready = False
 
     # ------------------------------------------------------------------ set-up
@@ -124,6 +127,11 @@ class SwarmStepper:
         self.sensor.reset(n, sensor_rng)
         self.own_state = OwnStateSensors(spec.own_state, n, own_state_rng)
         self.monitor = CollisionMonitor(n, b, len(self.obstacles))
+        # Speeds never exceed their limits, so far-apart bodies cannot touch within a tick.
+        self._reach = self.params.max_speed * (spec.substeps * spec.physics_dt)
+        # The set-points of a tick's physics steps, refilled every tick (nothing keeps them).
+        self._setpoints = np.empty((spec.substeps, b, 3))
+        self._yaw_setpoints = np.empty((spec.substeps, b))
         # Onsets of a tick; the sub-steps hand back a larger table when it fills.
         self._event_rows = np.zeros((64, 4), dtype=np.int64)
         self._latency_steps = round(spec.latency_s / spec.physics_dt)
@@ -132,12 +140,17 @@ class SwarmStepper:
         self.failed = np.zeros(n, dtype=bool)
         self.landing = np.zeros(n, dtype=bool)
         self.visible = np.ones(b, dtype=bool)
+        # The contact checks' view of the bodies: arrays that faults and the checks update in
+        # place, so one table serves the whole episode.
+        self._contacts = Contacts(self.radius, self.visible, self.obstacles, self.monitor.obst, n)
         self._pending: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
         self._applied_vel = np.zeros((n, 3))
         self._applied_yaw_rate = np.zeros(n)
         self._setpoint = np.zeros((b, 3))
         self._yaw_setpoint = np.zeros(b)
         self._body_frame = np.array([True] * n + [False])
+        self._level = np.zeros((n, 2))  # the roll and pitch of bodies that fly level
+        self._tilt_now: np.ndarray | None = None  # _roll_pitch() of this tick, once computed
         self._states = np.full(n, Behaviour.INIT, dtype=np.int8)
         T = self.ticks + 1
         self._rec_pos = np.empty((T, b, 3))
@@ -160,7 +173,7 @@ class SwarmStepper:
     # ------------------------------------------------------------------ queries
     @property
     def time_s(self) -> float:
-        return self.tick * self.spec.control_dt
+        return self.tick * self._control_dt
 
     @property
     def done(self) -> bool:
@@ -197,14 +210,14 @@ class SwarmStepper:
         self._check_ready()
         if self._perception is None:
             s, n = self.state, self.n
-            dt = self.spec.control_dt
+            dt = self._control_dt
             world = self.world()
-            true_tilt = world.tilt[:n] if world.tilt is not None else np.zeros((n, 2))
+            true_tilt = world.tilt[:n] if world.tilt is not None else self._level
             velocity, yaw_rate, altitude, attitude = self.own_state.read(
                 world_to_body(s.velocity[:n], s.yaw[:n]), s.yaw_rate[:n], s.position[:n, 2],
                 true_tilt, dt,
             )  # fmt: skip
-            frame = math.floor(self.time_s * self.spec.detection_hz + 1e-9)
+            frame = math.floor(self.time_s * self._detection_hz + 1e-9)
             coast = getattr(self.sensor, "coast", None)
             held = None
             if frame <= self._last_frame and self._held is not None:
@@ -219,7 +232,8 @@ class SwarmStepper:
                     attitude if self._tilted_captors else None,
                 )  # fmt: skip
             self._perception = self._held = held
-            self._rec_own[self.tick] = np.column_stack([velocity, yaw_rate, altitude, attitude])
+            own = self._rec_own[self.tick]  # the columns of OWN_STATE_COLUMNS
+            own[:, :3], own[:, 3], own[:, 4], own[:, 5:] = velocity, yaw_rate, altitude, attitude
         return self._perception
 
     # ------------------------------------------------------------------ stepping
@@ -246,10 +260,13 @@ class SwarmStepper:
         self._check_ready()
         if self.done:
             raise RuntimeError("the episode is over: call reset()")
-        spec, n, k = self.spec, self.n, self.tick
+        n, k = self.n, self.tick
         velocity = np.asarray(velocity_body, dtype=float).reshape(n, 3)
         yaw_rate = np.zeros(n) if yaw_rate is None else np.asarray(yaw_rate, float).reshape(n)
-        if not (np.isfinite(velocity).all() and np.isfinite(yaw_rate).all()):
+        # one sum is finite when every term is (the full test only when it is not)
+        if not math.isfinite(velocity.sum() + yaw_rate.sum()) and not (
+            np.isfinite(velocity).all() and np.isfinite(yaw_rate).all()
+        ):
             raise ValueError(f"non-finite command at t={self.time_s:.2f} s")
         perception = self.perception()  # the sensor must advance every tick
         started = self.started
@@ -260,9 +277,11 @@ class SwarmStepper:
             )
         else:
             code = self._note_state
-        self._states = np.where(
-            self.failed, Behaviour.FAILED, np.where(started, code, Behaviour.INIT)
-        ).astype(np.int8)
+        states = np.array(code, dtype=np.int8)
+        if not started:
+            states[:] = Behaviour.INIT
+        states[self.failed] = Behaviour.FAILED
+        self._states = states
 
         s = self.state
         self._rec_pos[k], self._rec_vel[k], self._rec_yaw[k] = s.position, s.velocity, s.yaw
@@ -274,10 +293,9 @@ class SwarmStepper:
             self._rec_extras[name][k] = values
         self._note_state, self._note_extras = None, {}
 
-        substeps, dt_phys = spec.substeps, spec.physics_dt
         self._pending.append(
             (
-                k * substeps + self._latency_steps,
+                k * self._substeps + self._latency_steps,
                 np.where(active[:, None], velocity, 0.0),
                 np.where(active, yaw_rate, 0.0),
             )
@@ -287,9 +305,8 @@ class SwarmStepper:
             self.time_s, s.position[n], captor_positions, self.obstacles
         )
         first_event = len(self.monitor.events)
-        # Speeds never exceed their limits, so far-apart bodies cannot touch within this tick.
-        reach = self.params.max_speed * (substeps * dt_phys)
-        self._advance(k, reach)
+        self._advance(k, self._reach)
+        self._tilt_now = None
         self.tick += 1
         self._perception = None
         if not self.done:
@@ -299,29 +316,28 @@ class SwarmStepper:
     def _setpoints_of_tick(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The command-frame set-points ``(S, b, 3)`` and yaw-rate set-points ``(S, b)`` of the
         ``S`` physics steps of tick ``k``: what is in flight, overridden for failed captors."""
-        n, substeps = self.n, self.spec.substeps
-        setpoint, yaw_setpoint = self._setpoint, self._yaw_setpoint
-        any_failed = bool(self.failed.any())
-        out = np.empty((substeps, *setpoint.shape))
-        out_yaw = np.empty((substeps, *yaw_setpoint.shape))
-        for sub in range(substeps):
-            step = k * substeps + sub
-            while self._pending and self._pending[0][0] <= step:
+        n, substeps = self.n, self._substeps
+        out, out_yaw = self._setpoints, self._yaw_setpoints
+        out[:, n:], out_yaw[:, n:] = self._setpoint[n:], self._yaw_setpoint[n:]
+        first, sub = k * substeps, 0
+        while sub < substeps:
+            while self._pending and self._pending[0][0] <= first + sub:
                 _, self._applied_vel, self._applied_yaw_rate = self._pending.popleft()
-            setpoint[:n] = self._applied_vel
-            yaw_setpoint[:n] = self._applied_yaw_rate
-            if any_failed:
-                setpoint[:n][self.failed] = 0.0
-                yaw_setpoint[:n][self.failed] = 0.0
-                setpoint[:n][self.landing, 2] = -LAND_SPEED_MPS
-            out[sub], out_yaw[sub] = setpoint, yaw_setpoint
+            # what was applied last holds until the next command in flight arrives
+            end = substeps if not self._pending else min(self._pending[0][0] - first, substeps)
+            out[sub:end, :n], out_yaw[sub:end, :n] = self._applied_vel, self._applied_yaw_rate
+            sub = end
+        if self.failed.any():
+            captors, captors_yaw = out[:, :n], out_yaw[:, :n]
+            captors[:, self.failed] = 0.0
+            captors_yaw[:, self.failed] = 0.0
+            captors[:, self.landing, 2] = -LAND_SPEED_MPS
         return out, out_yaw
 
     def _advance(self, k: int, reach: np.ndarray) -> None:
         """The physics steps of tick ``k`` in one kernel call, contacts watched at each of
         them unless no body can touch another or a pillar within the tick."""
-        s, m = self.state, self.monitor
-        contacts = Contacts(self.radius, self.visible, self.obstacles, m.obst, self.n)
+        s, m, contacts = self.state, self.monitor, self._contacts
         check = not apart_for(contacts, m.touching, s.position, reach)
         setpoints, yaw_setpoints = self._setpoints_of_tick(k)
         # New arrays each tick: views taken of the old state stay as they were.
@@ -331,9 +347,11 @@ class SwarmStepper:
                             self.wind.next(setpoints.shape[0]))  # fmt: skip
         m.touching, self._event_rows, count = advance(
             Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), self.attitude, commands,
-            self.dynamics, self.spec.physics_dt, contacts, m.touching, check, self._event_rows,
+            self.dynamics, self._physics_dt, contacts, m.touching, check, self._event_rows,
         )  # fmt: skip
-        dt_phys, substeps = self.spec.physics_dt, self.spec.substeps
+        if not count:
+            return
+        dt_phys, substeps = self._physics_dt, self._substeps
         for sub, kind, a, b in self._event_rows[:count].tolist():
             time_s = (k * substeps + sub + 1) * dt_phys
             m.events.append(CollisionEvent(time_s, EVENT_KINDS[kind], a, b))
@@ -412,8 +430,10 @@ class SwarmStepper:
         )
 
     def _roll_pitch(self) -> np.ndarray:
-        """(b, 2) every body's roll and pitch now (rad)."""
-        return roll_pitch_all(self.attitude.quaternion, np.empty((self.n + 1, 2)))
+        """(b, 2) every body's roll and pitch now (rad); a new array each tick, as the state's."""
+        if self._tilt_now is None:
+            self._tilt_now = roll_pitch_all(self.attitude.quaternion, np.empty((self.n + 1, 2)))
+        return self._tilt_now
 
     def _apply_faults(self) -> None:
         t = self.time_s
