@@ -36,7 +36,9 @@ def tilt_rotation(roll: np.ndarray | float, pitch: np.ndarray | float) -> np.nda
     nose, positive right side down) and ``pitch`` (about the right axis, positive nose up):
     ``R @ v_body`` is ``v_body`` in the level frame of the same heading. Yaw, then pitch, then
     roll, as the autopilot's Euler angles."""
-    roll, pitch = np.broadcast_arrays(np.asarray(roll, float), np.asarray(pitch, float))
+    roll, pitch = np.asarray(roll, float), np.asarray(pitch, float)
+    if roll.shape != pitch.shape:  # (broadcasting costs more than the rotations of a few bodies)
+        roll, pitch = np.broadcast_arrays(roll, pitch)
     cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
     out = np.empty((*roll.shape, 3, 3))
     # R = R_x(pitch) @ R_y(roll): body x right, y nose, z up.

@@ -30,7 +30,6 @@ probability rises as boxes shrink; a hard minimum box side; rare false positives
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -202,10 +201,16 @@ def scene_from_world(
     return Scene(*arrays, altitude=altitude, tilt=tilt)
 
 
-@functools.lru_cache(maxsize=8)
 def _height_ratios(shapes: BodyShapes) -> np.ndarray:
-    """The kernels' table of height ratios by body kind (target, captor), made once a shape."""
-    return np.array([shapes.target_height_ratio, shapes.captor_height_ratio])
+    """The kernels' table of height ratios by body kind (target, captor), made again only for
+    other shapes than last time (an identity test: hashing a model costs more than the table)."""
+    global _ratios_of
+    if _ratios_of[0] is not shapes:
+        _ratios_of = (shapes, np.array([shapes.target_height_ratio, shapes.captor_height_ratio]))
+    return _ratios_of[1]
+
+
+_ratios_of: tuple[BodyShapes | None, np.ndarray] = (None, np.zeros(2))
 
 
 @dataclass(frozen=True, slots=True)

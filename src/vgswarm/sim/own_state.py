@@ -52,16 +52,16 @@ class OwnStateSensors:
         reading."""
         if self.exact:
             return velocity_body, yaw_rate, altitude, tilt
-        s, rng, n = self.spec, self.rng, len(yaw_rate)
-        self.velocity_bias += rng.normal(0.0, s.velocity_bias_walk_mps * math.sqrt(dt), (n, 3))
-        velocity = (
-            velocity_body + self.velocity_bias + rng.normal(0.0, s.velocity_noise_mps, (n, 3))
-        )
-        turn = (
-            yaw_rate + self.yaw_rate_bias + rng.normal(0.0, math.radians(s.yaw_rate_noise_dps), n)
-        )
-        height = altitude + self.altitude_bias + rng.normal(0.0, s.altitude_noise_m, n)
+        s, n = self.spec, len(yaw_rate)
+        # One draw for the tick: the same numbers, in the same order, as a draw per reading
+        # (a normal deviate is its standard deviation times a standard one).
+        z = self.rng.standard_normal(n * (10 if s.attitude_noise_deg > 0 else 8))
+        walk, noise = z[: 3 * n].reshape(n, 3), z[3 * n : 6 * n].reshape(n, 3)
+        self.velocity_bias += s.velocity_bias_walk_mps * math.sqrt(dt) * walk
+        velocity = velocity_body + self.velocity_bias + s.velocity_noise_mps * noise
+        turn = yaw_rate + self.yaw_rate_bias + math.radians(s.yaw_rate_noise_dps) * z[6 * n : 7 * n]
+        height = altitude + self.altitude_bias + s.altitude_noise_m * z[7 * n : 8 * n]
         attitude = tilt + self.tilt_bias
         if s.attitude_noise_deg > 0:
-            attitude = attitude + rng.normal(0.0, math.radians(s.attitude_noise_deg), (n, 2))
+            attitude = attitude + math.radians(s.attitude_noise_deg) * z[8 * n :].reshape(n, 2)
         return velocity, turn, height, attitude
