@@ -7,7 +7,7 @@ estimated, as a detector's confidence cut on small boxes would.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,10 +50,16 @@ class RangeGatedSensor:
 
     def _gate(self, p: Perception) -> Perception:
         r = self.range_m
-        return replace(
-            p,
-            target_mask=p.target_mask & (norm(p.targets, axis=-1) < r),
-            neighbour_mask=p.neighbour_mask & (norm(p.neighbours, axis=-1) < r),
-            obstacle_mask=p.obstacle_mask
-            & (norm(p.obstacles[..., :2], axis=-1) - p.obstacle_radius < r),
+        # built field by field: dataclasses.replace costs more than the three masks
+        return Perception(
+            p.time_s,
+            p.targets,
+            p.target_mask & (norm(p.targets, axis=-1) < r),
+            p.neighbours,
+            p.neighbour_mask & (norm(p.neighbours, axis=-1) < r),
+            p.obstacles,
+            p.obstacle_radius,
+            p.obstacle_mask & (norm(p.obstacles[..., :2], axis=-1) - p.obstacle_radius < r),
+            p.own_velocity,
+            p.own_yaw_rate,
         )

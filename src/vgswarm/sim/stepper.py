@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import replace
 
 import numpy as np
 
@@ -420,12 +419,18 @@ class SwarmStepper:
         yaw_a = self._rec_yaw[a]
         yaw_b = now.yaw if a + 1 >= self.tick else self._rec_yaw[a + 1]
         tilt = None if now.tilt is None else between(self._rec_tilt, now.tilt)
-        return replace(
-            now,
+        # built field by field: dataclasses.replace costs more than the interpolation
+        return WorldView(
             time_s=shot,
             position=between(self._rec_pos, now.position),
             velocity=between(self._rec_vel, now.velocity),
             yaw=yaw_a + f * wrap_angle(yaw_b - yaw_a),
+            kind=now.kind,
+            radius=now.radius,
+            size=now.size,
+            visible=now.visible,
+            obstacles=now.obstacles,
+            n_captors=now.n_captors,
             tilt=tilt,
         )
 
