@@ -56,7 +56,9 @@ def test_start_delay_holds_captors_in_init():
     ep = _run("open", 0, duration_s=2.0, start_delay_s=1.0)
     before = ep.time_s < 1.0
     assert np.all(ep.state[before] == Behaviour.INIT)
-    assert np.allclose(ep.velocity[before][:, :-1], 0.0)
+    # the autopilot holds position by odometry: it only corrects the odometry's noise
+    assert np.abs(ep.velocity[before][:, :-1]).max() < 0.1
+    assert np.abs(ep.position[before][:, :-1] - ep.position[0, :-1]).max() < 0.05
     assert np.all(ep.state[~before] != Behaviour.INIT)
 
 
@@ -128,3 +130,18 @@ def test_every_scenario_runs_on_vision(name):
     spec = apply_overrides(builtin_scenario(name), {"duration_s": 2.0})
     ep = run_episode(spec, 0, VgrnController(), make_sensor("vision", spec))
     assert np.isfinite(ep.position).all() and ep.sensor == "vision"
+
+
+def test_waiting_captors_hold_position_in_the_wind(monkeypatch):
+    """Before the start, the autopilot holds each captor where its odometry says it took off:
+    in a steady wind with turbulence the captors stay within the odometry's drift (0.5 m in
+    8 s here) instead of being blown about (1.6 m with a velocity hold alone)."""
+    import vgswarm.sim.stepper as stepper
+
+    def drift():
+        ep = _run("open", 0, realism="field", duration_s=8.0, start_delay_s=8.0)
+        return np.linalg.norm(ep.position[-1, :-1, :2] - ep.position[0, :-1, :2], axis=1).max()
+
+    assert drift() < 0.8
+    monkeypatch.setattr(stepper, "HOLD_GAIN_PER_S", 0.0)
+    assert drift() > 1.2

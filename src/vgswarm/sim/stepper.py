@@ -35,7 +35,7 @@ from vgswarm.compiled.vehicles import (
     apart_for,
 )
 from vgswarm.config import ScenarioSpec
-from vgswarm.geometry import world_to_body, wrap_angle
+from vgswarm.geometry import body_to_world, world_to_body, wrap_angle
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
 from vgswarm.sim.episode import (
@@ -60,6 +60,10 @@ from vgswarm.sim.wind import WindField
 from vgswarm.sim.world import BodyKind, WorldView
 
 __all__ = ["SwarmStepper"]
+
+# The autopilot's position hold while captors wait for the start (state INIT).
+HOLD_GAIN_PER_S = 1.0
+HOLD_MAX_SPEED_MPS = 1.0
 
 
 class SwarmStepper:
@@ -165,6 +169,7 @@ class SwarmStepper:
         self.tick = 0
         self._perception: Perception | None = None
         self._held: Perception | None = None
+        self._drift = np.zeros((n, 3))  # own displacement by odometry while holding
         self._last_frame = -1
         self._ready = True
         self._apply_faults()
@@ -231,6 +236,10 @@ class SwarmStepper:
                     attitude if self._tilted_captors else None,
                 )  # fmt: skip
             self._perception = self._held = held
+            if not self.started:
+                # the autopilot's position hold before the mission: where its odometry says
+                # it has drifted since take-off
+                self._drift += body_to_world(velocity, s.yaw[:n]) * dt
             own = self._rec_own[self.tick]  # the columns of OWN_STATE_COLUMNS
             own[:, :3], own[:, 3], own[:, 4], own[:, 5:] = velocity, yaw_rate, altitude, attitude
         return self._perception
@@ -292,10 +301,13 @@ class SwarmStepper:
             self._rec_extras[name][k] = values
         self._note_state, self._note_extras = None, {}
 
+        applied = np.where(active[:, None], velocity, 0.0)
+        if not started:
+            applied = np.where(self.failed[:, None], 0.0, self._hold_command())
         self._pending.append(
             (
                 k * self._substeps + self._latency_steps,
-                np.where(active[:, None], velocity, 0.0),
+                applied,
                 np.where(active, yaw_rate, 0.0),
             )
         )
@@ -398,6 +410,15 @@ class SwarmStepper:
         )
 
     # ------------------------------------------------------------------ internals
+    def _hold_command(self) -> np.ndarray:
+        """Body-frame velocity commands ``(n, 3)`` of captors waiting for the start: the
+        autopilot's position hold, back towards where they took off by their odometry (a
+        velocity hold alone drifts with the wind until neighbours touch)."""
+        back = -HOLD_GAIN_PER_S * self._drift
+        speed = np.sqrt(np.einsum("ij,ij->i", back, back))
+        back *= np.minimum(1.0, HOLD_MAX_SPEED_MPS / np.maximum(speed, 1e-12))[:, None]
+        return world_to_body(back, self.state.yaw[: self.n])
+
     def _frame_world(self, now: WorldView) -> WorldView:
         """The world as the newest camera frame saw it: at the last multiple of the camera
         period, the bodies between their recorded states (``now`` when it falls on this tick)."""
