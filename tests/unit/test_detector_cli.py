@@ -1,4 +1,5 @@
-"""Bad input to `render`, `dataset` and `eval-detector` is one line and exit 2, before work."""
+"""Bad input to `render`, `dataset`, `train-detector` and `eval-detector` is one line and exit
+2, before work."""
 
 import pytest
 from typer.testing import CliRunner
@@ -21,6 +22,8 @@ from vgswarm.cli import app
         (["eval-detector", "--limit", "0"], "--limit must be at least 1"),
         (["eval-detector", "--limit", "-1"], "--limit must be at least 1"),
         (["eval-detector", "--threads", "0"], "--threads must be at least 1"),
+        (["train-detector", "--run", ""], "--run must not be empty"),
+        (["train-detector", "--export", " "], "--export must not be empty"),
     ],
 )
 def test_bad_input_is_one_line(args, message, tmp_path):

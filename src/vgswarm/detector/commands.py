@@ -10,7 +10,7 @@ import numpy as np
 import typer
 
 from vgswarm.atomic import ensure_writable_dir
-from vgswarm.cliutil import check_out_dir, created_folders, out_parser
+from vgswarm.cliutil import check_out_dir, check_out_file, created_folders, out_parser
 from vgswarm.errors import VgswarmError
 
 
@@ -136,7 +136,10 @@ def register(app: typer.Typer) -> None:
         data: Annotated[Path, typer.Option(help="Dataset directory (from `dataset`).")] = Path(
             "data/vgdet"
         ),
-        run: Annotated[Path, typer.Option(help="Training run directory.")] = Path("runs/vgdet"),
+        run: Annotated[
+            Path,
+            typer.Option(parser=out_parser("--run"), metavar="DIR", help="Training run directory."),
+        ] = Path("runs/vgdet"),
         epochs: Annotated[int, typer.Option(help="Epochs.")] = 60,
         batch: Annotated[int, typer.Option(help="Batch size.")] = 16,
         imgsz: Annotated[int, typer.Option(help="Training size (the dataset's crop).")] = 320,
@@ -145,7 +148,12 @@ def register(app: typer.Typer) -> None:
         init: Annotated[
             Path | None, typer.Option(help="Continue from these weights (.pt).")
         ] = None,
-        export: Annotated[Path | None, typer.Option(help="Write the ONNX model here.")] = None,
+        export: Annotated[
+            Path | None,
+            typer.Option(
+                parser=out_parser("--export"), metavar="FILE", help="Write the ONNX model here."
+            ),
+        ] = None,
     ) -> None:
         """Train the detector from scratch, offline, and export ONNX (needs the `train` extra)."""
         try:
@@ -154,9 +162,15 @@ def register(app: typer.Typer) -> None:
             _fail(f"training needs the train extra (pip install 'vgswarm[train]'): {exc}")
         if not (data / "data.yaml").exists():
             _fail(f"{data / 'data.yaml'} not found; run `vgswarm dataset --out {data}` first")
-        cfg = TrainConfig(epochs=epochs, imgsz=imgsz, batch=batch, threads=threads)
-        best = train(data / "data.yaml", run, cfg, resume=resume, init=init)
         onnx_path = export or run / "vgdet_p2.onnx"
+        try:
+            check_out_dir(run, "--run")
+            check_out_file(onnx_path, "--export")
+        except VgswarmError as exc:
+            _fail(str(exc))
+        cfg = TrainConfig(epochs=epochs, imgsz=imgsz, batch=batch, threads=threads)
+        with created_folders(run):  # removed again if training stops before writing anything
+            best = train(data / "data.yaml", run, cfg, resume=resume, init=init)
         ship(best, onnx_path, data, run)
         typer.echo(f"exported {onnx_path}")
 
