@@ -352,3 +352,44 @@ def test_scene_from_world_matches(worlds) -> None:
                               scene_from_world(world, obs, shapes))  # fmt: skip
     with pytest.raises(IndexError):
         scene_from_world(constructed_worlds()[3][0], [5])
+
+
+# the measured model with every part switched on: class-wise logistic recall, persistent misses
+# and edge errors, an edge bias, class swaps, false positives of weighted classes in a band
+MEASURED = DetectorNoise(
+    model="cnn", recall_max=(0.95, 0.9, 0.85), recall_half_px=(4.0, 6.0, 3.0),
+    recall_width_px=(1.5, 2.0, 1.0), miss_persistence=0.6, edge_persistence=0.7,
+    edge_bias_px=0.4, edge_bias_frac=0.02, edge_sigma_px=0.5, edge_sigma_frac=0.05,
+    confusion=((0.8, 0.2, 0.0), (0.25, 0.75, 0.0), (0.0, 0.0, 1.0)),
+    false_positive_rate=0.3, fp_class_weights=(2.0, 1.0, 0.5), fp_v_range=(0.3, 0.7),
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["open_airsim", "random_obstacles", "parallel_lanes"])
+def test_measured_noise_over_episodes(worlds, name: str) -> None:
+    # One Generator and one detector per side over a whole episode: the per-object states
+    # carried from output to output agree, and so do the draws.
+    rig = CameraRig()
+    reference = DetectorReference(rig, DetectorConfig(noise=MEASURED))
+    compiled = SyntheticDetector(rig, DetectorConfig(noise=MEASURED))
+    rng_a, rng_b = np.random.default_rng(11), np.random.default_rng(11)
+    swapped = rows = 0
+    for world in worlds[name]:
+        culled = scene_from_world(world, None, None, compiled.reach)
+        a = reference.detect(detector_scene(world), rng_a)
+        assert_same(a, compiled.detect(culled, rng_b))
+        body = (a.gt >= 0) & (a.cls != 2)
+        swapped += int(np.sum(a.cls[body] != np.asarray(world.kind)[a.gt[body]]))
+        rows += a.n
+    assert rng_b.bit_generator.state == rng_a.bit_generator.state
+    assert rows > 0 and swapped > 0
+    # a reset forgets the states alike: the next episode starts as a fresh detector would
+    compiled.reset()
+    reference.reset()
+    fresh = SyntheticDetector(rig, DetectorConfig(noise=MEASURED))
+    first = worlds[name][0]
+    rng_a, rng_b, rng_c = (np.random.default_rng(12) for _ in range(3))
+    culled = scene_from_world(first, None, None, compiled.reach)
+    got = compiled.detect(culled, rng_b)
+    assert_same(reference.detect(detector_scene(first), rng_a), got)
+    assert_same(fresh.detect(culled, rng_c), got)

@@ -448,25 +448,85 @@ class DetectorReference:
                 mid = 0.5 * (raw[:, :2] + raw[:, 2:])
                 half = 0.5 * (raw[:, 2:] - raw[:, :2]) * scale
                 raw = np.concatenate([mid - half, mid + half], axis=-1)
-            sig = noise.edge_sigma_px + noise.edge_sigma_frac * (eb[:, 2:] - eb[:, :2])
+            side = eb[:, 2:] - eb[:, :2]
+            sig = noise.edge_sigma_px + noise.edge_sigma_frac * side
             sig = np.concatenate([sig, sig], axis=-1)
+            cls_out = geo["cls"][ii, mm].astype(np.int64)
+            if noise.model == "cnn":
+                u_cls = rng.random(ii.size)
+                p_miss, eps, cls_out = self._measured(
+                    noise, scene, ii, mm, nb, np.minimum(bw, bh), eps, u, u_cls, cls_out
+                )
+                out = noise.edge_bias_px + noise.edge_bias_frac * side
+                shift = eps * sig + np.concatenate([-out, out], axis=-1)
+            else:
+                shift = eps * sig
             # A detector's box edge on the image border stays on it: only free edges move.
             free = (raw > 0.0) & (raw < self._hi)
-            eb = np.minimum(np.maximum(raw + np.where(free, eps * sig, 0.0), 0.0), self._hi)
+            eb = np.minimum(np.maximum(raw + np.where(free, shift, 0.0), 0.0), self._hi)
             ok = (u >= p_miss) & (eb[:, 2] - eb[:, 0] > 0.5) & (eb[:, 3] - eb[:, 1] > 0.5)
-            ii, cc, mm, eb = ii[ok], cc[ok], mm[ok], eb[ok]
+            ii, cc, mm, eb, cls_override = ii[ok], cc[ok], mm[ok], eb[ok], cls_out[ok]
+        elif noise.model == "cnn":
+            none = np.zeros(0)  # an output without boxes still ends every object's run
+            self._measured(noise, scene, ii, mm, 1, none, none.reshape(0, 4), none, none, ii)
         out_box = np.empty((ii.size, 4))
         out_box[:, 0] = 0.5 * (eb[:, 0] + eb[:, 2])
         out_box[:, 1] = 0.5 * (eb[:, 1] + eb[:, 3])
         out_box[:, 2] = eb[:, 2] - eb[:, 0]
         out_box[:, 3] = eb[:, 3] - eb[:, 1]
+        cls_table = geo["cls"][ii, mm].astype(np.int64)
+        if not exact and noise.model == "cnn" and cls_table.size:
+            cls_table = cls_override
         table = DetectionTable(
-            ii.astype(np.int64), cc.astype(np.int64), geo["cls"][ii, mm].astype(np.int64),
+            ii.astype(np.int64), cc.astype(np.int64), cls_table,
             out_box, geo["gt"][ii, mm].astype(np.int64),
         )  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
             table = add_false_positives(table, n, self.rig, noise, rng)
         return table
+
+    def reset(self) -> None:
+        """Forget every object's state (the measured model's memory)."""
+        self._tracks: dict[tuple[int, int], tuple[int, bool, np.ndarray]] = {}
+        self._call = 0
+        self._observers = -1
+
+    def _measured(self, noise, scene, ii, mm, nb, short, eps, u, u_cls, cls):
+        """The measured model, box by box: each object's miss rate (a logistic of its short
+        side per class), its two-state Markov miss probability and AR(1) edge errors given
+        what it drew at the previous output (state kept per (observer, object), read for all
+        boxes then written in table order), and class swaps. Returns the miss probabilities,
+        the edges' normalised errors and the reported classes."""
+        if not hasattr(self, "_tracks") or self._observers != scene.n_observers:
+            self.reset()
+            self._observers = scene.n_observers
+        self._call += 1
+        rho, phi = noise.miss_persistence, noise.edge_persistence
+        rows = np.asarray(noise.confusion, float)
+        cdf = np.cumsum(rows / rows.sum(axis=1, keepdims=True), axis=1)
+        cdf[:, -1] = 1.0
+        p_out, z_out, cls_out = np.empty(ii.size), np.empty((ii.size, 4)), cls.copy()
+        updates = []
+        for j in range(ii.size):
+            body = mm[j] < nb
+            gt = scene.gt[ii[j], mm[j]] if body else scene.pillar_gt[ii[j], mm[j] - nb]
+            key = (int(ii[j]), 2 * int(gt) + (0 if body else 1))
+            c = int(min(max(cls[j], 0), 2))
+            zz = (short[j] - noise.recall_half_px[c]) / noise.recall_width_px[c]
+            p = 1.0 - noise.recall_max[c] / (1.0 + np.exp(-min(max(zz, -50.0), 50.0)))
+            prev = self._tracks.get(key)
+            if prev is None or prev[0] != self._call - 1:
+                z = eps[j].copy()
+            else:
+                p = p + rho * (1.0 - p) if prev[1] else p * (1.0 - rho)
+                z = phi * prev[2] + np.sqrt(max(1.0 - phi * phi, 0.0)) * eps[j]
+            p_out[j], z_out[j] = p, z
+            if 0 <= cls[j] <= 2:
+                cls_out[j] = int(np.argmax(u_cls[j] < cdf[cls[j]]))
+            updates.append((key, bool(u[j] < p), z))
+        for key, missed, z in updates:
+            self._tracks[key] = (self._call, missed, z)
+        return p_out, z_out, cls_out
 
     def occlusion_free(
         self, box: np.ndarray, area: np.ndarray, present: np.ndarray, depth: np.ndarray

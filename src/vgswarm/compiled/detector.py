@@ -137,6 +137,33 @@ class Noise(NamedTuple):
     miss_width_px: float
 
 
+class CnnNoise(NamedTuple):
+    """The measured model's constants (:class:`~vgswarm.perception.synthetic.DetectorNoise`
+    with ``model="cnn"``); ``on`` False: the hand-set model, and nothing else is read."""
+
+    on: bool
+    recall_max: np.ndarray  # (3,) per class
+    recall_half_px: np.ndarray  # (3,)
+    recall_width_px: np.ndarray  # (3,)
+    miss_persistence: float
+    edge_persistence: float
+    edge_bias_px: float
+    edge_bias_frac: float
+    confusion_cdf: np.ndarray  # (3, 3) cumulative along each row
+
+
+class Tracks(NamedTuple):
+    """Per (observer row, object key) state of the measured model across detector outputs:
+    the key of a body is ``2 gt``, of a pillar ``2 gt + 1``. ``last`` is the output (``call``)
+    that last saw the object; ``missed`` and ``z`` (the edges' normalised AR(1) errors) are
+    what it drew then."""
+
+    call: int
+    last: np.ndarray  # (N, M) int64
+    missed: np.ndarray  # (N, M) bool
+    z: np.ndarray  # (N, M, 4)
+
+
 # -- 1. the scene --------------------------------------------------------------------------
 @jit
 def bounding_radius(size, height):
@@ -981,22 +1008,78 @@ def miss_probability(bw, bh, noise):
 
 
 @jit
-def apply_noise(kept, aspect, nb, noise, size, u_draw, eps):
+def recall_miss_probability(short, c, recall_max, recall_half_px, recall_width_px):
+    """The measured model's miss rate of a box of short side ``short`` (px) of class ``c``:
+    one less a logistic recall that rises to ``recall_max[c]``."""
+    z = (short - recall_half_px[c]) / recall_width_px[c]
+    return 1.0 - recall_max[c] / (1.0 + math.exp(-min(max(z, -50.0), 50.0)))
+
+
+@jit
+def markov_miss(p, rho, fresh, was_missed):
+    """Miss probability of a two-state Markov chain whose stationary miss rate is ``p`` and
+    whose lag-1 correlation is ``rho``: ``p`` for an object not seen at the last output."""
+    if fresh:
+        return p
+    if was_missed:
+        return p + rho * (1.0 - p)
+    return p * (1.0 - rho)
+
+
+@jit
+def swapped_class(c, u, confusion_cdf):
+    """The class reported for true class ``c`` given a uniform draw ``u``."""
+    if c < 0 or c > 2:
+        return c
+    for d in range(3):
+        if u < confusion_cdf[c, d]:
+            return d
+    return c
+
+
+@jit
+def apply_noise(kept, aspect, nb, noise, size, u_draw, eps, cnn, u_class, tracks):
     """The detection table's columns (observer, camera, class, box ``[cx, cy, w, h]``, truth)
     of the boxes ``kept`` (:func:`keep_boxes`) after the noise, less those missed or shrunk to
     nothing. ``u_draw (K,)`` and ``eps (K, 4)`` are the detector's draws, empty for exact
-    boxes."""
+    boxes. With ``cnn.on`` the measured model replaces the miss rule and adds the edge bias,
+    ``u_class (K,)`` draws class swaps and ``tracks`` (:class:`Tracks`) carries each object's
+    miss state and edge errors from the last output to this one (read for all boxes, then
+    written: two cameras that see one object read the same state)."""
     ii, cc, mm, cls, gt, clip, raw = kept
     k = ii.shape[0]
     noisy = u_draw.shape[0] > 0
+    measured = noisy and cnn.on
+    p_miss = 0.0
     hi = (size[0], size[1], size[0], size[1])
     box = np.empty((k, 4))
     ok = np.ones(k, dtype=np.bool_)
+    out_cls = cls.copy()
     eb, edge = np.empty(4), np.empty(4)
+    new_missed = np.zeros(k, dtype=np.bool_)
+    new_z = np.zeros((k, 4))
+    keys = np.zeros(k, dtype=np.int64)
+    phi = cnn.edge_persistence
+    innovation = math.sqrt(max(1.0 - phi * phi, 0.0))
     for j in range(k):
         eb[:] = clip[j]
-        if noisy:
+        if noisy and measured:
+            o, key = ii[j], 2 * gt[j] + (1 if mm[j] >= nb else 0)
+            keys[j] = key
+            fresh = tracks.last[o, key] != tracks.call - 1
+            bw, bh = clip[j, 2] - clip[j, 0], clip[j, 3] - clip[j, 1]
+            c = min(max(cls[j], 0), 2)
+            p_rate = recall_miss_probability(min(bw, bh), c, cnn.recall_max,
+                                             cnn.recall_half_px, cnn.recall_width_px)  # fmt: skip
+            p_miss = markov_miss(p_rate, cnn.miss_persistence, fresh, tracks.missed[o, key])
+            for e in range(4):
+                z = eps[j, e] if fresh else phi * tracks.z[o, key, e] + innovation * eps[j, e]
+                new_z[j, e] = z
+            new_missed[j] = u_draw[j] < p_miss
+            out_cls[j] = swapped_class(cls[j], u_class[j], cnn.confusion_cdf)
+        elif noisy:
             p_miss = miss_probability(clip[j, 2] - clip[j, 0], clip[j, 3] - clip[j, 1], noise)
+        if noisy:
             edge[:] = raw[j]
             if noise.aspect_bias_frac > 0 and nb > 0:
                 # View bias of bodies; golden-angle phases: unrelated errors for different
@@ -1010,17 +1093,28 @@ def apply_noise(kept, aspect, nb, noise, size, u_draw, eps):
                     hw = 0.5 * (raw[j, e + 2] - raw[j, e]) * scale
                     edge[e], edge[e + 2] = mid - hw, mid + hw
             for e in range(4):
-                sig = noise.edge_sigma_px + noise.edge_sigma_frac * (
-                    clip[j, e % 2 + 2] - clip[j, e % 2]
-                )
+                side = clip[j, e % 2 + 2] - clip[j, e % 2]
+                sig = noise.edge_sigma_px + noise.edge_sigma_frac * side
                 # A detector's box edge on the image border stays on it: only free edges move.
                 free = edge[e] > 0.0 and edge[e] < hi[e]
-                eb[e] = min(max(edge[e] + (eps[j, e] * sig if free else 0.0), 0.0), hi[e])
+                if measured:
+                    out = cnn.edge_bias_px + cnn.edge_bias_frac * side
+                    shift = new_z[j, e] * sig + (out if e >= 2 else -out)
+                    eb[e] = min(max(edge[e] + (shift if free else 0.0), 0.0), hi[e])
+                else:
+                    eb[e] = min(max(edge[e] + (eps[j, e] * sig if free else 0.0), 0.0), hi[e])
             ok[j] = u_draw[j] >= p_miss and eb[2] - eb[0] > 0.5 and eb[3] - eb[1] > 0.5
         box[j, 0], box[j, 1] = 0.5 * (eb[0] + eb[2]), 0.5 * (eb[1] + eb[3])
         box[j, 2], box[j, 3] = eb[2] - eb[0], eb[3] - eb[1]
+    if measured:
+        for j in range(k):
+            o, key = ii[j], keys[j]
+            tracks.last[o, key] = tracks.call
+            tracks.missed[o, key] = new_missed[j]
+            for e in range(4):
+                tracks.z[o, key, e] = new_z[j, e]
     sel = np.nonzero(ok)[0]
-    return ii[sel], cc[sel], cls[sel], box[sel], gt[sel]
+    return ii[sel], cc[sel], out_cls[sel], box[sel], gt[sel]
 
 
 # Below this many observers per thread, handing observers to another thread costs more than

@@ -30,11 +30,14 @@ probability rises as boxes shrink; a hard minimum box side; rare false positives
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
 from vgswarm.geometry import tilt_rotation
@@ -84,6 +87,63 @@ class DetectorNoise(BaseModel):
     fp_min_px: float = Field(4.0, gt=0.0)
     fp_max_px: float = Field(40.0, gt=0.0)
 
+    # The measured model (``model="cnn"``, :mod:`vgswarm.detector.calibrate`); the fields
+    # below are read only by it, and the hand-set ``ideal`` model ignores them.
+    model: Literal["ideal", "cnn"] = "ideal"
+    """``ideal``: the hand-set model above (misses independent from frame to frame).
+    ``cnn``: recall a logistic of the box's short side per class, two-state Markov misses and
+    AR(1) edge errors per (observer, object), a bias of the edges, class swaps and false
+    positives of fitted classes, sizes and heights."""
+    recall_max: tuple[float, float, float] = (0.99, 0.99, 0.99)
+    """Per class (captor, target, obstacle): the recall of large boxes."""
+    recall_half_px: tuple[float, float, float] = (3.0, 3.0, 3.0)
+    """Per class: the short side (px) at which recall is half of ``recall_max``."""
+    recall_width_px: tuple[float, float, float] = (0.75, 0.75, 0.75)
+    """Per class: the logistic's width (px)."""
+    miss_persistence: float = Field(0.0, ge=0.0, lt=1.0)
+    """Lag-1 correlation of an object's misses from one detector output to the next:
+    ``P(miss | missed) = p + rho (1 - p)``, ``P(miss | seen) = p (1 - rho)``, which keeps the
+    miss rate ``p`` of its size and makes misses come in runs of mean ``1 / (1 - P(miss |
+    missed))``."""
+    edge_persistence: float = Field(0.0, ge=0.0, lt=1.0)
+    """Lag-1 correlation of each edge's error (AR(1); its spread stays ``sigma`` of the
+    size: heteroscedastic)."""
+    edge_bias_px: float = 0.0
+    edge_bias_frac: float = 0.0
+    """Each edge moves outwards by ``edge_bias_px + edge_bias_frac * side`` (negative: the
+    box shrinks)."""
+    confusion: tuple[tuple[float, float, float], ...] = (
+        (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0),
+    )  # fmt: skip
+    """Row: true class; column: the probability of reporting each class (captors and targets
+    swap between themselves only, so that a detection's truth index stays a body's)."""
+    fp_class_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Relative frequencies of the false positives' classes."""
+    fp_v_range: tuple[float, float] = (0.0, 1.0)
+    """Where false positives' centres fall, as fractions of the image height (0: top)."""
+
+    @model_validator(mode="after")
+    def _cnn_fields(self) -> DetectorNoise:
+        if any(not 0.0 <= r <= 1.0 for r in self.recall_max):
+            raise ValueError("recall_max must lie in [0, 1]")
+        if any(h < 0.0 for h in self.recall_half_px) or any(w <= 0 for w in self.recall_width_px):
+            raise ValueError("recall_half_px must be >= 0 and recall_width_px > 0")
+        rows = np.asarray(self.confusion, dtype=float)
+        if rows.shape != (3, 3) or np.any(rows < 0) or np.any(np.abs(rows.sum(1) - 1) > 1e-6):
+            raise ValueError("confusion must be 3 rows of 3 probabilities, each row summing to 1")
+        if rows[0, 2] > 0 or rows[1, 2] > 0 or rows[2, 2] != 1.0:
+            # a swap keeps the truth's index space: bodies stay bodies, pillars pillars
+            raise ValueError(
+                "confusion swaps the drone classes only: its last row must be "
+                "(0, 0, 1) and its last column 0 elsewhere"
+            )
+        if any(w < 0 for w in self.fp_class_weights) or sum(self.fp_class_weights) <= 0:
+            raise ValueError("fp_class_weights must be non-negative, not all zero")
+        lo, hi = self.fp_v_range
+        if not 0.0 <= lo < hi <= 1.0:
+            raise ValueError("fp_v_range must be (lo, hi) with 0 <= lo < hi <= 1")
+        return self
+
     @classmethod
     def none(cls) -> DetectorNoise:
         """Exact boxes: no jitter, bias, misses or false positives; boxes under 1 px dropped."""
@@ -99,23 +159,64 @@ class DetectorNoise(BaseModel):
 
     @classmethod
     def preset(cls, name: str) -> DetectorNoise:
-        """``"default"`` or ``"none"`` (alias ``"exact"``)."""
-        if name == "default":
+        """``"default"`` (alias ``"ideal"``: the hand-set model), ``"none"`` (alias
+        ``"exact"``), ``"cnn"`` (the model measured from the shipped CNN,
+        :data:`CNN_PROFILE`) or the path of a detector profile (``.json``, from ``vgswarm
+        calibrate-detector``)."""
+        if name in ("default", "ideal"):
             return cls()
         if name in ("none", "exact"):
             return cls.none()
-        raise ValueError(f"unknown detector noise preset {name!r}; use 'default' or 'none'")
+        if name == "cnn":
+            return load_profile(CNN_PROFILE)
+        if name.endswith(".json"):
+            return load_profile(name)
+        raise ValueError(
+            f"unknown detector noise preset {name!r}; use 'ideal' (alias 'default'), 'cnn', "
+            "'none' or a profile .json"
+        )
 
     @property
     def is_exact(self) -> bool:
         return (
-            self.edge_sigma_px == 0.0
+            self.model == "ideal"
+            and self.edge_sigma_px == 0.0
             and self.edge_sigma_frac == 0.0
             and self.aspect_bias_frac == 0.0
             and self.miss_floor == 0.0
             and self.miss_half_px == 0.0
             and self.false_positive_rate == 0.0
         )
+
+
+CNN_PROFILE = Path(__file__).resolve().parent.parent / "models" / "detector_cnn.json"
+"""The shipped detector profile ``cnn``: the noise measured from ``vgdet_p2.onnx``."""
+
+
+def load_profile(path: str | Path) -> DetectorNoise:
+    """The :class:`DetectorNoise` of a detector profile file (``{"noise": {...}, ...}``); a
+    :class:`~vgswarm.errors.ConfigError` naming the file for a missing or bad one."""
+    from pydantic import ValidationError
+
+    from vgswarm.errors import ConfigError, first_validation_error
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"detector profile {str(path)!r} not found") from None
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"cannot read detector profile {str(path)!r}: {err}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("noise"), dict):
+        raise ConfigError(f"detector profile {str(path)!r} has no 'noise' object")
+    try:
+        return DetectorNoise(**data["noise"])
+    except ValidationError as err:
+        raise ConfigError(
+            f"detector profile {str(path)!r}: {first_validation_error(err)}"
+        ) from None
+    except TypeError as err:
+        raise ConfigError(f"detector profile {str(path)!r}: {err}") from None
 
 
 class BodyShapes(BaseModel):
@@ -287,6 +388,37 @@ class SyntheticDetector:
         corner = math.hypot(model.cx / model.fx, model.cy / model.fy)
         self._lens_scale = min(model.fx, model.fy) * extended_lens_scale(model, corner, _SPREAD)
         self._config_seen: DetectorConfig | None = None
+        self.reset()
+        self._no_tracks = self._tracks
+
+    def reset(self) -> None:
+        """Forget every object's miss state and edge errors (the measured model's memory from
+        one detector output to the next); a new episode starts with this."""
+        self._tracks = self._kernels.Tracks(
+            0, np.zeros((0, 0), dtype=np.int64), np.zeros((0, 0), dtype=np.bool_),
+            np.zeros((0, 0, 4)),
+        )  # fmt: skip
+
+    def _next_tracks(self, n: int, gt: np.ndarray):
+        """The tracks for this output, sized for ``n`` observers and objects up to ``gt``'s
+        largest (grown, state kept; reset where the number of observers changed)."""
+        t = self._tracks
+        if t.last.shape[0] != n:
+            t = self._kernels.Tracks(
+                0, np.zeros((n, 0), dtype=np.int64), np.zeros((n, 0), dtype=np.bool_),
+                np.zeros((n, 0, 4)),
+            )  # fmt: skip
+        need = 2 * (int(gt.max()) + 1) if gt.size else 0
+        m = t.last.shape[1]
+        if need > m:
+            grow = max(need, 2 * m)
+            last = np.full((n, grow), -2, dtype=np.int64)
+            missed = np.zeros((n, grow), dtype=np.bool_)
+            z = np.zeros((n, grow, 4))
+            last[:, :m], missed[:, :m], z[:, :m] = t.last, t.missed, t.z
+            t = self._kernels.Tracks(t.call, last, missed, z)
+        self._tracks = t = t._replace(call=t.call + 1)
+        return t
 
     @property
     def reach(self) -> float:
@@ -320,6 +452,13 @@ class SyntheticDetector:
                 float(noise.aspect_bias_frac), float(noise.miss_floor),
                 float(noise.miss_half_px), float(noise.miss_width_px),
             )  # fmt: skip
+            self._cnn_args = self._kernels.CnnNoise(
+                noise.model == "cnn", np.array(noise.recall_max, dtype=float),
+                np.array(noise.recall_half_px, dtype=float),
+                np.array(noise.recall_width_px, dtype=float), float(noise.miss_persistence),
+                float(noise.edge_persistence), float(noise.edge_bias_px),
+                float(noise.edge_bias_frac), confusion_cdf(noise.confusion),
+            )  # fmt: skip
         return self._limit_args, self._noise_args
 
     def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
@@ -340,14 +479,21 @@ class SyntheticDetector:
         parts = self._runner.map(kernels.keep_boxes, jobs)
         kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts, strict=True)))
         k = kept[0].shape[0]
+        cnn, u_class, tracks = self._cnn_args, _NO_DRAWS, self._no_tracks
         if exact or not k:
             u_draw, eps = np.zeros(0), np.zeros((0, 4))
         else:
             u_draw = rng.random(k)
             eps = rng.standard_normal((k, 4))
+            if cnn.on:
+                u_class = rng.random(k)
+        if cnn.on:
+            # a tick without a kept box still ends every object's run of outputs
+            tracks = self._next_tracks(n, kept[4])
         size = np.array([lens.width, lens.height])
         table = DetectionTable(*kernels.apply_noise(
-            kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, size, u_draw, eps
+            kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, size, u_draw, eps, cnn,
+            u_class, tracks,
         ))  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
             table = add_false_positives(table, n, self.rig, noise, rng)
@@ -367,14 +513,26 @@ def add_false_positives(
     ii, cc = np.nonzero(counts)
     rep = counts[ii, cc]
     drone, cam = np.repeat(ii, rep), np.repeat(cc, rep)
-    cls = rng.integers(0, N_CLASSES, size=k)
+    measured = noise.model == "cnn"
+    if measured:
+        weights = np.asarray(noise.fp_class_weights, dtype=float)
+        cls = np.minimum(np.searchsorted(np.cumsum(weights / weights.sum()),
+                                         rng.random(k), side="right"), N_CLASSES - 1)  # fmt: skip
+    else:
+        cls = rng.integers(0, N_CLASSES, size=k)
     side = np.exp(rng.uniform(np.log(noise.fp_min_px), np.log(noise.fp_max_px), size=k))
     aspect = np.where(cls == CLASS_OBSTACLE, 0.3, 3.0)  # width / height
     w, h = side * np.sqrt(aspect), side / np.sqrt(aspect)
     model = rig.model
     w, h = np.minimum(w, model.width), np.minimum(h, model.height)
     cx = rng.uniform(w / 2, model.width - w / 2)
-    cy = rng.uniform(h / 2, model.height - h / 2)
+    if measured:
+        lo, hi = noise.fp_v_range
+        v_lo = np.minimum(np.maximum(lo * model.height, h / 2), model.height - h / 2)
+        v_hi = np.maximum(np.minimum(hi * model.height, model.height - h / 2), v_lo)
+        cy = rng.uniform(v_lo, v_hi)
+    else:
+        cy = rng.uniform(h / 2, model.height - h / 2)
     fp = DetectionTable(
         drone, cam, cls.astype(np.int64), np.stack([cx, cy, w, h], -1), np.full(k, -1)
     )
@@ -389,6 +547,17 @@ def add_false_positives(
 
 
 _NO_TILT = np.zeros((0, 3, 3))
+_NO_DRAWS = np.zeros(0)
+
+
+def confusion_cdf(confusion) -> np.ndarray:
+    """Each row of a confusion matrix summed cumulatively, the last column exactly 1."""
+    rows = np.asarray(confusion, dtype=float)
+    cdf = np.cumsum(rows / rows.sum(axis=1, keepdims=True), axis=1)
+    cdf[:, -1] = 1.0
+    return np.ascontiguousarray(cdf)
+
+
 # The most angle 2 asin(r / d) covers beyond the reach (SyntheticDetector.reach).
 _SPREAD = 0.1
 

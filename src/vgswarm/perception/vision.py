@@ -110,6 +110,9 @@ class VisionSensor:
         self._rng = rng
         self.map.reset(self.n_captors)
         self.last_detections = DetectionTable.empty()
+        reset_detector = getattr(self.detector, "reset", None)  # the measured noise's memory
+        if reset_detector is not None:
+            reset_detector()
 
     def sense(
         self,

@@ -1,0 +1,268 @@
+"""Rendered sequences from flights, with the shipped CNN's detections: the data the detector
+error model (:mod:`vgswarm.detector.calibrate`) is measured on.
+
+A flight is one episode of a scenario (default ``open`` with ``realism=airsim``: quadrotor
+captors whose body-fixed cameras tilt with them) flown by V-GRN on the synthetic detector.
+From it, windows of consecutive control ticks are taken; at every tick of a window each
+captor's stitched frame is rendered (:class:`~vgswarm.perception.render.Renderer`, the
+environment drawn per window, sensor noise per frame as in the training data) and the ONNX
+detector runs on it. The file of a flight holds the world at each recorded tick (what the
+synthetic detector needs to see the same frames) and the CNN's boxes with their scores.
+
+Seed ``s`` fixes the flight (episode seed ``s``, ``d0`` from :attr:`FlightConfig.d0_m` in turn,
+environments and pixel noise from ``SeedSequence([s, 19])``), so a dataset directory can be
+extended with more seeds or resumed: a seed whose file exists is kept.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vgswarm.atomic import ensure_writable_dir, write_json_atomic
+from vgswarm.errors import ConfigError
+from vgswarm.sim.world import WorldView
+
+FLIGHTS_VERSION = 1
+_WORLD_KEYS = ("time_s", "position", "velocity", "yaw", "tilt", "window")
+_DET_KEYS = ("det_frame", "det_observer", "det_camera", "det_cls", "det_box", "det_score")
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """What a flight records. ``d0_m`` cycles with the seed (flight ``s`` starts at
+    ``d0_m[s % len(d0_m)]``) so that a few seeds cover near and far drones."""
+
+    scenario: str = "open"
+    realism: str = "airsim"
+    d0_m: tuple[float, ...] = (10.0, 16.0, 22.0)
+    windows_s: tuple[float, ...] = (0.5, 6.0, 12.0)
+    frames_per_window: int = 12
+    conf: float = 0.6
+    iou: float = 0.5
+    overrides: dict[str, object] = field(default_factory=dict)
+
+    def spec(self, seed: int):
+        from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
+
+        base = builtin_scenario(self.scenario)
+        d0 = self.d0_m[seed % len(self.d0_m)]
+        last = max(self.windows_s) + (self.frames_per_window + 1) * base.control_dt
+        values = {"realism": self.realism, "d0": d0, "duration_s": last, **self.overrides}
+        return apply_overrides(base, values)
+
+
+def model_sha256(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def flight_path(directory: Path, seed: int) -> Path:
+    return Path(directory) / f"flight_{seed:05d}.npz"
+
+
+def record(directory: str | Path, seeds: list[int], cfg: FlightConfig | None = None,
+           model: str | Path | None = None, threads: int | None = None,
+           progress: bool = True) -> Path:  # fmt: skip
+    """Record flights ``seeds`` into ``directory`` (``meta.json`` and one ``.npz`` per seed);
+    seeds already recorded with the same settings are kept."""
+    from tqdm import tqdm
+
+    from vgswarm.perception.detector import DEFAULT_MODEL, OnnxDetector
+    from vgswarm.perception.render import Renderer
+    from vgswarm.perception.rendered import detector_threads
+
+    cfg = cfg or FlightConfig()
+    directory = ensure_writable_dir(Path(directory))
+    model_path = Path(model) if model is not None else DEFAULT_MODEL
+    meta = {"version": FLIGHTS_VERSION, "config": _jsonable(asdict(cfg)),
+            "model": model_path.name, "model_sha256": model_sha256(model_path)}  # fmt: skip
+    old = read_meta(directory) if (directory / "meta.json").exists() else None
+    if old is not None:
+        if {k: old.get(k) for k in ("version", "config", "model_sha256")} != {
+            k: meta[k] for k in ("version", "config", "model_sha256")
+        }:
+            raise ConfigError(
+                f"{directory} holds flights recorded with other settings or another model; "
+                "record into a new directory"
+            )
+        meta["seeds"] = sorted(set(old.get("seeds", [])))
+    else:
+        meta["seeds"] = []
+    detector = OnnxDetector(model_path, conf=cfg.conf, iou=cfg.iou,
+                            threads=detector_threads() if threads is None else threads)  # fmt: skip
+    renderer = None
+    for seed in tqdm(seeds, desc="flights", disable=not progress):
+        if seed < 0:
+            raise ConfigError(f"seeds must be non-negative, got {seed}")
+        path = flight_path(directory, seed)
+        if not path.exists():
+            if renderer is None:
+                renderer = Renderer()
+            arrays = _record_one(seed, cfg, detector, renderer, progress)
+            _save_npz_atomic(path, arrays)
+        meta["seeds"] = sorted(set(meta["seeds"]) | {int(seed)})
+        write_json_atomic(directory / "meta.json", meta)
+    return directory
+
+
+def _jsonable(value):
+    return json.loads(json.dumps(value))
+
+
+def _record_one(seed: int, cfg: FlightConfig, detector, renderer, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    from vgswarm.detector.dataset import sensor_noise
+    from vgswarm.perception.render import Environment, RenderScene
+    from vgswarm.registry import make_controller, make_sensor
+    from vgswarm.sim.engine import run_episode
+
+    spec = cfg.spec(seed)
+    episode = run_episode(spec, seed, make_controller("vgrn"), make_sensor("vision", spec))
+    dt = spec.control_dt
+    ticks = []
+    windows = []
+    for w, start in enumerate(cfg.windows_s):
+        k0 = round(start / dt)
+        for k in range(k0, min(k0 + cfg.frames_per_window, episode.time_s.size)):
+            ticks.append(k)
+            windows.append(w)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 19]))
+    envs = [Environment() if rng.random() < 0.15 else Environment.random(rng)
+            for _ in cfg.windows_s]  # fmt: skip
+    n = spec.captors
+    size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+    out: dict[str, list] = {key: [] for key in _WORLD_KEYS + _DET_KEYS}
+    for f, (k, w) in enumerate(tqdm(list(zip(ticks, windows, strict=True)), desc=f"seed {seed}",
+                                    disable=not progress, leave=False)):  # fmt: skip
+        world = episode_world(episode, k, size)
+        frames = renderer.render(RenderScene.from_world(world), np.arange(n), envs[w])
+        for o in range(n):
+            img = sensor_noise(frames[o], rng)
+            cam, cls, box, score = detector.detect_cameras(img, renderer.rig)
+            out["det_frame"].append(np.full(cam.shape, f))
+            out["det_observer"].append(np.full(cam.shape, o))
+            out["det_camera"].append(cam)
+            out["det_cls"].append(cls)
+            out["det_box"].append(box.reshape(-1, 4))
+            out["det_score"].append(score)
+        out["time_s"].append(world.time_s)
+        out["position"].append(world.position)
+        out["velocity"].append(world.velocity)
+        out["yaw"].append(world.yaw)
+        out["tilt"].append(world.tilt)
+        out["window"].append(w)
+    arrays = {key: np.asarray(out[key]) for key in _WORLD_KEYS}
+    for key in _DET_KEYS:
+        parts = out[key]
+        arrays[key] = np.concatenate(parts) if parts else np.zeros(0)
+    arrays["det_box"] = arrays["det_box"].reshape(-1, 4)
+    arrays.update(kind=episode.kind, radius=episode.radius, size=size,
+                  obstacles=episode.obstacles, n_captors=np.array(n), seed=np.array(seed),
+                  control_dt=np.array(dt))  # fmt: skip
+    return arrays
+
+
+def episode_world(episode, k: int, size: np.ndarray) -> WorldView:
+    """The world of ``episode`` at tick ``k``, bodies tilted by their recorded roll and pitch."""
+    tilt = np.stack([episode.roll[k], episode.pitch[k]], -1)
+    return WorldView(
+        time_s=float(episode.time_s[k]), position=episode.position[k],
+        velocity=episode.velocity[k], yaw=episode.yaw[k], kind=episode.kind,
+        radius=episode.radius, size=size, visible=np.ones(episode.kind.shape[0], bool),
+        obstacles=episode.obstacles, n_captors=episode.n_captors, tilt=tilt,
+    )  # fmt: skip
+
+
+def _save_npz_atomic(path: Path, arrays: dict) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def read_meta(directory: str | Path) -> dict:
+    path = Path(directory) / "meta.json"
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(
+            f"{directory} holds no recorded flights (no meta.json); record them with "
+            "`vgswarm record-flights`"
+        ) from None
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"cannot read {path}: {err}") from None
+    if not isinstance(meta, dict) or meta.get("version") != FLIGHTS_VERSION:
+        raise ConfigError(f"{path} is not a flights file of version {FLIGHTS_VERSION}")
+    return meta
+
+
+@dataclass
+class Flight:
+    """One recorded flight: worlds per frame and the CNN's detections."""
+
+    seed: int
+    worlds: list[WorldView]
+    window: np.ndarray  # (F,) which window each frame belongs to
+    det: dict[str, np.ndarray]  # det_* columns
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.worlds)
+
+
+def load_flight(path: str | Path) -> Flight:
+    """A flight file; a clear :class:`ConfigError` for a missing or damaged one."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            a = {key: data[key] for key in data.files}
+    except FileNotFoundError:
+        raise ConfigError(f"flight file {path} not found") from None
+    except (OSError, ValueError, EOFError) as err:
+        raise ConfigError(f"cannot read flight file {path}: {err}") from None
+    needed = set(_WORLD_KEYS + _DET_KEYS) | {"kind", "radius", "size", "obstacles", "n_captors"}
+    missing = sorted(needed - set(a))
+    if missing:
+        raise ConfigError(f"flight file {path} lacks {', '.join(missing)}")
+    n = int(a["n_captors"])
+    worlds = []
+    for f in range(a["time_s"].shape[0]):
+        worlds.append(WorldView(
+            time_s=float(a["time_s"][f]), position=a["position"][f], velocity=a["velocity"][f],
+            yaw=a["yaw"][f], kind=a["kind"], radius=a["radius"], size=a["size"],
+            visible=np.ones(a["kind"].shape[0], bool), obstacles=a["obstacles"].reshape(-1, 4),
+            n_captors=n, tilt=a["tilt"][f],
+        ))  # fmt: skip
+    det = {key: a[key] for key in _DET_KEYS}
+    det["det_box"] = det["det_box"].reshape(-1, 4)
+    return Flight(int(a.get("seed", -1)), worlds, a["window"].astype(np.int64), det)
+
+
+def flight_files(directory: str | Path, seeds: list[int] | None = None) -> list[Path]:
+    """The flight files of ``directory`` (those of ``seeds`` only, where given)."""
+    meta = read_meta(directory)
+    recorded = [int(s) for s in meta.get("seeds", [])]
+    chosen = recorded if seeds is None else [int(s) for s in seeds]
+    missing = [s for s in chosen if s not in recorded]
+    if missing:
+        raise ConfigError(
+            f"{directory} holds no flight of seed(s) {', '.join(map(str, missing))} "
+            f"(recorded: {', '.join(map(str, recorded)) or 'none'})"
+        )
+    if not chosen:
+        raise ConfigError(f"{directory} holds no recorded flights")
+    return [flight_path(Path(directory), s) for s in chosen]
