@@ -115,6 +115,14 @@ def run_cmd(
             "(shipped ranging coefficients for each; --ranging must match the lens)."
         ),
     ] = None,
+    detector_profile: Annotated[
+        str | None,
+        typer.Option(
+            help="Noise of the synthetic detector (vision perception): ideal (the hand-set "
+            "default), cnn (measured from the shipped CNN) or a profile .json from "
+            "`vgswarm calibrate-detector`."
+        ),
+    ] = None,
     threads: Annotated[
         int,
         typer.Option(
@@ -168,6 +176,7 @@ def run_cmd(
                 perception or DEFAULT_PERCEPTION,
                 spec,
                 None if ranging is None else str(ranging),
+                noise=None if detector_profile is None else {"profile": detector_profile},
                 camera_model=camera_model,
                 threads=threads,
             )
@@ -362,8 +371,10 @@ def _register_plugins() -> None:
 
     register_experiments(app)
     from vgswarm.detector.commands import register as register_detector
+    from vgswarm.detector.commands import register_calibration
 
     register_detector(app)
+    register_calibration(app)
 
 
 _register_plugins()

@@ -55,8 +55,14 @@ def _vision(
     except ValidationError as err:
         raise ConfigError(f"camera model {camera_model!r}: {first_validation_error(err)}") from None
     if noise:
+        noise = dict(noise)
+        profile = noise.pop("profile", None)  # a detector profile: ideal, cnn or a .json
         try:
-            config = config.with_noise(DetectorNoise(**{**DetectorNoise().model_dump(), **noise}))
+            base = DetectorNoise.preset(str(profile)) if profile is not None else DetectorNoise()
+        except ValueError as err:
+            raise ConfigError(f"detector profile: {err}") from None
+        try:
+            config = config.with_noise(DetectorNoise(**{**base.model_dump(), **noise}))
         except ValidationError as err:
             raise ConfigError(f"detector noise {first_validation_error(err)}") from None
     try:
@@ -112,7 +118,9 @@ def make_sensor(
     """The sensor ``name`` for ``spec``.
 
     ``ranging`` is a calibration file and ``noise`` overrides fields of
-    :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only);
+    :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only; its key
+    ``profile`` starts from a detector profile instead of the hand-set noise: ``ideal``,
+    ``cnn`` or a profile ``.json``);
     ``camera_model`` picks the lens of ``vision`` perception (default: equidistant; shipped
     ranging coefficients exist for each lens, and a ``ranging`` file must match the lens);
     ``threads`` is how many threads share the vision chain's tick (the same result for any

@@ -10,7 +10,7 @@ import numpy as np
 import typer
 
 from vgswarm.atomic import ensure_writable_dir
-from vgswarm.cliutil import check_out_dir, created_folders, out_parser
+from vgswarm.cliutil import check_out_dir, check_out_file, created_folders, out_parser
 from vgswarm.errors import VgswarmError
 
 
@@ -197,6 +197,133 @@ def register(app: typer.Typer) -> None:
         for name, c in res["per_class"].items():
             typer.echo(f"  {name:<9} AP50 {c['ap50']:.4f}  AP50-95 {c['ap50_95']:.4f}"
                        f"  ({c['n_gt']} boxes)")  # fmt: skip
+
+
+def register_calibration(app: typer.Typer) -> None:
+    """``record-flights``, ``calibrate-detector`` and ``compare-detectors``."""
+
+    @app.command("record-flights")
+    def record_flights_cmd(
+        out: Annotated[
+            Path, typer.Option(parser=out_parser(), metavar="DIR", help="Flights directory.")
+        ] = Path("data/flights"),
+        seeds: Annotated[str, typer.Option(help="Flight seeds, e.g. 1-6 or 1,3,100.")] = "1-6",
+        model: Annotated[Path | None, typer.Option(help="ONNX model (default: shipped).")] = None,
+        threads: Annotated[int | None, typer.Option(help="onnxruntime threads.")] = None,
+        progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
+    ) -> None:
+        """Fly, render every captor's cameras and run the CNN on them: the data of
+        `calibrate-detector` and `compare-detectors` (needs the `vision` extra; slow: about
+        a second per stitched frame on a CPU). Seeds already recorded are kept."""
+        from vgswarm.detector.calibrate import parse_seeds
+        from vgswarm.detector.flights import record
+
+        try:
+            chosen = parse_seeds(seeds) or []
+            if not chosen:
+                _fail("--seeds names no flight")
+            if threads is not None and threads < 1:
+                _fail(f"--threads must be at least 1, got {threads}")
+            if model is not None and not model.is_file():
+                _fail(f"detector model {str(model)!r} not found")
+            record(out, chosen, model=model, threads=threads, progress=progress)
+        except VgswarmError as err:
+            _fail(str(err))
+        typer.echo(f"recorded flights {seeds} in {out}")
+
+    @app.command("calibrate-detector")
+    def calibrate_detector_cmd(
+        data: Annotated[Path, typer.Option(help="Flights directory (`record-flights`).")],
+        out: Annotated[
+            Path, typer.Option(parser=out_parser(), metavar="PROFILE.json", help="Profile file.")
+        ],
+        seeds: Annotated[
+            str | None, typer.Option(help="Flights to fit on (default: all recorded).")
+        ] = None,
+        progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    ) -> None:
+        """Fit the synthetic detector's measured noise model to the CNN on recorded flights
+        and write it as a detector profile (use it with `--detector-profile PROFILE.json`)."""
+        from vgswarm.atomic import write_json_atomic
+        from vgswarm.detector.calibrate import calibrate_profile, parse_seeds
+
+        if out.suffix != ".json":
+            _fail(f"--out expects a .json file name, got {str(out)!r}")
+        try:
+            check_out_file(out, "--out")
+            profile = calibrate_profile(data, parse_seeds(seeds), progress=progress)
+            ensure_writable_dir(out.parent if str(out.parent) else Path("."))
+            write_json_atomic(out, profile)
+        except VgswarmError as err:
+            _fail(str(err))
+        except OSError as err:
+            _fail(f"{str(out)!r} cannot be written: {err.strerror or err}")
+        n = sum(profile["measured"]["n_boxes"])
+        typer.echo(f"fitted on {n} boxes of flights {profile['provenance']['dataset_seeds']} "
+                   f"-> {out}")  # fmt: skip
+
+    @app.command("compare-detectors")
+    def compare_detectors_cmd(
+        data: Annotated[Path, typer.Option(help="Flights directory (`record-flights`).")],
+        profile: Annotated[
+            str, typer.Option(help="Detector profile: cnn, ideal or a profile .json.")
+        ] = "cnn",
+        seeds: Annotated[
+            str | None, typer.Option(help="Flights to compare on (default: all recorded).")
+        ] = None,
+        repeats: Annotated[
+            int, typer.Option(help="Synthetic runs pooled (independent draws).")
+        ] = 5,
+        seed: Annotated[int, typer.Option(help="Seed of the synthetic detector's draws.")] = 0,
+        json_: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+        full: Annotated[
+            bool, typer.Option(help="With --json: add both detectors' full statistics.")
+        ] = False,
+        progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    ) -> None:
+        """The CNN against the synthetic detector with a profile on the same rendered frames:
+        recall, edge error and false positives per short-side size bin."""
+        from vgswarm.detector.calibrate import agreement, compare, parse_seeds
+        from vgswarm.detector.flights import flight_files
+        from vgswarm.perception.synthetic import DetectorNoise
+
+        if repeats < 1:
+            _fail(f"--repeats must be at least 1, got {repeats}")
+        try:
+            noise = DetectorNoise.preset(profile)
+        except ValueError as err:
+            _fail(f"--profile: {err}")
+        except VgswarmError as err:
+            _fail(str(err))
+        try:
+            files = flight_files(data, parse_seeds(seeds))
+            result = compare(files, noise, seed, progress and not json_, repeats)
+        except VgswarmError as err:
+            _fail(str(err))
+        problems = agreement(result)
+        result["agree"] = not problems
+        result["disagreements"] = problems
+        if json_:
+            if not full:
+                result.pop("cnn")
+                result.pop("synthetic")
+            typer.echo(json.dumps(result))
+            return
+        typer.echo(f"{'bin px':>12} {'boxes':>6} {'CNN rec':>8} {'syn rec':>8} "
+                   f"{'CNN edge':>9} {'syn edge':>9}")  # fmt: skip
+
+        def f(x):
+            return "-" if x is None else f"{x:.3f}"
+
+        bins = result["bins_px"]
+        for k, n in enumerate(result["n_boxes"]):
+            typer.echo(f"{bins[k]:>5g}-{bins[k + 1]:<6g} {n:>6} {f(result['cnn_recall'][k]):>8} "
+                       f"{f(result['synthetic_recall'][k]):>8} "
+                       f"{f(result['cnn_edge_err_px'][k]):>9} "
+                       f"{f(result['synthetic_edge_err_px'][k]):>9}")  # fmt: skip
+        typer.echo(f"false positives per frame: CNN {result['cnn_fp_per_frame']:.4f}, "
+                   f"synthetic {result['synthetic_fp_per_frame']:.4f}")  # fmt: skip
+        typer.echo("agree" if not problems else "disagree: " + "; ".join(problems))
 
 
 def ship(best: Path, onnx_path: Path, data: Path, run: Path) -> dict:
