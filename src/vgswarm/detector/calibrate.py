@@ -406,8 +406,7 @@ def fit(m: Measurement, frame_height: float = 480.0) -> tuple[DetectorNoise, dic
             f"only {a['short'].size} truth boxes in the flights; calibration needs at least "
             f"{MIN_FIT_BOXES} (record more seeds)"
         )
-    base = DetectorNoise()
-    rmax, half, width = list(base.model_fields["recall_max"].default), [], []
+    rmax = list(DetectorNoise.model_fields["recall_max"].default)
     half = list(DetectorNoise.model_fields["recall_half_px"].default)
     width = list(DetectorNoise.model_fields["recall_width_px"].default)
     for c in range(3):

@@ -141,35 +141,65 @@ def _record_one(seed: int, cfg: FlightConfig, detector, renderer, progress: bool
             for _ in cfg.windows_s]  # fmt: skip
     n = spec.captors
     size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
-    out: dict[str, list] = {key: [] for key in _WORLD_KEYS + _DET_KEYS}
-    for f, (k, w) in enumerate(tqdm(list(zip(ticks, windows, strict=True)), desc=f"seed {seed}",
-                                    disable=not progress, leave=False)):  # fmt: skip
+    worlds, dets = [], []
+    for k, w in tqdm(list(zip(ticks, windows, strict=True)), desc=f"seed {seed}",
+                     disable=not progress, leave=False):  # fmt: skip
         world = episode_world(episode, k, size)
         frames = renderer.render(RenderScene.from_world(world), np.arange(n), envs[w])
+        per_observer = []
         for o in range(n):
             img = sensor_noise(frames[o], rng)
-            cam, cls, box, score = detector.detect_cameras(img, renderer.rig)
-            out["det_frame"].append(np.full(cam.shape, f))
-            out["det_observer"].append(np.full(cam.shape, o))
-            out["det_camera"].append(cam)
-            out["det_cls"].append(cls)
-            out["det_box"].append(box.reshape(-1, 4))
-            out["det_score"].append(score)
+            per_observer.append(detector.detect_cameras(img, renderer.rig))
+        worlds.append(world)
+        dets.append(per_observer)
+    return flight_arrays(seed, worlds, windows, dets)
+
+
+def flight_arrays(seed: int, worlds: list[WorldView], windows: list[int],
+                  dets: list[list[tuple]]) -> dict[str, np.ndarray]:  # fmt: skip
+    """The arrays of a flight file: ``worlds`` (one per frame, of one episode), the window of
+    each frame, and per frame and observer the detections ``(camera, cls, box [cx, cy, w,
+    h], score)``."""
+    out: dict[str, list] = {key: [] for key in _WORLD_KEYS + _DET_KEYS}
+    for f, (world, w) in enumerate(zip(worlds, windows, strict=True)):
+        for o, (cam, cls, box, score) in enumerate(dets[f]):
+            out["det_frame"].append(np.full(np.shape(cam), f))
+            out["det_observer"].append(np.full(np.shape(cam), o))
+            out["det_camera"].append(np.asarray(cam))
+            out["det_cls"].append(np.asarray(cls))
+            out["det_box"].append(np.asarray(box, dtype=float).reshape(-1, 4))
+            out["det_score"].append(np.asarray(score, dtype=float))
         out["time_s"].append(world.time_s)
         out["position"].append(world.position)
         out["velocity"].append(world.velocity)
         out["yaw"].append(world.yaw)
-        out["tilt"].append(world.tilt)
+        tilt = world.tilt if world.tilt is not None else np.zeros((world.kind.shape[0], 2))
+        out["tilt"].append(tilt)
         out["window"].append(w)
     arrays = {key: np.asarray(out[key]) for key in _WORLD_KEYS}
     for key in _DET_KEYS:
         parts = out[key]
         arrays[key] = np.concatenate(parts) if parts else np.zeros(0)
     arrays["det_box"] = arrays["det_box"].reshape(-1, 4)
-    arrays.update(kind=episode.kind, radius=episode.radius, size=size,
-                  obstacles=episode.obstacles, n_captors=np.array(n), seed=np.array(seed),
-                  control_dt=np.array(dt))  # fmt: skip
+    first = worlds[0]
+    arrays.update(kind=np.asarray(first.kind), radius=np.asarray(first.radius),
+                  size=np.asarray(first.size), obstacles=np.asarray(first.obstacles),
+                  n_captors=np.array(first.n_captors), seed=np.array(seed))  # fmt: skip
     return arrays
+
+
+def save_flight(directory: str | Path, seed: int, arrays: dict[str, np.ndarray],
+                meta: dict) -> Path:  # fmt: skip
+    """Write flight ``seed`` (``arrays``: :func:`flight_arrays`) into ``directory`` and list
+    it in its ``meta.json`` (``meta``: the directory's settings, written when new)."""
+    directory = ensure_writable_dir(Path(directory))
+    path = flight_path(directory, seed)
+    _save_npz_atomic(path, arrays)
+    old = read_meta(directory) if (directory / "meta.json").exists() else dict(meta)
+    old["version"] = FLIGHTS_VERSION
+    old["seeds"] = sorted(set(old.get("seeds", [])) | {int(seed)})
+    write_json_atomic(directory / "meta.json", old)
+    return path
 
 
 def episode_world(episode, k: int, size: np.ndarray) -> WorldView:
