@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 pytest.importorskip("numba")
 
+from test_perception_synthetic import ALT, make_world
 from vgswarm.cli import app
 from vgswarm.detector.calibrate import agreement, calibrate_profile, compare, parse_seeds
 from vgswarm.detector.flights import (
@@ -35,8 +36,6 @@ from vgswarm.perception.synthetic import (
 from vgswarm.registry import make_controller, make_sensor
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
-
-from test_perception_synthetic import ALT, make_world
 
 TRUE = DetectorNoise(
     model="cnn", min_box_px=2.0, aspect_bias_frac=0.0, edge_sigma_px=0.4, edge_sigma_frac=0.02,
