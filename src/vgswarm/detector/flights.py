@@ -5,13 +5,14 @@ A flight is one episode of a scenario (default ``open`` with ``realism=airsim``:
 captors whose body-fixed cameras tilt with them) flown by V-GRN on the synthetic detector.
 From it, windows of consecutive control ticks are taken; at every tick of a window each
 captor's stitched frame is rendered (:class:`~vgswarm.perception.render.Renderer`, the
-environment drawn per window, sensor noise per frame as in the training data) and the ONNX
-detector runs on it. The file of a flight holds the world at each recorded tick (what the
+environment drawn per captor and window, sensor noise per frame as in the training data) and
+the ONNX detector runs on it. The file of a flight holds the world at each recorded tick (what the
 synthetic detector needs to see the same frames) and the CNN's boxes with their scores.
 
 Seed ``s`` fixes the flight (episode seed ``s``, ``d0`` from :attr:`FlightConfig.d0_m` in turn,
-environments and pixel noise from ``SeedSequence([s, 19])``), so a dataset directory can be
-extended with more seeds or resumed: a seed whose file exists is kept.
+environments (one per captor and window) and pixel noise from ``SeedSequence([s, 19])``), so
+a dataset directory can be extended with more seeds or resumed: a seed whose file exists is
+kept.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from vgswarm.atomic import ensure_writable_dir, write_json_atomic
 from vgswarm.errors import ConfigError
 from vgswarm.sim.world import WorldView
 
-FLIGHTS_VERSION = 1
+FLIGHTS_VERSION = 2  # 2: an environment per captor and window
 _WORLD_KEYS = ("time_s", "position", "velocity", "yaw", "tilt", "window")
 _DET_KEYS = ("det_frame", "det_observer", "det_camera", "det_cls", "det_box", "det_score")
 
@@ -45,6 +46,10 @@ class FlightConfig:
     frames_per_window: int = 12
     conf: float = 0.6
     iou: float = 0.5
+    environments: str = "per_observer"
+    """``per_observer``: each captor's camera sequence of a window in its own environment
+    (lighting, sky, ground: the CNN's recall depends on them much more than on the flight);
+    ``per_window``: one for all captors of a window."""
     overrides: dict[str, object] = field(default_factory=dict)
 
     def spec(self, seed: int):
@@ -137,18 +142,25 @@ def _record_one(seed: int, cfg: FlightConfig, detector, renderer, progress: bool
             ticks.append(k)
             windows.append(w)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 19]))
-    envs = [Environment() if rng.random() < 0.15 else Environment.random(rng)
-            for _ in cfg.windows_s]  # fmt: skip
     n = spec.captors
+    if cfg.environments not in ("per_observer", "per_window"):
+        raise ConfigError(f"environments must be per_observer or per_window, got "
+                          f"{cfg.environments!r}")  # fmt: skip
+    shared = cfg.environments == "per_window"
+    envs = []
+    for _ in cfg.windows_s:
+        row = [Environment() if rng.random() < 0.15 else Environment.random(rng)
+               for _ in range(1 if shared else n)]  # fmt: skip
+        envs.append(row * n if shared else row)
     size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
     worlds, dets = [], []
     for k, w in tqdm(list(zip(ticks, windows, strict=True)), desc=f"seed {seed}",
                      disable=not progress, leave=False):  # fmt: skip
         world = episode_world(episode, k, size)
-        frames = renderer.render(RenderScene.from_world(world), np.arange(n), envs[w])
+        scene = RenderScene.from_world(world)
         per_observer = []
         for o in range(n):
-            img = sensor_noise(frames[o], rng)
+            img = sensor_noise(renderer.render(scene, [o], envs[w][o])[0], rng)
             per_observer.append(detector.detect_cameras(img, renderer.rig))
         worlds.append(world)
         dets.append(per_observer)
