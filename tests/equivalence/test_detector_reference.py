@@ -362,6 +362,7 @@ MEASURED = DetectorNoise(
     edge_bias_px=0.4, edge_bias_frac=0.02, edge_sigma_px=0.5, edge_sigma_frac=0.05,
     confusion=((0.8, 0.2, 0.0), (0.25, 0.75, 0.0), (0.0, 0.0, 1.0)),
     false_positive_rate=0.3, fp_class_weights=(2.0, 1.0, 0.5), fp_v_range=(0.3, 0.7),
+    crowd_margin_px=4.0, crowd_half_px=3.0,
 )  # fmt: skip
 
 

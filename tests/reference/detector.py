@@ -454,8 +454,15 @@ class DetectorReference:
             cls_out = geo["cls"][ii, mm].astype(np.int64)
             if noise.model == "cnn":
                 u_cls = rng.random(ii.size)
+                # a neighbour within the margin in the same camera: recall of a smaller box
+                m = noise.crowd_margin_px
+                same = (ii[:, None] == ii[None, :]) & (cc[:, None] == cc[None, :])
+                a, b = eb[:, None], eb[None, :]
+                near = ((a[..., 0] - m < b[..., 2]) & (b[..., 0] < a[..., 2] + m)
+                        & (a[..., 1] - m < b[..., 3]) & (b[..., 1] < a[..., 3] + m))  # fmt: skip
+                crowded = np.any(same & near & ~np.eye(ii.size, dtype=bool), axis=1)
                 p_miss, eps, cls_out = self._measured(
-                    noise, scene, ii, mm, nb, np.minimum(bw, bh), eps, u, u_cls, cls_out
+                    noise, scene, ii, mm, nb, np.minimum(bw, bh), eps, u, u_cls, cls_out, crowded
                 )
                 out = noise.edge_bias_px + noise.edge_bias_frac * side
                 shift = eps * sig + np.concatenate([-out, out], axis=-1)
@@ -491,12 +498,13 @@ class DetectorReference:
         self._call = 0
         self._observers = -1
 
-    def _measured(self, noise, scene, ii, mm, nb, short, eps, u, u_cls, cls):
+    def _measured(self, noise, scene, ii, mm, nb, short, eps, u, u_cls, cls, crowded=None):
         """The measured model, box by box: each object's miss rate (a logistic of its short
         side per class), its two-state Markov miss probability and AR(1) edge errors given
         what it drew at the previous output (state kept per (observer, object), read for all
-        boxes then written in table order), and class swaps. Returns the miss probabilities,
-        the edges' normalised errors and the reported classes."""
+        boxes then written in table order), and class swaps; ``crowded`` boxes (a neighbour
+        within ``crowd_margin_px`` in the same camera) count ``crowd_half_px`` smaller. Returns the
+        miss probabilities, the edges' normalised errors and the reported classes."""
         if not hasattr(self, "_tracks") or self._observers != scene.n_observers:
             self.reset()
             self._observers = scene.n_observers
@@ -512,7 +520,8 @@ class DetectorReference:
             gt = scene.gt[ii[j], mm[j]] if body else scene.pillar_gt[ii[j], mm[j] - nb]
             key = (int(ii[j]), 2 * int(gt) + (0 if body else 1))
             c = int(min(max(cls[j], 0), 2))
-            zz = (short[j] - noise.recall_half_px[c]) / noise.recall_width_px[c]
+            s = short[j] - (noise.crowd_half_px if crowded is not None and crowded[j] else 0.0)
+            zz = (s - noise.recall_half_px[c]) / noise.recall_width_px[c]
             p = 1.0 - noise.recall_max[c] / (1.0 + np.exp(-min(max(zz, -50.0), 50.0)))
             prev = self._tracks.get(key)
             if prev is None or prev[0] != self._call - 1:

@@ -150,6 +150,8 @@ class CnnNoise(NamedTuple):
     edge_bias_px: float
     edge_bias_frac: float
     confusion_cdf: np.ndarray  # (3, 3) cumulative along each row
+    crowd_margin_px: float
+    crowd_half_px: float  # how much further right the recall curve of a crowded box sits
 
 
 class Tracks(NamedTuple):
@@ -1038,6 +1040,27 @@ def swapped_class(c, u, confusion_cdf):
 
 
 @jit
+def crowded_boxes(ii, cc, clip, margin):
+    """Whether each box (sorted by observer and camera) has another box of the same camera
+    within ``margin`` px: a detector tends to merge or lose such neighbours."""
+    k = ii.shape[0]
+    crowded = np.zeros(k, dtype=np.bool_)
+    j0 = 0
+    while j0 < k:
+        j1 = j0
+        while j1 < k and ii[j1] == ii[j0] and cc[j1] == cc[j0]:
+            j1 += 1
+        for a in range(j0, j1):
+            for b in range(j0, j1):
+                if a != b and (clip[a, 0] - margin < clip[b, 2] and clip[b, 0] < clip[a, 2] + margin
+                               and clip[a, 1] - margin < clip[b, 3]
+                               and clip[b, 1] < clip[a, 3] + margin):  # fmt: skip
+                    crowded[a] = True
+        j0 = j1
+    return crowded
+
+
+@jit
 def apply_noise(kept, aspect, nb, noise, size, u_draw, eps, cnn, u_class, tracks):
     """The detection table's columns (observer, camera, class, box ``[cx, cy, w, h]``, truth)
     of the boxes ``kept`` (:func:`keep_boxes`) after the noise, less those missed or shrunk to
@@ -1061,6 +1084,9 @@ def apply_noise(kept, aspect, nb, noise, size, u_draw, eps, cnn, u_class, tracks
     keys = np.zeros(k, dtype=np.int64)
     phi = cnn.edge_persistence
     innovation = math.sqrt(max(1.0 - phi * phi, 0.0))
+    crowded = np.zeros(k, dtype=np.bool_)
+    if measured and cnn.crowd_half_px != 0.0:
+        crowded = crowded_boxes(ii, cc, clip, cnn.crowd_margin_px)
     for j in range(k):
         eb[:] = clip[j]
         if noisy and measured:
@@ -1069,8 +1095,9 @@ def apply_noise(kept, aspect, nb, noise, size, u_draw, eps, cnn, u_class, tracks
             fresh = tracks.last[o, key] != tracks.call - 1
             bw, bh = clip[j, 2] - clip[j, 0], clip[j, 3] - clip[j, 1]
             c = min(max(cls[j], 0), 2)
-            p_rate = recall_miss_probability(min(bw, bh), c, cnn.recall_max,
-                                             cnn.recall_half_px, cnn.recall_width_px)  # fmt: skip
+            short = min(bw, bh) - (cnn.crowd_half_px if crowded[j] else 0.0)
+            p_rate = recall_miss_probability(short, c, cnn.recall_max, cnn.recall_half_px,
+                                             cnn.recall_width_px)  # fmt: skip
             p_miss = markov_miss(p_rate, cnn.miss_persistence, fresh, tracks.missed[o, key])
             for e in range(4):
                 z = eps[j, e] if fresh else phi * tracks.z[o, key, e] + innovation * eps[j, e]

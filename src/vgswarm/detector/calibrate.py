@@ -40,6 +40,7 @@ from vgswarm.perception.synthetic import (
 BINS_PX = (1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 64.0, 1280.0)
 """Edges of the short-side size bins (px)."""
 MATCH_IOU = 0.2
+CROWD_MARGIN_PX = 3.0  # a truth box with another within this (same camera) is "crowded"
 MIN_FIT_BOXES = 30  # a class with fewer truth boxes keeps the default recall curve
 
 
@@ -56,6 +57,7 @@ class Measurement:
     short: list[np.ndarray] = field(default_factory=list)
     side: list[np.ndarray] = field(default_factory=list)  # (k, 4) the side along each edge
     matched: list[np.ndarray] = field(default_factory=list)
+    crowded: list[np.ndarray] = field(default_factory=list)
     det_cls: list[np.ndarray] = field(default_factory=list)
     err: list[np.ndarray] = field(default_factory=list)  # (k, 4) outward, NaN: on the border
     score: list[np.ndarray] = field(default_factory=list)
@@ -66,13 +68,14 @@ class Measurement:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {}
         for name in ("seq", "frame", "observer", "camera", "key", "cls", "short", "matched",
-                     "det_cls", "score", "fp_cls"):  # fmt: skip
+                     "crowded", "det_cls", "score", "fp_cls"):  # fmt: skip
             parts = getattr(self, name)
             out[name] = np.concatenate(parts) if parts else np.zeros(0)
         for name in ("side", "err", "fp_box"):
             parts = getattr(self, name)
             out[name] = np.concatenate(parts) if parts else np.zeros((0, 4))
         out["matched"] = out["matched"].astype(bool)
+        out["crowded"] = out["crowded"].astype(bool)
         return out
 
 
@@ -136,6 +139,11 @@ def measure_frame(m: Measurement, seq: int, frame: int, truth: DetectionTable,
         m.short.append(np.minimum(w, h))
         m.side.append(np.column_stack([w, h, w, h]))
         m.matched.append(ok)
+        g = CROWD_MARGIN_PX
+        a, b = t[:, None], t[None, :]
+        near = ((a[..., 0] - g < b[..., 2]) & (b[..., 0] < a[..., 2] + g)
+                & (a[..., 1] - g < b[..., 3]) & (b[..., 1] < a[..., 3] + g))  # fmt: skip
+        m.crowded.append(np.any(near & ~np.eye(ti.size, dtype=bool), axis=1))
         dc = np.full(ti.size, -1, dtype=np.int64)
         dc[ok] = det.cls[di[match[ok]]]
         m.det_cls.append(dc)
@@ -409,14 +417,34 @@ def fit(m: Measurement, frame_height: float = 480.0) -> tuple[DetectorNoise, dic
     rmax = list(DetectorNoise.model_fields["recall_max"].default)
     half = list(DetectorNoise.model_fields["recall_half_px"].default)
     width = list(DetectorNoise.model_fields["recall_width_px"].default)
+    alone = ~a["crowded"]
     for c in range(3):
-        sel = a["cls"] == c
+        sel = (a["cls"] == c) & alone
         if sel.sum() >= MIN_FIT_BOXES:
             rmax[c], half[c], width[c] = _fit_recall(a["short"][sel], a["matched"][sel])
     stats = summary(m)
     c = np.clip(a["cls"].astype(int), 0, 2)
     z = np.clip((a["short"] - np.array(half)[c]) / np.array(width)[c], -50, 50)
-    rho = _fit_persistence(a, 1.0 - np.array(rmax)[c] / (1.0 + np.exp(-z)))
+    recall = np.array(rmax)[c] / (1.0 + np.exp(-z))
+    crowd = 0.0
+    cr = a["crowded"]
+    if cr.sum() >= 10:
+        # maximum likelihood of the shift of the crowded boxes' recall curve
+        grid = np.linspace(0.0, 20.0, 201)
+        ll = []
+        for shift in grid:
+            zc = np.clip((a["short"][cr] - shift - np.array(half)[c[cr]]) / np.array(width)[c[cr]],
+                         -50, 50)  # fmt: skip
+            q = np.clip(np.array(rmax)[c[cr]] / (1.0 + np.exp(-zc)), 1e-9, 1 - 1e-9)
+            ll.append(float(np.sum(np.where(a["matched"][cr], np.log(q), np.log1p(-q)))))
+        crowd = float(grid[int(np.argmax(ll))])
+        zc = np.clip((a["short"] - crowd - np.array(half)[c]) / np.array(width)[c], -50, 50)
+        recall = np.where(cr, np.array(rmax)[c] / (1.0 + np.exp(-zc)), recall)
+    rho = _fit_persistence(a, 1.0 - recall)
+    stats["crowded_boxes"] = int(a["crowded"].sum())
+    stats["crowded_recall"] = (
+        float(a["matched"][a["crowded"]].mean()) if a["crowded"].any() else None
+    )
     edges = _edge_model(a)
     counts = np.array(stats["confusion_counts"], dtype=float)
     confusion = np.eye(3)
@@ -448,6 +476,7 @@ def fit(m: Measurement, frame_height: float = 480.0) -> tuple[DetectorNoise, dic
         recall_max=tuple(rmax), recall_half_px=tuple(half), recall_width_px=tuple(width),
         miss_persistence=min(max(rho, 0.0), 0.95),
         confusion=tuple(tuple(float(x) for x in row) for row in confusion),
+        crowd_margin_px=CROWD_MARGIN_PX, crowd_half_px=crowd,
         false_positive_rate=float(fp_rate), **fp_kw,
     )  # fmt: skip
     return noise, stats

@@ -247,8 +247,8 @@ def read_meta(directory: str | Path) -> dict:
         ) from None
     except (OSError, ValueError) as err:
         raise ConfigError(f"cannot read {path}: {err}") from None
-    if not isinstance(meta, dict) or meta.get("version") != FLIGHTS_VERSION:
-        raise ConfigError(f"{path} is not a flights file of version {FLIGHTS_VERSION}")
+    if not isinstance(meta, dict) or meta.get("version") not in (1, FLIGHTS_VERSION):
+        raise ConfigError(f"{path} is not a flights file (version 1 or {FLIGHTS_VERSION})")
     return meta
 
 

@@ -117,6 +117,11 @@ class DetectorNoise(BaseModel):
     )  # fmt: skip
     """Row: true class; column: the probability of reporting each class (captors and targets
     swap between themselves only, so that a detection's truth index stays a body's)."""
+    crowd_margin_px: float = Field(3.0, ge=0.0)
+    crowd_half_px: float = Field(0.0, ge=0.0)
+    """A box with another kept box of its camera within ``crowd_margin_px`` has the recall of
+    a box this much smaller (the CNN merges or loses small objects that touch in the
+    image)."""
     fp_class_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Relative frequencies of the false positives' classes."""
     fp_v_range: tuple[float, float] = (0.0, 1.0)
@@ -458,6 +463,7 @@ class SyntheticDetector:
                 np.array(noise.recall_width_px, dtype=float), float(noise.miss_persistence),
                 float(noise.edge_persistence), float(noise.edge_bias_px),
                 float(noise.edge_bias_frac), confusion_cdf(noise.confusion),
+                float(noise.crowd_margin_px), float(noise.crowd_half_px),
             )  # fmt: skip
         return self._limit_args, self._noise_args
 
