@@ -88,10 +88,13 @@ def test_calibration_recovers_a_known_model_and_agrees_on_an_unseen_flight(fligh
     assert fitted.false_positive_rate == pytest.approx(0.01, rel=0.5)
     result = compare(flight_files(flights, [3]), fitted, progress=False, repeats=5)
     assert sum(n >= 30 for n in result["n_boxes"]) >= 3
-    assert agreement(result) == [], result
+    # Three 4 s flights pin the recall's half point to about 0.5 px (asserted above), which
+    # moves recall by up to 0.1 where the logistic is steepest, and misses come in runs: the
+    # issue's 0.05 is for full datasets (benchmarks/detector_profile.py agree), 0.1 here.
+    assert agreement(result, min_boxes=100, recall_tol=0.1) == [], result
     # the hand-set model does not fit these boxes: the comparison can fail
     ideal = compare(flight_files(flights, [3]), DetectorNoise(), progress=False, repeats=2)
-    assert agreement(ideal)
+    assert agreement(ideal, min_boxes=100, recall_tol=0.1)
 
 
 def test_compare_detectors_json_and_calibrate_cli(flights, tmp_path):
