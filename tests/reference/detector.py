@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from vgswarm.geometry import tilt_rotation
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.synthetic import (
     ARC_SAMPLES,
@@ -94,14 +95,7 @@ def _observer_tilt(world: WorldView, obs: np.ndarray) -> np.ndarray | None:
     if world.tilt is None or not np.any(np.asarray(world.tilt)[obs] != 0.0):
         return None
     roll, pitch = np.asarray(world.tilt, dtype=float)[obs].T
-    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-    zero = np.zeros_like(roll)
-    # pitch about the right axis, after roll about the nose: R_x(pitch) @ R_y(roll)
-    r_x = np.stack([np.stack([zero + 1, zero, zero], -1), np.stack([zero, cp, -sp], -1),
-                    np.stack([zero, sp, cp], -1)], -2)  # fmt: skip
-    r_y = np.stack([np.stack([cr, zero, sr], -1), np.stack([zero, zero + 1, zero], -1),
-                    np.stack([-sr, zero, cr], -1)], -2)  # fmt: skip
-    return r_x @ r_y
+    return tilt_rotation(roll, pitch)
 
 
 class DetectorReference:

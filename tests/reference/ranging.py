@@ -36,10 +36,6 @@ def pillar_width_distance(ranger: Ranger, sin_half: np.ndarray) -> np.ndarray:
     return np.exp(la + beta * np.log(np.maximum(w_eq, 1e-9)))
 
 
-# Box centre, left, right, top and bottom edge midpoints, as offsets in box sides.
-_MIDPOINTS = np.array([[0.0, 0.0], [-0.5, 0.0], [0.5, 0.0], [0.0, -0.5], [0.0, 0.5]])
-
-
 def tilted_rays(
     ranger: Ranger, det: DetectionTable, attitude: np.ndarray, cut: np.ndarray
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -54,11 +50,7 @@ def tilted_rays(
     g = box_rays(det.box, model, det.cls)
     is_obs = det.cls == CLASS_OBSTACLE
     bx, by, bw, bh = det.box.T
-    rays = np.empty((det.n, 5, 3))
-    rays[:, 0], rays[:, 4] = g["centre"], g["bottom"]
-    pix = det.box[:, None, :2] + _MIDPOINTS * det.box[:, None, 2:]
-    sides = model.unproject(pix, clip=True)
-    rays[:, 1:4] = sides[:, 1:4]
+    rays = g["rays"].copy()  # a pillar's sides sampled by the level rule
     w_eq, h_eq = model.fx * g["chord_w"], g["h_eq"].copy()
     for r in range(det.n):
         centre = rays[r, 0]
@@ -68,13 +60,7 @@ def tilted_rays(
         c, sn = abs(np.cos(roll)), abs(np.sin(roll))
         conditioned = c * c - sn * sn >= 0.34
         if is_obs[r]:
-            # the level rule's samples (box_rays) unless the band can be unpicked
-            y0, y1 = by[r] - bh[r] / 2, by[r] + bh[r] / 2
-            eye = min(max(model.cy, y0), y1)
-            end = y0 if abs(y0 - model.cy) > abs(y1 - model.cy) else y1
-            x0, x1 = bx[r] - bw[r] / 2, bx[r] + bw[r] / 2
-            rays[r, 1] = model.unproject(np.array([x0, eye if x0 < model.cx else end]), clip=True)
-            rays[r, 2] = model.unproject(np.array([x1, eye if x1 > model.cx else end]), clip=True)
+            # the level rule's samples stay unless the band can be unpicked
             w = bw[r] * c - bh[r] * sn if cut[r] else (bw[r] * c - bh[r] * sn) / (c * c - sn * sn)
             if conditioned and w > 0:
                 half_u = 0.5 * w / c

@@ -281,7 +281,8 @@ def box_rays(
     dh = rays[:, 3] - rays[:, 4]
     chord_w = np.sqrt(np.einsum("mk,mk->m", dw, dw))
     chord_h = np.sqrt(np.einsum("mk,mk->m", dh, dh))
-    out = {"centre": rays[:, 0], "bottom": rays[:, 4], "chord_w": chord_w, "chord_h": chord_h}
+    out = {"centre": rays[:, 0], "bottom": rays[:, 4], "chord_w": chord_w, "chord_h": chord_h,
+           "rays": rays}  # fmt: skip
     if obs is not None and obs.any():
         az_l = np.arctan2(rays[:, 1, 0], rays[:, 1, 2])
         az_r = np.arctan2(rays[:, 2, 0], rays[:, 2, 2])

@@ -35,7 +35,7 @@ from vgswarm.compiled.vehicles import (
     apart_for,
 )
 from vgswarm.config import ScenarioSpec
-from vgswarm.geometry import body_to_world, world_to_body, wrap_angle
+from vgswarm.geometry import body_to_world, clip_norm, world_to_body, wrap_angle
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.sim.collisions import CollisionEvent, CollisionMonitor
 from vgswarm.sim.episode import (
@@ -414,9 +414,7 @@ class SwarmStepper:
         """Body-frame velocity commands ``(n, 3)`` of captors waiting for the start: the
         autopilot's position hold, back towards where they took off by their odometry (a
         velocity hold alone drifts with the wind until neighbours touch)."""
-        back = -HOLD_GAIN_PER_S * self._drift
-        speed = np.sqrt(np.einsum("ij,ij->i", back, back))
-        back *= np.minimum(1.0, HOLD_MAX_SPEED_MPS / np.maximum(speed, 1e-12))[:, None]
+        back = clip_norm(-HOLD_GAIN_PER_S * self._drift, HOLD_MAX_SPEED_MPS)
         return world_to_body(back, self.state.yaw[: self.n])
 
     def _frame_world(self, now: WorldView) -> WorldView:
