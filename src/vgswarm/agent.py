@@ -41,12 +41,20 @@ import scipy.special
 from vgswarm.behavior import FsmParams
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
 from vgswarm.compiled import controller as kernels
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.field import k0_offset, sig
 from vgswarm.errors import ConfigError
 from vgswarm.grn.field import FieldParams
 from vgswarm.grn.motion import SamplingParams, sample_points
 from vgswarm.grn.pattern import PatternParams, pattern_params_for
 from vgswarm.interface import Behaviour, Command, Mission, Perception
+
+# Python's calls into the controller's kernels (see KernelCall)
+_PREPARE_ROWS, _PATTERN_LEVELS = (
+    KernelCall(kernels.prepare_rows),
+    KernelCall(kernels.pattern_levels),
+)
+_LIST_DISTANCES, _FINISH_ROWS = KernelCall(kernels.list_distances), KernelCall(kernels.finish_rows)
 
 # Below this many rows per thread, handing rows to another thread costs more than it saves.
 _MIN_ROWS_PER_THREAD = 8
@@ -292,14 +300,14 @@ class VgrnController:
         raw = self._raw(perception)
         self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
         s, w, track = self._settings, self._work, self._track
-        n_miss, big_k, width_n, width_o, width_p = kernels.prepare_rows(
+        n_miss, big_k, width_n, width_o, width_p = _PREPARE_ROWS(
             raw, s, w, track, self._cache, self._cache_widths
         )
         widths = kernels.Widths(big_k + 1, width_n, width_o)
         self._cache_widths = (widths.k1, width_p)
         if n_miss:
             pattern_map = kernels.PatternMap(w.tg, w.tm, w.ob, w.orad, w.w_pat, w.in_pattern)
-            kernels.pattern_levels(pattern_map, widths.k1, width_o, w.miss, s, self._search,
+            _PATTERN_LEVELS(pattern_map, widths.k1, width_o, w.miss, s, self._search,
                                    self._cache.level, self._cache.enclosed)  # fmt: skip
         out = (np.empty((n, 3)), np.empty((3, n)))
         active = np.ascontiguousarray(active, dtype=bool)
@@ -359,10 +367,10 @@ class VgrnController:
         NumPy's log of them (one SIMD pass), then the rest of the tick."""
         w, s, geo = self._work, self._settings, self._samples
         while lo < stop:
-            hi, used = kernels.list_distances(lo, stop, w, widths, active, geo, s, buffer)
+            hi, used = _LIST_DISTANCES(lo, stop, w, widths, active, geo, s, buffer)
             logs = buffer[:used]
             np.log(logs, out=logs)
-            kernels.finish_rows(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
+            _FINISH_ROWS(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
                                 s, logs, out)  # fmt: skip
             lo = hi
 
@@ -388,7 +396,7 @@ class VgrnController:
             np.where(obstacle_mask, weight, 0.0), obstacle_mask,
         )  # fmt: skip
         level, enclosed = np.full(len(target_mask), np.nan), np.zeros(target_mask.shape, bool)
-        kernels.pattern_levels(pattern_map, target_mask.shape[1], obstacle_mask.shape[1],
+        _PATTERN_LEVELS(pattern_map, target_mask.shape[1], obstacle_mask.shape[1],
                                target_mask.any(axis=1), self._settings, self._search, level,
                                enclosed)  # fmt: skip
         return level, enclosed

@@ -940,7 +940,13 @@ def object_boxes(s, cand, lens, rig, shapes, cams, lo):
                 n_pix = pillar_outline(_pillar(s, i, mo - nb), c, rot, shapes.line_s,
                                        shapes.arc_in, lens, elev, pix)  # fmt: skip
             outline_extent(pix, n_pix, box)
-            trim_to_view(pix, n_pix, lens, box, clipped[j])
+            if box[0] >= 0.0 and box[1] >= 0.0 and box[2] <= hi[0] and box[3] <= hi[1]:
+                # the whole outline in view: what trim_to_view would find, without its search
+                box[4] = 1.0
+                for e in range(4):
+                    clipped[j, e] = box[e]
+            else:
+                trim_to_view(pix, n_pix, lens, box, clipped[j])
             continue
         if mo < nb:
             body = _body(s, i, mo)

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from vgswarm.compiled import BlockRunner, jit, row_blocks
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.ranging import (
     CLASS_OBSTACLE,
     CLASS_TARGET,
@@ -1076,6 +1077,11 @@ def expire(store, mp):
                 rec[ID] = -1.0
 
 
+# Python's calls into this tick's kernels (see KernelCall)
+_VALIDATE_BOXES, _STEP_BLOCK = KernelCall(validate_boxes), KernelCall(step_block)
+_UPDATE_TRACKS, _EXPIRE = KernelCall(update_tracks), KernelCall(expire)
+
+
 def step(store, det, odometry: Odometry, mp: MapParams, rp: RangerParams,
          runner: BlockRunner, counters: np.ndarray) -> None:  # fmt: skip
     """One tick of every drone's map in ``store``: detections ``det`` (a DetectionTable), the
@@ -1086,17 +1092,17 @@ def step(store, det, odometry: Odometry, mp: MapParams, rp: RangerParams,
     drone, cam = np.ascontiguousarray(det.drone, i64), np.ascontiguousarray(det.camera, i64)
     cls, gt = np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.gt, i64)
     box = np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4)
-    src, box, first, max_k = validate_boxes(n, drone, cam, cls, box, mp, rp, counters)
+    src, box, first, max_k = _VALIDATE_BOXES(n, drone, cam, cls, box, mp, rp, counters)
     frame = Frame(drone, cam, cls, gt, src, box, first, max_k)
     m = src.shape[0]
     feat = Features(np.empty((m, NF)), np.empty(m), np.empty(m), np.empty(m, dtype=bool),
                     np.empty(m, dtype=i64))  # fmt: skip
     blocks = row_blocks(n, runner.threads, _MIN_ROWS_PER_THREAD)
-    room = all(runner.map(step_block, [(lo, hi, store, frame, odometry, mp, rp, feat)
+    room = all(runner.map(_STEP_BLOCK, [(lo, hi, store, frame, odometry, mp, rp, feat)
                                        for lo, hi in blocks]))  # fmt: skip
     if m > 0:
-        update_tracks(store, frame, feat, room, mp, counters)
-    expire(store, mp)
+        _UPDATE_TRACKS(store, frame, feat, room, mp, counters)
+    _EXPIRE(store, mp)
 
 
 @jit
@@ -1147,6 +1153,9 @@ def nearest_kernel(store, confirm, block_cls, block_k, pos, mask, rad):
             off += k
 
 
+_NEAREST_KERNEL = KernelCall(nearest_kernel)
+
+
 def nearest(store, confirm: int, maxima: dict[int, int]) -> dict[int, tuple[np.ndarray, ...]]:
     """Up to ``maxima[c]`` nearest confirmed objects of each class ``c`` per drone: positions
     ``(n, k, 3)``, mask ``(n, k)`` and radii ``(n, k)`` (0 for drones)."""
@@ -1154,7 +1163,7 @@ def nearest(store, confirm: int, maxima: dict[int, int]) -> dict[int, tuple[np.n
     block_cls, block_k, total = _layout(key)
     n = store.shape[0]
     pos, mask, rad = np.empty(n * total * 3), np.empty(n * total, dtype=bool), np.empty(n * total)
-    nearest_kernel(store, float(confirm), block_cls, block_k, pos, mask, rad)
+    _NEAREST_KERNEL(store, float(confirm), block_cls, block_k, pos, mask, rad)
     out = {}
     off = 0
     for c, k in key:

@@ -51,9 +51,12 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from vgswarm.compiled import BlockRunner, check_threads
 from vgswarm.compiled import localmap as kernels
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.perception.camera import CameraRig
 from vgswarm.perception.ranging import Ranger, tilt_matrices
 from vgswarm.perception.synthetic import N_CLASSES, DetectionTable
+
+_COAST = KernelCall(kernels.coast)
 
 log = logging.getLogger(__name__)
 
@@ -259,7 +262,7 @@ class LocalMap:
     def coast(self, own_velocity: np.ndarray, yaw_rate: np.ndarray, dt: float) -> None:
         """A tick without a new frame (the detector runs slower than the controller): every
         object moves by the drone's own motion over ``dt``; no miss is counted."""
-        kernels.coast(self.store, self._odometry(own_velocity, yaw_rate, dt, None, None),
+        _COAST(self.store, self._odometry(own_velocity, yaw_rate, dt, None, None),
                       self.params, self.ranger.params)  # fmt: skip
 
     def _odometry(self, own_velocity, yaw_rate, dt, altitude, attitude) -> kernels.Odometry:

@@ -48,6 +48,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.ranging import LENS_KINDS, Boxes, Measurements, RangerParams, measure_rows
 from vgswarm.errors import first_validation_error
 from vgswarm.geometry import tilt_rotation
@@ -69,6 +70,8 @@ from vgswarm.perception.synthetic import (
     Scene,
     SyntheticDetector,
 )
+
+_MEASURE_ROWS = KernelCall(measure_rows)
 
 Measure = Literal["area", "width", "height"]
 MEASURES: tuple[str, ...] = ("area", "width", "height")
@@ -388,7 +391,7 @@ class Ranger:
                       np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.camera, i64),
                       np.ascontiguousarray(det.drone, i64))  # fmt: skip
         alt = np.zeros(1) if altitude is None else np.ascontiguousarray(altitude, dtype=float)
-        measure_rows(self.params, boxes, alt, altitude is not None, tilt_matrices(attitude), out)
+        _MEASURE_ROWS(self.params, boxes, alt, altitude is not None, tilt_matrices(attitude), out)
         return out
 
 

@@ -30,6 +30,7 @@ probability rises as boxes shrink; a hard minimum box side; rare false positives
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -40,6 +41,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.geometry import tilt_rotation
 from vgswarm.perception.camera import THETA_LIMIT, CameraModel, CameraRig, extended_lens_scale
 from vgswarm.sim.world import WorldView
@@ -289,12 +291,10 @@ def scene_from_world(
     row leaves out the bodies that can neither yield a box nor hide one that can, and rows
     are padded (masked) to the longest: the detector finds the same detections in it, at a
     cost that grows with what each observer may see instead of with the swarm."""
-    from vgswarm.compiled import detector as kernels
-
     shapes = shapes or BodyShapes()
     c, f64 = np.ascontiguousarray, np.float64
     obs = np.arange(world.n_captors) if observers is None else np.asarray(observers)
-    arrays, height = kernels.scene_rows(
+    arrays, height = _scene_rows_call()(
         c(world.position, f64).reshape(-1, 3), c(world.yaw, f64), c(obs, np.int64).reshape(-1),
         c(world.kind, np.int64), c(world.size, f64), c(world.visible, np.bool_),
         c(world.obstacles, f64).reshape(-1, 4), _height_ratios(shapes), float(reach),
@@ -305,6 +305,13 @@ def scene_from_world(
         tilt = np.ascontiguousarray(tilt_rotation(roll_pitch[:, 0], roll_pitch[:, 1]))
     altitude = height if altitude is None else c(altitude, dtype=f64)
     return Scene(*arrays, altitude=altitude, tilt=tilt)
+
+
+@functools.cache
+def _scene_rows_call() -> KernelCall:
+    from vgswarm.compiled import detector as kernels
+
+    return KernelCall(kernels.scene_rows)
 
 
 def _height_ratios(shapes: BodyShapes) -> np.ndarray:
@@ -399,6 +406,8 @@ class SyntheticDetector:
         self.threads = check_threads(threads)
         self._kernels = kernels
         self._runner = BlockRunner(self.threads, "detector")
+        self._keep_boxes = KernelCall(kernels.keep_boxes)
+        self._apply_noise = KernelCall(kernels.apply_noise)
         self.rig = rig or CameraRig()
         self.config = config or DetectorConfig()
         self._camera = _camera_constants(self.rig, kernels)
@@ -497,7 +506,7 @@ class SyntheticDetector:
         if tilt.shape[0] not in (0, n):
             raise ValueError(f"scene.tilt has {tilt.shape[0]} rows for {n} observers")
         jobs = [(arrays, lo, hi, lens, rig, self._shapes, limits, tilt) for lo, hi in blocks]
-        parts = self._runner.map(kernels.keep_boxes, jobs)
+        parts = self._runner.map(self._keep_boxes, jobs)
         kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts, strict=True)))
         k = kept[0].shape[0]
         cnn, u_class, tracks = self._cnn_args, _NO_DRAWS, self._no_tracks
@@ -511,7 +520,7 @@ class SyntheticDetector:
         if cnn.on:
             # a tick without a kept box still ends every object's run of outputs
             tracks = self._next_tracks(n, kept[4])
-        table = DetectionTable(*kernels.apply_noise(
+        table = DetectionTable(*self._apply_noise(
             kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, self._image_size, u_draw,
             eps, cnn, u_class, tracks,
         ))  # fmt: skip

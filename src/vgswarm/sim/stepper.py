@@ -24,6 +24,7 @@ from collections import deque
 
 import numpy as np
 
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.quadrotor import roll_pitch_all
 from vgswarm.compiled.vehicles import (
     EVENT_KINDS,
@@ -58,6 +59,10 @@ from vgswarm.sim.vehicles import (
 )
 from vgswarm.sim.wind import WindField
 from vgswarm.sim.world import BodyKind, WorldView
+
+# Python's calls into the tick's kernels (see KernelCall)
+_ADVANCE, _APART_FOR = KernelCall(advance), KernelCall(apart_for)
+_ROLL_PITCH_ALL = KernelCall(roll_pitch_all)
 
 __all__ = ["SwarmStepper"]
 
@@ -349,14 +354,14 @@ class SwarmStepper:
         """The physics steps of tick ``k`` in one kernel call, contacts watched at each of
         them unless no body can touch another or a pillar within the tick."""
         s, m, contacts = self.state, self.monitor, self._contacts
-        check = not apart_for(contacts, m.touching, s.position, reach)
+        check = not _APART_FOR(contacts, m.touching, s.position, reach)
         setpoints, yaw_setpoints = self._setpoints_of_tick(k)
         # New arrays each tick: views taken of the old state stay as they were.
         s.position, s.velocity = s.position.copy(), s.velocity.copy()
         s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
         commands = Commands(setpoints, yaw_setpoints, self._body_frame,
                             self.wind.next(setpoints.shape[0]))  # fmt: skip
-        m.touching, self._event_rows, count = advance(
+        m.touching, self._event_rows, count = _ADVANCE(
             Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), self.attitude, commands,
             self.dynamics, self._physics_dt, contacts, m.touching, check, self._event_rows,
         )  # fmt: skip
@@ -456,7 +461,7 @@ class SwarmStepper:
     def _roll_pitch(self) -> np.ndarray:
         """(b, 2) every body's roll and pitch now (rad); a new array each tick, as the state's."""
         if self._tilt_now is None:
-            self._tilt_now = roll_pitch_all(self.attitude.quaternion, np.empty((self.n + 1, 2)))
+            self._tilt_now = _ROLL_PITCH_ALL(self.attitude.quaternion, np.empty((self.n + 1, 2)))
         return self._tilt_now
 
     def _apply_faults(self) -> None:

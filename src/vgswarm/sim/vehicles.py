@@ -18,9 +18,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.quadrotor import Airframe, Attitude, hover, level_quaternion, roll_pitch_all
 from vgswarm.compiled.vehicles import Bodies, Commands, Contacts, Dynamics, advance
 from vgswarm.config import AirframeSpec, VehicleSpec
+
+_ADVANCE, _ROLL_PITCH_ALL = KernelCall(advance), KernelCall(roll_pitch_all)
 
 # Autopilot and rigid body run at this rate at least (the motors' and rate loop's time
 # constants are a few hundredths of a second).
@@ -149,10 +152,10 @@ class SoloFlight:
         with ``body_frame``: x right, y nose), the yaw-rate set-point, in ``wind`` (world)."""
         commands = Commands(np.array([[velocity]], float), np.full((1, 1), float(yaw_rate)),
                             np.full(1, body_frame), np.array([[wind]], float))  # fmt: skip
-        advance(self.bodies, self.attitude, commands, self.dynamics, self.dt, self._contacts,
+        _ADVANCE(self.bodies, self.attitude, commands, self.dynamics, self.dt, self._contacts,
                 np.zeros(0, np.int64), False, np.zeros((4, 4), np.int64))  # fmt: skip
 
     def roll_pitch(self) -> tuple[float, float]:
         """Roll (positive right side down) and pitch (positive nose up) now, rad."""
-        roll, pitch = roll_pitch_all(self.attitude.quaternion, np.empty((1, 2)))[0]
+        roll, pitch = _ROLL_PITCH_ALL(self.attitude.quaternion, np.empty((1, 2)))[0]
         return float(roll), float(pitch)
