@@ -61,3 +61,9 @@ def test_read_only_arrays_are_another_type():
     assert not same_numba_type(1, 1.0) and not same_numba_type(True, 1)
     assert same_numba_type((a, 1.0), (a.copy(), 2.0))
     assert not same_numba_type((a,), (a, a))
+
+
+def test_a_plain_function_is_called_as_it_is():
+    """Without Numba's JIT (NUMBA_DISABLE_JIT=1) kernels are plain functions."""
+    call = KernelCall(lambda a, b: a + b)
+    assert [call(1, 2), call(3, 4)] == [3, 7]

@@ -39,7 +39,7 @@ class KernelCall:
     call's object or has its type fingerprint. One per call site: its last arguments are what
     the next call is compared with (and stay referenced until then)."""
 
-    __slots__ = ("kernel", "_last")
+    __slots__ = ("_last", "kernel")
 
     def __init__(self, kernel: Callable[..., Any]) -> None:
         self.kernel = kernel
@@ -63,11 +63,12 @@ class KernelCall:
         return result
 
     def _resolve(self, args: tuple) -> tuple[tuple, tuple, Callable[..., Any]] | bool:
-        if compute_fingerprint is None:
+        overloads = getattr(self.kernel, "overloads", None)
+        if compute_fingerprint is None or overloads is None:  # not compiled (NUMBA_DISABLE_JIT)
             return False
         try:
             prints = tuple(map(compute_fingerprint, args))
         except (TypeError, ValueError, NotImplementedError):
             return False
-        compiled = self.kernel.overloads.get(tuple(map(self.kernel.typeof_pyval, args)))
+        compiled = overloads.get(tuple(map(self.kernel.typeof_pyval, args)))
         return False if compiled is None else (args, prints, compiled.entry_point)
