@@ -132,6 +132,15 @@ def test_every_scenario_runs_on_vision(name):
     assert np.isfinite(ep.position).all() and ep.sensor == "vision"
 
 
+def test_waiting_captors_hold_height_on_the_barometer():
+    """Before the start, the autopilot holds each captor's height on its barometer: its
+    odometry's vertical bias would walk it metres away from its neighbours' height (and out
+    of their cameras' view) in the field profile."""
+    ep = _run("open", 0, realism="field", duration_s=10.0, start_delay_s=10.0)
+    climb = np.abs(ep.position[-1, :-1, 2] - ep.position[0, :-1, 2])
+    assert climb.max() < 0.3
+
+
 def test_waiting_captors_hold_position_in_the_wind(monkeypatch):
     """Before the start, the autopilot holds each captor where its odometry says it took off:
     in a steady wind with turbulence the captors stay within the odometry's drift (0.5 m in

@@ -174,7 +174,10 @@ class SwarmStepper:
         self.tick = 0
         self._perception: Perception | None = None
         self._held: Perception | None = None
-        self._drift = np.zeros((n, 3))  # own displacement by odometry while holding
+        # own displacement while holding: horizontally by odometry, vertically by the
+        # barometer against its reading at take-off (an autopilot holds height on it)
+        self._drift = np.zeros((n, 3))
+        self._takeoff_altitude: np.ndarray | None = None
         self._last_frame = -1
         self._ready = True
         self._apply_faults()
@@ -243,8 +246,11 @@ class SwarmStepper:
             self._perception = self._held = held
             if not self.started:
                 # the autopilot's position hold before the mission: where its odometry says
-                # it has drifted since take-off
-                self._drift += body_to_world(velocity, s.yaw[:n]) * dt
+                # it has drifted since take-off, and its barometer how far it climbed
+                self._drift[:, :2] += body_to_world(velocity, s.yaw[:n])[:, :2] * dt
+                if self._takeoff_altitude is None:
+                    self._takeoff_altitude = altitude.copy()
+                self._drift[:, 2] = altitude - self._takeoff_altitude
             own = self._rec_own[self.tick]  # the columns of OWN_STATE_COLUMNS
             own[:, :3], own[:, 3], own[:, 4], own[:, 5:] = velocity, yaw_rate, altitude, attitude
         return self._perception
