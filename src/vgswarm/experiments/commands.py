@@ -349,9 +349,52 @@ def robustness_cmd(
     typer.echo(f"-> {out}/robustness.csv (every column), robustness.md, robustness.png")
 
 
+def eval_surrogate_cmd(
+    out: Annotated[Path, _out_option("runs/surrogate")] = Path("runs/surrogate"),
+    seeds: Annotated[int, typer.Option(help="Seeds (runs) per arm.")] = 10,
+    root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
+    d0: Annotated[float, typer.Option(help="Start distance of the captors (m).")] = 10.0,
+    duration: Annotated[float, typer.Option(help="Episode length (s).")] = 20.0,
+    profile: Annotated[
+        str, typer.Option(help="Detector profile of the synthetic arm: cnn or a .json.")
+    ] = "cnn",
+    backend: BackendOption = "processes",
+    workers: WorkersOption = None,
+    progress: ProgressOption = True,
+) -> None:
+    """Surrogate check: V-GRN in scenario open on rendered frames through the CNN, and on the
+    synthetic detector with a measured profile, on the same seeds (needs the vision extra).
+
+    They agree when each success rate lies in the other's 95 % Wilson interval and the
+    median success times differ by at most 0.5 s. Writes DIR/surrogate.json, surrogate.md and
+    results.parquet; rendered runs are slow on a CPU, so rerun to resume or to add seeds.
+    """
+    from vgswarm.detector.surrogate import run_surrogate, surrogate_markdown
+
+    _check_sweep_options(seeds, root_seed, workers, backend)
+    command = _command_line(
+        "eval-surrogate",
+        {"out": out, "seeds": seeds, "root-seed": root_seed or None,
+         "d0": d0 if d0 != 10.0 else None, "duration": duration if duration != 20.0 else None,
+         "profile": profile if profile != "cnn" else None},
+    )  # fmt: skip
+    result = _resumable(
+        out,
+        lambda: run_surrogate(
+            out, seeds=seeds, root_seed=root_seed, d0_m=d0, duration_s=duration,
+            profile=profile, backend=backend, workers=workers,  # type: ignore[arg-type]
+            progress=progress, command=command,
+        ),
+    )  # fmt: skip
+    typer.echo(surrogate_markdown(result.report), nl=False)
+    typer.echo(f"-> {out}/surrogate.json, surrogate.md, results.parquet")
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``table1``, ``suite``, ``robustness`` and ``animate`` to ``app``."""
+    """Add ``table1``, ``suite``, ``robustness``, ``eval-surrogate`` and ``animate`` to
+    ``app``."""
     app.command("table1")(table1_cmd)
     app.command("suite")(suite_cmd)
     app.command("robustness")(robustness_cmd)
+    app.command("eval-surrogate")(eval_surrogate_cmd)
     app.command("animate")(animate_cmd)

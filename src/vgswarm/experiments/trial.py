@@ -29,7 +29,8 @@ class TrialConfig(BaseModel):
     :class:`~vgswarm.config.ScenarioSpec`); ``overrides`` are dotted ``--set`` keys applied on
     top (``{"d0": 14, "captor.max_speed_mps": 3}``). ``perception_noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only:
-    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``); empty means the default detector.
+    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``, or ``{"profile": "cnn"}`` for a detector
+    profile); empty means the default detector.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -38,7 +39,7 @@ class TrialConfig(BaseModel):
     overrides: dict[str, Any] = Field(default_factory=dict)
     controller: str = DEFAULT_CONTROLLER
     perception: str = DEFAULT_PERCEPTION
-    perception_noise: dict[str, float] = Field(default_factory=dict)
+    perception_noise: dict[str, float | str] = Field(default_factory=dict)
 
     def resolve(self) -> ScenarioSpec:
         """The validated scenario this trial simulates (raises ScenarioError if invalid)."""
@@ -78,7 +79,9 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
         "seed": int(seed),
     }
     if config.perception_noise:
-        payload["perception_noise"] = {k: float(v) for k, v in config.perception_noise.items()}
+        payload["perception_noise"] = {
+            k: v if isinstance(v, str) else float(v) for k, v in config.perception_noise.items()
+        }
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
