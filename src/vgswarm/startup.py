@@ -16,9 +16,22 @@ from vgswarm.compiled import cache_dir
 FIRST_COMPILE_ESTIMATE = "about a minute"
 
 
+# The kernels a tick calls from Python, the last ones a first run compiles: while one is not
+# cached (no run yet, or a first run interrupted while compiling), a run would stop to compile
+# it where it is first needed (the level search: when a target is first seen, tens of seconds).
+TICK_KERNELS = (
+    "vehicles.advance", "detector.scene_rows", "detector.keep_boxes", "detector.apply_noise",
+    "localmap.validate_boxes", "localmap.step_block", "localmap.update_tracks",
+    "localmap.nearest_kernel", "controller.prepare_rows", "controller.pattern_levels",
+    "controller.list_distances", "controller.finish_rows",
+)  # fmt: skip
+
+
 def first_compile_pending() -> bool:
-    """Whether no kernel is cached yet for these sources (the next run compiles)."""
-    return not any(Path(cache_dir()).rglob("*.nbi"))
+    """Whether a kernel of the tick is not cached yet for these sources (the next run compiles:
+    :func:`compile_once` then compiles them all before the run)."""
+    cached = {path.name.split("-")[0] for path in Path(cache_dir()).rglob("*.nbi")}
+    return not cached.issuperset(TICK_KERNELS)
 
 
 def fly_two_ticks(controller: str, perception: str) -> None:

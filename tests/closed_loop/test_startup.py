@@ -57,3 +57,23 @@ def test_first_compile_is_announced_once_before_the_work(tmp_path, monkeypatch):
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     assert calls == ["warm", "warm"]
+
+
+def test_a_partly_filled_cache_still_counts_as_a_first_compile(tmp_path, monkeypatch):
+    """A first run interrupted while compiling leaves some kernels cached: the next run must
+    still compile them all first, not stop mid-episode for the one it lacks."""
+    import importlib
+
+    for name in startup.TICK_KERNELS:  # the names are the kernels' own (the list cannot rot)
+        module, function = name.split(".")
+        kernel = getattr(importlib.import_module(f"vgswarm.compiled.{module}"), function)
+        assert hasattr(kernel, "overloads"), name
+    monkeypatch.setattr(startup, "cache_dir", lambda: str(tmp_path))
+    assert startup.first_compile_pending()
+    folder = tmp_path / "compiled_abc"
+    folder.mkdir()
+    for name in startup.TICK_KERNELS[:-1]:
+        (folder / f"{name}-10.py311.nbi").write_bytes(b"")
+    assert startup.first_compile_pending()
+    (folder / f"{startup.TICK_KERNELS[-1]}-10.py311.nbi").write_bytes(b"")
+    assert not startup.first_compile_pending()
