@@ -27,6 +27,7 @@ from vgswarm.perception.synthetic import (
     CLASS_OBSTACLE,
     CLASS_TARGET,
     LINE_SAMPLES,
+    TURNED_SAMPLES,
     BodyShapes,
     DetectionTable,
     DetectorConfig,
@@ -110,6 +111,8 @@ class DetectorReference:
         self._cos_phi, self._sin_phi = np.cos(phi), np.sin(phi)
         dense = np.arange(BODY_OUTLINE) * (2 * np.pi / BODY_OUTLINE)
         self._dense_cos, self._dense_sin = np.cos(dense), np.sin(dense)
+        turned = np.arange(TURNED_SAMPLES) * (2 * np.pi / TURNED_SAMPLES)
+        self._turned_cos, self._turned_sin = np.cos(turned), np.sin(turned)
         # Pillar samples, as coefficients on (across, up, towards the camera): both vertical
         # edges at the foot, at eye level (where a fisheye lens bends an edge furthest out)
         # and at the top, then the nearest points of foot and top rims (lowest / highest in
@@ -343,12 +346,20 @@ class DetectorReference:
         clipped = np.zeros((n, nc, m, 4))
         seen = np.zeros((n, nc, m), dtype=bool)
         for i, c, mo in zip(*np.nonzero(cand), strict=True):
+            cam = tilt[i] @ self._cam_to_cam[c]
             if mo < nb:
+                coarse = (o[i, mo] + self._turned_cos[:, None] * e1[i, mo]
+                          + self._turned_sin[:, None] * e2[i, mo])  # fmt: skip
+                box = sampled_extent(model.project_extended(coarse @ cam))
+                if box[0] >= 0.0 and box[1] >= 0.0 and box[2] <= w and box[3] <= h:
+                    raw[i, c, mo] = clipped[i, c, mo] = box
+                    seen[i, c, mo] = True
+                    continue
                 pts = (o[i, mo] + self._dense_cos[:, None] * e1[i, mo]
                        + self._dense_sin[:, None] * e2[i, mo])  # fmt: skip
             else:
                 pts = _pillar_outline(scene.pillars[i, mo - nb][None])[0]
-            pix = model.project_extended(pts @ (tilt[i] @ self._cam_to_cam[c]))
+            pix = model.project_extended(pts @ cam)
             box = np.concatenate([pix.min(axis=0), pix.max(axis=0)])
             vis, inside = detector_visible_outline_box(pix, w, h, self._corner_ray)
             moved_in = (vis > 0.0) & (vis < self._hi)
@@ -592,6 +603,25 @@ def _pillar_outline(pil: np.ndarray) -> np.ndarray:
                         -gg - (2 * np.pi - 2 * gg) * inner)  # fmt: skip
     return np.concatenate([rim(gg, z_up), rim(top_psi, z1[:, None]), rim(-gg, z_up[:, ::-1]),
                            rim(foot_psi, z0[:, None])], axis=1)  # fmt: skip
+
+
+def sampled_extent(pix: np.ndarray) -> np.ndarray:
+    """Box ``[u0, v0, u1, v1]`` of a silhouette sampled at equal steps round its tangent
+    circle, ``pix (K, 2)``: each edge at the vertex of the parabola through the extreme sample
+    and its two neighbours (kept within half a step of that sample)."""
+    k = pix.shape[0]
+    box = np.empty(4)
+    for axis in range(2):
+        for edge, sign in ((axis, -1.0), (axis + 2, 1.0)):
+            y = sign * pix[:, axis]
+            q = int(np.argmax(y))
+            before, peak, after = y[(q - 1) % k], y[q], y[(q + 1) % k]
+            bend = before - 2.0 * peak + after
+            if bend < 0.0:
+                at = np.clip(0.5 * (before - after) / bend, -0.5, 0.5)
+                peak = peak - 0.25 * (before - after) * at
+            box[edge] = sign * peak
+    return box
 
 
 def _outline_boxes(outlines: np.ndarray, width: float, height: float, corners_seen: bool):

@@ -146,3 +146,33 @@ def test_stable_order_is_numpys_stable_argsort() -> None:
             order, scratch = np.empty(n, np.int64), np.empty(n, np.int64)
             stable_order(keys, n, order, scratch)
             assert np.array_equal(order, np.argsort(keys, kind="stable"))
+
+
+def test_refined_extent_finds_a_turned_silhouettes_edges_between_its_samples() -> None:
+    """A tilted camera sees a silhouette's extremes between its 16 samples: the parabola
+    through the extreme sample and its neighbours finds each edge within 0.06 % of the
+    half-width, where the bare samples miss by up to 1.9 % (1 - cos 11.25 deg)."""
+    from reference.detector import sampled_extent
+    from vgswarm.compiled import detector as kernels
+
+    rng = np.random.default_rng(3)
+    phi = np.arange(16) * (2 * np.pi / 16)
+    worst_refined = worst_bare = 0.0
+    for _ in range(200):
+        a, b = rng.uniform(5.0, 40.0, 2)  # semi-axes (px)
+        turn, phase = rng.uniform(0.0, np.pi), rng.uniform(0.0, 2 * np.pi)
+        u = a * np.cos(phi + phase) * np.cos(turn) - b * np.sin(phi + phase) * np.sin(turn)
+        v = a * np.cos(phi + phase) * np.sin(turn) + b * np.sin(phi + phase) * np.cos(turn)
+        centre = np.array([300.0, 200.0])
+        pix = centre + np.column_stack([u, v])
+        half = np.array([np.hypot(a * np.cos(turn), b * np.sin(turn)),
+                         np.hypot(a * np.sin(turn), b * np.cos(turn))])  # fmt: skip
+        truth = np.concatenate([centre - half, centre + half])
+        box = np.empty(5)
+        kernels.refined_extent(pix, 16, box)
+        assert np.allclose(box[:4], sampled_extent(pix), rtol=0, atol=1e-12)
+        scale = np.concatenate([half, half])
+        worst_refined = max(worst_refined, np.max(np.abs(box[:4] - truth) / scale))
+        bare = np.concatenate([pix.min(0), pix.max(0)])
+        worst_bare = max(worst_bare, np.max(np.abs(bare - truth) / scale))
+    assert worst_refined < 0.0006 < 0.01 < worst_bare

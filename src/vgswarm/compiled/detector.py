@@ -77,10 +77,12 @@ class Shapes(NamedTuple):
     """Sample coefficients. Ellipsoid silhouette: ``o + cos e1 + sin e2``; pillar samples on
     (across, height code 0 foot / 1 eye level / 2 top, towards the camera); cut outlines: a
     body's ``outline_cos/sin`` polygon, a pillar's tangent lines at ``line_s`` and rim arcs at
-    ``arc_in``."""
+    ``arc_in``; a body in a tilted camera: ``turned_cos/sin`` (:func:`refined_extent`)."""
 
     ellipse_cos: np.ndarray
     ellipse_sin: np.ndarray
+    turned_cos: np.ndarray
+    turned_sin: np.ndarray
     pillar_across: np.ndarray
     pillar_height: np.ndarray
     pillar_towards: np.ndarray
@@ -907,6 +909,39 @@ def tilted_cameras(tilt, rot, lo, hi):
 
 
 @jit
+def parabola_peak(y_before, y_peak, y_after):
+    """The top of the parabola through three equally spaced samples around the largest one
+    (its vertex kept within half a step of it; the middle sample where they bend no way)."""
+    bend = y_before - 2.0 * y_peak + y_after
+    if not bend < 0.0:
+        return y_peak
+    at = min(max(0.5 * (y_before - y_after) / bend, -0.5), 0.5)
+    return y_peak - 0.25 * (y_before - y_after) * at
+
+
+@jit
+def refined_extent(pix, k, box):
+    """``box`` ``[u0, v0, u1, v1, 0]`` of a silhouette whose pixels ``pix[:k]`` sample its
+    tangent circle at ``k`` equal steps: each edge from the extreme sample and its two
+    neighbours, by :func:`parabola_peak`. A camera turned by the body's tilt sees the extremes
+    between the samples; to first order a pixel coordinate is a sinusoid of the angle round the
+    circle, whose peak the parabola through 16 samples finds within 0.06 % of the half-width
+    (the 32-gon's corners: 0.5 %), at half the projections."""
+    for axis in range(2):
+        top = bottom = 0
+        for q in range(1, k):
+            if pix[q, axis] > pix[top, axis]:
+                top = q
+            if pix[q, axis] < pix[bottom, axis]:
+                bottom = q
+        before, after = (bottom - 1) % k, (bottom + 1) % k
+        box[axis] = -parabola_peak(-pix[before, axis], -pix[bottom, axis], -pix[after, axis])
+        before, after = (top - 1) % k, (top + 1) % k
+        box[2 + axis] = parabola_peak(pix[before, axis], pix[top, axis], pix[after, axis])
+    box[4] = 0.0
+
+
+@jit
 def outline_extent(pix, k, box):
     """``box`` ``[u0, v0, u1, v1, 0]``: the bounding box of outline ``pix[:k]``."""
     box[0], box[1], box[2], box[3], box[4] = np.inf, np.inf, -np.inf, -np.inf, 0.0
@@ -934,8 +969,17 @@ def object_boxes(s, cand, lens, rig, shapes, cams, lo):
         if tilted:
             rot = cams[i - lo]
             if mo < nb:
-                n_pix = body_outline(_body(s, i, mo), c, rot, shapes.outline_cos,
-                                     shapes.outline_sin, lens, pix)  # fmt: skip
+                body = _body(s, i, mo)
+                n_pix = body_outline(body, c, rot, shapes.turned_cos, shapes.turned_sin, lens,
+                                     pix)  # fmt: skip
+                refined_extent(pix, n_pix, box)
+                if box[0] >= 0.0 and box[1] >= 0.0 and box[2] <= hi[0] and box[3] <= hi[1]:
+                    box[4] = 1.0  # in view whole: the border search has nothing to trim
+                    for e in range(4):
+                        clipped[j, e] = box[e]
+                    continue
+                n_pix = body_outline(body, c, rot, shapes.outline_cos, shapes.outline_sin, lens,
+                                     pix)  # fmt: skip
             else:
                 n_pix = pillar_outline(_pillar(s, i, mo - nb), c, rot, shapes.line_s,
                                        shapes.arc_in, lens, elev, pix)  # fmt: skip

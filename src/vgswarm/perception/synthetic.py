@@ -603,6 +603,8 @@ def _scene_arrays(scene: Scene, kernels):
 # Outline vertices of a cut object. An ellipse's 32-gon lies within 0.5 % of its radius of the
 # ellipse; a pillar's tangent lines need more, where a lens bends them near the border.
 BODY_OUTLINE = 32
+# Samples of a body's silhouette in a tilted camera, its box refined between them.
+TURNED_SAMPLES = 16
 LINE_SAMPLES = 28  # per vertical edge of a pillar
 ARC_SAMPLES = 4  # inner points per rim arc
 
@@ -613,13 +615,15 @@ def _sample_coefficients(k: int, kernels):
     out) and at the top, then the nearest points of foot and top rims (lowest / highest in the
     image), repeated to ``k``; and the cut outlines' vertices."""
     phi = np.arange(k) * (2 * np.pi / k)
+    turned = np.arange(TURNED_SAMPLES) * (2 * np.pi / TURNED_SAMPLES)
     dense = np.arange(BODY_OUTLINE) * (2 * np.pi / BODY_OUTLINE)
     rep = np.arange(k) % 8
     across = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 0.0, 0.0])[rep]
     height = np.array([0.0, 1.0, 2.0, 0.0, 1.0, 2.0, 0.0, 2.0])[rep]
     towards = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])[rep]
     return kernels.Shapes(
-        np.cos(phi), np.sin(phi), across, height, towards, np.cos(dense), np.sin(dense),
+        np.cos(phi), np.sin(phi), np.cos(turned), np.sin(turned), across, height, towards,
+        np.cos(dense), np.sin(dense),
         np.linspace(0.0, 1.0, LINE_SAMPLES), np.arange(1, ARC_SAMPLES + 1) / (ARC_SAMPLES + 1),
     )  # fmt: skip
 
