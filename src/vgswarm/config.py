@@ -10,10 +10,20 @@ a number (``captors: true`` is an error, not 1 captor); plain integers are fine 
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from vgswarm.realism import DEFAULT_REALISM, with_profile
 
@@ -307,6 +317,14 @@ class ScenarioSpec(StrictModel):
     min_speed_mps: NonNegFloat = 0.0
 
     target: TargetSpec = TargetSpec()
+    targets: tuple[TargetSpec, ...] = ()
+    """Several targets, each a table with the keys of ``target``: give ``target`` (one
+    target) or ``targets`` (a list), not both. A scenario's record holds the one it uses."""
+    start_around: Literal["split", "first"] = "split"
+    """With several targets, where the captors start: ``split`` divides them into consecutive
+    blocks as equal as can be (the first ones one larger), block j on the arc (``d0``,
+    ``start_bearing_deg``, ``start_spread_deg``) around target j; ``first`` puts every captor
+    around the first target. Left out of the record of a scenario with one target."""
     obstacles: tuple[ObstacleLayout, ...] = ()
     faults: tuple[Fault, ...] = ()
 
@@ -336,7 +354,26 @@ class ScenarioSpec(StrictModel):
     @model_validator(mode="before")
     @classmethod
     def _realism_profile(cls, data: object) -> object:
-        return with_profile(data, cls) if isinstance(data, dict) else data
+        if not isinstance(data, dict):
+            return data
+        if "target" in data and "targets" in data:
+            raise ValueError(
+                "give either target (one target) or targets (a list of them), not both"
+            )
+        if "targets" in data and isinstance(data["targets"], list | tuple) and not data["targets"]:
+            raise ValueError("targets is empty: list at least one target, or give target")
+        return with_profile(data, cls)
+
+    @model_serializer(mode="wrap")
+    def _record(self, handler: SerializerFunctionWrapHandler) -> dict:
+        """Only the target key in use, and ``start_around`` only with several targets: the
+        record of a one-target scenario is what it was before ``targets`` existed (its trial
+        keys stay), and a record read back never holds both keys."""
+        data = handler(self)
+        data.pop("target" if self.targets else "targets", None)
+        if len(self.all_targets) < 2:
+            data.pop("start_around", None)
+        return data
 
     @field_validator("name")
     @classmethod
@@ -378,7 +415,22 @@ class ScenarioSpec(StrictModel):
                     f"fault names captor {fault.captor} but the scenario has {self.captors} "
                     f"captors (0..{self.captors - 1})"
                 )
+        targets = self.all_targets
+        for i, first in enumerate(targets):
+            for j in range(i + 1, len(targets)):
+                second = targets[j]
+                gap = math.dist(first.position, second.position)
+                if gap < first.vehicle.radius_m + second.vehicle.radius_m:
+                    raise ValueError(
+                        f"targets {i} and {j} start {gap:g} m apart, touching (radii "
+                        f"{first.vehicle.radius_m:g} m and {second.vehicle.radius_m:g} m)"
+                    )
         return self
+
+    @property
+    def all_targets(self) -> tuple[TargetSpec, ...]:
+        """Every target: ``targets``, or the one ``target``."""
+        return self.targets or (self.target,)
 
     @property
     def ticks(self) -> int:

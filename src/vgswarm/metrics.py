@@ -59,7 +59,19 @@ def contour_qualified(
     (world frame, uniformly spaced from ``ray_angles[0]``); a captor qualifies when it is
     stopped within ``tolerance`` of the contour along its own bearing.
     """
-    rel = captor_pos[..., :2] - target_pos[:, None, :2]
+    off, bearing = contour_offset(captor_pos, target_pos, ray_angles, radii)
+    rel_speed = np.linalg.norm(captor_vel - target_vel[:, None, :], axis=-1)
+    ok = eligible & (np.abs(off) <= tolerance) & (rel_speed < stop_speed)
+    return ok, bearing
+
+
+def contour_offset(
+    captor_pos: np.ndarray, centre: np.ndarray, ray_angles: np.ndarray, radii: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per tick and captor (T, n): how far outside the star-shaped contour (``radii (T, R)``
+    from ``centre (T, 2|3)`` along ``ray_angles (R,)``) it is along its own bearing (negative
+    inside; the contour's radius there interpolated between rays), and that bearing."""
+    rel = captor_pos[..., :2] - centre[:, None, :2]
     dist = np.linalg.norm(rel, axis=-1)
     bearing = np.arctan2(rel[..., 1], rel[..., 0])
     n_rays = len(ray_angles)
@@ -70,9 +82,22 @@ def contour_qualified(
     r_lo = np.take_along_axis(radii, lo, axis=1)
     r_hi = np.take_along_axis(radii, hi, axis=1)
     contour_r = (1 - frac) * r_lo + frac * r_hi
-    rel_speed = np.linalg.norm(captor_vel - target_vel[:, None, :], axis=-1)
-    ok = eligible & (np.abs(dist - contour_r) <= tolerance) & (rel_speed < stop_speed)
-    return ok, bearing
+    return dist - contour_r, bearing
+
+
+def target_groups(target_pos: np.ndarray, merge_distance: float) -> np.ndarray:
+    """Per tick and target (T, m): the target's group, named by its lowest target index.
+
+    Groups are single-linkage clusters of the horizontal positions ``target_pos (T, m, 2|3)``:
+    two targets within ``merge_distance`` are in one group, as the V-GRN pattern merges them
+    (:mod:`vgswarm.grn.pattern`).
+    """
+    xy = np.asarray(target_pos, dtype=float)[..., :2]
+    m = xy.shape[1]
+    reach = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1) <= merge_distance
+    for _ in range(int(np.ceil(np.log2(max(m, 2))))):
+        reach = np.matmul(reach.astype(np.int64), reach.astype(np.int64)) > 0
+    return np.argmax(reach, axis=-1)  # the first True of each row: the group's lowest index
 
 
 def sector_success(qualified: np.ndarray, bearing: np.ndarray, offset_rad: float = 0.0):
@@ -139,9 +164,12 @@ def min_target_distance(
     """Smallest horizontal captor-to-target distance over the episode (inf if none present).
 
     The safety counterpart of the ring: a value below the safe distance means some captor cut
-    inside the encirclement radius.
+    inside the encirclement radius. ``target_pos`` is (T, 3) for one target or (T, m, 3) for
+    several (the nearest counts).
     """
-    dist = np.linalg.norm(captor_pos[..., :2] - target_pos[:, None, :2], axis=-1)
+    targets = target_pos if target_pos.ndim == 3 else target_pos[:, None]
+    rel = captor_pos[:, :, None, :2] - targets[:, None, :, :2]
+    dist = np.linalg.norm(rel, axis=-1).min(axis=-1, initial=np.inf)
     dist = np.where(present, dist, np.inf)
     return float(dist.min()) if dist.size else float("inf")
 

@@ -81,8 +81,24 @@ def with_profile(data: dict[str, Any], model: type[BaseModel]) -> dict[str, Any]
         return data  # validation names the field and the choices
     out = dict(data)
     for path, value in REALISM_PROFILES[name].items():
-        out = _fill(out, model, path.split("."), value)
+        parts = path.split(".")
+        listed = _listed_field(out, model, parts[0])
+        if listed is None:
+            out = _fill(out, model, parts, value)
+        else:
+            # a list that stands for the field (``targets`` for ``target``): each entry
+            item_model = model.model_fields[parts[0]].annotation
+            out[listed] = [_fill(item, item_model, parts[1:], value) for item in out[listed]]
     return out
+
+
+def _listed_field(data: dict[str, Any], model: type[BaseModel], key: str) -> str | None:
+    """The key of a list that ``data`` gives instead of the single setting ``key`` (the
+    plural, ``targets`` for ``target``), where the model has one and the data gives it."""
+    plural = f"{key}s"
+    if plural in model.model_fields and isinstance(data.get(plural), list | tuple):
+        return plural
+    return None
 
 
 def _fill(node: Any, model: type[BaseModel], path: list[str], value: Any) -> dict[str, Any]:

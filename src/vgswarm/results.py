@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import platform
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,69 +29,155 @@ DERIVED_OUTPUTS: tuple[str, ...] = ("animation.gif", "animation.mp4")
 
 
 def success_series(ep: Episode) -> dict[str, np.ndarray]:
-    """Per-tick success flags and entrapment error, for the first (only) target."""
-    n = ep.n_captors
+    """Per-tick success flags and entrapment error (docs/results.md, "Several targets").
+
+    Per target j (``target_*``, (T, m)): with the target alone in its group, the paper's ring
+    criterion (``target_sector``, ``target_max_gap``) and the pattern criterion
+    (``target_pattern_sector``) around it; while it shares a merged pattern with other targets
+    (``merged``), the ring has no meaning and both criteria are the pattern's, around the
+    group's centre, for every member of the group. ``sector``, ``pattern_sector`` and
+    ``max_gap`` (T,) hold when they hold for every target at once; with one target they are the
+    one target's. ``entrapment_error`` is eq. 11 with each captor measured from its nearest
+    target's ring (its group's contour while that is merged).
+    """
+    n, m = ep.n_captors, ep.n_targets
     spec = ep.spec
     eligible = ~ep.failed
-    qualified, bearing = metrics.ring_qualified(
-        ep.position[:, :n],
-        ep.velocity[:, :n],
-        ep.position[:, n],
-        ep.velocity[:, n],
-        eligible,
-        spec.safe_distance_m,
-        spec.ring_tolerance_m,
-        spec.stop_speed_mps,
-    )
     offset = np.deg2rad(spec.sector_offset_deg)
-    angles, radii = true_pattern_radii(ep)
-    on_pattern, pattern_bearing = metrics.contour_qualified(
-        ep.position[:, :n],
-        ep.velocity[:, :n],
-        ep.position[:, n],
-        ep.velocity[:, n],
-        eligible,
-        angles,
-        radii,
-        spec.ring_tolerance_m,
-        spec.stop_speed_mps,
-    )
+    patterns = true_patterns(ep)
+    captor_pos, captor_vel = ep.position[:, :n], ep.velocity[:, :n]
+    ticks = len(ep.time_s)
+    ring, pattern, gap = (np.zeros((ticks, m), dtype=bool) for _ in range(3))
+    errors = np.empty((ticks, n, m))
+    for j in range(m):
+        qualified, bearing = metrics.ring_qualified(
+            captor_pos,
+            captor_vel,
+            ep.position[:, n + j],
+            ep.velocity[:, n + j],
+            eligible,
+            spec.safe_distance_m,
+            spec.ring_tolerance_m,
+            spec.stop_speed_mps,
+        )
+        on_pattern, pattern_bearing = metrics.contour_qualified(
+            captor_pos,
+            captor_vel,
+            patterns.centre[:, j],
+            patterns.centre_velocity[:, j],
+            eligible,
+            patterns.ray_angles,
+            patterns.radii[:, j],
+            spec.ring_tolerance_m,
+            spec.stop_speed_mps,
+        )
+        merged = patterns.merged[:, j]
+        pattern[:, j] = metrics.sector_success(on_pattern, pattern_bearing, offset)
+        ring[:, j] = np.where(
+            merged, pattern[:, j], metrics.sector_success(qualified, bearing, offset)
+        )
+        gap[:, j] = np.where(
+            merged,
+            metrics.max_gap_success(on_pattern, pattern_bearing),
+            metrics.max_gap_success(qualified, bearing),
+        )
+        if m > 1:
+            ring_error = np.abs(
+                np.linalg.norm(captor_pos[..., :2] - ep.position[:, None, n + j, :2], axis=-1)
+                - spec.safe_distance_m
+            )
+            contour_error = np.abs(
+                metrics.contour_offset(
+                    captor_pos, patterns.centre[:, j], patterns.ray_angles, patterns.radii[:, j]
+                )[0]
+            )
+            errors[..., j] = np.where(merged[:, None], contour_error, ring_error)
+    if m == 1:
+        error = metrics.entrapment_error(
+            captor_pos, ep.position[:, n], eligible, spec.safe_distance_m
+        )
+    else:
+        nearest = _nearest_target(ep)
+        own = np.take_along_axis(errors, nearest[..., None], axis=-1)[..., 0]
+        count = eligible.sum(axis=-1)
+        total = np.where(eligible, own, 0.0).sum(axis=-1)
+        error = np.where(count > 0, total / np.maximum(count, 1), np.nan)
     return {
-        "sector": metrics.sector_success(qualified, bearing, offset),
-        "pattern_sector": metrics.sector_success(on_pattern, pattern_bearing, offset),
-        "pattern_radius_mean": radii.mean(axis=1),
-        "max_gap": metrics.max_gap_success(qualified, bearing),
-        "entrapment_error": metrics.entrapment_error(
-            ep.position[:, :n], ep.position[:, n], eligible, spec.safe_distance_m
-        ),
+        "sector": ring.all(axis=1),
+        "pattern_sector": pattern.all(axis=1),
+        "pattern_radius_mean": patterns.radii.mean(axis=(1, 2))
+        if m > 1
+        else patterns.radii[:, 0].mean(axis=1),
+        "max_gap": gap.all(axis=1),
+        "entrapment_error": error,
+        "target_sector": ring,
+        "target_pattern_sector": pattern,
+        "target_max_gap": gap,
+        "merged": patterns.merged,
     }
 
 
-def true_pattern_radii(ep: Episode, recompute_m: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
-    """The V-GRN pattern around the true target among the true pillars, per tick.
+def _nearest_target(ep: Episode) -> np.ndarray:
+    """(T, n) the index of each captor's nearest target (horizontally)."""
+    n = ep.n_captors
+    rel = ep.position[:, :n, None, :2] - ep.position[:, None, n:, :2]
+    return np.argmin(np.linalg.norm(rel, axis=-1), axis=-1)
 
-    Ground truth for the pattern-shaped success criterion (ellipse in lanes, droplet in a
-    cone). Recomputed only when the target has moved ``recompute_m`` since the last time.
-    Returns ray angles (R,) and radii (T, R).
+
+@dataclass(frozen=True)
+class TruePatterns:
+    """The V-GRN pattern around each true target among the true pillars, per tick (T ticks,
+    m targets, R rays): ground truth for the success criteria."""
+
+    ray_angles: np.ndarray  # (R,)
+    centre: np.ndarray  # (T, m, 3) the target itself, or the mean of its merged group
+    centre_velocity: np.ndarray  # (T, m, 3) the velocity of that centre
+    radii: np.ndarray  # (T, m, R) the contour's distance from the centre along each ray
+    merged: np.ndarray  # (T, m) bool: the target shares its pattern with other targets
+
+
+def true_patterns(ep: Episode, recompute_m: float = 0.25) -> TruePatterns:
+    """The pattern of each target's group (single linkage within ``merge_factor`` safe
+    distances, as the controller merges them): one contour around the group's mean, from that
+    group's targets and the pillars within 15 m of them (ellipse in lanes, droplet in a cone,
+    peanut around two close targets). A group's pattern is recomputed only when its members
+    change or one has moved ``recompute_m`` since the last time.
     """
     from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
 
-    n = ep.n_captors
+    n, m = ep.n_captors, ep.n_targets
     params = pattern_params_for(ep.spec.safe_distance_m)
-    target = ep.position[:, n, :2]
-    radii = np.empty((len(target), params.n_rays))
+    target_pos, target_vel = ep.position[:, n:], ep.velocity[:, n:]
+    groups = metrics.target_groups(target_pos, params.merge_factor * params.safe_distance_m)
+    ticks = len(ep.time_s)
+    centre, centre_vel = target_pos.copy(), target_vel.copy()
+    radii = np.empty((ticks, m, params.n_rays))
+    merged = np.zeros((ticks, m), dtype=bool)
+    obs = ep.obstacles
     angles = None
-    last = None
-    for k, xy in enumerate(target):
-        if last is None or np.linalg.norm(xy - last) > recompute_m:
-            obs = ep.obstacles
-            near = np.linalg.norm(obs[:, :2] - xy, axis=1) - obs[:, 2] < 15.0
-            pat = entrapping_pattern(
-                xy[None], None, obs[near, :2], obs[near, 2], None, pattern_params=params
-            )
-            angles, current, last = pat.ray_angles, pat.radii, xy
-        radii[k] = current
-    return angles, radii
+    last: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+    for k in range(ticks):
+        for label in np.unique(groups[k]):
+            members = np.flatnonzero(groups[k] == label)
+            xy = target_pos[k, members, :2]
+            key = tuple(members.tolist())
+            seen = last.get(key)
+            if seen is None or np.linalg.norm(xy - seen[0], axis=-1).max() > recompute_m:
+                gap = np.linalg.norm(obs[:, None, :2] - xy[None], axis=-1).min(
+                    axis=1, initial=np.inf
+                )
+                near = gap - obs[:, 2] < 15.0
+                pat = entrapping_pattern(
+                    xy[None], None, obs[near, :2], obs[near, 2], None, pattern_params=params
+                )
+                angles, seen = pat.ray_angles, (xy, pat.radii[0])
+                last[key] = seen
+            radii[k, members] = seen[1]
+            if len(members) > 1:
+                merged[k, members] = True
+                centre[k, members] = target_pos[k, members].mean(axis=0)
+                centre_vel[k, members] = target_vel[k, members].mean(axis=0)
+    return TruePatterns(angles, centre, centre_vel, radii, merged)
 
 
 # ``collisions`` in summary.json counts the collisions of captors: with each other, with the
@@ -107,7 +194,9 @@ def summarize(ep: Episode) -> dict[str, Any]:
     n = ep.n_captors
     series = success_series(ep)
     success_time = metrics.first_time(ep.time_s, series["sector"])
-    final_dist = np.linalg.norm(ep.position[-1, :n, :2] - ep.position[-1, n, :2], axis=1)
+    final_dist = np.linalg.norm(
+        ep.position[-1, :n, None, :2] - ep.position[-1, None, n:, :2], axis=-1
+    ).min(axis=1)
     present = ~ep.failed
     seen = np.isin(ep.state, [Behaviour.APPROACHING, Behaviour.DEPARTING, Behaviour.KEEPING])
     first_seen = metrics.first_time(ep.time_s, seen.any(axis=1))
@@ -123,6 +212,7 @@ def summarize(ep: Episode) -> dict[str, Any]:
         "perception": ep.sensor,
         "duration_s": float(ep.time_s[-1]),
         "captors": n,
+        "targets": ep.n_targets,
         "collisions": sum(ep.collision_counts.get(k, 0) for k in CAPTOR_COLLISION_KINDS),
         "collisions_counted": list(CAPTOR_COLLISION_KINDS),
         "collisions_by_kind": ep.collision_counts,
@@ -133,6 +223,7 @@ def summarize(ep: Episode) -> dict[str, Any]:
         ),
         "pattern_success_at_end": bool(series["pattern_sector"][-1]),
         "success_at_end": bool(series["sector"][-1]),
+        "per_target": _per_target(ep, series),
         "first_detection_s": _round(first_seen, 3),
         "avg_speed_mps": _round(avg_speed),
         "final_distances_m": [round(float(d), 3) for d in final_dist],
@@ -154,6 +245,25 @@ def summarize(ep: Episode) -> dict[str, Any]:
         "startup_s": round(ep.startup_s, 3),
         "realtime_factor": _realtime_factor(ep),
     }
+
+
+def _per_target(ep: Episode, series: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Each target's own success (``success_series``' ``target_*``), in the scenario's order;
+    ``success_time_s`` is the whole swarm's: when every target is entrapped at once."""
+    out = []
+    for j in range(ep.n_targets):
+        ring, pattern = series["target_sector"][:, j], series["target_pattern_sector"][:, j]
+        out.append(
+            {
+                "target": j,
+                "success_time_s": _round(metrics.first_time(ep.time_s, ring), 3),
+                "pattern_success_time_s": _round(metrics.first_time(ep.time_s, pattern), 3),
+                "success_at_end": bool(ring[-1]),
+                "pattern_success_at_end": bool(pattern[-1]),
+                "merged_at_end": bool(series["merged"][-1, j]),
+            }
+        )
+    return out
 
 
 def _realtime_factor(ep: Episode) -> float:

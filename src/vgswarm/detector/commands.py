@@ -32,7 +32,7 @@ def world_at(scenario: str, time_s: float, seed: int, overrides: list[str] | Non
     ep = run_episode(spec, seed, make_controller("vgrn"), make_sensor("oracle", spec))
     k = int(np.clip(round(time_s / dt), 0, ep.time_s.size - 1))
     n = spec.captors
-    size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+    size = np.array([spec.captor.size_m] * n + [t.vehicle.size_m for t in spec.all_targets])
     return WorldView(
         time_s=float(ep.time_s[k]), position=ep.position[k], velocity=ep.velocity[k],
         yaw=ep.yaw[k], kind=ep.kind, radius=ep.radius, size=size,

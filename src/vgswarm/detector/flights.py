@@ -152,7 +152,7 @@ def _record_one(seed: int, cfg: FlightConfig, detector, renderer, progress: bool
         row = [Environment() if rng.random() < 0.15 else Environment.random(rng)
                for _ in range(1 if shared else n)]  # fmt: skip
         envs.append(row * n if shared else row)
-    size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+    size = np.array([spec.captor.size_m] * n + [t.vehicle.size_m for t in spec.all_targets])
     worlds, dets = [], []
     for k, w in tqdm(list(zip(ticks, windows, strict=True)), desc=f"seed {seed}",
                      disable=not progress, leave=False):  # fmt: skip

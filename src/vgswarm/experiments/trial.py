@@ -97,11 +97,13 @@ RECORD_SCHEMA = pa.schema(
         ("perception", pa.string()),
         ("seed", pa.int64()),
         ("captors", pa.int64()),
+        ("targets", pa.int64()),
         ("d0_m", pa.float64()),
         ("duration_s", pa.float64()),
         ("success_time_s", pa.float64()),
         ("success_time_max_gap_s", pa.float64()),
         ("pattern_success_time_s", pa.float64()),
+        ("target_success_times_s", pa.list_(pa.float64())),
         ("success_at_end", pa.bool_()),
         ("first_detection_s", pa.float64()),
         ("time_from_detection_s", pa.float64()),
@@ -129,6 +131,8 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
     """Simulate one episode and return its flat record (the columns of :data:`RECORD_SCHEMA`).
 
     Times are from the episode start; ``None`` means "never" (no success, never detected).
+    ``success_time_s`` is when every target is entrapped at once, ``target_success_times_s``
+    each target's own first success (the ring criterion, :func:`vgswarm.results.summarize`).
     ``entrapment_error_at_success_m`` is paper eq. 11 at the first success tick,
     ``final_entrapment_error_m`` at the last tick, ``mean_entrapment_error_m`` averaged over
     every tick. ``avg_speed_mps`` is the mean captor speed from first detection to success
@@ -164,11 +168,13 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         "perception": config.perception,
         "seed": int(seed),
         "captors": n,
+        "targets": episode.n_targets,
         "d0_m": float(spec.d0),
         "duration_s": float(episode.time_s[-1]),
         "success_time_s": success,
         "success_time_max_gap_s": summary["success_time_max_gap_s"],
         "pattern_success_time_s": summary["pattern_success_time_s"],
+        "target_success_times_s": [t["success_time_s"] for t in summary["per_target"]],
         "success_at_end": bool(summary["success_at_end"]),
         "first_detection_s": first_seen,
         "time_from_detection_s": (
@@ -185,7 +191,7 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         },
         "min_captor_separation_m": summary["min_captor_separation_m"],
         "min_target_distance_m": _finite(
-            metrics.min_target_distance(episode.position[:, :n], episode.position[:, n], present)
+            metrics.min_target_distance(episode.position[:, :n], episode.position[:, n:], present)
         ),
         "wall_s": round(time.perf_counter() - wall0, 3),
         "vgswarm_version": __version__,

@@ -56,7 +56,7 @@ class Episode:
     pitch: np.ndarray  # (T, b) rad, positive nose up
     state: np.ndarray  # (T, n) Behaviour codes of captors
     failed: np.ndarray  # (T, n) bool
-    kind: np.ndarray  # (b,)
+    kind: np.ndarray  # (b,) the n captors, then the targets
     radius: np.ndarray  # (b,)
     obstacles: np.ndarray  # (k, 4)
     collisions: list[CollisionEvent]
@@ -74,6 +74,11 @@ class Episode:
     @property
     def n_captors(self) -> int:
         return self.state.shape[1]
+
+    @property
+    def n_targets(self) -> int:
+        """Bodies after the captors: the targets, in the scenario's order."""
+        return self.position.shape[1] - self.n_captors
 
 
 def mission_for(spec: ScenarioSpec) -> Mission:

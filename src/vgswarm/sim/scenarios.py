@@ -140,6 +140,26 @@ _BUILTIN: dict[str, dict[str, Any]] = {
             },
         },
     },
+    "two_targets": {
+        "description": "Two targets 30 m apart, four captors behind each; after 20 s they fly "
+        "together until 5 m apart: two patterns, then one merged around both.",
+        "duration_s": 65.0,
+        "captors": 8,
+        "targets": [
+            {
+                "behaviour": "waypoints",
+                "position": [-15.0, 0.0, 2.0],
+                "start_hold_s": 20.0,
+                "waypoints": [{"position": [-2.5, 0.0, 2.0], "speed_mps": 0.5}],
+            },
+            {
+                "behaviour": "waypoints",
+                "position": [15.0, 0.0, 2.0],
+                "start_hold_s": 20.0,
+                "waypoints": [{"position": [2.5, 0.0, 2.0], "speed_mps": 0.5}],
+            },
+        ],
+    },
 }
 
 
@@ -364,13 +384,22 @@ def _without_profile(data: dict[str, Any], spec: ScenarioSpec) -> dict[str, Any]
     scenario set to other values stay."""
     reference = ScenarioSpec(name=spec.name, realism=spec.realism).model_dump(mode="json")
     for path in profile_paths():
-        *parents, leaf = path.split(".")
-        node, ref = data, reference
-        for part in parents:
-            node, ref = node[part], ref[part]
-        if node.get(leaf) == ref.get(leaf):
-            node.pop(leaf, None)
+        first, *rest = path.split(".")
+        listed = f"{first}s" if rest and isinstance(data.get(f"{first}s"), list) else None
+        # a list that stands for the setting (``targets`` for ``target``): each entry
+        for node in data[listed] if listed else [data]:
+            _drop_if_same(node, reference[first] if listed else reference,
+                          rest if listed else [first, *rest])  # fmt: skip
     return data
+
+
+def _drop_if_same(node: dict[str, Any], ref: dict[str, Any], path: list[str]) -> None:
+    """Remove ``path`` from ``node`` where it holds what it holds in ``ref``."""
+    *parents, leaf = path
+    for part in parents:
+        node, ref = node[part], ref[part]
+    if node.get(leaf) == ref.get(leaf):
+        node.pop(leaf, None)
 
 
 def resolve_scenario(
@@ -392,8 +421,8 @@ class InitialLayout:
 
     captor_position: np.ndarray  # (n, 3)
     captor_yaw: np.ndarray  # (n,)
-    target_position: np.ndarray  # (1, 3)
-    target_yaw: np.ndarray  # (1,)
+    target_position: np.ndarray  # (m, 3), one row per target
+    target_yaw: np.ndarray  # (m,)
     obstacles: np.ndarray  # (k, 4) [x, y, radius, height]
 
 
@@ -438,9 +467,11 @@ def _random_pillars(
     return np.array(pillars).reshape(-1, 4)
 
 
-def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator):
-    """Start positions and yaws of the captors: on an arc of ``start_spread_deg`` around
-    ``start_bearing_deg`` at average distance ``d0``, one bearing slot each.
+def _captor_starts(
+    spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator, count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Start positions and yaws of ``count`` captors: on an arc of ``start_spread_deg`` around
+    ``start_bearing_deg`` at average distance ``d0`` from ``target_xy``, one bearing slot each.
 
     First, up to 200 draws of every captor at once, bearings jittered by up to 0.35 of a slot,
     each draw kept only if every pair is ``start_min_separation_m`` apart. Where that fails
@@ -448,7 +479,7 @@ def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Gen
     separation holds by construction. Layouts that the first way finds are unchanged by the
     second, so seeds keep their layouts.
     """
-    n = spec.captors
+    n = count
     spread = np.deg2rad(spec.start_spread_deg)
     centre = np.deg2rad(spec.start_bearing_deg)
     for _ in range(200):
@@ -464,7 +495,7 @@ def _captor_starts(spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Gen
         closest = min_pairwise_distance(xy[None], np.ones((1, n), dtype=bool))
         if np.all(dist > spec.safe_distance_m * 0.5) and closest >= spec.start_min_separation_m:
             return _with_altitude_and_yaw(spec, xy, target_xy, rng)
-    xy = _spaced_starts(spec, target_xy, rng)
+    xy = _spaced_starts(spec, target_xy, rng, n)
     return _with_altitude_and_yaw(spec, xy, target_xy, rng)
 
 
@@ -485,7 +516,7 @@ def _arc_gap(separation: float, radius: float) -> float:
 
 
 def _spaced_starts(
-    spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator
+    spec: ScenarioSpec, target_xy: np.ndarray, rng: np.random.Generator, count: int
 ) -> np.ndarray:
     """Captors whose separation holds by construction: distances jittered as usual, and each
     bearing jittered within its own slot, by at most what keeps neighbours ``g`` apart, where
@@ -493,7 +524,7 @@ def _spaced_starts(
     (two points at least ``r`` from the centre and ``g`` apart in bearing are at least
     ``2 r sin(g / 2)`` apart). ScenarioError, saying what would fit, where even evenly spaced
     bearings are too close."""
-    n = spec.captors
+    n = count
     spread = np.deg2rad(spec.start_spread_deg)
     centre = np.deg2rad(spec.start_bearing_deg)
     sep = spec.start_min_separation_m
@@ -504,7 +535,7 @@ def _spaced_starts(
     slots = spread / n
     need = _arc_gap(sep, nearest) if nearest > sep / 2 else np.inf
     if n > 1 and (spread == 0.0 or slots < need or nearest <= spec.safe_distance_m * 0.5):
-        raise ScenarioError(_placement_advice(spec, nearest))
+        raise ScenarioError(_placement_advice(spec, nearest, n))
     dist = spec.d0 + rng.uniform(-jitter, jitter, n)
     dist = dist - dist.mean() + spec.d0
     if n == 1:
@@ -517,9 +548,10 @@ def _spaced_starts(
     return target_xy + dist[:, None] * np.column_stack([np.cos(bearings), np.sin(bearings)])
 
 
-def _placement_advice(spec: ScenarioSpec, nearest: float) -> str:
-    """Why the captors cannot be placed, and the d0, spread or count that would fit."""
-    n = spec.captors
+def _placement_advice(spec: ScenarioSpec, nearest: float, count: int) -> str:
+    """Why ``count`` captors (those around one target) cannot be placed, and the d0, spread or
+    count that would fit."""
+    n = count
     sep = spec.start_min_separation_m
     margin = spec.d0 - nearest  # how much nearer than d0 the distance jitter may bring one
     spread = np.deg2rad(spec.start_spread_deg)
@@ -559,17 +591,55 @@ def start_overlaps(
         if len(hit):
             j = int(hit[np.argmin(gap[hit])])
             x, y, pr = obstacles[j, :3]
-            body = f"captor {i}" if i < n_captors else "the target"
+            if i < n_captors:
+                body = f"captor {i}"
+            else:
+                many = len(position) - n_captors > 1
+                body = f"target {i - n_captors}" if many else "the target"
             problems.append(
                 f"{body} starts inside the pillar at ({x:g}, {y:g}) m of radius {pr:g} m"
             )
     return problems
 
 
+def captor_blocks(spec: ScenarioSpec) -> list[int]:
+    """How many captors start around each target (``start_around``), in target order: the
+    captors in consecutive blocks, captor 0 first."""
+    m = len(spec.all_targets)
+    if m == 1 or spec.start_around == "first":
+        return [spec.captors] + [0] * (m - 1)
+    base, extra = divmod(spec.captors, m)
+    return [base + (j < extra) for j in range(m)]
+
+
+def _all_captor_starts(
+    spec: ScenarioSpec, target_pos: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every captor's start position and yaw, block by block (:func:`captor_blocks`); with one
+    target, the draws of :func:`_captor_starts` alone (seeds keep their layouts)."""
+    blocks = [(j, count) for j, count in enumerate(captor_blocks(spec)) if count]
+    starts = [_captor_starts(spec, target_pos[j, :2], rng, count) for j, count in blocks]
+    position = np.vstack([p for p, _ in starts])
+    yaw = np.concatenate([y for _, y in starts])
+    if len(blocks) > 1:
+        # blocks drawn apart may still meet each other's targets or captors
+        closest = min_pairwise_distance(position[None], np.ones((1, len(position)), dtype=bool))
+        to_target = np.linalg.norm(position[:, None, :2] - target_pos[None, :, :2], axis=-1)
+        if closest < spec.start_min_separation_m or to_target.min() <= spec.safe_distance_m * 0.5:
+            raise ScenarioError(
+                f"scenario {spec.name!r}: the captors that start around different targets come "
+                f"too close (closest pair {closest:.2f} m apart, closest to a target "
+                f"{to_target.min():.2f} m): start the targets farther apart, or set "
+                "start_around to first"
+            )
+    return position, yaw
+
+
 def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
     """Draw the initial layout of ``spec`` from ``rng`` (deterministic for a given seed)."""
-    target_pos = np.asarray(spec.target.position, dtype=float)[None, :]
-    captor_pos, captor_yaw = _captor_starts(spec, target_pos[0, :2], rng)
+    targets = spec.all_targets
+    target_pos = np.array([t.position for t in targets], dtype=float)
+    captor_pos, captor_yaw = _all_captor_starts(spec, target_pos, rng)
     fixed = [np.empty((0, 4))]
     for layout in spec.obstacles:
         if isinstance(layout, Pillar):
@@ -578,7 +648,7 @@ def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
             fixed.append(row_pillars(layout))
     obstacles = np.vstack(fixed)
     # placed pillars and rows first, checked before the random ones (which keep clear)
-    radius = np.array([spec.captor.radius_m] * spec.captors + [spec.target.vehicle.radius_m])
+    radius = np.array([spec.captor.radius_m] * spec.captors + [t.vehicle.radius_m for t in targets])
     overlaps = start_overlaps(np.vstack([captor_pos, target_pos]), radius, obstacles, spec.captors)
     if overlaps:
         more = f" (and {len(overlaps) - 1} more)" if len(overlaps) > 1 else ""
@@ -594,6 +664,6 @@ def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
         captor_position=captor_pos,
         captor_yaw=captor_yaw,
         target_position=target_pos,
-        target_yaw=np.array([np.deg2rad(spec.target.heading_deg)]),
+        target_yaw=np.deg2rad([t.heading_deg for t in targets]),
         obstacles=obstacles,
     )

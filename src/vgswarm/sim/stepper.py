@@ -8,7 +8,7 @@ within a tick:
 2. every captor senses (:meth:`perception`; once per tick, the sensor is stateful);
 3. the caller's body-frame commands are queued ``latency_s`` ahead (rows of inactive captors are
    zeroed, as the engine does);
-4. the target picks its set-point, then ``substeps`` physics steps run, the collision monitor
+4. each target picks its set-point, then ``substeps`` physics steps run, the collision monitor
    watching each of them.
 
 Its streams are spawned from the seed (layout, sensor, controller, spare), so a seed fixes the
@@ -74,7 +74,8 @@ HOLD_MAX_SPEED_MPS = 1.0
 class SwarmStepper:
     """The world of ``spec`` seen by ``sensor``, advanced by :meth:`step`, one control tick a call.
 
-    Bodies are the ``n`` captors, then the target (index ``n``). Call :meth:`reset` first.
+    Bodies are the ``n`` captors, then the ``m`` targets (indices ``n`` to ``n + m - 1``, in
+    the scenario's order). Call :meth:`reset` first.
     """
 
     def __init__(
@@ -87,6 +88,7 @@ class SwarmStepper:
         self.sensor = sensor
         self.controller_name = controller_name
         self.n = spec.captors
+        self.n_targets = len(spec.all_targets)
         self.ticks = spec.ticks
         self.mission: Mission = mission_for(spec)
         # the spec's derived rates, read several times a tick
@@ -101,7 +103,8 @@ class SwarmStepper:
         ``controller_rng`` is the stream the engine hands its controller; give it to a
         stateful policy to reproduce an engine run exactly.
         """
-        spec, n = self.spec, self.n
+        spec, n, m = self.spec, self.n, self.n_targets
+        targets = spec.all_targets
         self._wall0 = time.perf_counter()
         self.seed = int(seed)
         layout_rng, sensor_rng, controller_rng, world_rng = (
@@ -110,12 +113,12 @@ class SwarmStepper:
         wind_rng, own_state_rng = world_rng.spawn(2)
         self.controller_rng = controller_rng
         layout = build_layout(spec, layout_rng)
-        b = n + 1
-        self.kind = np.array([BodyKind.CAPTOR] * n + [BodyKind.TARGET], dtype=np.int8)
-        self.radius = np.array([spec.captor.radius_m] * n + [spec.target.vehicle.radius_m])
-        self.size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+        b = n + m
+        self.kind = np.array([BodyKind.CAPTOR] * n + [BodyKind.TARGET] * m, dtype=np.int8)
+        self.radius = np.array([spec.captor.radius_m] * n + [t.vehicle.radius_m for t in targets])
+        self.size = np.array([spec.captor.size_m] * n + [t.vehicle.size_m for t in targets])
         self.params = VehicleParams.stack(
-            [vehicle_params(spec.captor, n), vehicle_params(spec.target.vehicle, 1)]
+            [vehicle_params(spec.captor, n), *(vehicle_params(t.vehicle, 1) for t in targets)]
         )
         self.state = VehicleState(
             position=np.vstack([layout.captor_position, layout.target_position]),
@@ -123,7 +126,9 @@ class SwarmStepper:
             yaw=np.concatenate([layout.captor_yaw, layout.target_yaw]),
             yaw_rate=np.zeros(b),
         )
-        airframe, quadrotor = airframe_arrays([(spec.captor, n), (spec.target.vehicle, 1)])
+        airframe, quadrotor = airframe_arrays(
+            [(spec.captor, n), *((t.vehicle, 1) for t in targets)]
+        )
         self.attitude = resting_attitude(self.state.yaw, airframe, quadrotor)
         # Bodies with an attitude tilt their cameras; point bodies fly level.
         self._tilted = bool(quadrotor.any())
@@ -131,7 +136,7 @@ class SwarmStepper:
         self.dynamics = Dynamics(self.params, airframe, quadrotor, inner_steps(spec.physics_dt))
         self.wind = WindField(spec.wind, b, spec.physics_dt, spec.altitude_m, wind_rng)
         self.obstacles = np.ascontiguousarray(layout.obstacles, dtype=float)
-        self.target = TargetBehaviour(spec.target)
+        self.targets = [TargetBehaviour(t) for t in targets]
         self.sensor.reset(n, sensor_rng)
         self.own_state = OwnStateSensors(spec.own_state, n, own_state_rng)
         self.monitor = CollisionMonitor(n, b, len(self.obstacles))
@@ -156,7 +161,7 @@ class SwarmStepper:
         self._applied_yaw_rate = np.zeros(n)
         self._setpoint = np.zeros((b, 3))
         self._yaw_setpoint = np.zeros(b)
-        self._body_frame = np.array([True] * n + [False])
+        self._body_frame = np.array([True] * n + [False] * m)
         self._level = np.zeros((n, 2))  # the roll and pitch of bodies that fly level
         self._tilt_now: np.ndarray | None = None  # _roll_pitch() of this tick, once computed
         self._states = np.full(n, Behaviour.INIT, dtype=np.int8)
@@ -323,9 +328,10 @@ class SwarmStepper:
             )
         )
         captor_positions = s.position[:n][self.visible[:n]]
-        self._setpoint[n] = self.target.setpoint(
-            self.time_s, s.position[n], captor_positions, self.obstacles
-        )
+        for j, target in enumerate(self.targets):
+            self._setpoint[n + j] = target.setpoint(
+                self.time_s, s.position[n + j], captor_positions, self.obstacles
+            )
         first_event = len(self.monitor.events)
         self._advance(k, self._reach)
         self._tilt_now = None
@@ -467,7 +473,8 @@ class SwarmStepper:
     def _roll_pitch(self) -> np.ndarray:
         """(b, 2) every body's roll and pitch now (rad); a new array each tick, as the state's."""
         if self._tilt_now is None:
-            self._tilt_now = _ROLL_PITCH_ALL(self.attitude.quaternion, np.empty((self.n + 1, 2)))
+            bodies = self.n + self.n_targets
+            self._tilt_now = _ROLL_PITCH_ALL(self.attitude.quaternion, np.empty((bodies, 2)))
         return self._tilt_now
 
     def _apply_faults(self) -> None:

@@ -1,8 +1,9 @@
 """Animate a run directory (``vgswarm run`` output) as a top view: GIF, or MP4 with ffmpeg.
 
 Each frame shows the pillars, every body's trail so far (coloured by captor, as in
-``trajectory.png``), the captors coloured by their FSM state, the target, the safe ring and the
-true V-GRN entrapping pattern around the target among the pillars. Artists are made once and
+``trajectory.png``), the captors coloured by their FSM state, every target, its safe ring (left
+out while it shares a merged pattern) and the true V-GRN entrapping pattern of each group of
+targets among the pillars. Artists are made once and
 only their data change; the static background is drawn once and blitted, and the pattern is
 computed in one batched call for the distinct target positions, so a frame costs a few
 milliseconds.
@@ -29,12 +30,8 @@ from vgswarm.atomic import ensure_writable_dir
 from vgswarm.errors import ConfigError
 from vgswarm.interface import Behaviour
 from vgswarm.results import CONFIG, SUMMARY, TRAJECTORY, load_trajectory
+from vgswarm.viz.patterns import batched_contours, group_contours
 from vgswarm.viz.trajectory import STATE_COLOURS
-
-# Pillars further than this from the target change its pattern by < 1e-3 (docs/vgrn.md).
-_PATTERN_REACH_M = 15.0
-# Target positions closer than this share one pattern computation.
-_PATTERN_GRID_M = 0.1
 
 
 def _load_run(run_dir: Path) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any]]:
@@ -67,21 +64,7 @@ def pattern_contours(
     target_xy: np.ndarray, obstacles: np.ndarray, safe_distance_m: float
 ) -> np.ndarray:
     """True V-GRN pattern contour ``(F, R, 2)`` around each target position ``(F, 2)``."""
-    from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
-
-    cells = np.round(target_xy / _PATTERN_GRID_M)
-    _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
-    centres = target_xy[first]  # (U, 2): evaluated at a real position of each cell
-    params = pattern_params_for(safe_distance_m)
-    if len(obstacles):
-        gap = np.linalg.norm(obstacles[None, :, :2] - centres[:, None], axis=-1)
-        near = gap - obstacles[None, :, 2] < _PATTERN_REACH_M
-        pat = entrapping_pattern(
-            centres[:, None], None, obstacles[:, :2], obstacles[:, 2], near, pattern_params=params
-        )
-    else:
-        pat = entrapping_pattern(centres[:, None], None, None, None, None, pattern_params=params)
-    return pat.contour[inverse.reshape(-1)]
+    return batched_contours(target_xy[:, None], obstacles, safe_distance_m)
 
 
 class _GifSink:
@@ -213,10 +196,9 @@ def animate_run(
     targets = np.flatnonzero(kind == "target")
     if len(targets) == 0:
         raise ConfigError(f"the trajectory in {str(run_dir)!r} has no target")
-    target = targets[0]
     state = traj["state"][:, captors].astype(int)
     frames = np.unique(np.append(np.arange(0, len(time_s), every), len(time_s) - 1))
-    contours = pattern_contours(pos[frames, target, :2], obstacles, safe)
+    groups, contours = group_contours(pos[frames][:, targets, :2], obstacles, safe)
 
     # Square view over everything that moves, with a margin for the ring and the pattern.
     xy = pos[..., :2].reshape(-1, 2)
@@ -234,17 +216,22 @@ def animate_run(
             zorder=2,
         )
     )
-    (pattern_line,) = ax.plot([], [], color="#27ae60", lw=1.6, zorder=3, label="V-GRN pattern")
-    ring = Circle(
-        (0, 0), safe, fill=False, ls="--", lw=1.0, color="#c0392b", zorder=3,
-        label=f"ring r = {safe:g} m",
-    )  # fmt: skip
-    ax.add_patch(ring)
+    pattern_lines = [
+        ax.plot([], [], color="#27ae60", lw=1.6, zorder=3, label="V-GRN pattern")[0]
+        for _ in targets
+    ]
+    rings = [
+        Circle((0, 0), safe, fill=False, ls="--", lw=1.0, color="#c0392b", zorder=3,
+               label=f"ring r = {safe:g} m")
+        for _ in targets
+    ]  # fmt: skip
+    for ring in rings:
+        ax.add_patch(ring)
     ident = plt.get_cmap("tab10")(np.arange(len(captors)) % 10)
     trails = [
         ax.plot([], [], lw=1.1, color=ident[i], alpha=0.8, zorder=4)[0] for i in range(len(captors))
     ]
-    (target_trail,) = ax.plot([], [], color="#c0392b", lw=1.8, zorder=4)
+    target_trails = [ax.plot([], [], color="#c0392b", lw=1.8, zorder=4)[0] for _ in targets]
     (target_dot,) = ax.plot([], [], "*", ms=15, color="#c0392b", mec="black", zorder=7)
     palette = np.array([matplotlib.colors.to_rgba(STATE_COLOURS[b]) for b in Behaviour])
     dots = ax.scatter(
@@ -261,7 +248,10 @@ def animate_run(
         if b != Behaviour.INIT
     ]
     ax.legend(
-        handles=[pattern_line, ring, *handles], loc="upper right", fontsize=7, framealpha=0.85
+        handles=[pattern_lines[0], rings[0], *handles],
+        loc="upper right",
+        fontsize=7,
+        framealpha=0.85,
     )
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -279,7 +269,7 @@ def animate_run(
     pattern_success = summary.get("pattern_success_time_s")
     names = [b.name.lower() for b in Behaviour]
 
-    dynamic = [pattern_line, ring, *trails, target_trail, dots, target_dot, label]
+    dynamic = [*pattern_lines, *rings, *trails, *target_trails, dots, target_dot, label]
     for artist in dynamic:
         artist.set_animated(True)  # left out of the background, drawn per frame
     canvas = fig.canvas
@@ -305,11 +295,15 @@ def animate_run(
         for f, k in enumerate(frames):
             for i, c in enumerate(captors):
                 trails[i].set_data(pos[: k + 1, c, 0], pos[: k + 1, c, 1])
-            target_trail.set_data(pos[: k + 1, target, 0], pos[: k + 1, target, 1])
-            target_dot.set_data(pos[k : k + 1, target, 0], pos[k : k + 1, target, 1])
-            ring.set_center(pos[k, target, :2])
-            loop = np.vstack([contours[f], contours[f][:1]])
-            pattern_line.set_data(loop[:, 0], loop[:, 1])
+            shared = np.bincount(groups[f], minlength=len(targets))[groups[f]] > 1
+            for j, t in enumerate(targets):
+                target_trails[j].set_data(pos[: k + 1, t, 0], pos[: k + 1, t, 1])
+                rings[j].set_center(pos[k, t, :2])
+                rings[j].set_visible(not shared[j])  # a merged target's ring has no meaning
+                # one line per group: drawn by its lowest-numbered target
+                loop = np.vstack([contours[f, j], contours[f, j][:1]])
+                pattern_lines[j].set_data(*(loop.T if groups[f, j] == j else ([], [])))
+            target_dot.set_data(pos[k, targets, 0], pos[k, targets, 1])
             dots.set_offsets(pos[k, captors, :2])
             dots.set_facecolors(palette[state[k]])
             counts = np.bincount(state[k], minlength=len(names))

@@ -10,7 +10,7 @@ and ``tick`` (control tick). Entities (world frame ENU, z up, metres):
   captors coloured and labelled by their behaviour state; ``.../trail`` the last ``trail_s``
   seconds of path; ``world/captors/{i}/velocity`` the captor's velocity as an arrow (the
   recorded velocity, which tracks the command with the vehicle's lag);
-* ``world/pattern``: the V-GRN entrapping pattern around the true target among the true
+* ``world/pattern``: the V-GRN entrapping pattern around the true (first) target among the true
   pillars (:func:`vgswarm.grn.pattern.entrapping_pattern`, default field parameters);
   ``world/captors/{i}/pattern``: captor ``i``'s own contour, the contour at *its* recorded level
   C_P (extras ``c_p``, V-GRN controller only) of that true field: what it aims for, up to its
@@ -222,17 +222,21 @@ def _write(rr: Any, rec: Any, ep: Episode, *, trail_s: float, patterns: bool) ->
     def trails(body: int) -> list[np.ndarray]:
         return [pos[max(0, k - trail) : k + 1, body] for k in range(ticks)]
 
-    log("world/target", rr.Points3D.from_fields(radii=[float(ep.radius[n])]), static=True)
-    send(
-        "world/target",
-        rr.Points3D.columns(
-            positions=pos[:, n],
-            colors=np.tile(np.array(_TARGET_COLOUR, np.uint8), (ticks, 1)),
-            labels=["target"] * ticks,
-        ),
-    )
-    log("world/target/trail", rr.LineStrips3D.from_fields(colors=[_TARGET_COLOUR]), static=True)
-    send("world/target/trail", rr.LineStrips3D.columns(strips=trails(n)))
+    m = ep.n_targets
+    for j in range(m):
+        # one target: world/target; several: world/target_0, world/target_1, ...
+        entity, name = ("world/target", "target") if m == 1 else (f"world/target_{j}", f"T{j}")
+        log(entity, rr.Points3D.from_fields(radii=[float(ep.radius[n + j])]), static=True)
+        send(
+            entity,
+            rr.Points3D.columns(
+                positions=pos[:, n + j],
+                colors=np.tile(np.array(_TARGET_COLOUR, np.uint8), (ticks, 1)),
+                labels=[name] * ticks,
+            ),
+        )
+        log(f"{entity}/trail", rr.LineStrips3D.from_fields(colors=[_TARGET_COLOUR]), static=True)
+        send(f"{entity}/trail", rr.LineStrips3D.columns(strips=trails(n + j)))
     palette = np.zeros((max(STATE_COLOURS) + 1, 3), dtype=np.uint8)
     for state, colour in STATE_COLOURS.items():
         palette[state] = colour
@@ -283,7 +287,8 @@ def _write(rr: Any, rec: Any, ep: Episode, *, trail_s: float, patterns: bool) ->
     columns("metrics/success", series["sector"].astype(float))
     columns("metrics/success_max_gap", series["max_gap"].astype(float))
     columns("metrics/pattern_radius_mean_m", series["pattern_radius_mean"])
-    distance = np.linalg.norm(pos[:, :n, :2] - pos[:, n : n + 1, :2], axis=-1)
+    # to the nearest target
+    distance = np.linalg.norm(pos[:, :n, None, :2] - pos[:, None, n:, :2], axis=-1).min(axis=-1)
     speed = np.linalg.norm(vel[:, :n], axis=-1)
     for i in range(n):
         columns(f"captors/{i}/distance_m", distance[:, i])

@@ -28,21 +28,19 @@ STATE_COLOURS = {
 Overlay = Callable[[Any, Any], None]
 
 
-def _draw_true_pattern(ax, ep, target_xy: np.ndarray) -> None:
-    """The V-GRN entrapping pattern around the target's final position (ground truth)."""
-    from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
+def _draw_true_patterns(ax, ep, targets_xy: np.ndarray) -> np.ndarray:
+    """The V-GRN entrapping pattern of each group of targets at their final positions (ground
+    truth: one merged contour around targets within the merge distance); returns which
+    targets share a merged pattern."""
+    from vgswarm.viz.patterns import group_contours
 
-    obs = ep.obstacles
-    pat = entrapping_pattern(
-        target_xy[None],
-        None,
-        obs[:, :2],
-        obs[:, 2],
-        None,
-        pattern_params=pattern_params_for(ep.spec.safe_distance_m),
-    )
-    ring = np.vstack([pat.contour, pat.contour[:1]])
-    ax.plot(ring[:, 0], ring[:, 1], color="#27ae60", lw=1.6, zorder=3, label="V-GRN pattern")
+    groups, contours = group_contours(targets_xy[None], ep.obstacles, ep.spec.safe_distance_m)
+    label = "V-GRN pattern"
+    for j in np.unique(groups[0]):
+        ring = np.vstack([contours[0, j], contours[0, j][:1]])
+        ax.plot(ring[:, 0], ring[:, 1], color="#27ae60", lw=1.6, zorder=3, label=label)
+        label = None
+    return np.bincount(groups[0], minlength=len(targets_xy))[groups[0]] > 1
 
 
 def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | None = None) -> None:
@@ -50,7 +48,7 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
     n = ep.n_captors
     fig, ax = plt.subplots(figsize=(7.5, 7.0), dpi=110)
     pos = ep.position
-    target = pos[:, n]
+    targets = pos[:, n:]  # (T, m, 3)
     everything = pos[..., :2].reshape(-1, 2)
     lo, hi = everything.min(axis=0) - 3.0, everything.max(axis=0) + 3.0
     for x, y, r, _h in ep.obstacles:
@@ -58,19 +56,22 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
             ax.add_patch(Circle((x, y), r, color="#555555", zorder=2))
     if overlay is not None:
         overlay(ax, ep)
-    _draw_true_pattern(ax, ep, target[-1, :2])
-    ax.add_patch(
-        Circle(
-            target[-1, :2],
-            ep.spec.safe_distance_m,
-            fill=False,
-            ls="--",
-            lw=1.0,
-            color="#c0392b",
-            zorder=3,
-            label=f"ring r = {ep.spec.safe_distance_m:g} m",
+    merged = _draw_true_patterns(ax, ep, targets[-1, :, :2])
+    ring_label = f"ring r = {ep.spec.safe_distance_m:g} m"
+    for j in np.flatnonzero(~merged):  # a merged target's ring has no meaning
+        ax.add_patch(
+            Circle(
+                targets[-1, j, :2],
+                ep.spec.safe_distance_m,
+                fill=False,
+                ls="--",
+                lw=1.0,
+                color="#c0392b",
+                zorder=3,
+                label=ring_label,
+            )
         )
-    )
+        ring_label = None
     cmap = plt.get_cmap("tab10")
     for i in range(n):
         colour = cmap(i % 10)
@@ -86,8 +87,15 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
             mew=2,
             zorder=6,
         )
-    ax.plot(target[:, 0], target[:, 1], "-", color="#c0392b", lw=2.0, zorder=4, label="target")
-    ax.plot(*target[-1, :2], "*", ms=16, color="#c0392b", mec="black", zorder=7)
+    several = targets.shape[1] > 1
+    for j in range(targets.shape[1]):
+        track = targets[:, j]
+        label = ("targets" if several else "target") if j == 0 else None
+        ax.plot(track[:, 0], track[:, 1], "-", color="#c0392b", lw=2.0, zorder=4, label=label)
+        ax.plot(*track[-1, :2], "*", ms=16, color="#c0392b", mec="black", zorder=7)
+        if several:
+            ax.annotate(f"T{j}", track[-1, :2], xytext=(6, 6), textcoords="offset points",
+                        fontsize=9, color="#c0392b", zorder=8)  # fmt: skip
     ax.plot([], [], "o", mfc="white", mec="black", ls="", label="captor start")
     ax.plot([], [], "o", color="black", ls="", label="captor end")
     ax.set_xlim(lo[0], hi[0])
