@@ -249,10 +249,13 @@ def summarize(ep: Episode) -> dict[str, Any]:
 
 def _per_target(ep: Episode, series: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     """Each target's own success (``success_series``' ``target_*``), in the scenario's order;
-    ``success_time_s`` is the whole swarm's: when every target is entrapped at once."""
+    ``success_time_s`` is the whole swarm's: when every target is entrapped at once.
+    ``merged_s``: when the target first shares a merged pattern (None: never);
+    ``merged_success_time_s``: the first time after that it is entrapped in a merged pattern."""
     out = []
     for j in range(ep.n_targets):
         ring, pattern = series["target_sector"][:, j], series["target_pattern_sector"][:, j]
+        merged = series["merged"][:, j]
         out.append(
             {
                 "target": j,
@@ -260,7 +263,9 @@ def _per_target(ep: Episode, series: dict[str, np.ndarray]) -> list[dict[str, An
                 "pattern_success_time_s": _round(metrics.first_time(ep.time_s, pattern), 3),
                 "success_at_end": bool(ring[-1]),
                 "pattern_success_at_end": bool(pattern[-1]),
-                "merged_at_end": bool(series["merged"][-1, j]),
+                "merged_s": _round(metrics.first_time(ep.time_s, merged), 3),
+                "merged_success_time_s": _round(metrics.first_time(ep.time_s, merged & ring), 3),
+                "merged_at_end": bool(merged[-1]),
             }
         )
     return out

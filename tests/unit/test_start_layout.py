@@ -9,10 +9,10 @@ from vgswarm.metrics import min_pairwise_distance
 from vgswarm.sim.scenarios import apply_overrides, build_layout, builtin_scenario, scenario_names
 
 
-def _legacy_starts(spec, target_xy, rng):
+def _legacy_starts(spec, target_xy, rng, n=None):
     """The sampler every layout came from before captors were placed by construction: the
-    reference that the layouts it could place must not change."""
-    n = spec.captors
+    reference that the layouts it could place must not change (``n`` captors, default all)."""
+    n = spec.captors if n is None else n
     spread = np.deg2rad(spec.start_spread_deg)
     centre = np.deg2rad(spec.start_bearing_deg)
     for _ in range(200):
@@ -41,7 +41,11 @@ def _closest(xy: np.ndarray) -> float:
     return min_pairwise_distance(xy[None, :, :2], np.ones((1, len(xy)), dtype=bool))
 
 
-@pytest.mark.parametrize("name", scenario_names())
+def _one_target(name):
+    return len(builtin_scenario(name).all_targets) == 1
+
+
+@pytest.mark.parametrize("name", [n for n in scenario_names() if _one_target(n)])
 def test_builtin_layouts_are_what_sampling_gave(name):
     spec = builtin_scenario(name)
     target = np.asarray(spec.target.position[:2])
@@ -49,6 +53,28 @@ def test_builtin_layouts_are_what_sampling_gave(name):
         expected = _legacy_starts(spec, target, _layout_rng(seed))
         got = build_layout(spec, _layout_rng(seed)).captor_position
         np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize("name", [n for n in scenario_names() if not _one_target(n)])
+def test_several_targets_each_get_their_block_of_captors(name):
+    """start_around split: consecutive blocks, each drawn as one target's captors would be,
+    one after the other from the same stream; first: all around the first target."""
+    spec = builtin_scenario(name)
+    m = len(spec.all_targets)
+    for seed in range(3):
+        rng = _layout_rng(seed)
+        sizes = [len(block) for block in np.array_split(np.arange(spec.captors), m)]
+        expected = np.vstack([
+            _legacy_starts(spec, np.asarray(t.position[:2]), rng, size)
+            for t, size in zip(spec.all_targets, sizes, strict=True)
+        ])  # fmt: skip
+        layout = build_layout(spec, _layout_rng(seed))
+        np.testing.assert_array_equal(layout.captor_position, expected)
+        assert layout.target_position.shape == (m, 3)
+        first = apply_overrides(spec, {"start_around": "first"})
+        around = build_layout(first, _layout_rng(seed)).captor_position
+        dist = np.linalg.norm(around[:, :2] - np.asarray(spec.all_targets[0].position[:2]), axis=1)
+        assert np.allclose(dist.mean(), spec.d0)
 
 
 def test_larger_swarms_that_sampling_placed_keep_their_layouts():

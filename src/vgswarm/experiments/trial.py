@@ -104,6 +104,7 @@ RECORD_SCHEMA = pa.schema(
         ("success_time_max_gap_s", pa.float64()),
         ("pattern_success_time_s", pa.float64()),
         ("target_success_times_s", pa.list_(pa.float64())),
+        ("target_merged_success_times_s", pa.list_(pa.float64())),
         ("success_at_end", pa.bool_()),
         ("first_detection_s", pa.float64()),
         ("time_from_detection_s", pa.float64()),
@@ -132,7 +133,8 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
 
     Times are from the episode start; ``None`` means "never" (no success, never detected).
     ``success_time_s`` is when every target is entrapped at once, ``target_success_times_s``
-    each target's own first success (the ring criterion, :func:`vgswarm.results.summarize`).
+    each target's own first success (the ring criterion, :func:`vgswarm.results.summarize`),
+    ``target_merged_success_times_s`` its first success in a merged pattern (None: never).
     ``entrapment_error_at_success_m`` is paper eq. 11 at the first success tick,
     ``final_entrapment_error_m`` at the last tick, ``mean_entrapment_error_m`` averaged over
     every tick. ``avg_speed_mps`` is the mean captor speed from first detection to success
@@ -175,6 +177,9 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         "success_time_max_gap_s": summary["success_time_max_gap_s"],
         "pattern_success_time_s": summary["pattern_success_time_s"],
         "target_success_times_s": [t["success_time_s"] for t in summary["per_target"]],
+        "target_merged_success_times_s": [
+            t["merged_success_time_s"] for t in summary["per_target"]
+        ],
         "success_at_end": bool(summary["success_at_end"]),
         "first_detection_s": first_seen,
         "time_from_detection_s": (

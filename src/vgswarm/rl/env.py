@@ -39,6 +39,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from vgswarm.config import ScenarioSpec
+from vgswarm.errors import ScenarioError
 from vgswarm.interface import Behaviour, Mission
 from vgswarm.registry import make_sensor
 from vgswarm.rl.observation import ObservationLayout
@@ -83,6 +84,11 @@ class VgSwarmParallelEnv(ParallelEnv):
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
         self.spec: ScenarioSpec = resolve_spec(scenario, overrides)
+        if len(self.spec.all_targets) > 1:
+            raise ScenarioError(
+                f"scenario {self.spec.name!r} has {len(self.spec.all_targets)} targets; the "
+                "learning environment (its reward and state) handles one target"
+            )
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.spec.control_dt)}
         self._view = TopView(self.spec) if self.render_mode == "rgb_array" else None
         if isinstance(perception, str):
