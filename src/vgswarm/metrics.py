@@ -208,12 +208,22 @@ def wilson_interval(
 
 def outcome_text(summary: dict[str, Any]) -> str:
     """Both success criteria of a run's summary in words, the ring's (the paper's) first:
-    "ring: entrapped at 4.20 s, pattern: not entrapped"."""
+    "ring: entrapped at 4.20 s, pattern: not entrapped"; with several targets, each one's
+    ring success after it."""
 
     def one(t: float | None) -> str:
         return "not entrapped" if t is None else f"entrapped at {t:.2f} s"
 
-    return (
+    text = (
         f"ring: {one(summary.get('success_time_s'))}, "
         f"pattern: {one(summary.get('pattern_success_time_s'))}"
     )
+    per_target = summary.get("per_target") or []
+    if len(per_target) > 1:  # the swarm's time is when every target is entrapped at once
+        each = ", ".join(
+            f"T{t['target']} " + ("never" if t["success_time_s"] is None else
+                                  f"{t['success_time_s']:.2f} s")
+            for t in per_target
+        )  # fmt: skip
+        text += f" (every target; each: {each})"
+    return text

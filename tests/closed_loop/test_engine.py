@@ -19,7 +19,7 @@ def _run(name, seed=0, **over):
 @pytest.mark.parametrize("name", scenario_names())
 def test_every_scenario_builds_and_runs(name):
     ep = _run(name, duration_s=2.0)
-    assert ep.position.shape == (41, ep.spec.captors + 1, 3)
+    assert ep.position.shape == (41, ep.spec.captors + len(ep.spec.all_targets), 3)
     assert np.isfinite(ep.position).all() and np.isfinite(ep.velocity).all()
     summary = summarize(ep)
     assert summary["scenario"] == name and len(summary["final_distances_m"]) == ep.spec.captors

@@ -190,3 +190,11 @@ def test_the_pictures_merge_the_pattern_of_close_targets_only():
     gap = np.linalg.norm(contours[1, 0][:, None] - close[0][None], axis=-1)
     assert gap.min() >= 3.0 * (1 - 1e-3)
     assert np.ptp(contours[1, 0][:, 0]) > 2 * 5.5  # it spans both targets' safe discs
+
+
+def test_the_outcome_line_names_each_target():
+    summary = {"success_time_s": None, "pattern_success_time_s": None, "per_target": [
+        {"target": 0, "success_time_s": 5.85}, {"target": 1, "success_time_s": None}]}  # fmt: skip
+    text = metrics.outcome_text(summary)
+    assert text.endswith("(every target; each: T0 5.85 s, T1 never)")
+    assert "each" not in metrics.outcome_text({**summary, "per_target": summary["per_target"][:1]})
