@@ -65,3 +65,11 @@ def test_the_run_files_hold_every_target(episode, tmp_path):
 def test_the_scenario_is_listed():
     result = CliRunner().invoke(app, ["scenarios"])
     assert result.exit_code == 0 and "two_targets" in result.stdout
+
+
+def test_the_learning_environment_refuses_several_targets():
+    from vgswarm.errors import ScenarioError
+    from vgswarm.rl import parallel_env
+
+    with pytest.raises(ScenarioError, match="2 targets"):
+        parallel_env("two_targets")

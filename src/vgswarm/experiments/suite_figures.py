@@ -54,7 +54,13 @@ class RunData:
 
     @property
     def target(self) -> np.ndarray:
+        """The first (or only) target's positions (T, 3)."""
         return self.position[:, self.n]
+
+    @property
+    def targets(self) -> np.ndarray:
+        """Every target's positions (T, m, 3)."""
+        return self.position[:, self.n :]
 
     @property
     def safe(self) -> float:
@@ -123,17 +129,33 @@ def _state_legend(ax, loc: str = "upper right", extra: list | None = None) -> No
 
 
 def _top_view(ax, run: RunData, title: str, pad: float = 3.0) -> None:
-    """Paths, start (o), final formation coloured by state, failed captors (x), the ring."""
+    """Paths, start (o), final formation coloured by state, failed captors (x), the ring of
+    every target (the merged pattern, instead, of targets that share one)."""
     n = run.n
     pos = run.position
     xy = pos[..., :2].reshape(-1, 2)
     lo, hi = xy.min(axis=0) - pad, xy.max(axis=0) + pad
     _pillars(ax, run.obstacles, lo, hi)
-    target = run.target
-    ax.plot(target[:, 0], target[:, 1], color="black", lw=1.2, ls="--", zorder=3)
-    ax.add_patch(
-        Circle(target[-1, :2], run.safe, fill=False, ls=":", lw=1.2, color="#c0392b", zorder=3)
-    )
+    targets = run.targets
+    shared = np.zeros(targets.shape[1], dtype=bool)
+    if targets.shape[1] > 1:
+        from vgswarm.viz.patterns import group_contours
+
+        groups, contours = group_contours(targets[-1:, :, :2], run.obstacles, run.safe)
+        shared = np.bincount(groups[0], minlength=len(shared))[groups[0]] > 1
+        for j in np.flatnonzero(shared & (groups[0] == np.arange(len(shared)))):
+            loop = np.vstack([contours[0, j], contours[0, j][:1]])
+            ax.plot(loop[:, 0], loop[:, 1], ls=":", lw=1.2, color="#c0392b", zorder=3)
+    for j in range(targets.shape[1]):
+        target = targets[:, j]
+        ax.plot(target[:, 0], target[:, 1], color="black", lw=1.2, ls="--", zorder=3)
+        if not shared[j]:
+            ax.add_patch(
+                Circle(
+                    target[-1, :2], run.safe, fill=False, ls=":", lw=1.2, color="#c0392b",
+                    zorder=3,
+                )
+            )  # fmt: skip
     for i in range(n):
         c = _colour(i)
         ax.plot(pos[:, i, 0], pos[:, i, 1], lw=1.1, color=c, alpha=0.8, zorder=4)
@@ -143,7 +165,8 @@ def _top_view(ax, run: RunData, title: str, pad: float = 3.0) -> None:
         else:
             state = Behaviour(int(run.state[-1, i]))
             ax.plot(*pos[-1, i, :2], "o", ms=7, color=STATE_COLOURS[state], mec="black", zorder=6)
-    ax.plot(*target[-1, :2], "*", ms=15, color="#ff4757", mec="black", zorder=7)
+    for j in range(targets.shape[1]):
+        ax.plot(*targets[-1, j, :2], "*", ms=15, color="#ff4757", mec="black", zorder=7)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")

@@ -106,7 +106,7 @@ def plot_episode(ep, summary: dict[str, Any], path: Path, overlay: Overlay | Non
     ax.set_ylabel("y north (m)")
     from vgswarm.metrics import outcome_text
 
-    outcome = outcome_text(summary)
+    outcome = outcome_text(summary).replace(" (every target", "\n(every target")
     ax.set_title(
         f"{ep.spec.name} | {ep.controller} + {ep.sensor} | seed {ep.seed}\n"
         f"{outcome}; collisions {summary.get('collisions', 0)}",
