@@ -198,3 +198,21 @@ def test_the_outcome_line_names_each_target():
     text = metrics.outcome_text(summary)
     assert text.endswith("(every target; each: T0 5.85 s, T1 never)")
     assert "each" not in metrics.outcome_text({**summary, "per_target": summary["per_target"][:1]})
+
+
+def test_the_controller_encloses_both_targets_only_when_they_are_close():
+    """Each drone's own level search (the compiled kernels): two targets 5 m apart, seen from
+    6 m away, give one pattern around both; 30 m apart, the pattern of the nearer one alone."""
+    from vgswarm.agent import VgrnController
+    from vgswarm.sim.episode import mission_for
+
+    controller = VgrnController()
+    controller.reset(2, mission_for(builtin_scenario("two_targets")), np.random.default_rng(0))
+    # body frame of each drone: the first 6 m south of the pair, the second of the far pair
+    targets = np.array([[[-2.5, 6.0, 0.0], [2.5, 6.0, 0.0]], [[-3.0, 6.0, 0.0], [27.0, 6.0, 0.0]]])
+    none = np.zeros((2, 0, 3))
+    level, enclosed = controller.pattern_levels(
+        targets, np.ones((2, 2), bool), none, np.zeros((2, 0)), np.zeros((2, 0), bool)
+    )
+    assert np.isfinite(level).all()
+    np.testing.assert_array_equal(enclosed, [[True, True], [True, False]])
