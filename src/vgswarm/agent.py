@@ -96,6 +96,36 @@ class MotionParams:
 
 
 @dataclass(frozen=True)
+class Departures:
+    """Which of our departures from the paper's controller are on (docs/vgrn.md, "Departures
+    from the paper"). Each is on by default; off is the paper's text. The controller
+    ``vgrn_paper`` turns them all off, safety filter included; ``vgrn_paper_safety`` keeps
+    the safety filter."""
+
+    # off: eq. 8's sig(N^2) (neighbour_length_m) is inside M at C_C, grad M and the samples
+    neighbours_outside_m: bool = True
+    # off: the cost of a sample is M itself in every engaged state (the paper's "minimum
+    # concentration": the lowest sum of M over the five circles wins)
+    metre_costs: bool = True
+    # off: no spreading term in the costs and no step from the spreading pressure (keeping
+    # drones then move only by the settling term, approaching ones do not slide)
+    spreading: bool = True
+    # off: no short-range hazard term and no forbidden samples near neighbours and pillars
+    hazard: bool = True
+    # off: eq. 10 alone: no settling along grad M while keeping, no slide along the contour
+    contour_terms: bool = True
+    # off: no safety filter after eq. 10 (neighbours, pillars and the target keep-out)
+    safety_filter: bool = True
+
+
+PAPER_DEPARTURES = Departures(
+    neighbours_outside_m=False, metre_costs=False, spreading=False, hazard=False,
+    contour_terms=False, safety_filter=False,
+)  # fmt: skip
+"""The paper-literal controller: every departure off."""
+
+
+@dataclass(frozen=True)
 class VgrnParams:
     """Every V-GRN setting; ``pattern.safe_distance_m`` is replaced by the mission's."""
 
@@ -104,6 +134,26 @@ class VgrnParams:
     sampling: SamplingParams = dc_field(default_factory=SamplingParams)
     fsm: FsmParams = dc_field(default_factory=FsmParams)
     motion: MotionParams = dc_field(default_factory=MotionParams)
+    departures: Departures = dc_field(default_factory=Departures)
+
+
+def _parsed(value: Any, like: Any) -> Any:
+    """``value`` as the type of ``like``; a bool only from a bool, 0/1 or true/false."""
+    if isinstance(like, bool):
+        if isinstance(value, bool):
+            return value
+        text = str(value).strip().lower()
+        if text in ("1", "true", "on", "yes"):
+            return True
+        if text in ("0", "false", "off", "no"):
+            return False
+        raise ValueError("expected true or false")
+    if isinstance(value, bool):
+        raise ValueError(f"expected a {type(like).__name__}, got a bool")
+    out = type(like)(value)
+    if isinstance(out, float) and not np.isfinite(out):
+        raise ValueError("must be finite")
+    return out
 
 
 def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams:
@@ -120,7 +170,7 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
             raise ConfigError(f"unknown V-GRN parameter {key!r}; valid: {', '.join(valid)}")
         try:
             params = replace(
-                params, **{group: replace(sub, **{name: type(getattr(sub, name))(value)})}
+                params, **{group: replace(sub, **{name: _parsed(value, getattr(sub, name))})}
             )
         except (TypeError, ValueError) as err:
             raise ConfigError(f"V-GRN parameter {key}={value!r}: {err}") from None
@@ -129,7 +179,7 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
 
 def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
     """The kernels' constants for this mission."""
-    fp, mp, fsm = params.field, params.motion, params.fsm
+    fp, mp, fsm, dp = params.field, params.motion, params.fsm, params.departures
     reach_max = float(params.sampling.radii[-1])
 
     def weight(radius: float, length: float) -> float:
@@ -164,9 +214,9 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         nb_clear2=mp.neighbour_clearance_m * mp.neighbour_clearance_m,
         ob_hazard_reach=reach_max + 4.0 * mp.hazard_length_m,
         ob_clear=mp.obstacle_clearance_m,
-        forbidden=mp.forbidden_cost,
-        w_spread=mp.w_spread,
-        w_hazard=mp.w_hazard,
+        forbidden=mp.forbidden_cost if dp.hazard else 0.0,
+        w_spread=mp.w_spread if dp.spreading else 0.0,
+        w_hazard=mp.w_hazard if dp.hazard else 0.0,
         leg_s=mp.search_leg_s,
         max_turn=mp.search_max_turn_rad,
         speed_gain=mp.speed_gain,
@@ -185,12 +235,19 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         k10=mp.k,
         settle_bias=mp.settle_bias_m,
         settle_deadband=mp.settle_deadband_m,
-        settle_gain=mp.settle_gain,
+        settle_gain=mp.settle_gain if dp.contour_terms else 0.0,
+        slide_gain=mp.keep_gain if dp.contour_terms else 0.0,
         approach_spread=mp.approach_spread_m,
         safety_radius=mp.safety_radius_m,
         ob_safety=mp.obstacle_safety_m,
         safety_gain=mp.safety_gain,
         target_keep_out=mp.target_keep_out_share * mission.safe_distance,
+        # the departures from the paper that need a branch of their own (0: the paper's)
+        neighbours_outside_m=dp.neighbours_outside_m,
+        w_nf=weight(fp.neighbour_radius_m, fp.neighbour_length_m),
+        off_nf=k0_offset(fp.neighbour_length_m),
+        metre_costs=dp.metre_costs,
+        safety_on=dp.safety_filter,
     )
     # one type per field: an int where a float was would compile the kernels anew
     return kernels.Settings(**{k: float(v) for k, v in values.items()})
@@ -232,7 +289,10 @@ class VgrnController:
 
     name = "vgrn"
 
-    def __init__(self, params: VgrnParams | None = None, threads: int = 1) -> None:
+    def __init__(
+        self, params: VgrnParams | None = None, threads: int = 1, name: str = "vgrn"
+    ) -> None:
+        self.name = name
         self.params = params or VgrnParams()
         self.threads = check_threads(threads)
         fp, mp = self.params.field, self.params.motion
@@ -240,6 +300,7 @@ class VgrnController:
             (fp.target_radius_m, fp.target_length_m, "target"),
             (fp.neighbour_radius_m, mp.spread_length_m, "spreading"),
             (fp.neighbour_radius_m, mp.hazard_length_m, "hazard"),
+            (fp.neighbour_radius_m, fp.neighbour_length_m, "neighbour"),
             (kernels.MIN_PILLAR_RADIUS_M, fp.obstacle_length_m, "obstacle"),
             (kernels.MIN_PILLAR_RADIUS_M, mp.hazard_length_m, "pillar hazard"),
         ):

@@ -19,7 +19,7 @@ from vgswarm.cliutil import (
     out_parser,
 )
 from vgswarm.cliutil import fail as _fail
-from vgswarm.errors import VgswarmError
+from vgswarm.errors import ConfigError, VgswarmError
 from vgswarm.registry import CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_PERCEPTION, SENSORS
 from vgswarm.sim.scenarios import scenario_names
 
@@ -104,6 +104,14 @@ def run_cmd(
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same episode.")] = 0,
     duration: Annotated[float | None, typer.Option(help="Episode length (s).")] = None,
     controller: Annotated[str | None, typer.Option(help=CONTROLLER_HELP)] = None,
+    param: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--param",
+            help="Override a V-GRN parameter: KEY=VALUE (repeatable), e.g. "
+            "field.target_length_m=15 or departures.spreading=false.",
+        ),
+    ] = None,
     perception: Annotated[str | None, typer.Option(help=PERCEPTION_HELP)] = None,
     ranging: Annotated[
         Path | None, typer.Option(help="Ranging calibration file (from `vgswarm calibrate`).")
@@ -171,7 +179,8 @@ def run_cmd(
             spec = resolve_scenario(scenario, scenario_file, set_ or [])
             if duration is not None:
                 spec = apply_overrides(spec, {"duration_s": duration})
-            ctrl = make_controller(controller or DEFAULT_CONTROLLER, threads=threads)
+            params = controller_params(param or [])
+            ctrl = make_controller(controller or DEFAULT_CONTROLLER, threads=threads, params=params)
             sensor = make_sensor(
                 perception or DEFAULT_PERCEPTION,
                 spec,
@@ -199,6 +208,8 @@ def run_cmd(
             extra = {**(_sensor_config(sensor) or {}), "numba": version("numba")}
             if threads > 1:
                 extra["threads"] = threads
+            if params:
+                extra["controller_params"] = params
             if record is not None:
                 try:
                     from vgswarm.viz.rerun_replay import record_episode
@@ -226,6 +237,18 @@ def run_cmd(
             f"captor collisions; {summary['realtime_factor']}x real time after "
             f"{summary['startup_s']:.1f} s start-up -> {out_dir}"
         )
+
+
+def controller_params(items: list[str]) -> dict[str, str]:
+    """``["field.theta=0.4"]`` -> ``{"field.theta": "0.4"}`` (the controller checks names and
+    values); ConfigError on an item without ``=``."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--param expects KEY=VALUE, got {item!r}")
+        out[key.strip()] = value.strip()
+    return out
 
 
 def _unwrapped(sensor: object, attribute: str) -> object | None:

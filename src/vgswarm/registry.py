@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from vgswarm.compiled import check_threads
 from vgswarm.config import ScenarioSpec
@@ -11,16 +12,40 @@ from vgswarm.interface import Controller
 from vgswarm.sim.engine import Sensor
 
 
-def _baseline(threads: int = 1) -> Controller:
+def _baseline(threads: int = 1, params: dict[str, Any] | None = None) -> Controller:
     from vgswarm.baseline import BaselineController
 
+    if params:
+        raise ConfigError("controller parameters apply to the V-GRN controllers, not 'baseline'")
     return BaselineController()  # a few NumPy calls a tick: nothing to compile
 
 
-def _vgrn(threads: int = 1) -> Controller:
-    from vgswarm.agent import VgrnController
+def _vgrn_variant(name: str, paper: bool, safety_filter: bool) -> Callable[..., Controller]:
+    """A V-GRN controller: ours, or the paper-literal one (every departure off, agent.Departures)
+    with or without our safety filter; ``params`` are dotted overrides on top."""
 
-    return VgrnController(threads=threads)
+    def build(threads: int = 1, params: dict[str, Any] | None = None) -> Controller:
+        from dataclasses import replace
+
+        from vgswarm.agent import PAPER_DEPARTURES, VgrnController, VgrnParams, override_params
+
+        base = VgrnParams()
+        if paper:
+            base = replace(base, departures=replace(PAPER_DEPARTURES, safety_filter=safety_filter))
+        return VgrnController(override_params(base, params or {}), threads=threads, name=name)
+
+    return build
+
+
+CONTROLLERS: dict[str, Callable[..., Controller]] = {
+    "vgrn": _vgrn_variant("vgrn", paper=False, safety_filter=True),
+    "vgrn_paper": _vgrn_variant("vgrn_paper", paper=True, safety_filter=False),
+    "vgrn_paper_safety": _vgrn_variant("vgrn_paper_safety", paper=True, safety_filter=True),
+    "baseline": _baseline,
+}
+"""``vgrn``: ours. ``vgrn_paper``: the paper's controller as written (neighbours inside M, the
+cost the sum of M over the samples, no spreading, hazard, contour or safety terms).
+``vgrn_paper_safety``: the same with our safety filter. ``baseline``: a geometric controller."""
 
 
 def _oracle(
@@ -89,7 +114,6 @@ def _rendered(
     return make_rendered_sensor(spec)
 
 
-CONTROLLERS: dict[str, Callable[..., Controller]] = {"vgrn": _vgrn, "baseline": _baseline}
 SENSORS: dict[str, Callable[..., Sensor]] = {
     "vision": _vision,
     "oracle": _oracle,
@@ -99,12 +123,16 @@ DEFAULT_CONTROLLER = "vgrn"
 DEFAULT_PERCEPTION = "vision"
 
 
-def make_controller(name: str, threads: int = 1) -> Controller:
+def make_controller(
+    name: str, threads: int = 1, params: dict[str, Any] | None = None
+) -> Controller:
     """The controller ``name``; ``threads`` is how many threads share its tick (the same
-    result for any number)."""
+    result for any number); ``params`` are dotted V-GRN parameter overrides
+    (``{"field.target_length_m": 15, "departures.spreading": False}``, see
+    :class:`vgswarm.agent.VgrnParams`)."""
     if name not in CONTROLLERS:
         raise ConfigError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}")
-    return CONTROLLERS[name](check_threads(threads))
+    return CONTROLLERS[name](check_threads(threads), params or None)
 
 
 def make_sensor(

@@ -12,7 +12,7 @@ from vgswarm.errors import ConfigError
 from vgswarm.grn.field import FieldParams
 from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.perception.oracle import OracleSensor
-from vgswarm.registry import make_sensor
+from vgswarm.registry import make_controller, make_sensor
 from vgswarm.results import summarize
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import apply_overrides, builtin_scenario
@@ -29,8 +29,8 @@ STATE = ("memory", "ever_seen", "lost_time", "heading", "search_leg", "search_ti
 class _Recorder:
     """A reference controller that keeps a copy of every (perception, active) it is given."""
 
-    def __init__(self) -> None:
-        self.inner, self.name, self.log = ReferenceController(), "vgrn", []
+    def __init__(self, params: VgrnParams | None = None) -> None:
+        self.inner, self.name, self.log = ReferenceController(params), "vgrn", []
 
     def reset(self, n_drones, mission, rng) -> None:
         self.n_drones, self.mission = n_drones, mission
@@ -52,11 +52,11 @@ def _spec(name: str, duration: float, captors: int = 0):
 _RECORDINGS: dict = {}
 
 
-def _recording(name: str, duration: float, captors: int = 0) -> _Recorder:
-    key = (name, duration, captors)
+def _recording(name: str, duration: float, captors: int = 0, controller: str = "vgrn"):
+    key = (name, duration, captors, controller)
     if key not in _RECORDINGS:
         spec = _spec(name, duration, captors)
-        rec = _Recorder()
+        rec = _Recorder(make_controller(controller).params)
         run_episode(spec, 0, rec, make_sensor("vision", spec))
         _RECORDINGS[key] = rec
     return _RECORDINGS[key]
@@ -88,10 +88,10 @@ def _assert_same(reference_run, compiled_run):
             np.testing.assert_allclose(sb[key], sa[key], rtol=0, atol=TOL, err_msg=f"{where} {key}")
 
 
-def _both(log, n, mission, threads=1):
+def _both(log, n, mission, threads=1, params=None):
     with np.errstate(all="ignore"):  # garbage in masked slots is part of some tests
-        reference = _replay(log, n, mission, ReferenceController())
-    return reference, _replay(log, n, mission, VgrnController(threads=threads))
+        reference = _replay(log, n, mission, ReferenceController(params))
+    return reference, _replay(log, n, mission, VgrnController(params, threads=threads))
 
 
 CASES = [
@@ -111,6 +111,34 @@ def test_recorded_vision_episodes_give_the_same_commands(name, duration, captors
     if name == "open":  # the sequence exercises more than one behaviour
         seen = {int(s) for cmd, _ in reference_run for s in cmd.state}
         assert {Behaviour.APPROACHING, Behaviour.KEEPING} <= seen
+
+
+@pytest.mark.parametrize(
+    ("name", "duration", "controller"),
+    [("open", 6.0, "vgrn_paper"), ("random_obstacles", 3.0, "vgrn_paper_safety")],
+)
+def test_recorded_episodes_of_the_paper_variants_give_the_same_commands(name, duration, controller):
+    """Episodes flown by the paper-literal controllers (every departure off, with and without
+    the safety filter), replayed through the compiled kernels and the reference."""
+    params = make_controller(controller).params
+    rec = _recording(name, duration, controller=controller)
+    reference_run, compiled_run = _both(rec.log, rec.n_drones, rec.mission, params=params)
+    _assert_same(reference_run, compiled_run)
+    seen = {int(s) for cmd, _ in reference_run for s in cmd.state}
+    assert Behaviour.APPROACHING in seen
+
+
+@pytest.mark.parametrize(
+    "off", ["neighbours_outside_m", "metre_costs", "spreading", "hazard", "contour_terms",
+            "safety_filter"],
+)  # fmt: skip
+def test_each_departure_off_gives_the_same_commands(off):
+    """One departure off at a time, on the hand-made edge ticks and a recorded episode."""
+    params = make_controller("vgrn", params={f"departures.{off}": False}).params
+    n, ticks = _edge_sequence()
+    _assert_same(*_both(ticks, n, MISSION, params=params))
+    rec = _recording("open", 8.0)
+    _assert_same(*_both(rec.log[::4], rec.n_drones, rec.mission, params=params))
 
 
 def _perception(n, targets, tmask, neighbours, nmask, obstacles, radius, omask, yaw=True):

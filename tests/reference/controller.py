@@ -14,7 +14,7 @@ import numpy as np
 from vgswarm.agent import BRAKE_SHARE, VgrnParams
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING, FsmParams
 from vgswarm.compiled.controller import MIN_PILLAR_RADIUS_M
-from vgswarm.grn.field import prepare_sources, source_sum, sum_prepared
+from vgswarm.grn.field import prepare_sources, sig, source_sum, sum_prepared
 from vgswarm.grn.motion import SamplingParams, sample_points
 from vgswarm.grn.pattern import entrapping_pattern, pattern_field, pattern_params_for
 from vgswarm.interface import Behaviour, Command, Mission, Perception
@@ -202,12 +202,22 @@ class LevelReuse:
 
 
 class ReferenceController:
-    """:class:`vgswarm.agent.VgrnController` in NumPy (same state attributes)."""
+    """:class:`vgswarm.agent.VgrnController` in NumPy (same state attributes).
+
+    ``params.departures`` switches our departures from the paper (:class:`vgswarm.agent.
+    Departures`): off, the neighbours' sig(N^2) is inside M, the cost is M itself, there is no
+    spreading, hazard, settling, slide or safety filter."""
 
     name = "vgrn"
 
     def __init__(self, params: VgrnParams | None = None) -> None:
         self.params = params or VgrnParams()
+        dp, mp = self.params.departures, self.params.motion
+        self.w_spread = mp.w_spread if dp.spreading else 0.0
+        self.w_hazard = mp.w_hazard if dp.hazard else 0.0
+        self.forbidden_cost = mp.forbidden_cost if dp.hazard else 0.0
+        self.settle_gain = mp.settle_gain if dp.contour_terms else 0.0
+        self.slide_gain = mp.keep_gain if dp.contour_terms else 0.0
         self.samples = sample_points(self.params.sampling)
         h = self.params.motion.gradient_step_m
         self.probe = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
@@ -275,6 +285,18 @@ class ReferenceController:
         self.goto_memory &= norm(self.memory[:, :2]) >= self.params.motion.reached_m
         return tracking, seen
 
+    def neighbour_term(self, points: np.ndarray, p: Perception) -> np.ndarray:
+        """What the neighbours add to M at ``points``: sig(N^2) - sig(0) of eq. 8 where they
+        are inside M (``departures.neighbours_outside_m`` off), else 0."""
+        fp = self.params.field
+        if self.params.departures.neighbours_outside_m:
+            return np.zeros((p.n_drones, len(points)))
+        nb = prepare_sources(p.neighbours, p.neighbour_mask, fp.neighbour_length_m,
+                             fp.neighbour_radius_m)  # fmt: skip
+        n_sum = sum_prepared(points, nb)
+        lift = sig(n_sum * n_sum, fp.theta, fp.k) - sig(0.0, fp.theta, fp.k)
+        return np.where(n_sum != 0.0, lift, 0.0)
+
     def upper_layer(self, p: Perception, tracking, seen) -> dict:
         """C_P of the pattern field (targets seen, else the remembered one; pillars near the
         target), C_C = M(0) and grad M on the same field, and the offset to the contour."""
@@ -289,6 +311,7 @@ class ReferenceController:
         )
         pattern_mask = tmask & enclosed
         probe = pattern_field(self.probe, targets, pattern_mask, obstacles, radius, omask, fp)
+        probe = probe + self.neighbour_term(self.probe, p)
         grad = central_gradient(probe, mp.gradient_step_m)
         g = np.maximum(norm(grad), 1e-12)
         c_p = np.where(tracking, level, np.nan)
@@ -318,11 +341,14 @@ class ReferenceController:
         )
         obs, rad, omask = compact(near, up["obstacles"], up["radius"])
         m = pattern_field(pts, up["targets"], up["pattern_mask"], obs, rad, omask, fp)
+        m = m + self.neighbour_term(pts, p)
         g = up["g"][:, None]
         rel = (m - up["c_c"][:, None]) / g
         keeping = np.abs(m - np.nan_to_num(up["c_p"])[:, None]) / g
         cost = np.where((state == DEPARTING)[:, None], -rel, keeping)
         cost = np.where((state == APPROACHING)[:, None], rel, cost)
+        if not self.params.departures.metre_costs:
+            cost = m  # the paper: the lowest sum of M over the circles
         to_memory = self.memory[:, :2] / np.maximum(norm(self.memory[:, :2], keepdims=True), 1e-9)
         head = self.heading + self.search_leg
         wander = np.column_stack([np.sin(head), np.cos(head)])
@@ -344,10 +370,10 @@ class ReferenceController:
             hazard = hazard + source_sum(pts, obs, omask, mp.hazard_length_m, rad)
         clear_nb = np.where(p.neighbour_mask, mp.neighbour_clearance_m, -1.0)
         clear_ob = np.where(omask, rad + mp.obstacle_clearance_m, -1.0)
-        forbidden = mp.forbidden_cost * (
+        forbidden = self.forbidden_cost * (
             within(pts, p.neighbours, clear_nb).astype(float) + within(pts, obs, clear_ob)
         )
-        return cost + mp.w_spread * sum_prepared(pts, nb) + mp.w_hazard * hazard + forbidden
+        return cost + self.w_spread * sum_prepared(pts, nb) + self.w_hazard * hazard + forbidden
 
     def velocity(self, p: Perception, up: dict, theta, tracking) -> np.ndarray:
         """Eq. 10 with the dynamic step, the keeping, settling and sliding terms, made safe."""
@@ -370,7 +396,7 @@ class ReferenceController:
         spread = prepare_sources(p.neighbours, p.neighbour_mask, mp.spread_length_m,
                                  fp.neighbour_radius_m)  # fmt: skip
         spread_grad = central_gradient(sum_prepared(self.probe, spread), mp.gradient_step_m)
-        along = mp.w_spread * np.sum(spread_grad * tangent, axis=1)
+        along = self.w_spread * np.sum(spread_grad * tangent, axis=1)
         keep_step = np.clip(mp.keep_gain * np.abs(along), 0.0, mp.keep_max_speed)
         keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
         step = np.where(state == KEEPING, keep_step, step)
@@ -379,15 +405,23 @@ class ReferenceController:
         velocity = eq10_velocity(theta, step, mp.vertical_gain * dh, mp.k)
         # keeping: the remaining offset is closed along the normal, settling just outside
         error = offset - mp.settle_bias_m
-        settle = np.where(np.abs(error) > mp.settle_deadband_m, -mp.settle_gain * error, 0.0)
+        settle = np.where(np.abs(error) > mp.settle_deadband_m, -self.settle_gain * error, 0.0)
         velocity[:, :2] += np.where(state == KEEPING, settle, 0.0)[:, None] * normal
         # approaching near the pattern: slide along it already, to close around the target
         near = (state == APPROACHING) & (offset < mp.approach_spread_m)
         closeness = np.clip(1.0 - offset / mp.approach_spread_m, 0.0, 1.0)
-        slide = np.clip(-mp.keep_gain * along, -mp.keep_max_speed, mp.keep_max_speed)
+        slide = np.clip(-self.slide_gain * along, -mp.keep_max_speed, mp.keep_max_speed)
         velocity[:, :2] += np.where(near, slide * closeness, 0.0)[:, None] * tangent
-        velocity[:, :2] = safety_filter(
-            velocity[:, :2],
+        if self.params.departures.safety_filter:
+            velocity[:, :2] = self.safe(velocity[:, :2], p)
+        speed = norm(velocity, axis=1)
+        return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]
+
+    def safe(self, velocity: np.ndarray, p: Perception) -> np.ndarray:
+        """The safety filter with this controller's settings."""
+        mp, m = self.params.motion, self.mission
+        return safety_filter(
+            velocity,
             p,
             mp.safety_radius_m,
             mp.obstacle_safety_m,
@@ -396,5 +430,3 @@ class ReferenceController:
             2.0 * min(mp.brake_decel, BRAKE_SHARE * m.max_accel),
             mp.target_keep_out_share * m.safe_distance,
         )
-        speed = norm(velocity, axis=1)
-        return velocity * np.minimum(1.0, m.max_speed / np.maximum(speed, 1e-9))[:, None]

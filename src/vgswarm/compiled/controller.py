@@ -110,6 +110,15 @@ class Settings(NamedTuple):
     safety_gain: float
     target_keep_out: float  # centre distance from a target the drone can always stop short of
     lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
+    slide_gain: float  # the slide along the contour per unit of spreading pressure
+    # departures from the paper with a branch of their own (agent.Departures; 1: ours, 0: the
+    # paper's): neighbours outside M (else eq. 8's sig(N^2), weight w_nf and K0 table offset
+    # off_nf, inside M), costs in metres per state (else M itself), the safety filter
+    neighbours_outside_m: float
+    w_nf: float
+    off_nf: float
+    metre_costs: float
+    safety_on: float
 
 
 class PatternSearch(NamedTuple):
@@ -688,6 +697,7 @@ class _Scratch(NamedTuple):
     ob_hazard: np.ndarray
     nb_spread: np.ndarray
     nb_hazard: np.ndarray
+    nb_field: np.ndarray  # N of eq. 8, where the neighbours are inside M
 
 
 class Upper(NamedTuple):
@@ -711,10 +721,23 @@ def fused_m(t_sum, o_sum, s) -> float:
     return out
 
 
+@jit
+def fused_m_n(t_sum, o_sum, n_sum, s) -> float:
+    """Eq. 8 at steady state with the neighbours: sig(1 - T^2) + sig(O^2) + sig(N^2)
+    (:func:`fused_m` where N is 0)."""
+    if n_sum == 0.0:
+        return fused_m(t_sum, o_sum, s)
+    out = sig(1.0 - t_sum * t_sum, s.theta, s.ksig)
+    out = out + (sig(o_sum * o_sum, s.theta, s.ksig) if o_sum != 0.0 else s.sig0)
+    out += sig(n_sum * n_sum, s.theta, s.ksig)
+    return out
+
+
 @step
 def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
-    """C_C and grad M (central differences at the probe) on the pattern field, and the
-    gradient of the spreading concentration there; returns them and the next log read."""
+    """C_C and grad M (central differences at the probe) on the pattern field (with the
+    neighbours' N where they are inside M), and the gradient of the spreading concentration
+    there; returns them and the next log read."""
     for q in range(sc.probe_m.size):
         t_sum = 0.0
         for j in range(n_t):
@@ -727,10 +750,13 @@ def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
                 o_sum += k0_of_log_r2(logs[ptr], s.off_o) * w.w_pat[i, j]
                 ptr += 1
         spread = 0.0
+        n_sum = 0.0
         for _ in range(n_nb):
             spread += k0_of_log_r2(logs[ptr], s.off_s) * s.w_s
+            if s.neighbours_outside_m == 0.0:
+                n_sum += k0_of_log_r2(logs[ptr], s.off_nf) * s.w_nf
             ptr += 1
-        sc.probe_m[q] = fused_m(t_sum, o_sum, s)
+        sc.probe_m[q] = fused_m_n(t_sum, o_sum, n_sum, s)
         sc.probe_s[q] = spread
     m, sp = sc.probe_m, sc.probe_s
     gx = (m[1] - m[2]) / s.h2
@@ -806,13 +832,15 @@ def _add_k0_pair(acc_a, acc_b, logs, at, off_a, w_a, off_b, w_b) -> None:
 @step
 def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
     """The sums at every motion sample, source by source: T and O of the pattern field
-    (not needed while searching), the pillars' hazard, the neighbours' spreading and hazard."""
+    (not needed while searching), the pillars' hazard, the neighbours' spreading and hazard
+    (and their N, where they are inside M)."""
     n_samples = sc.t_acc.size
     sc.t_acc[:] = 0.0
     sc.o_acc[:] = 0.0
     sc.ob_hazard[:] = 0.0
     sc.nb_spread[:] = 0.0
     sc.nb_hazard[:] = 0.0
+    sc.nb_field[:] = 0.0
     for j in range(n_t):
         if sc.encl[j] and not searching:
             _add_k0(sc.t_acc, logs, ptr, s.off_t, s.w_t)
@@ -826,6 +854,8 @@ def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
         ptr += n_samples
     for _ in range(n_nb):
         _add_k0_pair(sc.nb_spread, sc.nb_hazard, logs, ptr, s.off_s, s.w_s, s.off_h, s.w_h)
+        if s.neighbours_outside_m == 0.0 and not searching:
+            _add_k0(sc.nb_field, logs, ptr, s.off_nf, s.w_nf)
         ptr += n_samples
 
 
@@ -833,8 +863,9 @@ def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
 def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
     """The direction whose cost summed over the circles is lowest (the first on ties, or the
     first NaN, as np.argmin). Costs in metres: APPROACHING (M - C_C) / g, DEPARTING its
-    negative, KEEPING |M - C_P| / g, SEARCHING minus the progress along the search direction;
-    plus spreading, hazard and the forbidden samples."""
+    negative, KEEPING |M - C_P| / g (the paper's M itself in every engaged state where
+    ``metre_costs`` is off), SEARCHING minus the progress along the search direction; plus
+    spreading, hazard and the forbidden samples."""
     xs, ys = geo.xy[0], geo.xy[1]
     nb_forbid, ob_forbid = w.forbid[i, 0], w.forbid[i, 1]
     best, best_dir, nan_dir = math.inf, 0, -1
@@ -845,8 +876,10 @@ def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
             if state == SEARCHING:
                 cost = -(xs[p] * sx + ys[p] * sy)
             else:
-                m = fused_m(sc.t_acc[p], sc.o_acc[p], s)
-                if state == APPROACHING:
+                m = fused_m_n(sc.t_acc[p], sc.o_acc[p], sc.nb_field[p], s)
+                if s.metre_costs == 0.0:
+                    cost = m
+                elif state == APPROACHING:
                     cost = (m - up.c_c) / up.g
                 elif state == DEPARTING:
                     cost = -((m - up.c_c) / up.g)
@@ -912,7 +945,7 @@ def eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk):
     vx += settle * nx
     vy += settle * ny
     closeness = fclip(1.0 - offset / s.approach_spread, 0.0, 1.0)
-    slide = fclip(-s.keep_gain * along, -s.keep_max, s.keep_max)
+    slide = fclip(-s.slide_gain * along, -s.keep_max, s.keep_max)
     near = state == APPROACHING and offset < s.approach_spread
     slide_c = slide * closeness if near else 0.0
     vx += slide_c * tx
@@ -1052,7 +1085,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
     sc = _Scratch(
         np.empty(wd.k1, np.bool_), np.empty(wd.o, np.int64), np.empty(geo.probe.shape[0]),
         np.empty(geo.probe.shape[0]), np.empty(n_samples), np.empty(n_samples),
-        np.empty(n_samples), np.empty(n_samples), np.empty(n_samples),
+        np.empty(n_samples), np.empty(n_samples), np.empty(n_samples), np.empty(n_samples),
     )  # fmt: skip
     for i in range(lo, hi):
         trk = w.tracking[i]
@@ -1074,7 +1107,8 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
         sample_fields(i, w, sc, n_t, n_ob, n_nb, state == SEARCHING, logs, ptr, s)
         best_dir = best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy)
         vx, vy, vz = eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk)
-        vx, vy = safety_filter(i, w, wd, s, vx, vy)
+        if s.safety_on != 0.0:
+            vx, vy = safety_filter(i, w, wd, s, vx, vy)
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         scale = fmin(1.0, s.max_speed / fmax(speed, 1e-9))
         velocity[i, 0], velocity[i, 1], velocity[i, 2] = vx * scale, vy * scale, vz * scale

@@ -1,4 +1,5 @@
-"""``vgswarm table1``, ``suite``, ``robustness`` and ``animate``; ``register(app)`` adds them.
+"""``vgswarm table1``, ``suite``, ``robustness``, ``ablation`` and ``animate``; ``register(app)``
+adds them.
 
 Kept out of ``cli.py`` so that the experiments layer owns its commands; errors are one line on
 stderr and a non-zero exit, as everywhere in the CLI.
@@ -349,9 +350,96 @@ def robustness_cmd(
     typer.echo(f"-> {out}/robustness.csv (every column), robustness.md, robustness.png")
 
 
+def ablation_cmd(
+    out: Annotated[Path | None, _out_option("runs/ablation-SCENARIO")] = None,
+    scenario: Annotated[str, typer.Option(help="Built-in scenario (open runs at d0 = 10 m).")] = (
+        "open"
+    ),
+    seeds: Annotated[int, typer.Option(help="Seeds (runs) per level.")] = 10,
+    root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
+    factors: Annotated[
+        str | None,
+        typer.Option(
+            help="Comma-separated factors: departures, safe_distance_m, target_length_m, "
+            "obstacle_length_m, spread_length_m, neighbour_length_m (paper controllers only) "
+            "(default: all but neighbour_length_m)."
+        ),
+    ] = None,
+    levels: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Levels of one factor, FACTOR=L1,L2,... (repeatable; default: the built-in "
+            "levels; departures take names: ours, a departure, paper_safety, paper)."
+        ),
+    ] = None,
+    controller: ControllerOption = None,
+    duration: Annotated[
+        float | None, typer.Option(help="Episode length (s); default: the scenario's.")
+    ] = None,
+    backend: BackendOption = "processes",
+    workers: WorkersOption = None,
+    dask_address: DaskAddressOption = None,
+    progress: ProgressOption = True,
+) -> None:
+    """Which departures from the paper carry the result; safe distance and diffusion lengths.
+
+    One factor at a time, the same seeds at every level. Writes DIR/ablation.csv (long
+    format), ablation.md, ablation.png, results.parquet.
+    """
+    from vgswarm.experiments.ablation import ablation_text, parse_levels, run_ablation
+
+    _check_sweep_options(seeds, root_seed, workers, backend)
+    out = out or Path("runs") / f"ablation-{scenario}"
+    names = None
+    chosen: dict[str, tuple] = {}
+    try:
+        if factors is not None:
+            names = parse_names(factors, "--factors")
+        for item in levels or []:
+            name, sep, text = item.partition("=")
+            if not sep:
+                raise ValueError(f"--levels expects FACTOR=L1,L2,..., got {item!r}")
+            chosen[name.strip()] = parse_levels(name.strip(), text)
+    except ValueError as err:
+        _fail(str(err))
+    unknown = [n for n in chosen if names is not None and n not in names]
+    if unknown:
+        _fail(f"--levels names {unknown[0]!r}, which is not among --factors")
+    if duration is not None and not duration > 0:
+        _fail(f"--duration must be positive, got {duration}")
+    command = _command_line(
+        "ablation",
+        {"out": out, "scenario": scenario, "seeds": seeds, "root-seed": root_seed or None,
+         "factors": factors, "controller": controller, "duration": duration},
+    )  # fmt: skip
+    for item in levels or []:
+        command += f" --levels {item}"
+    result = _resumable(
+        out,
+        lambda: run_ablation(
+            out,
+            scenario=scenario,
+            seeds=seeds,
+            root_seed=root_seed,
+            factors=names,
+            levels=chosen,
+            controller=controller or DEFAULT_CONTROLLER,
+            duration_s=duration,
+            backend=backend,  # type: ignore[arg-type]
+            workers=workers,
+            dask_address=dask_address,
+            progress=progress,
+            command=command,
+        ),
+    )
+    typer.echo(ablation_text(result.rows, result.settings), nl=False)
+    typer.echo(f"-> {out}/ablation.csv (every column), ablation.md, ablation.png")
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``table1``, ``suite``, ``robustness`` and ``animate`` to ``app``."""
+    """Add ``table1``, ``suite``, ``robustness``, ``ablation`` and ``animate`` to ``app``."""
     app.command("table1")(table1_cmd)
     app.command("suite")(suite_cmd)
     app.command("robustness")(robustness_cmd)
+    app.command("ablation")(ablation_cmd)
     app.command("animate")(animate_cmd)

@@ -67,6 +67,8 @@ SWEEP_FILE = "sweep.json"
 DASK_CONNECT_TIMEOUT_S = 10.0
 
 Record = dict[str, Any]
+# record columns added after trials were first stored, and their value in older trials
+COLUMNS_ADDED_LATER: dict[str, str] = {"controller_params": "{}"}
 
 
 class TrialError(VgswarmError):
@@ -124,6 +126,9 @@ def read_trial_file(path: Path) -> pa.Table | None:
     (truncated, empty, another kind of file, other columns, or a row of another key)."""
     try:
         table = pq.read_table(path)
+        for name, value in COLUMNS_ADDED_LATER.items():
+            if name not in table.column_names:  # a trial stored before the column existed
+                table = table.append_column(name, pa.array([value] * table.num_rows))
         table = table.select(list(RECORD_SCHEMA.names)).cast(RECORD_SCHEMA)
     except (OSError, ValueError, KeyError, pa.ArrowException):
         return None

@@ -30,6 +30,9 @@ class TrialConfig(BaseModel):
     top (``{"d0": 14, "captor.max_speed_mps": 3}``). ``perception_noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only:
     ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``); empty means the default detector.
+    ``controller_params`` are dotted V-GRN parameter overrides
+    (``{"field.target_length_m": 15.0, "departures.spreading": False}``,
+    :class:`vgswarm.agent.VgrnParams`); empty means the controller's own.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -39,6 +42,7 @@ class TrialConfig(BaseModel):
     controller: str = DEFAULT_CONTROLLER
     perception: str = DEFAULT_PERCEPTION
     perception_noise: dict[str, float] = Field(default_factory=dict)
+    controller_params: dict[str, bool | float] = Field(default_factory=dict)
 
     def resolve(self) -> ScenarioSpec:
         """The validated scenario this trial simulates (raises ScenarioError if invalid)."""
@@ -56,7 +60,7 @@ class TrialConfig(BaseModel):
         from vgswarm.registry import make_controller, make_sensor
 
         spec = self.resolve()
-        make_controller(self.controller)
+        make_controller(self.controller, params=self.controller_params)
         make_sensor(self.perception, spec, noise=self.perception_noise or None)
         return spec
 
@@ -67,8 +71,8 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
     Hashing the *resolved* scenario means two spellings of the same scenario share results, and
     a changed built-in default does not silently reuse stale ones. It does not include the
     package version: a rerun after a code change resumes; delete the results to recompute.
-    ``perception_noise`` enters the hash only when it is not empty, so keys of trials without
-    it are the same as before the field existed.
+    ``perception_noise`` and ``controller_params`` enter the hash only when they are not
+    empty, so keys of trials without them are the same as before these fields existed.
     """
     spec = config.resolve() if spec is None else spec
     payload = {
@@ -79,6 +83,8 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
     }
     if config.perception_noise:
         payload["perception_noise"] = {k: float(v) for k, v in config.perception_noise.items()}
+    if config.controller_params:
+        payload["controller_params"] = dict(config.controller_params)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -113,6 +119,7 @@ RECORD_SCHEMA = pa.schema(
         ("wall_s", pa.float64()),
         ("vgswarm_version", pa.string()),
         ("perception_noise", pa.string()),
+        ("controller_params", pa.string()),
     ]
 )
 RECORD_COLUMNS: tuple[str, ...] = tuple(RECORD_SCHEMA.names)
@@ -140,7 +147,7 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
     episode = run_episode(
         spec,
         int(seed),
-        make_controller(config.controller),
+        make_controller(config.controller, params=config.controller_params),
         make_sensor(config.perception, spec, noise=config.perception_noise or None),
     )
     summary = summarize(episode)
@@ -187,4 +194,5 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         "wall_s": round(time.perf_counter() - wall0, 3),
         "vgswarm_version": __version__,
         "perception_noise": json.dumps(config.perception_noise, sort_keys=True),
+        "controller_params": json.dumps(config.controller_params, sort_keys=True),
     }
