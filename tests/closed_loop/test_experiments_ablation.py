@@ -13,6 +13,7 @@ from vgswarm.experiments.ablation import (
     DEPARTURE_LEVELS,
     FACTORS,
     level_config,
+    plot_ablation,
     run_ablation,
 )
 from vgswarm.experiments.commands import register
@@ -100,3 +101,17 @@ def test_ablation_cli_refuses_bad_input_in_one_line(args, message, tmp_path):
     assert res.exit_code == 2, res.output
     assert message in res.output and len(res.output.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_plot_takes_every_run_successful_and_categorical_levels(tmp_path):
+    """10 of 10: the Wilson upper bound may fall a rounding error below the rate."""
+    row = {c: 0 for c in CSV_COLUMNS} | {
+        "factor": "departures", "success_pct": 100.0, "success_lo_pct": 72.2,
+        "success_hi_pct": 100.0 - 1e-12, "success_10s_pct": 100.0, "success_10s_lo_pct": 72.2,
+        "success_10s_hi_pct": 100.0 - 1e-12, "median_success_time_s": None,
+        "runs_with_contact_pct": 0.0, "runs_with_contact_lo_pct": 1e-12,
+        "runs_with_contact_hi_pct": 27.8,
+    }  # fmt: skip
+    rows = [row | {"level": "ours"}, row | {"level": "paper"}]
+    plot_ablation(rows, tmp_path / "p.png", "title")
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"

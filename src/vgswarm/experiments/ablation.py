@@ -300,7 +300,9 @@ def ablation_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) 
 
 def _bars(ax, x, p, lo, hi, **kw) -> None:
     p, lo, hi = (np.array(a, float) for a in (p, lo, hi))
-    ax.errorbar(x, p, yerr=[p - lo, hi - p], capsize=3, **kw)
+    # a Wilson bound may miss the rate by a rounding error (10 of 10: 99.99999...)
+    below, above = np.maximum(p - lo, 0.0), np.maximum(hi - p, 0.0)
+    ax.errorbar(x, p, yerr=[below, above], capsize=3, **kw)
 
 
 def plot_ablation(rows: Sequence[dict[str, Any]], path: Path, title: str) -> None:
