@@ -298,8 +298,11 @@ def ablation_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) 
     return "\n".join(lines)
 
 
-def _bars(ax, x, p, lo, hi, **kw) -> None:
-    p, lo, hi = (np.array(a, float) for a in (p, lo, hi))
+def _bars(ax, x, rows, rate: str, **kw) -> None:
+    """``rate``'s percentages of ``rows`` with their Wilson bars (``rate_pct``, ``_lo_pct``,
+    ``_hi_pct``)."""
+    p, lo, hi = (np.array([r[f"{rate}{end}"] for r in rows], float)
+                 for end in ("_pct", "_lo_pct", "_hi_pct"))  # fmt: skip
     # a Wilson bound may miss the rate by a rounding error (10 of 10: 99.99999...)
     below, above = np.maximum(p - lo, 0.0), np.maximum(hi - p, 0.0)
     ax.errorbar(x, p, yerr=[below, above], capsize=3, **kw)
@@ -313,29 +316,27 @@ def plot_ablation(rows: Sequence[dict[str, Any]], path: Path, title: str) -> Non
     import matplotlib.pyplot as plt
 
     names = list(dict.fromkeys(r["factor"] for r in rows))
-    fig, axes = plt.subplots(3, len(names), figsize=(4.2 * len(names), 8.4), squeeze=False)
+    width = max(4.2 * len(names), 6.5)
+    fig, axes = plt.subplots(3, len(names), figsize=(width, 8.4), squeeze=False)
     for col, name in enumerate(names):
         sel = [r for r in rows if r["factor"] == name]
         categorical = any(isinstance(r["level"], str) for r in sel)
         x = np.arange(len(sel)) if categorical else np.array([r["level"] for r in sel], float)
+        line = "" if categorical else "-"  # no line between unordered levels
         top, mid, low = axes[0, col], axes[1, col], axes[2, col]
-        _bars(top, x, [r["success_pct"] for r in sel], [r["success_lo_pct"] for r in sel],
-              [r["success_hi_pct"] for r in sel], fmt="o-", color="#2e86de",
-              label="within episode")  # fmt: skip
-        _bars(top, x, [r["success_10s_pct"] for r in sel],
-              [r["success_10s_lo_pct"] for r in sel], [r["success_10s_hi_pct"] for r in sel],
-              fmt="s--", color="#27ae60", mfc="none", label=f"by {HORIZON_S:g} s")  # fmt: skip
+        _bars(top, x, sel, "success", fmt="o" + line, color="#2e86de", label="within episode")
+        _bars(top, x, sel, "success_10s", fmt="s" + line * 2, color="#27ae60", mfc="none",
+              label=f"by {HORIZON_S:g} s")  # fmt: skip
         top.set_ylim(-5, 105)
         top.set_ylabel("runs entrapped (%)")
         top.legend(fontsize=7, loc="best")
         med = [np.nan if r["median_success_time_s"] is None else r["median_success_time_s"]
                for r in sel]  # fmt: skip
-        mid.plot(x, med, "^-", color="#e67e22")
+        mid.plot(x, med, "^" + line, color="#e67e22")
         mid.set_ylabel("median time to success (s)")
-        mid.set_ylim(bottom=0)
-        _bars(low, x, [r["runs_with_contact_pct"] for r in sel],
-              [r["runs_with_contact_lo_pct"] for r in sel],
-              [r["runs_with_contact_hi_pct"] for r in sel], fmt="D-", color="#c0392b")  # fmt: skip
+        finite = [m for m in med if np.isfinite(m)]
+        mid.set_ylim(0, 1.2 * max(finite) if finite else 1.0)
+        _bars(low, x, sel, "runs_with_contact", fmt="D" + line, color="#c0392b")
         low.set_ylim(-5, 105)
         low.set_ylabel("runs with a contact (%)")
         low.set_xlabel(FACTORS[name].label if name in FACTORS else name)
