@@ -3,6 +3,8 @@
 import csv
 import json
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -17,7 +19,8 @@ from vgswarm.experiments.ablation import (
     run_ablation,
 )
 from vgswarm.experiments.commands import register
-from vgswarm.experiments.trial import TrialConfig, run_trial, trial_key
+from vgswarm.experiments.runner import read_trial_file
+from vgswarm.experiments.trial import RECORD_SCHEMA, TrialConfig, run_trial, trial_key
 
 
 def test_levels_map_to_configs():
@@ -43,13 +46,18 @@ def test_levels_map_to_configs():
     assert paper.controller_params == {"field.neighbour_length_m": 1.2}
 
 
-def test_controller_params_reach_the_controller_and_the_record():
+def test_controller_params_reach_the_controller_and_the_record(tmp_path):
     base = TrialConfig(scenario="open", overrides={"d0": 6, "duration_s": 0.5})
     assert "controller_params" not in json.dumps(base.model_dump()["overrides"])
     off = base.model_copy(update={"controller_params": {"departures.safety_filter": False}})
     assert trial_key(off, 1) != trial_key(base, 1)
     record = run_trial(off, 1)
     assert json.loads(record["controller_params"]) == {"departures.safety_filter": False}
+    # a trial stored before the column existed still reads, as the controller's own params
+    old = pa.Table.from_pylist([record], schema=RECORD_SCHEMA).drop_columns(["controller_params"])
+    pq.write_table(old, tmp_path / f"{record['trial_key']}.parquet")
+    table = read_trial_file(tmp_path / f"{record['trial_key']}.parquet")
+    assert table is not None and table.column("controller_params").to_pylist() == ["{}"]
     with pytest.raises(ConfigError, match=r"unknown V-GRN parameter 'field\.nope'"):
         base.model_copy(update={"controller_params": {"field.nope": 1.0}}).check()
 
