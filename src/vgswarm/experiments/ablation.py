@@ -8,7 +8,8 @@ others stay at their defaults:
 * ``departures``: each of our departures from the paper (:class:`vgswarm.agent.Departures`)
   turned off alone, the others on (level = the departure turned off); ``ours`` is the default
   controller, ``paper`` the paper-literal controller ``vgrn_paper`` (every departure off) and
-  ``paper_safety`` the same with our safety filter (``vgrn_paper_safety``);
+  ``paper_safety`` the same with our safety filter (``vgrn_paper_safety``); on request
+  (``levels``), ``paper_safety+NAME`` adds the departure NAME to ``paper_safety``;
 * ``safe_distance_m``: the scenario's safe distance (the pattern's radius in the open);
 * ``target_length_m``, ``obstacle_length_m``: the diffusion lengths of the target and pillar
   fields (``field.*`` of :class:`vgswarm.agent.VgrnParams`);
@@ -66,6 +67,10 @@ DEFAULT_SEEDS = 10
 PAPER_CONTROLLERS = ("vgrn_paper", "vgrn_paper_safety")
 DEPARTURE_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Departures))
 DEPARTURE_LEVELS: tuple[str, ...] = ("ours", *DEPARTURE_NAMES, "paper_safety", "paper")
+# the other way round, on request (--levels): the paper with the safety filter plus one departure
+ADDED_TO_PAPER_LEVELS: tuple[str, ...] = tuple(
+    f"paper_safety+{n}" for n in DEPARTURE_NAMES if n != "safety_filter"
+)
 
 
 @dataclass(frozen=True)
@@ -147,10 +152,12 @@ def level_config(
             controller, params = "vgrn", {f"departures.{level}": False}
         elif level == "ours":
             controller = "vgrn"
+        elif level in ADDED_TO_PAPER_LEVELS:
+            added = str(level).partition("+")[2]
+            controller, params = "vgrn_paper_safety", {f"departures.{added}": True}
         else:
-            raise ConfigError(
-                f"unknown departures level {level!r}; known: {', '.join(DEPARTURE_LEVELS)}"
-            )
+            known = ", ".join(DEPARTURE_LEVELS + ADDED_TO_PAPER_LEVELS)
+            raise ConfigError(f"unknown departures level {level!r}; known: {known}")
     else:
         if isinstance(level, str) or not (np.isfinite(level) and level > 0):
             raise ConfigError(f"{factor.name} levels must be positive numbers, got {level!r}")

@@ -369,7 +369,8 @@ def ablation_cmd(
         list[str] | None,
         typer.Option(
             help="Levels of one factor, FACTOR=L1,L2,... (repeatable; default: the built-in "
-            "levels; departures take names: ours, a departure, paper_safety, paper)."
+            "levels; departures take names: ours, a departure, paper_safety, paper, "
+            "paper_safety+DEPARTURE)."
         ),
     ] = None,
     controller: ControllerOption = None,
