@@ -88,6 +88,16 @@ def test_set_overrides_reach_the_config(tmp_path):
     assert config["scenario"]["d0"] == 14 and config["scenario"]["captors"] == 6
 
 
+def test_controller_params_reach_the_controller_and_the_config(tmp_path):
+    res = _invoke("run", "--controller", "vgrn_paper_safety", "--param",
+                  "departures.spreading=true", "--duration", "0.5", "--out", str(tmp_path),
+                  "--json")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["controller_params"] == {"departures.spreading": "true"}
+    assert json.loads(res.stdout)["controller"] == "vgrn_paper_safety"
+
+
 def test_scenarios_lists_descriptions():
     res = _invoke("scenarios")
     assert res.exit_code == 0 and "parallel_lanes" in res.stdout and "Table 1" in res.stdout
