@@ -37,8 +37,11 @@ def test_levels_map_to_configs():
     added = level_config("open", departures, "paper_safety+spreading")
     assert added.controller == "vgrn_paper_safety"
     assert added.controller_params == {"departures.spreading": True}
-    with pytest.raises(ConfigError, match="unknown departures level"):
-        level_config("open", departures, "paper_safety+safety_filter")
+    pair = level_config("open", departures, "paper_safety+metre_costs+spreading")
+    assert pair.controller_params == {"departures.metre_costs": True, "departures.spreading": True}
+    for bad in ("paper_safety+safety_filter", "paper_safety+hazard+hazard", "paper_safety+"):
+        with pytest.raises(ConfigError, match="unknown departures level"):
+            level_config("open", departures, bad)
     assert level_config("open", FACTORS["safe_distance_m"], 4.0).resolve().safe_distance_m == 4
     lanes = level_config("parallel_lanes", FACTORS["obstacle_length_m"], 1.0)
     assert lanes.overrides == {} and lanes.controller_params == {"field.obstacle_length_m": 1.0}

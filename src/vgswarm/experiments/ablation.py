@@ -9,7 +9,8 @@ others stay at their defaults:
   turned off alone, the others on (level = the departure turned off); ``ours`` is the default
   controller, ``paper`` the paper-literal controller ``vgrn_paper`` (every departure off) and
   ``paper_safety`` the same with our safety filter (``vgrn_paper_safety``); on request
-  (``levels``), ``paper_safety+NAME`` adds the departure NAME to ``paper_safety``;
+  (``levels``), ``paper_safety+NAME`` adds the departure NAME to ``paper_safety``
+  (``paper_safety+NAME+NAME...`` several);
 * ``safe_distance_m``: the scenario's safe distance (the pattern's radius in the open);
 * ``target_length_m``, ``obstacle_length_m``: the diffusion lengths of the target and pillar
   fields (``field.*`` of :class:`vgswarm.agent.VgrnParams`);
@@ -137,6 +138,16 @@ def _default_of(key: str) -> float:
     return float(getattr(getattr(VgrnParams(), group), name))
 
 
+def _added_to_paper(level: float | str) -> bool:
+    """Whether ``level`` is ``paper_safety+NAME[+NAME...]`` with distinct departures other
+    than the safety filter."""
+    if not isinstance(level, str) or not level.startswith("paper_safety+"):
+        return False
+    added = level.split("+")[1:]
+    allowed = set(DEPARTURE_NAMES) - {"safety_filter"}
+    return len(set(added)) == len(added) and set(added) <= allowed
+
+
 def level_config(
     scenario: str, factor: Factor, level: float | str, controller: str = "vgrn"
 ) -> TrialConfig:
@@ -152,9 +163,9 @@ def level_config(
             controller, params = "vgrn", {f"departures.{level}": False}
         elif level == "ours":
             controller = "vgrn"
-        elif level in ADDED_TO_PAPER_LEVELS:
-            added = str(level).partition("+")[2]
-            controller, params = "vgrn_paper_safety", {f"departures.{added}": True}
+        elif _added_to_paper(level):
+            added = str(level).split("+")[1:]
+            controller, params = "vgrn_paper_safety", {f"departures.{n}": True for n in added}
         else:
             known = ", ".join(DEPARTURE_LEVELS + ADDED_TO_PAPER_LEVELS)
             raise ConfigError(f"unknown departures level {level!r}; known: {known}")
