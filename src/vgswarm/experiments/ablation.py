@@ -86,7 +86,8 @@ class Factor:
 FACTORS: dict[str, Factor] = {
     f.name: f
     for f in (
-        Factor("departures", "departure turned off (the others on)", "departures", "",
+        Factor("departures", "one departure off (the others on); the paper (+ departures added)",
+               "departures", "",
                DEPARTURE_LEVELS),
         Factor("safe_distance_m", "safe distance (m)", "scenario", "safe_distance_m",
                (2.0, 3.0, 4.0, 5.0)),
@@ -334,7 +335,8 @@ def plot_ablation(rows: Sequence[dict[str, Any]], path: Path, title: str) -> Non
     import matplotlib.pyplot as plt
 
     names = list(dict.fromkeys(r["factor"] for r in rows))
-    width = max(4.2 * len(names), 6.5)
+    most = max(sum(r["factor"] == n for r in rows) for n in names)
+    width = max(4.2 * len(names), 6.5, 2.0 + 0.6 * most)
     fig, axes = plt.subplots(3, len(names), figsize=(width, 8.4), squeeze=False)
     for col, name in enumerate(names):
         sel = [r for r in rows if r["factor"] == name]
