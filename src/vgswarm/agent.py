@@ -25,6 +25,10 @@ of neighbours and pillar surfaces, plus a hard penalty inside the clearance), wh
 apart. Eq. 8's fused M is what sets the pattern and the FSM; the neighbour terms act on motion
 only (docs/vgrn.md), which is why they are separate terms here rather than inside M.
 
+Each departure from the paper's text (neighbours outside M, the costs in metres, spreading,
+hazard, the contour terms of eq. 10, the safety filter) is a switch of :class:`Departures`;
+the controllers ``vgrn_paper`` and ``vgrn_paper_safety`` (:mod:`vgswarm.registry`) turn them off.
+
 Each step runs in Numba kernels (:mod:`vgswarm.compiled.controller`); ``tests/reference``
 holds the same tick in plain NumPy.
 """
