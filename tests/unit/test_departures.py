@@ -9,7 +9,7 @@ import pytest
 
 from reference.controller import ReferenceController, sanitised
 from vgswarm.agent import PAPER_DEPARTURES, Departures, VgrnController, VgrnParams
-from vgswarm.behavior import APPROACHING, DEPARTING
+from vgswarm.behavior import APPROACHING, DEPARTING, KEEPING
 from vgswarm.errors import ConfigError
 from vgswarm.grn.field import prepare_sources, sig, sum_prepared
 from vgswarm.grn.pattern import pattern_field
@@ -23,13 +23,13 @@ MISSION = Mission(
 
 
 def _scene(target=(0.0, 8.0), neighbour=(0.6, 0.5)) -> Perception:
-    """One drone, a target ahead and a neighbour close by on its right."""
+    """One drone, a target ahead and a neighbour close by on its right (None: no neighbour)."""
     return Perception(
         0.0,
         np.array([[[*target, 0.0]]]),
         np.ones((1, 1), bool),
-        np.array([[[*neighbour, 0.0]]]),
-        np.ones((1, 1), bool),
+        np.array([[[*(neighbour or (0.0, 0.0)), 0.0]]]),
+        np.full((1, 1), neighbour is not None),
         np.zeros((1, 0, 3)),
         np.zeros((1, 0)),
         np.zeros((1, 0), bool),
@@ -150,3 +150,14 @@ def test_registered_paper_variants_and_bad_parameters():
         make_controller("baseline", params={"field.theta": 0.4})
     off = make_controller("vgrn", params={"departures.spreading": "false"}).params
     assert off.departures.spreading is False
+
+
+def test_compiled_contour_terms_switch():
+    """A drone keeping just outside the contour, no neighbour: the settling term alone moves it
+    (towards the contour); with the contour terms off eq. 10 gives it no step at all."""
+    near = _scene(target=(0.0, 3.25), neighbour=None)
+    ours = _command("vgrn", near)
+    off = _command("vgrn", near, **{"departures.contour_terms": False})
+    assert ours.state[0] == off.state[0] == KEEPING
+    assert ours.velocity[0, 1] > 0.05
+    np.testing.assert_array_equal(off.velocity[0], 0.0)
