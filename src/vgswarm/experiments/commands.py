@@ -384,8 +384,8 @@ def ablation_cmd(
 ) -> None:
     """Which departures from the paper carry the result; safe distance and diffusion lengths.
 
-    One factor at a time, the same seeds at every level. Writes DIR/ablation.csv (long
-    format), ablation.md, ablation.png, results.parquet.
+    One factor at a time, the same seeds at every level.
+    Writes DIR/ablation.csv (long format), ablation.md, ablation.png, results.parquet.
     """
     from vgswarm.experiments.ablation import ablation_text, parse_levels, run_ablation
 
