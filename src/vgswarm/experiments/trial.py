@@ -29,9 +29,9 @@ class TrialConfig(BaseModel):
     :class:`~vgswarm.config.ScenarioSpec`); ``overrides`` are dotted ``--set`` keys applied on
     top (``{"d0": 14, "captor.max_speed_mps": 3}``). ``perception_noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only:
-    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``); empty means the default detector.
-    ``controller_params`` are dotted V-GRN parameter overrides
-    (``{"field.target_length_m": 15.0, "departures.spreading": False}``,
+    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``, or ``{"profile": "cnn"}`` for a detector
+    profile); empty means the default detector. ``controller_params`` are dotted V-GRN
+    parameter overrides (``{"field.target_length_m": 15.0, "departures.spreading": False}``,
     :class:`vgswarm.agent.VgrnParams`); empty means the controller's own.
     """
 
@@ -41,7 +41,7 @@ class TrialConfig(BaseModel):
     overrides: dict[str, Any] = Field(default_factory=dict)
     controller: str = DEFAULT_CONTROLLER
     perception: str = DEFAULT_PERCEPTION
-    perception_noise: dict[str, float] = Field(default_factory=dict)
+    perception_noise: dict[str, float | str] = Field(default_factory=dict)
     controller_params: dict[str, bool | float] = Field(default_factory=dict)
 
     def resolve(self) -> ScenarioSpec:
@@ -82,7 +82,9 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
         "seed": int(seed),
     }
     if config.perception_noise:
-        payload["perception_noise"] = {k: float(v) for k, v in config.perception_noise.items()}
+        payload["perception_noise"] = {
+            k: v if isinstance(v, str) else float(v) for k, v in config.perception_noise.items()
+        }
     if config.controller_params:
         payload["controller_params"] = dict(config.controller_params)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
