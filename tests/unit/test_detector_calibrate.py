@@ -45,9 +45,9 @@ TRUE = DetectorNoise(
 )  # fmt: skip
 
 
-def _flight(seed: int, d0: float):
+def _flight(seed: int, d0: float, duration_s: float = 4.0):
     spec = apply_overrides(builtin_scenario("open"),
-                           {"realism": "airsim", "d0": d0, "duration_s": 4.0})  # fmt: skip
+                           {"realism": "airsim", "d0": d0, "duration_s": duration_s})  # fmt: skip
     episode = run_episode(spec, seed, make_controller("vgrn"), make_sensor("vision", spec))
     size = np.array([spec.captor.size_m] * spec.captors + [spec.target.vehicle.size_m])
     det = SyntheticDetector(config=DetectorConfig(noise=TRUE))
@@ -70,8 +70,11 @@ def _flight(seed: int, d0: float):
 def flights(tmp_path_factory):
     root = tmp_path_factory.mktemp("flights")
     meta = {"model": "synthetic", "model_sha256": "-", "config": {"test": True}}
-    for seed, d0 in ((1, 22.0), (2, 30.0), (3, 26.0)):
-        save_flight(root, seed, _flight(seed, d0), meta)
+    # The unseen flight is long enough for its false positives to be counted to better than a
+    # factor of 2 (about 40 expected; 4 s would give 6-13, and a Poisson count of 6 is off by
+    # more than that one time in ten).
+    for seed, d0, length in ((1, 22.0, 4.0), (2, 30.0, 4.0), (3, 26.0, 12.0)):
+        save_flight(root, seed, _flight(seed, d0, length), meta)
     return root
 
 
