@@ -238,7 +238,9 @@ class RandomPillars(StrictModel):
     """``count`` pillars drawn from the run's seed inside ``area`` (xmin, xmax, ymin, ymax).
 
     Pillars keep ``min_gap_m`` between surfaces and ``clearance_m`` from the target's and the
-    captors' start positions.
+    captors' start positions. With ``path_clearance_m`` set, their surfaces also keep that far
+    from the target's flight path (its start and waypoints, joined by straight legs), so that a
+    target flying its waypoints passes close to pillars without hitting them.
     """
 
     kind: Literal["random"] = "random"
@@ -248,6 +250,7 @@ class RandomPillars(StrictModel):
     height_m: PositiveFloat = 10.0
     min_gap_m: NonNegFloat = 2.0
     clearance_m: NonNegFloat = 4.0
+    path_clearance_m: NonNegFloat | None = None
 
     @model_validator(mode="after")
     def _ordered(self) -> RandomPillars:

@@ -89,11 +89,58 @@ _BUILTIN: dict[str, dict[str, Any]] = {
             {"kind": "row", "start": [11.0, -20.0], "end": [4.0, 8.0]},
         ],
     },
+    "road": {
+        "description": "The paper's narrow road: the target flies from the open into 10 m "
+        "lanes, then into a cone that opens out; the pattern goes circle, ellipse, droplet "
+        "(paper Fig. 12A-B).",
+        "duration_s": 55.0,
+        "d0": 7.0,
+        "start_spread_deg": 50.0,
+        "target": {
+            "behaviour": "waypoints",
+            "position": [0.0, -6.0, 2.0],
+            "start_hold_s": 10.0,
+            "waypoints": [{"position": [0.0, 18.0, 2.0], "speed_mps": 0.7}],
+        },
+        "obstacles": [
+            {
+                "kind": "row",
+                "start": [-_LANE_HALF_WIDTH_M, 0.0],
+                "end": [-_LANE_HALF_WIDTH_M, 14.0],
+            },
+            {"kind": "row", "start": [_LANE_HALF_WIDTH_M, 0.0], "end": [_LANE_HALF_WIDTH_M, 14.0]},
+            # the cone starts one pillar spacing past the lanes and opens to 22 m
+            {"kind": "row", "start": [-_LANE_HALF_WIDTH_M, 15.5], "end": [-11.0, 30.0]},
+            {"kind": "row", "start": [_LANE_HALF_WIDTH_M, 15.5], "end": [11.0, 30.0]},
+        ],
+    },
     "random_obstacles": {
         "description": "Pillars scattered at random (drawn from the seed) around a static "
         "target (paper Fig. 12C-D).",
         "duration_s": 30.0,
         "obstacles": [{"kind": "random", "count": 14, "area": [-14, 14, -14, 14]}],
+    },
+    "obstacle_course": {
+        "description": "The target flies 22 m north through random pillars (drawn from the "
+        "seed), some within the safe distance of its path; the pattern bends around each one "
+        "it passes (paper Fig. 12C-D, with a moving target).",
+        "duration_s": 55.0,
+        "d0": 7.0,
+        "start_spread_deg": 50.0,
+        "target": {
+            "behaviour": "waypoints",
+            "position": [0.0, -8.0, 2.0],
+            "start_hold_s": 10.0,
+            "waypoints": [{"position": [0.0, 14.0, 2.0], "speed_mps": 0.6}],
+        },
+        "obstacles": [
+            {
+                "kind": "random",
+                "count": 14,
+                "area": [-9.0, 9.0, -6.0, 22.0],
+                "path_clearance_m": 2.0,
+            }
+        ],
     },
     "realworld_replica": {
         "description": "The paper's outdoor test: 4 captors 15 m behind a target they cannot "
@@ -135,6 +182,23 @@ _BUILTIN: dict[str, dict[str, Any]] = {
             "vehicle": {
                 "max_speed_mps": 1.5,
                 "max_accel_mps2": 3.0,
+                "radius_m": 0.45,
+                "size_m": 0.9,
+            },
+        },
+    },
+    "fast_escape": {
+        "description": "The evasive target of escape, as fast and as agile as the captors "
+        "(5 m/s, 6 m/s^2).",
+        "duration_s": 40.0,
+        "captors": 5,
+        "start_spread_deg": 150.0,
+        "target": {
+            "behaviour": "evasive",
+            "flee_radius_m": 7.0,
+            "vehicle": {
+                "max_speed_mps": 5.0,
+                "max_accel_mps2": 6.0,
                 "radius_m": 0.45,
                 "size_m": 0.9,
             },
@@ -407,8 +471,28 @@ def row_pillars(row: PillarRow) -> np.ndarray:
     return np.column_stack([xy, np.full(count, row.radius_m), np.full(count, row.height_m)])
 
 
+def target_path(spec: ScenarioSpec) -> np.ndarray:
+    """The target's planned flight path ``(m, 2)``: its start, then its waypoints in order."""
+    points = [spec.target.position[:2], *(wp.position[:2] for wp in spec.target.waypoints)]
+    return np.asarray(points, dtype=float).reshape(-1, 2)
+
+
+def distance_to_path(xy: np.ndarray, path: np.ndarray) -> float:
+    """Distance from ``xy`` (2,) to the polyline ``path`` (m, 2) (its one point if m == 1)."""
+    if len(path) == 1:
+        return float(np.linalg.norm(xy - path[0]))
+    start, leg = path[:-1], np.diff(path, axis=0)
+    length2 = np.maximum(np.einsum("ij,ij->i", leg, leg), 1e-12)
+    frac = np.clip(np.einsum("ij,ij->i", xy - start, leg) / length2, 0.0, 1.0)
+    return float(np.min(np.linalg.norm(start + frac[:, None] * leg - xy, axis=1)))
+
+
 def _random_pillars(
-    layout: RandomPillars, keep_clear: np.ndarray, placed: np.ndarray, rng: np.random.Generator
+    layout: RandomPillars,
+    keep_clear: np.ndarray,
+    placed: np.ndarray,
+    rng: np.random.Generator,
+    path: np.ndarray,
 ) -> np.ndarray:
     xmin, xmax, ymin, ymax = layout.area
     pillars: list[np.ndarray] = []
@@ -417,15 +501,25 @@ def _random_pillars(
     while len(pillars) < layout.count:
         attempts += 1
         if attempts > 200 * max(layout.count, 1):
+            path_note = (
+                f", path_clearance_m={layout.path_clearance_m}"
+                if layout.path_clearance_m is not None
+                else ""
+            )
             raise ScenarioError(
                 f"could not place {layout.count} random pillars in area {layout.area} with "
-                f"min_gap_m={layout.min_gap_m} and clearance_m={layout.clearance_m}; "
-                "lower count or gaps, or enlarge the area"
+                f"min_gap_m={layout.min_gap_m} and clearance_m={layout.clearance_m}"
+                f"{path_note}; lower count or gaps, or enlarge the area"
             )
         xy = np.array([rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)])
         radius = rng.uniform(*layout.radius_range_m)
         if len(keep_clear) and np.min(np.linalg.norm(keep_clear - xy, axis=1)) < (
             layout.clearance_m + radius
+        ):
+            continue
+        if (
+            layout.path_clearance_m is not None
+            and distance_to_path(xy, path) < layout.path_clearance_m + radius
         ):
             continue
         if len(existing):
@@ -589,7 +683,8 @@ def build_layout(spec: ScenarioSpec, rng: np.random.Generator) -> InitialLayout:
     keep_clear = np.vstack([target_pos[:, :2], captor_pos[:, :2]])
     for layout in spec.obstacles:
         if isinstance(layout, RandomPillars):
-            obstacles = np.vstack([obstacles, _random_pillars(layout, keep_clear, obstacles, rng)])
+            pillars = _random_pillars(layout, keep_clear, obstacles, rng, target_path(spec))
+            obstacles = np.vstack([obstacles, pillars])
     return InitialLayout(
         captor_position=captor_pos,
         captor_yaw=captor_yaw,
