@@ -2,13 +2,16 @@ import numpy as np
 import pytest
 
 from vgswarm.errors import ScenarioError
+from vgswarm.grn.pattern import entrapping_pattern, pattern_params_for
 from vgswarm.sim.scenarios import (
     apply_overrides,
     build_layout,
     builtin_scenario,
+    distance_to_path,
     load_scenario_file,
     scenario_names,
     settable_keys,
+    target_path,
 )
 
 REQUIRED = {
@@ -114,3 +117,64 @@ def test_scenario_file_errors(tmp_path, text, suffix, message):
 def test_missing_file():
     with pytest.raises(ScenarioError, match="does not exist"):
         load_scenario_file("/nonexistent/x.toml")
+
+
+def test_distance_to_path_measures_to_the_nearest_leg():
+    path = np.array([[0.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    assert distance_to_path(np.array([3.0, 5.0]), path) == pytest.approx(3.0)
+    assert distance_to_path(np.array([5.0, 12.0]), path) == pytest.approx(2.0)
+    assert distance_to_path(np.array([0.0, -4.0]), path) == pytest.approx(4.0)  # past the start
+    assert distance_to_path(np.array([3.0, 4.0]), path[:1]) == pytest.approx(5.0)
+
+
+def test_obstacle_course_pillars_crowd_the_target_path_without_blocking_it():
+    spec = builtin_scenario("obstacle_course")
+    path = target_path(spec)
+    assert path.tolist() == [[0.0, -8.0], [0.0, 14.0]]
+    (layout,) = spec.obstacles
+    for seed in range(5):
+        obstacles = build_layout(spec, np.random.default_rng(seed)).obstacles
+        surface = np.array([distance_to_path(o[:2], path) - o[2] for o in obstacles])
+        assert len(obstacles) == layout.count
+        assert surface.min() >= layout.path_clearance_m
+        # some come within the safe distance of the path: the pattern must bend around them
+        assert (surface < spec.safe_distance_m).any()
+
+
+def test_path_clearance_that_cannot_be_met_is_a_clear_error():
+    spec = apply_overrides(
+        builtin_scenario("obstacle_course"),
+        {
+            "obstacles": [
+                {
+                    "kind": "random",
+                    "count": 40,
+                    "area": [-3.0, 3.0, -6.0, 12.0],
+                    "path_clearance_m": 2.5,
+                }
+            ]
+        },
+    )
+    with pytest.raises(ScenarioError, match=r"path_clearance_m=2\.5"):
+        build_layout(spec, np.random.default_rng(0))
+
+
+def test_road_pattern_goes_circle_ellipse_droplet():
+    """The true pattern along the road (paper Fig. 12A-B): a circle in the open, an ellipse
+    along the lanes, a droplet wider on the cone's wide side, all feasible."""
+    spec = builtin_scenario("road")
+    obstacles = build_layout(spec, np.random.default_rng(0)).obstacles
+    params = pattern_params_for(spec.safe_distance_m)
+
+    def pattern_at(y):
+        return entrapping_pattern(np.array([[0.0, y]]), None, obstacles[:, :2],
+                                  obstacles[:, 2], None, pattern_params=params)  # fmt: skip
+
+    circle, ellipse, droplet = pattern_at(-6.0), pattern_at(8.0), pattern_at(16.0)
+    assert circle.feasible and ellipse.feasible and droplet.feasible
+    assert np.all(np.abs(circle.radii - spec.safe_distance_m) < 0.05 * spec.safe_distance_m)
+    along, across = np.ptp(ellipse.contour[:, 1]), np.ptp(ellipse.contour[:, 0])
+    assert along / across >= 1.3
+    c = droplet.contour
+    wide, narrow = np.abs(c[c[:, 1] > 16.0, 0]).mean(), np.abs(c[c[:, 1] < 16.0, 0]).mean()
+    assert wide > 1.05 * narrow

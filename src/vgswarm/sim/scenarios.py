@@ -136,8 +136,8 @@ _BUILTIN: dict[str, dict[str, Any]] = {
         "obstacles": [
             {
                 "kind": "random",
-                "count": 14,
-                "area": [-9.0, 9.0, -6.0, 22.0],
+                "count": 16,
+                "area": [-7.0, 7.0, -6.0, 22.0],
                 "path_clearance_m": 2.0,
             }
         ],
