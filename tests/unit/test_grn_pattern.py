@@ -57,9 +57,13 @@ def test_open_field_gives_a_circle_at_the_safe_distance():
     assert_first_crossing(p, ORIGIN, None, None)
 
 
+# the pattern as the paper defines it, however far it stretches (max_stretch_m off)
+UNLIMITED = PatternParams(max_stretch_m=np.inf)
+
+
 def test_parallel_lanes_give_an_ellipse_along_the_lane():
     pillars = lane_pillars()
-    p = entrapping_pattern(ORIGIN, None, pillars, 0.3, None, FP, PP)
+    p = entrapping_pattern(ORIGIN, None, pillars, 0.3, None, FP, UNLIMITED)
     assert p.feasible and p.balanced
     along = np.ptp(p.contour[:, 1])
     across = np.ptp(p.contour[:, 0])
@@ -67,6 +71,27 @@ def test_parallel_lanes_give_an_ellipse_along_the_lane():
     assert min_distance(p.contour, pillars) - 0.3 > 1.0
     assert min_distance(p.contour, ORIGIN) >= SAFE * 0.999
     assert_first_crossing(p, ORIGIN, pillars, 0.3)
+
+
+def test_stretch_limit_keeps_the_lane_ellipse_within_a_metre_of_the_safe_distance():
+    """By default the lane pattern may reach at most max_stretch_m beyond the safe distance:
+    a shorter ellipse, at a lower level, clipped to the safe circle beside the walls (where M
+    there already exceeds the level), at the first crossing of the level everywhere else."""
+    pillars = lane_pillars()
+    free = entrapping_pattern(ORIGIN, None, pillars, 0.3, None, FP, UNLIMITED)
+    p = entrapping_pattern(ORIGIN, None, pillars, 0.3, None, FP, PP)
+    assert np.ptp(free.contour[:, 1]) / 2 > SAFE + PP.max_stretch_m + 1.0  # it would stretch
+    assert p.feasible and p.level < free.level
+    assert np.all(p.radii >= SAFE * 0.999)
+    assert np.all(p.radii <= SAFE + PP.max_stretch_m)
+    assert p.radii.max() > SAFE + PP.max_stretch_m - 0.1  # as long as the limit lets it be
+    along, across = np.ptp(p.contour[:, 1]), np.ptp(p.contour[:, 0])
+    assert along / across >= 1.3
+    m_on = pattern_field(p.contour, ORIGIN, p.enclosed, pillars, 0.3, None, FP)
+    crossing = p.radii > SAFE + 1e-6
+    assert crossing.sum() >= PP.n_rays // 2
+    assert np.max(np.abs(m_on[crossing] - p.level)) < 1e-4
+    assert np.all(m_on[~crossing] >= p.level - 1e-9)  # clipped: M already above the level
 
 
 def test_conical_lane_gives_a_droplet_wider_on_the_wide_side():
@@ -126,14 +151,15 @@ def test_an_obstacle_inside_the_safe_disc_bounds_the_level_over_the_disc():
 
 
 def test_balance_search_raises_the_level_only_when_that_balances():
+    """The balance search on its own (no stretch limit, which would undo the raised level)."""
     pair = np.array([[4.3, 1.0], [4.3, -1.0]])
-    base = entrapping_pattern(ORIGIN, None, pair, 0.3, None, FP, PP)
+    base = entrapping_pattern(ORIGIN, None, pair, 0.3, None, FP, UNLIMITED)
     assert base.feasible and base.balanced and base.imbalance > 0.08
-    strict = PatternParams(balance_tolerance=0.08)
+    strict = PatternParams(balance_tolerance=0.08, max_stretch_m=np.inf)
     p = entrapping_pattern(ORIGIN, None, pair, 0.3, None, FP, strict)
     assert p.balanced and p.imbalance <= 0.08
     assert p.level > p.min_level and p.feasible
-    hopeless = PatternParams(balance_tolerance=0.01, balance_steps=3)
+    hopeless = PatternParams(balance_tolerance=0.01, balance_steps=3, max_stretch_m=np.inf)
     q = entrapping_pattern(ORIGIN, None, pair, 0.3, None, FP, hopeless)
     assert not q.balanced and q.level == q.min_level
     np.testing.assert_allclose(q.radii, base.radii)

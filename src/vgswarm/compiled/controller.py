@@ -122,8 +122,10 @@ class PatternSearch(NamedTuple):
     bal_tol: float
     bal_step: float
     merge: float
+    stretch: float  # max_stretch_m (inf: no limit)
     refine: int
     bal_steps: int
+    stretch_steps: int
     far: int  # stride of the far lattice
     big_j: int  # last lattice index
     ring: np.ndarray  # offsets on a safe circle
@@ -1478,6 +1480,43 @@ def balance_level(rows, li, s, ps) -> float:
     return rows.lvl[li]
 
 
+@step
+def limit_stretch(rows, li, lvl, s, ps) -> float:
+    """A contour (searched again from the rims) that reaches farther than ``ps.stretch`` beyond
+    the safe distance: the largest level between the smallest M on the rims (where the contour
+    is the rims themselves) and ``lvl``, by bisection, whose contour fits; else ``lvl``."""
+    if not math.isfinite(ps.stretch):
+        return lvl
+    nr = ps.dirs.shape[0]
+    cap = ps.safe + ps.stretch
+    cx, cy = rows.centre[li, 0], rows.centre[li, 1]
+    src = _sources(rows, li)
+    rad, best, prof = np.empty(nr), np.empty(nr), np.empty((nr, ps.big_j + 1))
+    _march(lvl, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
+    fits = True
+    for r in range(nr):
+        fits = fits and rad[r] <= cap
+    if fits:
+        return lvl
+    lo = math.inf
+    for r in range(nr):
+        x = cx + rows.r_lo[li, r] * ps.dirs[r, 0]
+        y = cy + rows.r_lo[li, r] * ps.dirs[r, 1]
+        lo = fmin(lo, search_m(x, y, src, s))
+    hi = lvl
+    for _ in range(ps.stretch_steps):
+        mid = 0.5 * (lo + hi)
+        _march(mid, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
+        fits = True
+        for r in range(nr):
+            fits = fits and rad[r] <= cap
+        if fits:
+            lo = mid
+        else:
+            hi = mid
+    return lo if lo < lvl else lvl
+
+
 @jit
 def pattern_levels(pm, k1, width_o, miss, s, ps, level, enclosed) -> None:
     """C_P and the enclosed targets of the ``miss`` rows: group the targets, bound the level
@@ -1499,6 +1538,6 @@ def pattern_levels(pm, k1, width_o, miss, s, ps, level, enclosed) -> None:
                 rows.closed[li] = False
     fallback_levels(rows, s, ps)
     for li in range(idx.size):
-        level[idx[li]] = balance_level(rows, li, s, ps)
+        level[idx[li]] = limit_stretch(rows, li, balance_level(rows, li, s, ps), s, ps)
         for a in range(k1):
             enclosed[idx[li], a] = rows.use[li, a]

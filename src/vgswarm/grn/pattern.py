@@ -101,6 +101,12 @@ class PatternParams:
     # targets closer than merge_factor * safe_distance_m share one pattern; up to about 4 the
     # merged contour (a peanut) still encloses both with the default field
     merge_factor: float = 3.0
+    # no contour point farther than this beyond the safe distance: where keeping the safe
+    # distance everywhere would stretch the pattern farther (a narrow lane, a pillar near the
+    # target), the level is lowered until it fits, by bisection in stretch_steps halvings; the
+    # contour then stays on the safe circle where M already exceeds the level there (inf: off)
+    max_stretch_m: float = 1.0
+    stretch_steps: int = 8
 
     def __post_init__(self) -> None:
         require_positive(
@@ -110,7 +116,9 @@ class PatternParams:
             raise ValueError("PatternParams.max_radius_m must exceed safe_distance_m")
         if self.n_rays < 8 or self.n_safe_samples < 8:
             raise ValueError("PatternParams.n_rays and n_safe_samples must be >= 8")
-        for name in ("refine_iterations", "balance_steps"):
+        if not self.max_stretch_m > 0:
+            raise ValueError("PatternParams.max_stretch_m must be > 0 (inf: no limit)")
+        for name in ("refine_iterations", "balance_steps", "stretch_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PatternParams.{name} must be >= 0")
         for name in ("level_margin", "balance_tolerance", "balance_level_step"):
@@ -390,6 +398,36 @@ def _rim_max(maps: _Maps, drones, live, targets, use, pp: PatternParams, into, o
     return peak
 
 
+def _limit_stretch(maps, drones, live, centre, dirs, pp, lvl, rad, r_lo):
+    """Rows whose contour (searched again from the rims) reaches farther than
+    ``max_stretch_m`` beyond the safe distance: the largest level between the smallest M on
+    the rims (where the contour is the rims themselves) and the one found, by bisection, whose
+    contour fits; returns the levels and radii."""
+    if not np.isfinite(pp.max_stretch_m):
+        return lvl, rad
+    cap = pp.safe_distance_m + pp.max_stretch_m
+    nr = dirs.shape[0]
+    rays = _Rays(maps, drones, centre, dirs, pp)
+    now = rays.march(lvl, r_lo)[0].reshape(-1, nr)
+    over = np.flatnonzero(~(now <= cap).all(axis=1))
+    if not over.size:
+        return lvl, rad
+    lvl, rad = lvl.copy(), rad.copy()
+    sub = _Rays(maps, live[over], centre[over], dirs, pp)
+    rim = sub.M(np.arange(sub.R), r_lo[over].reshape(-1, 1)).reshape(over.size, nr)
+    lo, hi = rim.min(axis=1), lvl[over]
+    best = r_lo[over].copy()  # the contour at lo: every ray already there at its rim
+    for _ in range(pp.stretch_steps):
+        mid = 0.5 * (lo + hi)
+        trial = sub.march(mid, r_lo[over])[0].reshape(over.size, nr)
+        fits = (trial <= cap).all(axis=1)
+        lo, hi = np.where(fits, mid, lo), np.where(fits, hi, mid)
+        best = np.where(fits[:, None], trial, best)
+    shrink = lo < lvl[over]
+    lvl[over[shrink]], rad[over[shrink]] = lo[shrink], best[shrink]
+    return lvl, rad
+
+
 def entrapping_pattern(
     targets: np.ndarray,
     target_mask: np.ndarray | None,
@@ -551,7 +589,10 @@ def entrapping_pattern(
             keep = ok & ~good
             try_rows, cur_lvl, cur_rad = try_rows[keep], cur_lvl[keep], new_rad[keep]
 
+        lvl, rad = _limit_stretch(maps, drones, live, c, dirs, pp, lvl, rad, r_lo)
+
         pts = c[:, None] + rad[..., None] * dirs
+        imb = _imbalance(pts, c, rad)
         # the safe distance is checked on the final contour against every visible target
         d_ct = norm(pts[:, :, None] - tg[:, None], axis=-1)
         d_min = np.where(tm[:, None], d_ct, np.inf).min(axis=(1, 2))
