@@ -37,6 +37,14 @@ Decisions where the paper is silent (docs/vgrn.md tells why):
   up to ``balance_steps`` higher levels, each ``balance_level_step`` above the last, while the
   contour stays closed; the first balanced one is kept, else the minimal level with
   ``balanced=False``.
+* **Stretch limit.** No contour point may lie more than ``max_stretch_m`` beyond the safe
+  distance. Where the contour of the level found so far does (a lane ahead and behind the
+  target, a pillar just outside the safe circle), the level is lowered by bisection, in
+  ``stretch_steps`` halvings from the smallest M on the rims up to that level, to the highest
+  level whose contour, searched from the rims outward, fits. A ray whose rim M already exceeds
+  the level keeps its contour point on the rim, so the safe distance still holds on the contour;
+  the level set itself lies a little inside the rim there. Without it, four captors spread along
+  a lane contour 11-13 m long sit two at each end and none beside the target (docs/vgrn.md).
 * **Several targets.** Targets are grouped by single linkage: two are in one group when they are
   within ``merge_factor * safe_distance_m`` of each other. A group gives one merged contour around
   its mean. The pattern is built around the group holding the visible target nearest to the
