@@ -264,17 +264,25 @@ def _scenes(rng, b=60):
     return targets, tmask, obstacles, radius, omask
 
 
+UNLIMITED = {"max_stretch_m": np.inf}
+
+
 @pytest.mark.parametrize(
-    "pattern",
-    [{}, {"balance_tolerance": 0.08}, {"balance_tolerance": 0.01, "balance_steps": 3}],
+    ("pattern", "seed"),
+    [
+        ({}, 0),
+        (UNLIMITED, 0),
+        ({"balance_tolerance": 0.08, **UNLIMITED}, 1),
+        ({"balance_tolerance": 0.01, "balance_steps": 3, **UNLIMITED}, 2),
+    ],
 )
-def test_level_search_matches_entrapping_pattern(pattern):
+def test_level_search_matches_entrapping_pattern(pattern, seed):
     from vgswarm.grn.pattern import PatternParams, entrapping_pattern
 
     params = replace(VgrnParams(), pattern=PatternParams(**pattern))
     ctrl = VgrnController(params)
     ctrl.reset(1, MISSION, np.random.default_rng(0))
-    scenes = _scenes(np.random.default_rng(len(pattern)))
+    scenes = _scenes(np.random.default_rng(seed))
     level, enclosed = ctrl.pattern_levels(*scenes)
     expected = entrapping_pattern(*scenes, params.field, ctrl.pattern_params)
     np.testing.assert_array_equal(np.isnan(level), np.isnan(expected.level))
@@ -288,8 +296,11 @@ def test_level_search_matches_entrapping_pattern(pattern):
     tried = ~fallback & (expected.level == expected.min_level) & ~expected.balanced
     if pattern.get("balance_steps") == 3:
         assert tried.any()  # balance steps tried and given up
-    elif pattern:
+    elif "balance_tolerance" in pattern:
         assert (expected.level > expected.min_level).any()  # raised until balanced
+    elif not pattern:
+        # the stretch limit lowered closed, feasible patterns below the safe-distance bound
+        assert (expected.feasible & (expected.level < expected.min_level)).any()
 
 
 def test_k0_lookups_match_the_numpy_table_bit_for_bit():

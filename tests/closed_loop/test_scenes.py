@@ -1,0 +1,42 @@
+"""Scenes where the target moves among pillars, under the default airsim profile with vision:
+the pattern must follow the target into narrow places and stay within reach of it."""
+
+import numpy as np
+
+from vgswarm.agent import VgrnController
+from vgswarm.registry import make_sensor
+from vgswarm.results import summarize
+from vgswarm.sim.engine import run_episode
+from vgswarm.sim.scenarios import builtin_scenario
+
+# the first seed of `vgswarm suite` (root seed 0)
+SEED = 3757552657
+
+
+def _episode(name):
+    spec = builtin_scenario(name)
+    return spec, run_episode(spec, SEED, VgrnController(), make_sensor("vision", spec))
+
+
+def _final_distances(ep):
+    n = ep.n_captors
+    return np.linalg.norm(ep.position[-1, :n, :2] - ep.position[-1, n, :2], axis=1)
+
+
+def test_cone_end_is_held_within_the_rows():
+    """Once the target has flown into the narrow end of the cone (10 m between the rows, 8 m
+    where they end 4 m ahead), every captor stays within 1.5 m of the safe circle (the unlimited
+    pattern sent them to 6-8 m, one past the end of the rows) and inside the rows."""
+    spec, ep = _episode("conical_lanes")
+    assert spec.realism == "airsim"
+    n = ep.n_captors
+    summary = summarize(ep)
+    assert summary["collisions"] == 0
+    arrived = ep.time_s >= 36.0  # the target reaches its waypoint at about 35 s
+    rel = ep.position[arrived, :n, :2] - ep.position[arrived, n, None, :2]
+    dist = np.linalg.norm(rel, axis=-1)
+    assert dist.max() <= spec.safe_distance_m + 1.5
+    assert dist.min() >= spec.safe_distance_m - 0.8
+    # inside the rows: the row end is at |x| = 4, y = 8, and no captor passes it
+    assert ep.position[arrived, :n, 1].max() < 8.0
+    assert np.abs(_final_distances(ep)).max() <= spec.safe_distance_m + 1.0
