@@ -5,7 +5,7 @@ import numpy as np
 
 from vgswarm.agent import VgrnController
 from vgswarm.registry import make_sensor
-from vgswarm.results import summarize
+from vgswarm.results import success_series, summarize
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import builtin_scenario
 
@@ -40,3 +40,18 @@ def test_cone_end_is_held_within_the_rows():
     # inside the rows: the row end is at |x| = 4, y = 8, and no captor passes it
     assert ep.position[arrived, :n, 1].max() < 8.0
     assert np.abs(_final_distances(ep)).max() <= spec.safe_distance_m + 1.0
+
+
+def test_road_is_held_at_the_end_after_lanes_and_cone():
+    """The target flies from the open through 10 m lanes into the opening cone; the captors
+    follow it all the way and hold it on the ring over the last 2 s, without contact."""
+    spec, ep = _episode("road")
+    summary = summarize(ep)
+    assert summary["collisions"] == 0
+    assert summary["success_time_s"] is not None and summary["success_time_s"] < 10.0
+    series = success_series(ep)
+    assert series["sector"][ep.time_s >= ep.time_s[-1] - 2.0].all()
+    n = ep.n_captors
+    in_lanes = (ep.position[:, n, 1] > 2.0) & (ep.position[:, n, 1] < 14.0)
+    rel = ep.position[in_lanes, :n, :2] - ep.position[in_lanes, n, None, :2]
+    assert np.linalg.norm(rel, axis=-1).max() <= spec.safe_distance_m + 1.5  # never left behind

@@ -178,3 +178,10 @@ def test_road_pattern_goes_circle_ellipse_droplet():
     c = droplet.contour
     wide, narrow = np.abs(c[c[:, 1] > 16.0, 0]).mean(), np.abs(c[c[:, 1] < 16.0, 0]).mean()
     assert wide > 1.05 * narrow
+
+
+def test_fast_escape_target_is_as_fast_and_agile_as_the_captors():
+    spec = builtin_scenario("fast_escape")
+    assert spec.target.behaviour == "evasive"
+    assert spec.target.vehicle.max_speed_mps == spec.captor.max_speed_mps
+    assert spec.target.vehicle.max_accel_mps2 == spec.captor.max_accel_mps2
