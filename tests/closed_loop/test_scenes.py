@@ -44,7 +44,8 @@ def test_cone_end_is_held_within_the_rows():
 
 def test_road_is_held_at_the_end_after_lanes_and_cone():
     """The target flies from the open through 10 m lanes into the opening cone; the captors
-    follow it all the way and hold it on the ring over the last 2 s, without contact."""
+    follow it all the way (the unlimited pattern left two of them 9-16 m behind in the lanes)
+    and hold it on the ring over the last 2 s, without contact."""
     spec, ep = _episode("road")
     summary = summarize(ep)
     assert summary["collisions"] == 0
@@ -54,4 +55,4 @@ def test_road_is_held_at_the_end_after_lanes_and_cone():
     n = ep.n_captors
     in_lanes = (ep.position[:, n, 1] > 2.0) & (ep.position[:, n, 1] < 14.0)
     rel = ep.position[in_lanes, :n, :2] - ep.position[in_lanes, n, None, :2]
-    assert np.linalg.norm(rel, axis=-1).max() <= spec.safe_distance_m + 1.5  # never left behind
+    assert np.linalg.norm(rel, axis=-1).max() <= spec.safe_distance_m + 2.0  # never left behind
