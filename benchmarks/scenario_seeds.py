@@ -76,10 +76,11 @@ def main() -> None:
     parser.add_argument("scenario")
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--skip", type=int, default=0, help="skip the first SKIP seeds")
     parser.add_argument("--out", type=Path, default=Path("runs/seeds"))
     args = parser.parse_args()
     builtin_scenario(args.scenario)  # a bad name fails here, not in every worker
-    seeds = trial_seeds(0, args.seeds)
+    seeds = trial_seeds(0, args.seeds)[args.skip :]
     rows = []
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
         for row in pool.imap(one_seed, [(args.scenario, s) for s in seeds]):
@@ -99,7 +100,8 @@ def main() -> None:
         "runs_with_a_captor_outside_rows": sum(r["outside_rows_at_end"] > 0 for r in rows),
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(args.out / f"{args.scenario}.json", {"totals": totals, "runs": rows})
+    name = args.scenario if not args.skip else f"{args.scenario}-from-{args.skip}"
+    write_json_atomic(args.out / f"{name}.json", {"totals": totals, "runs": rows})
     print(json.dumps(totals))
 
 
