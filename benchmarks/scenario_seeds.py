@@ -1,6 +1,7 @@
 """V-GRN with vision on one scenario over many seeds: how often it holds the target at the end.
 
     python benchmarks/scenario_seeds.py conical_lanes --seeds 20 --workers 2 --out runs/seeds
+    python benchmarks/scenario_seeds.py conical_lanes --param pattern.max_stretch_m=inf
 
 Seeds derive from root seed 0 as in ``vgswarm suite`` (its first seeds are the suite's). Per
 seed it records the ring criterion (``success_at_end``) and the pattern criterion
@@ -19,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vgswarm.agent import VgrnController, VgrnParams, override_params
 from vgswarm.atomic import write_json_atomic
 from vgswarm.config import PillarRow
 from vgswarm.experiments.runner import trial_seeds
-from vgswarm.registry import make_controller, make_sensor
+from vgswarm.registry import make_sensor
 from vgswarm.results import success_series, summarize
 from vgswarm.sim.engine import run_episode
 from vgswarm.sim.scenarios import builtin_scenario
@@ -46,10 +48,11 @@ def outside_rows(spec, captor_xy: np.ndarray, target_xy: np.ndarray) -> int:
     return int(outside.sum())
 
 
-def one_seed(args: tuple[str, int]) -> dict:
-    name, seed = args
+def one_seed(args: tuple[str, int, dict]) -> dict:
+    name, seed, params = args
     spec = builtin_scenario(name)
-    episode = run_episode(spec, seed, make_controller("vgrn"), make_sensor("vision", spec))
+    controller = VgrnController(override_params(VgrnParams(), params))
+    episode = run_episode(spec, seed, controller, make_sensor("vision", spec))
     summary = summarize(episode)
     series = success_series(episode)
     n = episode.n_captors
@@ -77,13 +80,19 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--skip", type=int, default=0, help="skip the first SKIP seeds")
+    parser.add_argument(
+        "--param", action="append", default=[], help="V-GRN parameter KEY=VALUE (repeatable)"
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/seeds"))
     args = parser.parse_args()
-    builtin_scenario(args.scenario)  # a bad name fails here, not in every worker
+    params = dict(item.split("=", 1) for item in args.param)
+    # a bad name or parameter fails here, not in every worker
+    builtin_scenario(args.scenario)
+    override_params(VgrnParams(), params)
     seeds = trial_seeds(0, args.seeds)[args.skip :]
     rows = []
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-        for row in pool.imap(one_seed, [(args.scenario, s) for s in seeds]):
+        for row in pool.imap(one_seed, [(args.scenario, s, params) for s in seeds]):
             rows.append(row)
             print(json.dumps(row), flush=True)
     totals = {
@@ -91,6 +100,7 @@ def main() -> None:
         "realism": builtin_scenario(args.scenario).realism,
         "perception": "vision",
         "controller": "vgrn",
+        "params": params,
         "seeds": len(rows),
         "success_ever": sum(r["success_time_s"] is not None for r in rows),
         "success_at_end": sum(r["success_at_end"] for r in rows),
