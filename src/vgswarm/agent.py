@@ -25,6 +25,10 @@ of neighbours and pillar surfaces, plus a hard penalty inside the clearance), wh
 apart. Eq. 8's fused M is what sets the pattern and the FSM; the neighbour terms act on motion
 only (docs/vgrn.md), which is why they are separate terms here rather than inside M.
 
+Each departure from the paper's text (neighbours outside M, the costs in metres, spreading,
+hazard, the contour terms of eq. 10, the safety filter) is a switch of :class:`Departures`;
+the controllers ``vgrn_paper`` and ``vgrn_paper_safety`` (:mod:`vgswarm.registry`) turn them off.
+
 Each step runs in Numba kernels (:mod:`vgswarm.compiled.controller`); ``tests/reference``
 holds the same tick in plain NumPy.
 """
@@ -41,12 +45,20 @@ import scipy.special
 from vgswarm.behavior import FsmParams
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
 from vgswarm.compiled import controller as kernels
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.field import k0_offset, sig
 from vgswarm.errors import ConfigError
 from vgswarm.grn.field import FieldParams
 from vgswarm.grn.motion import SamplingParams, sample_points
 from vgswarm.grn.pattern import PatternParams, pattern_params_for
 from vgswarm.interface import Behaviour, Command, Mission, Perception
+
+# Python's calls into the controller's kernels (see KernelCall)
+_PREPARE_ROWS, _PATTERN_LEVELS = (
+    KernelCall(kernels.prepare_rows),
+    KernelCall(kernels.pattern_levels),
+)
+_LIST_DISTANCES, _FINISH_ROWS = KernelCall(kernels.list_distances), KernelCall(kernels.finish_rows)
 
 # Below this many rows per thread, handing rows to another thread costs more than it saves.
 _MIN_ROWS_PER_THREAD = 8
@@ -96,6 +108,36 @@ class MotionParams:
 
 
 @dataclass(frozen=True)
+class Departures:
+    """Which of our departures from the paper's controller are on (docs/vgrn.md, "Departures
+    from the paper"). Each is on by default; off is the paper's text. The controller
+    ``vgrn_paper`` turns them all off, safety filter included; ``vgrn_paper_safety`` keeps
+    the safety filter."""
+
+    # off: eq. 8's sig(N^2) (neighbour_length_m) is inside M at C_C, grad M and the samples
+    neighbours_outside_m: bool = True
+    # off: the cost of a sample is M itself in every engaged state (the paper's "minimum
+    # concentration": the lowest sum of M over the five circles wins)
+    metre_costs: bool = True
+    # off: no spreading term in the costs and no step from the spreading pressure (keeping
+    # drones then move only by the settling term, approaching ones do not slide)
+    spreading: bool = True
+    # off: no short-range hazard term and no forbidden samples near neighbours and pillars
+    hazard: bool = True
+    # off: eq. 10 alone: no settling along grad M while keeping, no slide along the contour
+    contour_terms: bool = True
+    # off: no safety filter after eq. 10 (neighbours, pillars and the target keep-out)
+    safety_filter: bool = True
+
+
+PAPER_DEPARTURES = Departures(
+    neighbours_outside_m=False, metre_costs=False, spreading=False, hazard=False,
+    contour_terms=False, safety_filter=False,
+)  # fmt: skip
+"""The paper-literal controller: every departure off."""
+
+
+@dataclass(frozen=True)
 class VgrnParams:
     """Every V-GRN setting; ``pattern.safe_distance_m`` is replaced by the mission's."""
 
@@ -104,6 +146,26 @@ class VgrnParams:
     sampling: SamplingParams = dc_field(default_factory=SamplingParams)
     fsm: FsmParams = dc_field(default_factory=FsmParams)
     motion: MotionParams = dc_field(default_factory=MotionParams)
+    departures: Departures = dc_field(default_factory=Departures)
+
+
+def _parsed(value: Any, like: Any) -> Any:
+    """``value`` as the type of ``like``; a bool only from a bool, 0/1 or true/false."""
+    if isinstance(like, bool):
+        if isinstance(value, bool):
+            return value
+        text = str(value).strip().lower()
+        if text in ("1", "true", "on", "yes"):
+            return True
+        if text in ("0", "false", "off", "no"):
+            return False
+        raise ValueError("expected true or false")
+    if isinstance(value, bool):
+        raise ValueError(f"expected a {type(like).__name__}, got a bool")
+    out = type(like)(value)
+    if isinstance(out, float) and not np.isfinite(out):
+        raise ValueError("must be finite")
+    return out
 
 
 def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams:
@@ -120,7 +182,7 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
             raise ConfigError(f"unknown V-GRN parameter {key!r}; valid: {', '.join(valid)}")
         try:
             params = replace(
-                params, **{group: replace(sub, **{name: type(getattr(sub, name))(value)})}
+                params, **{group: replace(sub, **{name: _parsed(value, getattr(sub, name))})}
             )
         except (TypeError, ValueError) as err:
             raise ConfigError(f"V-GRN parameter {key}={value!r}: {err}") from None
@@ -129,7 +191,7 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
 
 def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
     """The kernels' constants for this mission."""
-    fp, mp, fsm = params.field, params.motion, params.fsm
+    fp, mp, fsm, dp = params.field, params.motion, params.fsm, params.departures
     reach_max = float(params.sampling.radii[-1])
 
     def weight(radius: float, length: float) -> float:
@@ -164,9 +226,9 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         nb_clear2=mp.neighbour_clearance_m * mp.neighbour_clearance_m,
         ob_hazard_reach=reach_max + 4.0 * mp.hazard_length_m,
         ob_clear=mp.obstacle_clearance_m,
-        forbidden=mp.forbidden_cost,
-        w_spread=mp.w_spread,
-        w_hazard=mp.w_hazard,
+        forbidden=mp.forbidden_cost if dp.hazard else 0.0,
+        w_spread=mp.w_spread if dp.spreading else 0.0,
+        w_hazard=mp.w_hazard if dp.hazard else 0.0,
         leg_s=mp.search_leg_s,
         max_turn=mp.search_max_turn_rad,
         speed_gain=mp.speed_gain,
@@ -185,12 +247,19 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         k10=mp.k,
         settle_bias=mp.settle_bias_m,
         settle_deadband=mp.settle_deadband_m,
-        settle_gain=mp.settle_gain,
+        settle_gain=mp.settle_gain if dp.contour_terms else 0.0,
+        slide_gain=mp.keep_gain if dp.contour_terms else 0.0,
         approach_spread=mp.approach_spread_m,
         safety_radius=mp.safety_radius_m,
         ob_safety=mp.obstacle_safety_m,
         safety_gain=mp.safety_gain,
         target_keep_out=mp.target_keep_out_share * mission.safe_distance,
+        # the departures from the paper that need a branch of their own (0: the paper's)
+        neighbours_outside_m=dp.neighbours_outside_m,
+        w_nf=weight(fp.neighbour_radius_m, fp.neighbour_length_m),
+        off_nf=k0_offset(fp.neighbour_length_m),
+        metre_costs=dp.metre_costs,
+        safety_on=dp.safety_filter,
     )
     # one type per field: an int where a float was would compile the kernels anew
     return kernels.Settings(**{k: float(v) for k, v in values.items()})
@@ -234,7 +303,10 @@ class VgrnController:
 
     name = "vgrn"
 
-    def __init__(self, params: VgrnParams | None = None, threads: int = 1) -> None:
+    def __init__(
+        self, params: VgrnParams | None = None, threads: int = 1, name: str = "vgrn"
+    ) -> None:
+        self.name = name
         self.params = params or VgrnParams()
         self.threads = check_threads(threads)
         fp, mp = self.params.field, self.params.motion
@@ -242,6 +314,7 @@ class VgrnController:
             (fp.target_radius_m, fp.target_length_m, "target"),
             (fp.neighbour_radius_m, mp.spread_length_m, "spreading"),
             (fp.neighbour_radius_m, mp.hazard_length_m, "hazard"),
+            (fp.neighbour_radius_m, fp.neighbour_length_m, "neighbour"),
             (kernels.MIN_PILLAR_RADIUS_M, fp.obstacle_length_m, "obstacle"),
             (kernels.MIN_PILLAR_RADIUS_M, mp.hazard_length_m, "pillar hazard"),
         ):
@@ -294,14 +367,14 @@ class VgrnController:
         raw = self._raw(perception)
         self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
         s, w, track = self._settings, self._work, self._track
-        n_miss, big_k, width_n, width_o, width_p = kernels.prepare_rows(
+        n_miss, big_k, width_n, width_o, width_p = _PREPARE_ROWS(
             raw, s, w, track, self._cache, self._cache_widths
         )
         widths = kernels.Widths(big_k + 1, width_n, width_o)
         self._cache_widths = (widths.k1, width_p)
         if n_miss:
             pattern_map = kernels.PatternMap(w.tg, w.tm, w.ob, w.orad, w.w_pat, w.in_pattern)
-            kernels.pattern_levels(pattern_map, widths.k1, width_o, w.miss, s, self._search,
+            _PATTERN_LEVELS(pattern_map, widths.k1, width_o, w.miss, s, self._search,
                                    self._cache.level, self._cache.enclosed)  # fmt: skip
         out = (np.empty((n, 3)), np.empty((3, n)))
         active = np.ascontiguousarray(active, dtype=bool)
@@ -361,10 +434,10 @@ class VgrnController:
         NumPy's log of them (one SIMD pass), then the rest of the tick."""
         w, s, geo = self._work, self._settings, self._samples
         while lo < stop:
-            hi, used = kernels.list_distances(lo, stop, w, widths, active, geo, s, buffer)
+            hi, used = _LIST_DISTANCES(lo, stop, w, widths, active, geo, s, buffer)
             logs = buffer[:used]
             np.log(logs, out=logs)
-            kernels.finish_rows(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
+            _FINISH_ROWS(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
                                 s, logs, out)  # fmt: skip
             lo = hi
 
@@ -390,7 +463,7 @@ class VgrnController:
             np.where(obstacle_mask, weight, 0.0), obstacle_mask,
         )  # fmt: skip
         level, enclosed = np.full(len(target_mask), np.nan), np.zeros(target_mask.shape, bool)
-        kernels.pattern_levels(pattern_map, target_mask.shape[1], obstacle_mask.shape[1],
+        _PATTERN_LEVELS(pattern_map, target_mask.shape[1], obstacle_mask.shape[1],
                                target_mask.any(axis=1), self._settings, self._search, level,
                                enclosed)  # fmt: skip
         return level, enclosed

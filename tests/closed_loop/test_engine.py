@@ -19,7 +19,7 @@ def _run(name, seed=0, **over):
 @pytest.mark.parametrize("name", scenario_names())
 def test_every_scenario_builds_and_runs(name):
     ep = _run(name, duration_s=2.0)
-    assert ep.position.shape == (41, ep.spec.captors + 1, 3)
+    assert ep.position.shape == (41, ep.spec.captors + len(ep.spec.all_targets), 3)
     assert np.isfinite(ep.position).all() and np.isfinite(ep.velocity).all()
     summary = summarize(ep)
     assert summary["scenario"] == name and len(summary["final_distances_m"]) == ep.spec.captors
@@ -130,6 +130,15 @@ def test_every_scenario_runs_on_vision(name):
     spec = apply_overrides(builtin_scenario(name), {"duration_s": 2.0})
     ep = run_episode(spec, 0, VgrnController(), make_sensor("vision", spec))
     assert np.isfinite(ep.position).all() and ep.sensor == "vision"
+
+
+def test_waiting_captors_hold_height_on_the_barometer():
+    """Before the start, the autopilot holds each captor's height on its barometer: its
+    odometry's vertical bias would walk it metres away from its neighbours' height (and out
+    of their cameras' view) in the field profile."""
+    ep = _run("open", 0, realism="field", duration_s=10.0, start_delay_s=10.0)
+    climb = np.abs(ep.position[-1, :-1, 2] - ep.position[0, :-1, 2])
+    assert climb.max() < 0.3
 
 
 def test_waiting_captors_hold_position_in_the_wind(monkeypatch):

@@ -11,7 +11,7 @@ from vgswarm.sim.scenarios import (
     load_scenario_file,
     scenario_names,
     settable_keys,
-    target_path,
+    target_paths,
 )
 
 REQUIRED = {
@@ -129,7 +129,7 @@ def test_distance_to_path_measures_to_the_nearest_leg():
 
 def test_obstacle_course_pillars_crowd_the_target_path_without_blocking_it():
     spec = builtin_scenario("obstacle_course")
-    path = target_path(spec)
+    (path,) = target_paths(spec)
     assert path.tolist() == [[0.0, -8.0], [0.0, 14.0]]
     (layout,) = spec.obstacles
     for seed in range(5):

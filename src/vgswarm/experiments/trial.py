@@ -29,7 +29,10 @@ class TrialConfig(BaseModel):
     :class:`~vgswarm.config.ScenarioSpec`); ``overrides`` are dotted ``--set`` keys applied on
     top (``{"d0": 14, "captor.max_speed_mps": 3}``). ``perception_noise`` overrides fields of
     :class:`~vgswarm.perception.synthetic.DetectorNoise` (camera perception only:
-    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``); empty means the default detector.
+    ``{"miss_floor": 0.2, "edge_sigma_frac": 0.1}``, or ``{"profile": "cnn"}`` for a detector
+    profile); empty means the default detector. ``controller_params`` are dotted V-GRN
+    parameter overrides (``{"field.target_length_m": 15.0, "departures.spreading": False}``,
+    :class:`vgswarm.agent.VgrnParams`); empty means the controller's own.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -38,7 +41,8 @@ class TrialConfig(BaseModel):
     overrides: dict[str, Any] = Field(default_factory=dict)
     controller: str = DEFAULT_CONTROLLER
     perception: str = DEFAULT_PERCEPTION
-    perception_noise: dict[str, float] = Field(default_factory=dict)
+    perception_noise: dict[str, float | str] = Field(default_factory=dict)
+    controller_params: dict[str, bool | float] = Field(default_factory=dict)
 
     def resolve(self) -> ScenarioSpec:
         """The validated scenario this trial simulates (raises ScenarioError if invalid)."""
@@ -56,7 +60,7 @@ class TrialConfig(BaseModel):
         from vgswarm.registry import make_controller, make_sensor
 
         spec = self.resolve()
-        make_controller(self.controller)
+        make_controller(self.controller, params=self.controller_params)
         make_sensor(self.perception, spec, noise=self.perception_noise or None)
         return spec
 
@@ -67,8 +71,8 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
     Hashing the *resolved* scenario means two spellings of the same scenario share results, and
     a changed built-in default does not silently reuse stale ones. It does not include the
     package version: a rerun after a code change resumes; delete the results to recompute.
-    ``perception_noise`` enters the hash only when it is not empty, so keys of trials without
-    it are the same as before the field existed.
+    ``perception_noise`` and ``controller_params`` enter the hash only when they are not
+    empty, so keys of trials without them are the same as before these fields existed.
     """
     spec = config.resolve() if spec is None else spec
     payload = {
@@ -78,7 +82,11 @@ def trial_key(config: TrialConfig, seed: int, spec: ScenarioSpec | None = None) 
         "seed": int(seed),
     }
     if config.perception_noise:
-        payload["perception_noise"] = {k: float(v) for k, v in config.perception_noise.items()}
+        payload["perception_noise"] = {
+            k: v if isinstance(v, str) else float(v) for k, v in config.perception_noise.items()
+        }
+    if config.controller_params:
+        payload["controller_params"] = dict(config.controller_params)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
@@ -94,11 +102,14 @@ RECORD_SCHEMA = pa.schema(
         ("perception", pa.string()),
         ("seed", pa.int64()),
         ("captors", pa.int64()),
+        ("targets", pa.int64()),
         ("d0_m", pa.float64()),
         ("duration_s", pa.float64()),
         ("success_time_s", pa.float64()),
         ("success_time_max_gap_s", pa.float64()),
         ("pattern_success_time_s", pa.float64()),
+        ("target_success_times_s", pa.list_(pa.float64())),
+        ("target_merged_success_times_s", pa.list_(pa.float64())),
         ("success_at_end", pa.bool_()),
         ("first_detection_s", pa.float64()),
         ("time_from_detection_s", pa.float64()),
@@ -113,6 +124,7 @@ RECORD_SCHEMA = pa.schema(
         ("wall_s", pa.float64()),
         ("vgswarm_version", pa.string()),
         ("perception_noise", pa.string()),
+        ("controller_params", pa.string()),
     ]
 )
 RECORD_COLUMNS: tuple[str, ...] = tuple(RECORD_SCHEMA.names)
@@ -126,6 +138,9 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
     """Simulate one episode and return its flat record (the columns of :data:`RECORD_SCHEMA`).
 
     Times are from the episode start; ``None`` means "never" (no success, never detected).
+    ``success_time_s`` is when every target is entrapped at once, ``target_success_times_s``
+    each target's own first success (the ring criterion, :func:`vgswarm.results.summarize`),
+    ``target_merged_success_times_s`` its first success in a merged pattern (None: never).
     ``entrapment_error_at_success_m`` is paper eq. 11 at the first success tick,
     ``final_entrapment_error_m`` at the last tick, ``mean_entrapment_error_m`` averaged over
     every tick. ``avg_speed_mps`` is the mean captor speed from first detection to success
@@ -140,7 +155,7 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
     episode = run_episode(
         spec,
         int(seed),
-        make_controller(config.controller),
+        make_controller(config.controller, params=config.controller_params),
         make_sensor(config.perception, spec, noise=config.perception_noise or None),
     )
     summary = summarize(episode)
@@ -161,11 +176,16 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         "perception": config.perception,
         "seed": int(seed),
         "captors": n,
+        "targets": episode.n_targets,
         "d0_m": float(spec.d0),
         "duration_s": float(episode.time_s[-1]),
         "success_time_s": success,
         "success_time_max_gap_s": summary["success_time_max_gap_s"],
         "pattern_success_time_s": summary["pattern_success_time_s"],
+        "target_success_times_s": [t["success_time_s"] for t in summary["per_target"]],
+        "target_merged_success_times_s": [
+            t["merged_success_time_s"] for t in summary["per_target"]
+        ],
         "success_at_end": bool(summary["success_at_end"]),
         "first_detection_s": first_seen,
         "time_from_detection_s": (
@@ -182,9 +202,10 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         },
         "min_captor_separation_m": summary["min_captor_separation_m"],
         "min_target_distance_m": _finite(
-            metrics.min_target_distance(episode.position[:, :n], episode.position[:, n], present)
+            metrics.min_target_distance(episode.position[:, :n], episode.position[:, n:], present)
         ),
         "wall_s": round(time.perf_counter() - wall0, 3),
         "vgswarm_version": __version__,
         "perception_noise": json.dumps(config.perception_noise, sort_keys=True),
+        "controller_params": json.dumps(config.controller_params, sort_keys=True),
     }

@@ -8,7 +8,7 @@ within a tick:
 2. every captor senses (:meth:`perception`; once per tick, the sensor is stateful);
 3. the caller's body-frame commands are queued ``latency_s`` ahead (rows of inactive captors are
    zeroed, as the engine does);
-4. the target picks its set-point, then ``substeps`` physics steps run, the collision monitor
+4. each target picks its set-point, then ``substeps`` physics steps run, the collision monitor
    watching each of them.
 
 Its streams are spawned from the seed (layout, sensor, controller, spare), so a seed fixes the
@@ -24,6 +24,7 @@ from collections import deque
 
 import numpy as np
 
+from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.quadrotor import roll_pitch_all
 from vgswarm.compiled.vehicles import (
     EVENT_KINDS,
@@ -59,6 +60,10 @@ from vgswarm.sim.vehicles import (
 from vgswarm.sim.wind import WindField
 from vgswarm.sim.world import BodyKind, WorldView
 
+# Python's calls into the tick's kernels (see KernelCall)
+_ADVANCE, _APART_FOR = KernelCall(advance), KernelCall(apart_for)
+_ROLL_PITCH_ALL = KernelCall(roll_pitch_all)
+
 __all__ = ["SwarmStepper"]
 
 # The autopilot's position hold while captors wait for the start (state INIT).
@@ -69,7 +74,8 @@ HOLD_MAX_SPEED_MPS = 1.0
 class SwarmStepper:
     """The world of ``spec`` seen by ``sensor``, advanced by :meth:`step`, one control tick a call.
 
-    Bodies are the ``n`` captors, then the target (index ``n``). Call :meth:`reset` first.
+    Bodies are the ``n`` captors, then the ``m`` targets (indices ``n`` to ``n + m - 1``, in
+    the scenario's order). Call :meth:`reset` first.
     """
 
     def __init__(
@@ -82,6 +88,7 @@ class SwarmStepper:
         self.sensor = sensor
         self.controller_name = controller_name
         self.n = spec.captors
+        self.n_targets = len(spec.all_targets)
         self.ticks = spec.ticks
         self.mission: Mission = mission_for(spec)
         # the spec's derived rates, read several times a tick
@@ -96,7 +103,8 @@ class SwarmStepper:
         ``controller_rng`` is the stream the engine hands its controller; give it to a
         stateful policy to reproduce an engine run exactly.
         """
-        spec, n = self.spec, self.n
+        spec, n, m = self.spec, self.n, self.n_targets
+        targets = spec.all_targets
         self._wall0 = time.perf_counter()
         self.seed = int(seed)
         layout_rng, sensor_rng, controller_rng, world_rng = (
@@ -105,12 +113,12 @@ class SwarmStepper:
         wind_rng, own_state_rng = world_rng.spawn(2)
         self.controller_rng = controller_rng
         layout = build_layout(spec, layout_rng)
-        b = n + 1
-        self.kind = np.array([BodyKind.CAPTOR] * n + [BodyKind.TARGET], dtype=np.int8)
-        self.radius = np.array([spec.captor.radius_m] * n + [spec.target.vehicle.radius_m])
-        self.size = np.array([spec.captor.size_m] * n + [spec.target.vehicle.size_m])
+        b = n + m
+        self.kind = np.array([BodyKind.CAPTOR] * n + [BodyKind.TARGET] * m, dtype=np.int8)
+        self.radius = np.array([spec.captor.radius_m] * n + [t.vehicle.radius_m for t in targets])
+        self.size = np.array([spec.captor.size_m] * n + [t.vehicle.size_m for t in targets])
         self.params = VehicleParams.stack(
-            [vehicle_params(spec.captor, n), vehicle_params(spec.target.vehicle, 1)]
+            [vehicle_params(spec.captor, n), *(vehicle_params(t.vehicle, 1) for t in targets)]
         )
         self.state = VehicleState(
             position=np.vstack([layout.captor_position, layout.target_position]),
@@ -118,7 +126,9 @@ class SwarmStepper:
             yaw=np.concatenate([layout.captor_yaw, layout.target_yaw]),
             yaw_rate=np.zeros(b),
         )
-        airframe, quadrotor = airframe_arrays([(spec.captor, n), (spec.target.vehicle, 1)])
+        airframe, quadrotor = airframe_arrays(
+            [(spec.captor, n), *((t.vehicle, 1) for t in targets)]
+        )
         self.attitude = resting_attitude(self.state.yaw, airframe, quadrotor)
         # Bodies with an attitude tilt their cameras; point bodies fly level.
         self._tilted = bool(quadrotor.any())
@@ -126,7 +136,7 @@ class SwarmStepper:
         self.dynamics = Dynamics(self.params, airframe, quadrotor, inner_steps(spec.physics_dt))
         self.wind = WindField(spec.wind, b, spec.physics_dt, spec.altitude_m, wind_rng)
         self.obstacles = np.ascontiguousarray(layout.obstacles, dtype=float)
-        self.target = TargetBehaviour(spec.target)
+        self.targets = [TargetBehaviour(t) for t in targets]
         self.sensor.reset(n, sensor_rng)
         self.own_state = OwnStateSensors(spec.own_state, n, own_state_rng)
         self.monitor = CollisionMonitor(n, b, len(self.obstacles))
@@ -151,7 +161,7 @@ class SwarmStepper:
         self._applied_yaw_rate = np.zeros(n)
         self._setpoint = np.zeros((b, 3))
         self._yaw_setpoint = np.zeros(b)
-        self._body_frame = np.array([True] * n + [False])
+        self._body_frame = np.array([True] * n + [False] * m)
         self._level = np.zeros((n, 2))  # the roll and pitch of bodies that fly level
         self._tilt_now: np.ndarray | None = None  # _roll_pitch() of this tick, once computed
         self._states = np.full(n, Behaviour.INIT, dtype=np.int8)
@@ -169,7 +179,10 @@ class SwarmStepper:
         self.tick = 0
         self._perception: Perception | None = None
         self._held: Perception | None = None
-        self._drift = np.zeros((n, 3))  # own displacement by odometry while holding
+        # own displacement while holding: horizontally by odometry, vertically by the
+        # barometer against its reading at take-off (an autopilot holds height on it)
+        self._drift = np.zeros((n, 3))
+        self._takeoff_altitude: np.ndarray | None = None
         self._last_frame = -1
         self._ready = True
         self._apply_faults()
@@ -238,8 +251,11 @@ class SwarmStepper:
             self._perception = self._held = held
             if not self.started:
                 # the autopilot's position hold before the mission: where its odometry says
-                # it has drifted since take-off
-                self._drift += body_to_world(velocity, s.yaw[:n]) * dt
+                # it has drifted since take-off, and its barometer how far it climbed
+                self._drift[:, :2] += body_to_world(velocity, s.yaw[:n])[:, :2] * dt
+                if self._takeoff_altitude is None:
+                    self._takeoff_altitude = altitude.copy()
+                self._drift[:, 2] = altitude - self._takeoff_altitude
             own = self._rec_own[self.tick]  # the columns of OWN_STATE_COLUMNS
             own[:, :3], own[:, 3], own[:, 4], own[:, 5:] = velocity, yaw_rate, altitude, attitude
         return self._perception
@@ -312,9 +328,10 @@ class SwarmStepper:
             )
         )
         captor_positions = s.position[:n][self.visible[:n]]
-        self._setpoint[n] = self.target.setpoint(
-            self.time_s, s.position[n], captor_positions, self.obstacles
-        )
+        for j, target in enumerate(self.targets):
+            self._setpoint[n + j] = target.setpoint(
+                self.time_s, s.position[n + j], captor_positions, self.obstacles
+            )
         first_event = len(self.monitor.events)
         self._advance(k, self._reach)
         self._tilt_now = None
@@ -349,14 +366,14 @@ class SwarmStepper:
         """The physics steps of tick ``k`` in one kernel call, contacts watched at each of
         them unless no body can touch another or a pillar within the tick."""
         s, m, contacts = self.state, self.monitor, self._contacts
-        check = not apart_for(contacts, m.touching, s.position, reach)
+        check = not _APART_FOR(contacts, m.touching, s.position, reach)
         setpoints, yaw_setpoints = self._setpoints_of_tick(k)
         # New arrays each tick: views taken of the old state stay as they were.
         s.position, s.velocity = s.position.copy(), s.velocity.copy()
         s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
         commands = Commands(setpoints, yaw_setpoints, self._body_frame,
                             self.wind.next(setpoints.shape[0]))  # fmt: skip
-        m.touching, self._event_rows, count = advance(
+        m.touching, self._event_rows, count = _ADVANCE(
             Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), self.attitude, commands,
             self.dynamics, self._physics_dt, contacts, m.touching, check, self._event_rows,
         )  # fmt: skip
@@ -456,7 +473,8 @@ class SwarmStepper:
     def _roll_pitch(self) -> np.ndarray:
         """(b, 2) every body's roll and pitch now (rad); a new array each tick, as the state's."""
         if self._tilt_now is None:
-            self._tilt_now = roll_pitch_all(self.attitude.quaternion, np.empty((self.n + 1, 2)))
+            bodies = self.n + self.n_targets
+            self._tilt_now = _ROLL_PITCH_ALL(self.attitude.quaternion, np.empty((bodies, 2)))
         return self._tilt_now
 
     def _apply_faults(self) -> None:
