@@ -32,6 +32,8 @@ def _vgrn_variant(name: str, paper: bool, safety_filter: bool) -> Callable[..., 
         base = VgrnParams()
         if paper:
             base = replace(base, departures=replace(PAPER_DEPARTURES, safety_filter=safety_filter))
+            # the paper's pattern is the level set however far it stretches
+            base = override_params(base, {"pattern.max_stretch_m": float("inf")})
         return VgrnController(override_params(base, params or {}), threads=threads, name=name)
 
     return build
