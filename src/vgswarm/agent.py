@@ -149,8 +149,13 @@ class VgrnParams:
     departures: Departures = dc_field(default_factory=Departures)
 
 
-def _parsed(value: Any, like: Any) -> Any:
-    """``value`` as the type of ``like``; a bool only from a bool, 0/1 or true/false."""
+# parameters for which infinity means "no limit"
+UNBOUNDED_PARAMS = frozenset({"pattern.max_stretch_m"})
+
+
+def _parsed(value: Any, like: Any, unbounded: bool = False) -> Any:
+    """``value`` as the type of ``like``; a bool only from a bool, 0/1 or true/false; a float
+    finite unless ``unbounded`` (then +inf too)."""
     if isinstance(like, bool):
         if isinstance(value, bool):
             return value
@@ -163,8 +168,8 @@ def _parsed(value: Any, like: Any) -> Any:
     if isinstance(value, bool):
         raise ValueError(f"expected a {type(like).__name__}, got a bool")
     out = type(like)(value)
-    if isinstance(out, float) and not np.isfinite(out):
-        raise ValueError("must be finite")
+    if isinstance(out, float) and not np.isfinite(out) and not (unbounded and out == np.inf):
+        raise ValueError("must be finite" + (" or inf" if unbounded else ""))
     return out
 
 
@@ -182,7 +187,12 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
             raise ConfigError(f"unknown V-GRN parameter {key!r}; valid: {', '.join(valid)}")
         try:
             params = replace(
-                params, **{group: replace(sub, **{name: _parsed(value, getattr(sub, name))})}
+                params,
+                **{
+                    group: replace(
+                        sub, **{name: _parsed(value, getattr(sub, name), key in UNBOUNDED_PARAMS)}
+                    )
+                },
             )
         except (TypeError, ValueError) as err:
             raise ConfigError(f"V-GRN parameter {key}={value!r}: {err}") from None

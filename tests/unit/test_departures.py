@@ -161,3 +161,15 @@ def test_compiled_contour_terms_switch():
     assert ours.state[0] == off.state[0] == KEEPING
     assert ours.velocity[0, 1] > 0.05
     np.testing.assert_array_equal(off.velocity[0], 0.0)
+
+
+def test_paper_variants_drop_the_stretch_limit_and_only_it_may_be_infinite():
+    from vgswarm.agent import override_params
+
+    assert make_controller("vgrn").params.pattern.max_stretch_m == 1.0
+    for name in ("vgrn_paper", "vgrn_paper_safety"):
+        assert make_controller(name).params.pattern.max_stretch_m == np.inf
+    unlimited = override_params(VgrnParams(), {"pattern.max_stretch_m": "inf"})
+    assert unlimited.pattern.max_stretch_m == np.inf
+    with pytest.raises(ConfigError, match="must be finite$"):
+        override_params(VgrnParams(), {"field.theta": "inf"})
