@@ -171,5 +171,5 @@ def test_paper_variants_drop_the_stretch_limit_and_only_it_may_be_infinite():
         assert make_controller(name).params.pattern.max_stretch_m == np.inf
     unlimited = override_params(VgrnParams(), {"pattern.max_stretch_m": "inf"})
     assert unlimited.pattern.max_stretch_m == np.inf
-    with pytest.raises(ConfigError, match="must be finite$"):
+    with pytest.raises(ConfigError, match=r"must be finite$"):
         override_params(VgrnParams(), {"field.theta": "inf"})
