@@ -353,6 +353,10 @@ class ScenarioSpec(StrictModel):
     ring_tolerance_m: PositiveFloat = 1.0
     stop_speed_mps: PositiveFloat = 0.3
     sector_offset_deg: Float = 0.0
+    success_hold_s: NonNegFloat = 1.0
+    """Success criterion: how long (s) a criterion must hold without a break to count as
+    success; the success time is when that hold began (:func:`vgswarm.metrics.first_held_time`).
+    0: the first tick it holds."""
 
     @model_validator(mode="before")
     @classmethod

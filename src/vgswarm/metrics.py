@@ -12,6 +12,10 @@ The paper's criterion splits the disc around the target into three fixed 120 deg
 (starting at ``sector_offset``, world frame) and succeeds when each holds at least one captor
 that is stopped on the ring. The rotation-invariant variant succeeds when at least three such
 captors leave no angular gap over 120 deg; it implies the paper's criterion.
+
+A criterion *succeeds* at the first time from which it holds without a break for the scenario's
+``success_hold_s`` (:func:`first_held_time`, held success, the headline of every report);
+:func:`first_time` gives the first tick it holds at all (first success).
 """
 
 from __future__ import annotations
@@ -127,6 +131,28 @@ def first_time(times: np.ndarray, mask: np.ndarray) -> float | None:
     return float(times[idx[0]]) if len(idx) else None
 
 
+def first_held_time(times: np.ndarray, mask: np.ndarray, hold_s: float) -> float | None:
+    """First time ``t`` from which ``mask`` holds without a break for ``hold_s``, or None.
+
+    Held means: ``mask`` is true at every tick from ``t`` on, up to a tick at or after
+    ``t + hold_s``, so the hold window must end inside the episode (a hold longer than what is
+    left of it never counts). The start ``t`` is returned, the moment the encirclement is
+    reached, as the paper counts it; ``t + hold_s`` is when it is known to have held. At 20 Hz
+    a 1 s hold is 21 ticks in a row (both ends included). ``hold_s = 0`` gives
+    :func:`first_time`. A 1e-9 s slack absorbs the float error of tick times.
+    """
+    times = np.asarray(times, dtype=float)
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return None
+    # runs of consecutive true ticks: [start, end] inclusive
+    edges = np.diff(np.concatenate([[False], mask, [False]]).astype(np.int8))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    long_enough = times[ends] - times[starts] >= hold_s - 1e-9
+    return float(times[starts[long_enough][0]]) if long_enough.any() else None
+
+
 def entrapment_error(
     captor_pos: np.ndarray, target_pos: np.ndarray, eligible: np.ndarray, radius: float
 ) -> np.ndarray:
@@ -201,23 +227,35 @@ def wilson_interval(
         denom = 1.0 + z * z / n
         centre = (p + z * z / (2.0 * n)) / denom
         half = z * np.sqrt(p * (1.0 - p) / n + z * z / (4.0 * n * n)) / denom
-    low = np.where(n > 0, np.clip(centre - half, 0.0, 1.0), np.nan)
-    high = np.where(n > 0, np.clip(centre + half, 0.0, 1.0), np.nan)
+    # exactly 0 at k = 0 and 1 at k = n (the formula's float error gives 0.99999999999999989)
+    low = np.where(n > 0, np.where(k <= 0, 0.0, np.clip(centre - half, 0.0, 1.0)), np.nan)
+    high = np.where(n > 0, np.where(k >= n, 1.0, np.clip(centre + half, 0.0, 1.0)), np.nan)
     return low, high
 
 
 def outcome_text(summary: dict[str, Any]) -> str:
     """Both success criteria of a run's summary in words, the ring's (the paper's) first:
     "ring: entrapped at 4.20 s, pattern: not entrapped"; with several targets, each one's
-    ring success after it."""
+    ring success after it.
 
-    def one(t: float | None) -> str:
-        return "not entrapped" if t is None else f"entrapped at {t:.2f} s"
+    The times are held success (``success_time_s``, ``pattern_success_time_s``); when the
+    criterion was first reached earlier (``first_success_time_s``,
+    ``pattern_first_success_time_s``) that is said too: "entrapped at 5.10 s (first at
+    4.20 s)", or "reached at 4.20 s, not held" when it never held long enough. Summaries
+    written before held success (no ``first_*`` keys) read as before."""
 
-    text = (
-        f"ring: {one(summary.get('success_time_s'))}, "
-        f"pattern: {one(summary.get('pattern_success_time_s'))}"
+    def one(held: float | None, first: float | None) -> str:
+        if held is None:
+            return "not entrapped" if first is None else f"reached at {first:.2f} s, not held"
+        if first is None or first >= held:
+            return f"entrapped at {held:.2f} s"
+        return f"entrapped at {held:.2f} s (first at {first:.2f} s)"
+
+    ring = one(summary.get("success_time_s"), summary.get("first_success_time_s"))
+    pattern = one(
+        summary.get("pattern_success_time_s"), summary.get("pattern_first_success_time_s")
     )
+    text = f"ring: {ring}, pattern: {pattern}"
     per_target = summary.get("per_target") or []
     if len(per_target) > 1:  # the swarm's time is when every target is entrapped at once
         each = ", ".join(

@@ -189,11 +189,32 @@ def _round(x: float | None, nd: int = 4) -> float | None:
     return None if x is None or not np.isfinite(x) else round(float(x), nd)
 
 
+def held_success_times(ep: Episode, series: dict[str, np.ndarray]) -> dict[str, float | None]:
+    """The success times of ``summary.json``, unrounded (None: never), in its key order.
+
+    ``success_time_s`` (the headline: the paper's ring criterion), ``success_time_max_gap_s``
+    and ``pattern_success_time_s`` are *held* success: the first time from which the criterion
+    holds for the scenario's ``success_hold_s`` without a break (the start of the hold,
+    :func:`vgswarm.metrics.first_held_time`). ``first_success_time_s`` and
+    ``pattern_first_success_time_s`` are the first tick the ring and pattern criteria hold at
+    all, however briefly.
+    """
+    t, hold = ep.time_s, ep.spec.success_hold_s
+    return {
+        "success_time_s": metrics.first_held_time(t, series["sector"], hold),
+        "first_success_time_s": metrics.first_time(t, series["sector"]),
+        "success_time_max_gap_s": metrics.first_held_time(t, series["max_gap"], hold),
+        "pattern_success_time_s": metrics.first_held_time(t, series["pattern_sector"], hold),
+        "pattern_first_success_time_s": metrics.first_time(t, series["pattern_sector"]),
+    }
+
+
 def summarize(ep: Episode) -> dict[str, Any]:
     """The headline numbers of an episode (``summary.json``)."""
     n = ep.n_captors
     series = success_series(ep)
-    success_time = metrics.first_time(ep.time_s, series["sector"])
+    held = held_success_times(ep, series)
+    success_time = held["success_time_s"]
     final_dist = np.linalg.norm(
         ep.position[-1, :n, None, :2] - ep.position[-1, None, n:, :2], axis=-1
     ).min(axis=1)
@@ -216,11 +237,7 @@ def summarize(ep: Episode) -> dict[str, Any]:
         "collisions": sum(ep.collision_counts.get(k, 0) for k in CAPTOR_COLLISION_KINDS),
         "collisions_counted": list(CAPTOR_COLLISION_KINDS),
         "collisions_by_kind": ep.collision_counts,
-        "success_time_s": _round(success_time, 3),
-        "success_time_max_gap_s": _round(metrics.first_time(ep.time_s, series["max_gap"]), 3),
-        "pattern_success_time_s": _round(
-            metrics.first_time(ep.time_s, series["pattern_sector"]), 3
-        ),
+        **{name: _round(t, 3) for name, t in held.items()},
         "pattern_success_at_end": bool(series["pattern_sector"][-1]),
         "success_at_end": bool(series["sector"][-1]),
         "per_target": _per_target(ep, series),
@@ -240,6 +257,7 @@ def summarize(ep: Episode) -> dict[str, Any]:
             "ring_tolerance_m": ep.spec.ring_tolerance_m,
             "stop_speed_mps": ep.spec.stop_speed_mps,
             "sector_offset_deg": ep.spec.sector_offset_deg,
+            "success_hold_s": ep.spec.success_hold_s,
         },
         "wall_s": round(ep.wall_s, 3),
         "startup_s": round(ep.startup_s, 3),
@@ -251,7 +269,10 @@ def _per_target(ep: Episode, series: dict[str, np.ndarray]) -> list[dict[str, An
     """Each target's own success (``success_series``' ``target_*``), in the scenario's order;
     ``success_time_s`` is the whole swarm's: when every target is entrapped at once.
     ``merged_s``: when the target first shares a merged pattern (None: never);
-    ``merged_success_time_s``: the first time after that it is entrapped in a merged pattern."""
+    ``merged_success_time_s``: the first time after that it is entrapped in a merged pattern.
+    Success times are held success, as the swarm's (:func:`held_success_times`);
+    ``first_success_time_s`` is the target's first tick on the ring criterion."""
+    t, hold = ep.time_s, ep.spec.success_hold_s
     out = []
     for j in range(ep.n_targets):
         ring, pattern = series["target_sector"][:, j], series["target_pattern_sector"][:, j]
@@ -259,12 +280,15 @@ def _per_target(ep: Episode, series: dict[str, np.ndarray]) -> list[dict[str, An
         out.append(
             {
                 "target": j,
-                "success_time_s": _round(metrics.first_time(ep.time_s, ring), 3),
-                "pattern_success_time_s": _round(metrics.first_time(ep.time_s, pattern), 3),
+                "success_time_s": _round(metrics.first_held_time(t, ring, hold), 3),
+                "first_success_time_s": _round(metrics.first_time(t, ring), 3),
+                "pattern_success_time_s": _round(metrics.first_held_time(t, pattern, hold), 3),
                 "success_at_end": bool(ring[-1]),
                 "pattern_success_at_end": bool(pattern[-1]),
-                "merged_s": _round(metrics.first_time(ep.time_s, merged), 3),
-                "merged_success_time_s": _round(metrics.first_time(ep.time_s, merged & ring), 3),
+                "merged_s": _round(metrics.first_time(t, merged), 3),
+                "merged_success_time_s": _round(
+                    metrics.first_held_time(t, merged & ring, hold), 3
+                ),
                 "merged_at_end": bool(merged[-1]),
             }
         )

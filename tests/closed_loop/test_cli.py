@@ -41,6 +41,9 @@ def test_run_writes_every_promised_file(tmp_path):
         "collisions",
         "final_distances_m",
         "success_time_s",
+        "first_success_time_s",
+        "pattern_success_time_s",
+        "pattern_first_success_time_s",
     ):
         assert key in summary
     assert summary["duration_s"] == pytest.approx(3.0)

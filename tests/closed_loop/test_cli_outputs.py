@@ -29,6 +29,11 @@ def test_outcome_names_both_criteria():
     assert outcome_text(lanes) == "ring: not entrapped, pattern: entrapped at 13.20 s"
     both = {"success_time_s": 4.2, "pattern_success_time_s": 4.15}
     assert outcome_text(both) == "ring: entrapped at 4.20 s, pattern: entrapped at 4.15 s"
+    held = {"success_time_s": 5.1, "first_success_time_s": 4.2,
+            "pattern_success_time_s": None, "pattern_first_success_time_s": 4.15}  # fmt: skip
+    assert outcome_text(held) == (
+        "ring: entrapped at 5.10 s (first at 4.20 s), pattern: reached at 4.15 s, not held"
+    )
 
 
 def test_run_line_and_summary_explain_themselves(tmp_path, monkeypatch):
@@ -213,4 +218,7 @@ def test_robustness_and_suite_print_readable_tables(tmp_path):
                               "--out", str(tmp_path / "s")])  # fmt: skip
     assert res.exit_code == 0, res.output
     head = res.stdout.splitlines()[0].split()
-    assert head[:5] == ["scenario", "method", "runs", "ring", "%"] and "pattern" in head
+    assert head[:9] == ["scenario", "method", "runs", "ring", "held", "%", "ring", "first", "%"]
+    assert "pattern" in head
+    # the paired comparison follows, against V-GRN + vision
+    assert "McNemar p" in res.stdout and "Wilcoxon p" in res.stdout

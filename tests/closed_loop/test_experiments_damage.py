@@ -67,6 +67,38 @@ def test_damaged_and_foreign_files_are_set_aside_and_their_trials_rerun(tmp_path
     assert set_aside_damaged(out, say=lambda m: None)[0].name == f"{empty.stem}.1.parquet"
 
 
+def test_trials_of_an_older_record_schema_rerun_instead_of_crashing(tmp_path, capsys):
+    # a sweep written before held success: its records lack the first-success columns, and its
+    # keys came from a scenario without success_hold_s
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from vgswarm.experiments.trial import RECORD_SCHEMA, run_trial
+
+    out = tmp_path / "sweep"
+    trials = out / "trials"
+    trials.mkdir(parents=True)
+    new = {"first_success_time_s", "pattern_first_success_time_s", "success_hold_s"}
+    old_schema = pa.schema([f for f in RECORD_SCHEMA if f.name not in new])
+    record = run_trial(CONFIG, 1) | {"trial_key": "0ld0ld0ld0ld0ld0"}
+    old = {k: v for k, v in record.items() if k not in new}
+    pq.write_table(
+        pa.Table.from_pylist([old], schema=old_schema), trials / "0ld0ld0ld0ld0ld0.parquet"
+    )
+    assert load_results(out).num_rows == 0  # left out, no traceback
+    result = run_sweep([CONFIG], [1], out, backend="serial", progress=False)
+    err = capsys.readouterr().err
+    assert (
+        "1 unreadable trial file (0ld0ld0ld0ld0ld0.parquet: damaged, or written by an older "
+        "vgswarm)"
+        in err
+        and "its trial runs again" in err
+        and "Traceback" not in err
+    )
+    assert result.num_rows == 1 and result.column("success_hold_s").to_pylist() == [1.0]
+    assert (trials / DAMAGED_DIR / "0ld0ld0ld0ld0ld0.parquet").is_file()
+
+
 SLOW_TRIAL = """
 import os
 import time

@@ -21,7 +21,9 @@ from vgswarm.experiments.trial import TrialConfig, run_trial, trial_key
 from vgswarm.sim.scenarios import builtin_scenario
 
 LEADING = ["factor", "level", "runs", "success_10s_pct", "success_10s_lo_pct",
-           "success_10s_hi_pct", "median_success_time_s"]  # fmt: skip
+           "success_10s_hi_pct", "first_success_10s_pct", "first_success_10s_lo_pct",
+           "first_success_10s_hi_pct", "median_success_time_s",
+           "median_first_success_time_s"]  # fmt: skip
 
 
 def test_empty_perception_noise_keeps_the_old_trial_key():
@@ -79,7 +81,7 @@ def test_robustness_csv_plot_and_cli(tmp_path):
     )  # fmt: skip
     with open(tmp_path / "r" / "robustness.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0])[:7] == LEADING and list(rows[0]) == list(CSV_COLUMNS)
+    assert list(rows[0])[: len(LEADING)] == LEADING and list(rows[0]) == list(CSV_COLUMNS)
     assert [(r["factor"], r["level"]) for r in rows] == [
         ("miss_floor", "0.01"), ("miss_floor", "0.5"), ("latency_s", f"{latency:g}"),
         ("latency_s", "0.25"), ("failed_captors", "1"),
@@ -91,6 +93,8 @@ def test_robustness_csv_plot_and_cli(tmp_path):
     assert (tmp_path / "r" / "results.parquet").is_file()
     md = (tmp_path / "r" / "robustness.md").read_text()
     assert md.splitlines()[2].startswith("![")
+    assert "| held <= 10 s % (95 % CI) | first <= 10 s % (95 % CI) |" in md
+    assert "median held time (s) | median first time (s)" in md and "for 1 s" in md
 
     app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
     register(app)

@@ -8,7 +8,7 @@ import typer
 from typer.testing import CliRunner
 
 from vgswarm.experiments.commands import register
-from vgswarm.experiments.suite import CSV_COLUMNS, METHODS, run_suite
+from vgswarm.experiments.suite import CSV_COLUMNS, METHODS, PAIRED_COLUMNS, run_suite
 
 
 def _first_content_line(text: str) -> str:
@@ -40,11 +40,23 @@ def test_suite_report_opens_with_figures_and_resumes(tmp_path):
     assert [r["method"] for r in suite.rows[:3]] == [m.name for m in METHODS]
     assert all(r["runs"] == 1 for r in suite.rows)
     for m in METHODS:
-        assert f"{m.label}: success %" in text
+        assert f"{m.label}: held % | first % | median held (s)" in text
     assert "| `faults` |" in text and "min separation (m)" in text
+    assert "| held success % (95 % CI) | first success % (95 % CI) |" in text
+    # the paired comparison: every other method against V-GRN + vision, per scenario
+    assert "## Paired comparison (same seeds; 1 per row)" in text
+    assert "| McNemar p |" in text and "| Wilcoxon p |" in text
+    assert "| `faults` | V-GRN + vision vs baseline + vision |" in text
+    assert [(p["scenario"], p["method_b"]) for p in suite.paired] == [
+        (s, m.name) for s in ("dynamic_target", "faults") for m in METHODS[1:]
+    ]
     with open(out / "suite.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == list(CSV_COLUMNS) and len(rows) == 6
+    with open(out / "paired.csv", newline="") as fh:
+        paired = list(csv.DictReader(fh))
+    assert list(paired[0]) == list(PAIRED_COLUMNS) and len(paired) == 4
+    assert all(int(p["pairs"]) == 1 for p in paired)
     # results and resolved configs are kept next to the report
     assert (out / "results.parquet").is_file() and (out / "sweep.json").is_file()
     config = json.loads((out / "episodes" / "faults" / "config.json").read_text())
@@ -54,7 +66,7 @@ def test_suite_report_opens_with_figures_and_resumes(tmp_path):
     again = run_suite(out, **kw)
     assert again.settings["trials_run"] == 0  # every trial was stored: nothing reruns
     assert again.settings["episodes_wall_s"] < 1.0  # and the figure episodes are reused
-    assert again.rows == suite.rows
+    assert again.rows == suite.rows and again.paired == suite.paired
 
 
 def test_cli_suite_any_scenario_still_opens_with_a_picture(tmp_path):

@@ -13,12 +13,19 @@ LEADING = [
     "d0_m",
     "runs",
     "success_6s_pct",
+    "first_success_6s_pct",
     "success_10s_pct",
+    "first_success_10s_pct",
     "success_14s_pct",
+    "first_success_14s_pct",
     "avg_speed_mps",
     "entrapment_error_m",
 ]
-BOUNDS = [f"success_{h}s_{s}_pct" for h in (6, 10, 14) for s in ("lo", "hi")]
+# held success (the headline) first, then first success
+BOUNDS = [
+    f"{c}_{h}s_{s}_pct" for c in ("success", "first_success") for h in (6, 10, 14)
+    for s in ("lo", "hi")
+]  # fmt: skip
 
 
 def _app() -> typer.Typer:
@@ -50,12 +57,17 @@ def test_same_root_seed_same_table(tmp_path):
 
     rows = _read_csv(tmp_path / "a" / "table1.csv")
     assert [r["d0_m"] for r in rows] == ["6", "8"] and all(r["runs"] == "2" for r in rows)
-    for r in rows:  # Wilson bounds bracket the rate
+    for r in rows:  # Wilson bounds bracket every rate; held success never beats first success
         for h in (6, 10, 14):
-            lo, p, hi = (float(r[f"success_{h}s{s}_pct"]) for s in ("_lo", "", "_hi"))
-            assert 0.0 <= lo <= p <= hi <= 100.0
+            for c in ("success", "first_success"):
+                lo, p, hi = (float(r[f"{c}_{h}s{s}_pct"]) for s in ("_lo", "", "_hi"))
+                assert 0.0 <= lo <= p <= hi <= 100.0
+            assert float(r[f"success_{h}s_pct"]) <= float(r[f"first_success_{h}s_pct"])
+        assert r["success_hold_s"] == "1.00"
     md = (tmp_path / "a" / "table1.md").read_text()
     assert "| 6 | 2 |" in md and "0.76" in md and "93" in md  # the paper's numbers beside ours
+    assert "held <= 10 s (95 % CI) | first <= 10 s (95 % CI) | paper 10 s" in md
+    assert "median held (s) | median first (s)" in md and "without a break for 1 s" in md
     assert (tmp_path / "a" / "table1_success.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "a" / "sweep.json").is_file()
 
@@ -68,14 +80,16 @@ def test_cli_table1_writes_exact_columns(tmp_path):
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     header = (out / "table1.csv").read_text().splitlines()[0].split(",")
-    assert header[:7] == LEADING
-    assert header[7:13] == BOUNDS
+    assert header[:10] == LEADING
+    assert header[10:22] == BOUNDS
     assert header == list(COLUMNS)
     # stdout: a readable table (every column is in the file), one row per d0, and its notes
     lines = res.stdout.splitlines()
-    assert lines[0].split() == ["d0", "m", "runs", "<=", "6", "s", "%", "<=", "10", "s", "%",
-                                "<=", "14", "s", "%", "speed", "m/s", "median", "s", "error",
-                                "m", "collisions"]  # fmt: skip
+    horizons = [w for h in ("6", "10", "14") for c in ("held", "first")
+                for w in (c, "<=", h, "s", "%")]  # fmt: skip
+    assert lines[0].split() == ["d0", "m", "runs", *horizons, "speed", "m/s", "median", "held",
+                                "s", "median", "first", "s", "error", "m",
+                                "collisions"]  # fmt: skip
     assert [line.split()[:2] for line in lines[1:3]] == [["6", "1"], ["10", "1"]]
     assert "episodes of 0.5 s end before the last horizon" in res.stdout
     assert "," not in "".join(lines[:3])  # not the raw CSV

@@ -152,5 +152,6 @@ def test_terminate_on_success_ends_the_episode_at_the_criterion():
     spec = apply_overrides(builtin_scenario("open"), {"d0": 6.0, "duration_s": 8.0})
     env = parallel_env(spec, perception="oracle", terminate_on_success=True)
     result = rollout(env, VgrnPolicy(), seed=0)
-    success = summarize(result.episode)["success_time_s"]
+    # the first tick the criterion holds, not held success: the episode stops right there
+    success = summarize(result.episode)["first_success_time_s"]
     assert success is not None and result.steps == round(success / spec.control_dt)

@@ -53,7 +53,7 @@ def test_learner_driven_by_vgrn_entraps_with_its_vgrn_teammates():
         steps += 1
     assert truncated and not terminated and steps == 120
     summary = summarize(env.episode())
-    assert summary["success_time_s"] is not None and summary["collisions"] == 0
+    assert summary["first_success_time_s"] is not None and summary["collisions"] == 0
     assert info["success"] and total > 0
     # Teammates' behaviour states were recorded from their V-GRN.
     assert np.isfinite(env.episode().extras["c_p"][-1, 1:]).all()

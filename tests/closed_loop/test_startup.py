@@ -15,8 +15,9 @@ runner = CliRunner()
 
 def test_trial_keys_are_pinned():
     # The key of the default trial. It changes only with the scenario schema (the realism
-    # parts, for example): sweeps written before such a change then start afresh.
-    assert trial_key(TrialConfig(), 0) == "c6e26a915f80b5bb"
+    # parts, for example; then success_hold_s, whose records hold held success): sweeps written
+    # before such a change then start afresh.
+    assert trial_key(TrialConfig(), 0) == "5147eeb3a2615ce3"
 
 
 def test_a_trial_config_naming_kernels_is_refused():

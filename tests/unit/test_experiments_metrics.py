@@ -86,6 +86,60 @@ def test_wilson_interval_known_values():
     assert lo[2] == pytest.approx(0.83887, abs=1e-4) and hi[2] == 1.0
     lo, hi = metrics.wilson_interval(0, 0)
     assert np.isnan(lo) and np.isnan(hi)
+    # all or none: the bound at the end is exact, not the formula's float error
+    lo, hi = metrics.wilson_interval(np.arange(1, 40), np.arange(1, 40))
+    assert np.all(hi == 1.0) and np.all(lo < 1.0)
+    lo, hi = metrics.wilson_interval(np.zeros(39), np.arange(1, 40))
+    assert np.all(lo == 0.0) and np.all(hi > 0.0)
+
+
+def test_paired_success_counts_discordant_seeds_and_tests_them_exactly():
+    from scipy.stats import binomtest
+
+    from vgswarm.experiments.aggregate import paired_success
+
+    a = [True] * 7 + [False] * 3  # 10 seeds: A succeeds on 7
+    b = [True] * 2 + [False] * 6 + [True, False]  # B on 3; seed 8: only B
+    out = paired_success(a, b)
+    assert (out["pairs"], out["both"], out["only_a"], out["only_b"], out["neither"]) == (
+        10, 2, 5, 1, 2
+    )  # fmt: skip
+    # exact McNemar: 5 of 6 discordant pairs one way, two-sided: 2 * (1 + 6) / 64
+    assert out["p"] == pytest.approx(14 / 64) == pytest.approx(binomtest(5, 6).pvalue)
+    one_way = paired_success([True] * 6 + [False] * 4, [False] * 6 + [True] * 0 + [False] * 4)
+    assert one_way["only_a"] == 6 and one_way["p"] == pytest.approx(2 / 64)  # below 0.05
+    same = paired_success([True, False, True], [True, False, True])
+    assert same["only_a"] == same["only_b"] == 0 and same["p"] == 1.0
+    with pytest.raises(ValueError, match="differ in length"):
+        paired_success([True], [True, False])
+
+
+def test_paired_times_on_the_seeds_both_succeed():
+    from scipy.stats import wilcoxon
+
+    from vgswarm.experiments.aggregate import paired_times
+
+    a = np.array([5.0, 6.1, 7.2, np.nan, 6.0, 5.5, 8.0])
+    b = np.array([6.0, 6.0, 8.0, 5.0, np.nan, 6.5, 9.5])
+    out = paired_times(a, b)
+    diff = np.array([-1.0, 0.1, -0.8, -1.0, -1.5])  # seeds 3 and 4: one never succeeds
+    assert out["n"] == 5
+    assert out["median_diff_s"] == pytest.approx(-1.0)
+    assert out["p"] == pytest.approx(wilcoxon(diff).pvalue)
+    assert 0.0 < out["p"] < 1.0
+    # float noise of tick times does not break ties: 6.35 - 6.3 and 0.05 rank alike
+    tied = paired_times([6.35, 1.05, 2.0], [6.3, 1.0, 2.0])
+    assert tied["n"] == 3 and tied["median_diff_s"] == pytest.approx(0.05)
+    assert paired_times([1.0, 2.0], [1.0, 2.0]) == {"n": 2, "median_diff_s": 0.0, "p": 1.0}
+    assert paired_times([np.nan, 1.0], [2.0, np.nan]) == {"n": 0, "median_diff_s": None,
+                                                          "p": None}  # fmt: skip
+
+
+def test_p_value_cells():
+    from vgswarm.experiments.aggregate import fmt_p
+
+    assert fmt_p(None) == "-" and fmt_p(0.0312) == "0.031" and fmt_p(1e-5) == "<0.001"
+    assert fmt_p(1.0) == "1.000"
 
 
 def test_success_within_and_min_target_distance():
@@ -144,7 +198,10 @@ def _handmade_episode() -> Episode:
 
 def test_summary_of_a_handmade_episode():
     s = summarize(_handmade_episode())
+    # on the ring from 1.0 s to the end at 2.0 s: held exactly the default 1 s
+    assert s["criterion"]["success_hold_s"] == 1.0
     assert s["success_time_s"] == pytest.approx(1.0)
+    assert s["first_success_time_s"] == pytest.approx(1.0)
     assert s["success_time_max_gap_s"] == pytest.approx(1.0)  # gaps of exactly 120 deg
     assert s["first_detection_s"] == pytest.approx(0.2)
     # ticks 0.2 .. 1.0 s inclusive: 16 at 2 m/s, then one at rest; the failed captor is out
@@ -155,3 +212,18 @@ def test_summary_of_a_handmade_episode():
     ep = _handmade_episode()
     dmin = metrics.min_target_distance(ep.position[:, :4], ep.position[:, 4], ~ep.failed)
     assert dmin == pytest.approx(3.0)
+
+
+def test_a_hold_longer_than_what_is_left_leaves_only_first_success():
+    ep = _handmade_episode()
+    ep.spec = ep.spec.model_copy(update={"success_hold_s": 1.5})  # only 1 s is left
+    s = summarize(ep)
+    assert s["success_time_s"] is None and s["success_time_max_gap_s"] is None
+    assert s["first_success_time_s"] == pytest.approx(1.0)
+    assert s["pattern_success_time_s"] is None
+    assert s["pattern_first_success_time_s"] == pytest.approx(1.0)
+    assert metrics.outcome_text(s) == (
+        "ring: reached at 1.00 s, not held, pattern: reached at 1.00 s, not held"
+    )
+    ep.spec = ep.spec.model_copy(update={"success_hold_s": 0.0})
+    assert summarize(ep)["success_time_s"] == pytest.approx(1.0)

@@ -50,6 +50,57 @@ def test_entrapment_error_and_first_time():
     assert metrics.first_time(np.array([0.0, 0.5]), np.array([False, False])) is None
 
 
+def _ticks(seconds: float, hz: float = 20.0) -> np.ndarray:
+    return np.arange(round(seconds * hz) + 1) / hz
+
+
+def _holds(t: np.ndarray, start: float, stop: float) -> np.ndarray:
+    """True on the ticks from ``start`` to ``stop`` inclusive (with float slack)."""
+    return (t >= start - 1e-9) & (t <= stop + 1e-9)
+
+
+def test_held_success_that_holds_exactly_the_hold():
+    t = _ticks(10.0)
+    mask = _holds(t, 2.0, 3.0)  # 21 ticks: 2.00, 2.05, ..., 3.00, then false at 3.05
+    assert metrics.first_held_time(t, mask, 1.0) == pytest.approx(2.0)
+    assert metrics.first_time(t, mask) == pytest.approx(2.0)
+
+
+def test_held_success_that_drops_before_the_hold_ends_does_not_count():
+    t = _ticks(10.0)
+    mask = _holds(t, 2.0, 2.9)  # false from 2.95 s: 0.95 s after it began
+    assert metrics.first_time(t, mask) == pytest.approx(2.0)
+    assert metrics.first_held_time(t, mask, 1.0) is None
+    # a later stretch that does hold is the success time, not the first one
+    mask |= _holds(t, 4.5, 6.0)
+    assert metrics.first_held_time(t, mask, 1.0) == pytest.approx(4.5)
+    assert metrics.first_held_time(t, mask, 0.9) == pytest.approx(2.0)
+
+
+def test_a_hold_longer_than_what_is_left_of_the_episode_never_counts():
+    t = _ticks(5.0)
+    mask = _holds(t, 4.5, 5.0)  # holds to the last tick, 0.5 s
+    assert metrics.first_held_time(t, mask, 0.5) == pytest.approx(4.5)
+    assert metrics.first_held_time(t, mask, 1.0) is None
+    assert metrics.first_held_time(t, np.ones_like(t, bool), 6.0) is None  # longer than it all
+    assert metrics.first_held_time(t, np.ones_like(t, bool), 5.0) == 0.0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_hold_zero_is_the_first_success(seed):
+    rng = np.random.default_rng(seed)
+    t = _ticks(8.0)
+    mask = rng.random(len(t)) < 0.3
+    assert metrics.first_held_time(t, mask, 0.0) == metrics.first_time(t, mask)
+    assert metrics.first_held_time(t, np.zeros_like(mask), 0.0) is None
+    # a held time is never before the first, and a longer hold never comes earlier
+    times = [metrics.first_held_time(t, mask, h) for h in (0.0, 0.05, 0.1, 0.2, 0.4)]
+    never = [x is None for x in times]
+    assert never == sorted(never)  # once a hold is never met, no longer one is
+    finite = [x for x in times if x is not None]
+    assert finite == sorted(finite)
+
+
 def _dense_min_pairwise_distance(captor_pos, present):
     """Every pair of every tick at once: the definition."""
     delta = captor_pos[:, :, None, :] - captor_pos[:, None, :, :]

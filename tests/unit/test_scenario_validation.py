@@ -187,6 +187,19 @@ def test_duration_rounds_to_the_nearest_tick():
     assert apply_overrides(spec, {"duration_s": 0.07}).ticks == 1
 
 
+@pytest.mark.parametrize("hold", ["-0.5", "NaN", "true"])
+def test_success_hold_must_be_a_non_negative_number(hold):
+    with pytest.raises(ScenarioError, match="success_hold_s: "):
+        apply_overrides(builtin_scenario("open"), [f"success_hold_s={hold}"])
+    assert builtin_scenario("open").success_hold_s == 1.0  # the default
+    assert apply_overrides(builtin_scenario("open"), ["success_hold_s=0"]).success_hold_s == 0
+
+
+def test_cli_negative_hold_is_a_one_line_error(tmp_path):
+    args = ["run", "--set", "success_hold_s=-1", "--out", str(tmp_path / "o")]
+    _one_line_error(runner.invoke(app, args), "success_hold_s: Input should be greater than")
+
+
 def test_duration_too_many_ticks():
     with pytest.raises(ScenarioError, match="at most 1000000 control ticks"):
         apply_overrides(builtin_scenario("open"), {"duration_s": 1e9})

@@ -6,7 +6,11 @@ Definitions (the same everywhere in the reports):
   is at most ``h``; with ``h = None`` it succeeds when it succeeds at all within its episode;
 * rates are percentages of runs with a 95 % Wilson score interval
   (:func:`vgswarm.metrics.wilson_interval`);
-* the median time to success is over the runs that succeed (None if none does).
+* the median time to success is over the runs that succeed (None if none does);
+* success is *held* success (the criterion held ``success_hold_s`` from then on) unless named
+  *first* success (the first tick the criterion held at all);
+* two methods are compared on the same seeds, pair by pair (:func:`paired_success`,
+  :func:`paired_times`).
 """
 
 from __future__ import annotations
@@ -49,6 +53,64 @@ def rate(times: np.ndarray, horizon_s: float | None = None) -> dict[str, float |
     lo, hi = metrics.wilson_interval(k, n)
     return {"pct": 100.0 * k / n, "lo_pct": 100.0 * float(lo), "hi_pct": 100.0 * float(hi),
             "k": k, "n": n}  # fmt: skip
+
+
+def paired_success(a_ok: Sequence[bool], b_ok: Sequence[bool]) -> dict[str, Any]:
+    """Exact McNemar test of two methods' success on the same seeds (pair ``i``: seed ``i``).
+
+    Only discordant pairs carry information: ``only_a`` seeds where A succeeds and B does not,
+    ``only_b`` the reverse. Under "no difference" each discordant pair goes either way with
+    probability 1/2, so ``p`` is the two-sided exact binomial (sign) test of ``only_a`` out of
+    ``only_a + only_b`` (:func:`scipy.stats.binomtest`); 1 when there are no discordant pairs.
+    """
+    from scipy.stats import binomtest
+
+    a = np.asarray(a_ok, dtype=bool)
+    b = np.asarray(b_ok, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"paired samples differ in length: {a.shape} and {b.shape}")
+    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+    discordant = only_a + only_b
+    p = float(binomtest(only_a, discordant, 0.5).pvalue) if discordant else 1.0
+    return {"pairs": int(a.size), "both": int((a & b).sum()), "only_a": only_a,
+            "only_b": only_b, "neither": int((~a & ~b).sum()), "p": p}  # fmt: skip
+
+
+def paired_times(a_times: Sequence[float], b_times: Sequence[float]) -> dict[str, Any]:
+    """Wilcoxon signed-rank test of two methods' times to success on the seeds both succeed.
+
+    NaN is "never". ``n``: seeds where both succeed; ``median_diff_s``: median of the paired
+    differences A - B (negative: A faster), None without pairs; ``p``: two-sided
+    :func:`scipy.stats.wilcoxon` (zero differences dropped, as Wilcoxon does; differences are
+    rounded to the microsecond so that equal tick times tie), 1 when every difference is zero,
+    None without pairs.
+    """
+    from scipy.stats import wilcoxon
+
+    a = np.asarray(a_times, dtype=float)
+    b = np.asarray(b_times, dtype=float)
+    if a.shape != b.shape:
+        raise ValueError(f"paired samples differ in length: {a.shape} and {b.shape}")
+    both = np.isfinite(a) & np.isfinite(b)
+    diff = np.round(a[both] - b[both], 6)
+    if not diff.size:
+        return {"n": 0, "median_diff_s": None, "p": None}
+    p = float(wilcoxon(diff).pvalue) if np.any(diff != 0) else 1.0
+    return {"n": int(diff.size), "median_diff_s": float(np.median(diff)), "p": p}
+
+
+def hold_words(rows: Sequence[dict[str, Any]]) -> str:
+    """The hold of the rows' held success in words: ``"1 s"``, or a general phrase when rows
+    differ or say nothing (``success_hold_s`` None)."""
+    holds = {r.get("success_hold_s") for r in rows} - {None}
+    return f"{holds.pop():g} s" if len(holds) == 1 else "the scenario's success_hold_s"
+
+
+def fmt_p(p: float | None) -> str:
+    """A p-value cell: ``"-"`` for None, ``"<0.001"``, else three decimals (``"0.031"``)."""
+    if p is None or not np.isfinite(p):
+        return "-"
+    return "<0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def median_finite(values: np.ndarray) -> float | None:

@@ -235,7 +235,7 @@ def _command_line(name: str, options: dict[str, object]) -> str:
 
 def suite_cmd(
     out: Annotated[Path, _out_option("runs/suite")] = Path("runs/suite"),
-    seeds: Annotated[int, typer.Option(help="Seeds (runs) per scenario and method.")] = 3,
+    seeds: Annotated[int, typer.Option(help="Seeds (runs) per scenario and method.")] = 10,
     root_seed: Annotated[int, typer.Option(help="Root seed; every seed derives from it.")] = 0,
     scenarios: Annotated[
         str | None, typer.Option(help="Comma-separated scenarios (default: every registered).")
@@ -250,8 +250,9 @@ def suite_cmd(
 ) -> None:
     """Every scenario x {V-GRN+vision, V-GRN+oracle, baseline+vision}: report with figures.
 
-    Writes DIR/report.md (figures first, then the per-scenario and comparison tables),
-    DIR/figures/, DIR/suite.csv, DIR/results.parquet and sweep.json. Rerun to resume.
+    Writes DIR/report.md (figures first, then the per-scenario, comparison and paired
+    tables), DIR/figures/, DIR/suite.csv, DIR/paired.csv, DIR/results.parquet and sweep.json.
+    Rerun to resume.
     """
     from vgswarm.experiments.suite import run_suite, suite_text
 
@@ -285,7 +286,7 @@ def suite_cmd(
         ),
     )
     s = result.settings
-    typer.echo(suite_text(result.rows), nl=False)
+    typer.echo(suite_text(result.rows, result.paired), nl=False)
     typer.echo(
         f"{s['trials']} trials ({s['trials_run']} run now) in {s['sweep_wall_s']:.0f} s, "
         f"figures in {s['episodes_wall_s'] + s['figures_wall_s']:.0f} s"

@@ -23,7 +23,9 @@ perception factors and the latency share their nominal trials. Writes::
     DIR/results.parquet     every trial record;  DIR/sweep.json, DIR/trials/ (resume)
 
 Success: the paper's criterion (Fig. 8) by 10 s (``success_10s_*``) and within the episode
-(``success_*``), 95 % Wilson bounds; the median time to success is over successful runs.
+(``success_*``), 95 % Wilson bounds; held (the criterion held the scenario's ``success_hold_s``,
+default 1 s, timed from the start of the hold) and, as ``first_success_*``, the first tick it
+held; the median times to success are over successful runs.
 """
 
 from __future__ import annotations
@@ -90,13 +92,21 @@ CSV_COLUMNS: tuple[str, ...] = (
     "success_10s_pct",
     "success_10s_lo_pct",
     "success_10s_hi_pct",
+    "first_success_10s_pct",
+    "first_success_10s_lo_pct",
+    "first_success_10s_hi_pct",
     "median_success_time_s",
+    "median_first_success_time_s",
     "success_pct",
     "success_lo_pct",
     "success_hi_pct",
+    "first_success_pct",
+    "first_success_lo_pct",
+    "first_success_hi_pct",
     "collisions",
     "entrapment_error_m",
     "captors",
+    "success_hold_s",
 )
 CSV_FILE = "robustness.csv"
 MD_FILE = "robustness.md"
@@ -166,18 +176,18 @@ def plan(
 
 
 def summarize_level(records: pa.Table) -> dict[str, Any]:
-    succ = agg.column(records, "success_time_s")
-    by10 = agg.rate(succ, HORIZON_S)
-    anytime = agg.rate(succ)
+    out: dict[str, Any] = {"runs": records.num_rows}
+    for name in ("success", "first_success"):
+        times = agg.column(records, f"{name}_time_s")
+        for key, horizon in ((f"{name}_10s", HORIZON_S), (name, None)):
+            r = agg.rate(times, horizon)
+            out |= {f"{key}_pct": r["pct"], f"{key}_lo_pct": r["lo_pct"],
+                    f"{key}_hi_pct": r["hi_pct"]}  # fmt: skip
+        out[f"median_{name}_time_s"] = agg.median_finite(times)
+    hold = agg.column(records, "success_hold_s")
     return {
-        "runs": records.num_rows,
-        "success_10s_pct": by10["pct"],
-        "success_10s_lo_pct": by10["lo_pct"],
-        "success_10s_hi_pct": by10["hi_pct"],
-        "median_success_time_s": agg.median_finite(succ),
-        "success_pct": anytime["pct"],
-        "success_lo_pct": anytime["lo_pct"],
-        "success_hi_pct": anytime["hi_pct"],
+        **out,
+        "success_hold_s": float(hold[0]) if len(hold) and np.all(hold == hold[0]) else None,
         "collisions": int(np.nansum(agg.column(records, "collisions"))),
         "entrapment_error_m": agg.mean_finite(agg.column(records, "final_entrapment_error_m")),
     }
@@ -213,23 +223,30 @@ def duration_note(duration_s: float) -> str | None:
     )
 
 
+def _ci(row: dict[str, Any], prefix: str) -> str:
+    return agg.pct_ci(row[f"{prefix}_pct"], row[f"{prefix}_lo_pct"], row[f"{prefix}_hi_pct"])
+
+
 def robustness_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     """The table for a terminal (what ``vgswarm robustness`` prints), with its notes."""
-    head = ["factor", "level", "runs", f"<= {HORIZON_S:g} s %", "episode %", "median s",
-            "collisions", "error m"]  # fmt: skip
+    h = f"{HORIZON_S:g}"
+    head = ["factor", "level", "runs", f"held <= {h} s %", f"first <= {h} s %", "held episode %",
+            "first episode %", "median held s", "median first s", "collisions",
+            "error m"]  # fmt: skip
     cells = [
-        [r["factor"], f"{r['level']:g}", str(r["runs"]),
-         agg.pct_ci(r["success_10s_pct"], r["success_10s_lo_pct"], r["success_10s_hi_pct"]),
-         agg.fmt(r["success_pct"], 0), agg.fmt(r["median_success_time_s"], 2),
+        [r["factor"], f"{r['level']:g}", str(r["runs"]), _ci(r, "success_10s"),
+         _ci(r, "first_success_10s"), _ci(r, "success"), _ci(r, "first_success"),
+         agg.fmt(r["median_success_time_s"], 2), agg.fmt(r["median_first_success_time_s"], 2),
          str(r["collisions"]), agg.fmt(r["entrapment_error_m"], 3)]
         for r in rows
     ]  # fmt: skip
     notes = [
         f"Scenario {SCENARIO} (d0 = {D0_M:g} m), V-GRN + vision, {settings['seeds_count']} seeds "
         f"per level, episodes of {settings['duration_s']:g} s. Success: runs entrapped (ring "
-        f"criterion) by {HORIZON_S:g} s, in % (95 % Wilson interval), and within the episode; "
-        f"median time to success; failed_captors flies {FAULT_CAPTORS} captors; error: eq. 11 "
-        "at the end.",
+        f"criterion) by {h} s and within the episode, in % (95 % Wilson interval): held = the "
+        f"criterion held for {agg.hold_words(rows)} without a break, timed from the start of "
+        "the hold; first = the first tick it held; median times to success; failed_captors "
+        f"flies {FAULT_CAPTORS} captors; error: eq. 11 at the end.",
     ]
     note = duration_note(settings["duration_s"])
     if note:
@@ -245,22 +262,23 @@ def robustness_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]
         "",
         f"{settings['seeds_count']} seeds per level (root seed {settings['root_seed']}, the same "
         f"seeds at every level), episodes of {settings['duration_s']:g} s. Success: the paper "
-        "criterion; by 10 s and within the episode, 95 % Wilson interval; median time over "
-        f"successful runs. `failed_captors` flies {FAULT_CAPTORS} captors (spread "
-        f"{FAULT_SPREAD_DEG:g}°); the first k land, still visible, at {FAULT_TIME_S:g} s.",
+        "criterion, by 10 s and within the episode, 95 % Wilson interval; held: it held for "
+        f"{agg.hold_words(rows)} without a break, timed from the start of the hold; first: the "
+        "first tick it held; median times over successful runs. `failed_captors` flies "
+        f"{FAULT_CAPTORS} captors (spread {FAULT_SPREAD_DEG:g}°); the first k land, still "
+        f"visible, at {FAULT_TIME_S:g} s.",
         "",
-        "| factor | level | runs | success <= 10 s % (95 % CI) | within episode % | "
-        "median time (s) | collisions | eq. 11 error at end (m) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| factor | level | runs | held <= 10 s % (95 % CI) | first <= 10 s % (95 % CI) | "
+        "held within episode % (95 % CI) | first within episode % (95 % CI) | "
+        "median held time (s) | median first time (s) | collisions | eq. 11 error at end (m) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        ci = (
-            f"{r['success_10s_pct']:.0f} ({r['success_10s_lo_pct']:.0f}-"
-            f"{r['success_10s_hi_pct']:.0f})"
-        )
         lines.append(
-            f"| `{r['factor']}` | {r['level']:g} | {r['runs']} | {ci} | "
-            f"{agg.fmt(r['success_pct'], 0)} | {agg.fmt(r['median_success_time_s'], 2)} | "
+            f"| `{r['factor']}` | {r['level']:g} | {r['runs']} | {_ci(r, 'success_10s')} | "
+            f"{_ci(r, 'first_success_10s')} | {_ci(r, 'success')} | {_ci(r, 'first_success')} | "
+            f"{agg.fmt(r['median_success_time_s'], 2)} | "
+            f"{agg.fmt(r['median_first_success_time_s'], 2)} | "
             f"{r['collisions']} | {agg.fmt(r['entrapment_error_m'], 3)} |"
         )
     note = duration_note(settings["duration_s"])
@@ -297,10 +315,13 @@ def plot_robustness(rows: Sequence[dict[str, Any]], path: Path) -> None:
         lo = np.array([r["success_10s_lo_pct"] for r in sel], float)
         hi = np.array([r["success_10s_hi_pct"] for r in sel], float)
         ax.errorbar(x, p, yerr=[p - lo, hi - p], fmt="o-", color="#2e86de", capsize=3,
-                    label="success <= 10 s")  # fmt: skip
+                    label="held success <= 10 s")  # fmt: skip
+        first = np.array([r["first_success_10s_pct"] for r in sel], float)
+        ax.plot(x, first, "o", color="#2e86de", ms=7, mfc="none", alpha=0.6, zorder=2,
+                label="first success <= 10 s")  # fmt: skip
         anytime = np.array([r["success_pct"] for r in sel], float)
         ax.plot(x, anytime, "s--", color="#27ae60", ms=6, mfc="none", zorder=3,
-                label="within episode")  # fmt: skip
+                label="held within episode")  # fmt: skip
         ax.set_ylim(-5, 105)
         ax.set_xlabel(FACTORS[name].label if name in FACTORS else name)
         ax.set_ylabel("runs entrapped (%)")
@@ -310,7 +331,7 @@ def plot_robustness(rows: Sequence[dict[str, Any]], path: Path) -> None:
             [np.nan if r["median_success_time_s"] is None else r["median_success_time_s"]
              for r in sel], float,
         )  # fmt: skip
-        tx.plot(x, med, "^:", color="#e67e22", label="median time")
+        tx.plot(x, med, "^:", color="#e67e22", label="median held time")
         tx.set_ylabel("median time to success (s)", color="#e67e22")
         finite = med[np.isfinite(med)]
         tx.set_ylim(0, max(12.0, float(finite.max()) * 1.15 if len(finite) else 12.0))

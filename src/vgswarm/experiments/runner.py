@@ -123,7 +123,11 @@ def finished_keys(out_dir: Path) -> set[str]:
 
 def read_trial_file(path: Path) -> pa.Table | None:
     """The one-row record stored in ``path``, or None if it is not a readable trial file
-    (truncated, empty, another kind of file, other columns, or a row of another key)."""
+    (truncated, empty, another kind of file, other columns, or a row of another key).
+
+    A record of an older :data:`RECORD_SCHEMA` (before held success, say) lacks columns and is
+    not readable either: its trial key changed with the scenario schema anyway, so a sweep sets
+    it aside and runs the trial again rather than reporting old numbers under new names."""
     try:
         table = pq.read_table(path)
         for name, value in COLUMNS_ADDED_LATER.items():
@@ -162,8 +166,9 @@ def set_aside_damaged(out_dir: Path, say: Callable[[str], None] | None = None) -
     names = ", ".join(p.name for p in damaged[:5]) + (" ..." if len(damaged) > 5 else "")
     many = len(damaged) > 1
     message = (
-        f"warning: {len(damaged)} unreadable trial file{'s' if many else ''} ({names}) moved "
-        f"to {aside}; {'their trials run' if many else 'its trial runs'} again"
+        f"warning: {len(damaged)} unreadable trial file{'s' if many else ''} ({names}: "
+        f"damaged, or written by an older vgswarm) moved to {aside}; "
+        f"{'their trials run' if many else 'its trial runs'} again"
     )
     (say or (lambda m: print(m, file=sys.stderr)))(message)
     return moved

@@ -7,17 +7,20 @@ success by 6, 10 and 14 s is reported, and nothing after 15 s can change it.
 
 Columns of ``table1.csv`` (definitions; thresholds in :mod:`vgswarm.metrics`):
 
-* ``success_{6,10,14}s_pct``: percentage of runs whose paper-criterion success time (Fig. 8:
-  each fixed 120 deg sector holds a captor stopped on the 3 m ring) is at most 6 / 10 / 14 s;
-  ``success_*_lo_pct`` / ``_hi_pct``: 95 % Wilson score interval;
+* ``success_{6,10,14}s_pct``: percentage of runs whose paper-criterion held success time (Fig. 8:
+  each fixed 120 deg sector holds a captor stopped on the 3 m ring, without a break for the
+  scenario's ``success_hold_s``, default 1 s, timed from the start of the hold) is at most
+  6 / 10 / 14 s; ``first_success_{6,10,14}s_pct``: the same with the first tick the criterion
+  holds at all; ``*_lo_pct`` / ``*_hi_pct``: 95 % Wilson score interval of each;
 * ``avg_speed_mps``: mean over runs of each run's mean captor speed from first detection to
   success (to the end if it never succeeds); runs that never detect the target are left out;
 * ``entrapment_error_m``: mean over runs of paper eq. 11 (mean |distance to target - 3 m| over
   the captors that have not failed) at the end of the episode, i.e. the residual error once the
-  formation has settled; ``entrapment_error_at_success_m`` is the same at each run's first
+  formation has settled; ``entrapment_error_at_success_m`` is the same at each run's held
   success tick (over successful runs only);
-* then the median success time, the rate with the rotation-invariant max-gap criterion by 10 s,
-  captor collisions summed over runs, and the smallest captor-to-target distance seen.
+* then the median held and first success times, the rate with the rotation-invariant max-gap
+  criterion (held) by 10 s with its Wilson bounds, captor collisions summed over runs, the
+  smallest captor-to-target distance seen, and the hold (``success_hold_s``).
 """
 
 from __future__ import annotations
@@ -51,22 +54,28 @@ PAPER_TABLE1: dict[float, tuple[tuple[float, float, float], float]] = {
     14.0: ((73.0, 100.0, 100.0), 2.53),
 }
 
+# held success (the headline) and first success, each with its Wilson bounds
+CRITERIA: tuple[str, ...] = ("success", "first_success")
 LEADING_COLUMNS: tuple[str, ...] = (
     "d0_m",
     "runs",
-    *(f"success_{h}s_pct" for h in HORIZONS_S),
+    *(f"{c}_{h}s_pct" for h in HORIZONS_S for c in CRITERIA),
     "avg_speed_mps",
     "entrapment_error_m",
 )
 BOUND_COLUMNS: tuple[str, ...] = tuple(
-    f"success_{h}s_{side}_pct" for h in HORIZONS_S for side in ("lo", "hi")
+    f"{c}_{h}s_{side}_pct" for c in CRITERIA for h in HORIZONS_S for side in ("lo", "hi")
 )
 EXTRA_COLUMNS: tuple[str, ...] = (
     "entrapment_error_at_success_m",
     "median_success_time_s",
+    "median_first_success_time_s",
     "success_max_gap_10s_pct",
+    "success_max_gap_10s_lo_pct",
+    "success_max_gap_10s_hi_pct",
     "collisions",
     "min_target_distance_m",
+    "success_hold_s",
 )
 COLUMNS: tuple[str, ...] = LEADING_COLUMNS + BOUND_COLUMNS + EXTRA_COLUMNS
 
@@ -125,24 +134,27 @@ def summarize_rows(records: pa.Table, distances: Sequence[float]) -> list[dict[s
         sel = np.isclose(d0, float(d))
         n = int(sel.sum())
         succ = _column(records, "success_time_s")[sel]
+        first = _column(records, "first_success_time_s")[sel]
+        gap = _column(records, "success_time_max_gap_s")[sel]
         row: dict[str, Any] = {"d0_m": float(d), "runs": n}
-        for h in HORIZONS_S:
-            k = int(metrics.success_within(succ, h).sum())
-            lo, hi = metrics.wilson_interval(k, n)
-            row[f"success_{h}s_pct"] = 100.0 * k / n if n else None
-            row[f"success_{h}s_lo_pct"] = 100.0 * float(lo) if n else None
-            row[f"success_{h}s_hi_pct"] = 100.0 * float(hi) if n else None
+        for name, times, horizons in (("success", succ, HORIZONS_S),
+                                      ("first_success", first, HORIZONS_S),
+                                      ("success_max_gap", gap, (10,))):  # fmt: skip
+            for h in horizons:
+                k = int(metrics.success_within(times, h).sum())
+                lo, hi = metrics.wilson_interval(k, n)
+                row[f"{name}_{h}s_pct"] = 100.0 * k / n if n else None
+                row[f"{name}_{h}s_lo_pct"] = 100.0 * float(lo) if n else None
+                row[f"{name}_{h}s_hi_pct"] = 100.0 * float(hi) if n else None
         row["avg_speed_mps"] = _mean(_column(records, "avg_speed_mps")[sel])
         row["entrapment_error_m"] = _mean(_column(records, "final_entrapment_error_m")[sel])
         row["entrapment_error_at_success_m"] = _mean(
             _column(records, "entrapment_error_at_success_m")[sel]
         )
-        ok = succ[np.isfinite(succ)]
-        row["median_success_time_s"] = float(np.median(ok)) if len(ok) else None
-        gap = _column(records, "success_time_max_gap_s")[sel]
-        row["success_max_gap_10s_pct"] = (
-            100.0 * float(metrics.success_within(gap, 10).mean()) if n else None
-        )
+        row["median_success_time_s"] = agg.median_finite(succ)
+        row["median_first_success_time_s"] = agg.median_finite(first)
+        hold = _column(records, "success_hold_s")[sel]
+        row["success_hold_s"] = float(hold[0]) if n and np.all(hold == hold[0]) else None
         row["collisions"] = int(_column(records, "collisions")[sel].sum())
         dmin = _column(records, "min_target_distance_m")[sel]
         row["min_target_distance_m"] = float(np.nanmin(dmin)) if np.isfinite(dmin).any() else None
@@ -150,7 +162,8 @@ def summarize_rows(records: pa.Table, distances: Sequence[float]) -> list[dict[s
     return rows
 
 
-_DECIMALS = {"avg_speed_mps": 3, "median_success_time_s": 2}
+_DECIMALS = {"avg_speed_mps": 3, "median_success_time_s": 2, "median_first_success_time_s": 2,
+             "success_hold_s": 2}  # fmt: skip
 
 
 def _fmt(name: str, value: Any) -> str:
@@ -185,26 +198,27 @@ def duration_note(duration_s: float) -> str | None:
 
 def table1_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     """The table for a terminal (what ``vgswarm table1`` prints), with its notes."""
-    head = ["d0 m", "runs", *(f"<= {h} s %" for h in HORIZONS_S)]
-    head += ["speed m/s", "median s", "error m", "collisions"]
+    head = ["d0 m", "runs"]
+    for h in HORIZONS_S:
+        head += [f"held <= {h} s %", f"first <= {h} s %"]
+    head += ["speed m/s", "median held s", "median first s", "error m", "collisions"]
     cells = []
     for r in rows:
         cells.append(
             [f"{r['d0_m']:g}", str(r["runs"])]
-            + [
-                agg.pct_ci(r[f"success_{h}s_pct"], r[f"success_{h}s_lo_pct"],
-                           r[f"success_{h}s_hi_pct"])
-                for h in HORIZONS_S
-            ]
+            + [_pct_cell(r, h, c) for h in HORIZONS_S for c in CRITERIA]
             + [agg.fmt(r["avg_speed_mps"], 2), agg.fmt(r["median_success_time_s"], 2),
+               agg.fmt(r["median_first_success_time_s"], 2),
                agg.fmt(r["entrapment_error_m"], 3), str(r["collisions"])]
         )  # fmt: skip
     notes = [
         f"Scenario {SCENARIO}, {settings['controller']} + {settings['perception']}, realism "
         f"{settings.get('realism', 'airsim')}, episodes of "
         f"{settings['duration_s']:g} s. Success: runs entrapped (ring criterion, paper Fig. 8) "
-        "by each horizon, in % (95 % Wilson interval); median time to success; speed from "
-        "first detection to success; error: eq. 11 at the end; collisions of captors, summed.",
+        f"by each horizon, in % (95 % Wilson interval): held = the criterion held for "
+        f"{agg.hold_words(rows)} without a break, timed from the start of the hold; first = "
+        "the first tick it held; median times to success; speed from first detection to held "
+        "success; error: eq. 11 at the end; collisions of captors, summed.",
     ]
     note = duration_note(settings["duration_s"])
     if note:
@@ -212,21 +226,18 @@ def table1_text(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str
     return agg.text_table(head, cells) + agg.wrapped(notes)
 
 
-def _pct_cell(row: dict[str, Any], h: int) -> str:
-    if row[f"success_{h}s_pct"] is None:
-        return "-"
-    return (
-        f"{row[f'success_{h}s_pct']:.0f} ({row[f'success_{h}s_lo_pct']:.0f}-"
-        f"{row[f'success_{h}s_hi_pct']:.0f})"
-    )
+def _pct_cell(row: dict[str, Any], h: int, criterion: str = "success") -> str:
+    c = f"{criterion}_{h}s"
+    return agg.pct_ci(row[f"{c}_pct"], row[f"{c}_lo_pct"], row[f"{c}_hi_pct"])
 
 
 def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) -> str:
     """Our numbers beside the paper's, with the settings and definitions."""
     head = ["d0 (m)", "runs"]
     for h in HORIZONS_S:
-        head += [f"ours <= {h} s (95 % CI)", f"paper {h} s"]
-    head += ["ours speed (m/s)", "paper speed", "entrapment error (m)", "collisions"]
+        head += [f"held <= {h} s (95 % CI)", f"first <= {h} s (95 % CI)", f"paper {h} s"]
+    head += ["ours speed (m/s)", "paper speed", "median held (s)", "median first (s)",
+             "entrapment error (m)", "collisions"]  # fmt: skip
     lines = [
         "# Table 1: success rate against the initial average distance",
         "",
@@ -243,12 +254,15 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
         paper = PAPER_TABLE1.get(round(float(row["d0_m"]), 6))
         cells = [f"{row['d0_m']:g}", str(row["runs"])]
         for i, h in enumerate(HORIZONS_S):
-            cells += [_pct_cell(row, h), f"{paper[0][i]:.0f}" if paper else "-"]
+            cells += [_pct_cell(row, h), _pct_cell(row, h, "first_success"),
+                      f"{paper[0][i]:.0f}" if paper else "-"]  # fmt: skip
         speed = row["avg_speed_mps"]
         err = row["entrapment_error_m"]
         cells += [
             f"{speed:.2f}" if speed is not None else "-",
             f"{paper[1]:.2f}" if paper else "-",
+            agg.fmt(row["median_success_time_s"], 2),
+            agg.fmt(row["median_first_success_time_s"], 2),
             f"{err:.3f}" if err is not None else "-",
             str(row["collisions"]),
         ]
@@ -256,10 +270,13 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
     lines += [
         "",
         "Success: the paper's criterion (Fig. 8): each fixed 120° sector around the target holds "
-        "a captor stopped (relative speed < 0.3 m/s) within 1 m of the 3 m ring; a run counts at "
-        "a horizon if its first success is no later. Intervals: 95 % Wilson score. Speed: mean "
-        "captor speed from first detection to success. Entrapment error: paper eq. 11 at the end "
-        "of the episode, mean over runs.",
+        "a captor stopped (relative speed < 0.3 m/s) within 1 m of the 3 m ring. Held: it holds "
+        f"without a break for {agg.hold_words(rows)} (every control tick of the hold, which "
+        "must end inside the episode), timed from the start of the hold, the moment the "
+        "encirclement is reached; first: the first tick it holds at all. A run counts at a "
+        "horizon if its success time is no later. Intervals: 95 % Wilson score. Speed: mean "
+        "captor speed from first detection to held success. Entrapment error: paper eq. 11 at "
+        "the end of the episode, mean over runs.",
     ]
     note = duration_note(settings["duration_s"])
     if note:
@@ -270,7 +287,8 @@ def table1_markdown(rows: Sequence[dict[str, Any]], settings: dict[str, Any]) ->
 def plot_success_curves(
     records: pa.Table, rows: Sequence[dict[str, Any]], duration_s: float, path: Path
 ) -> None:
-    """Fraction of runs entrapped by time t, one step curve per ``d0``; paper points as rings."""
+    """Fraction of runs entrapped by time t, one step curve per ``d0`` (held success solid, first
+    success dashed); paper points as rings."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -278,18 +296,22 @@ def plot_success_curves(
 
     d0 = _column(records, "d0_m")
     succ = _column(records, "success_time_s")
+    first = _column(records, "first_success_time_s")
     t = np.linspace(0.0, duration_s, 301)
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
     cmap = plt.get_cmap("viridis")
     for i, row in enumerate(rows):
         colour = cmap(i / max(len(rows) - 1, 1) * 0.85)
-        times = succ[np.isclose(d0, row["d0_m"])]
-        # broadcasting (t, runs): the share of runs whose first success is <= t
-        rate = 100.0 * metrics.success_within(times[None, :], t[:, None]).mean(axis=1)
+        sel = np.isclose(d0, row["d0_m"])
+        # broadcasting (t, runs): the share of runs whose success time is <= t
+        rate = 100.0 * metrics.success_within(first[sel][None, :], t[:, None]).mean(axis=1)
+        ax.step(t, rate, where="post", color=colour, lw=0.9, ls="--", alpha=0.8)
+        rate = 100.0 * metrics.success_within(succ[sel][None, :], t[:, None]).mean(axis=1)
         ax.step(t, rate, where="post", color=colour, lw=1.8, label=f"d0 = {row['d0_m']:g} m")
         paper = PAPER_TABLE1.get(round(float(row["d0_m"]), 6))
         if paper:
             ax.plot(HORIZONS_S, paper[0], "o", mfc="none", mec=colour, ms=8, mew=1.6)
+    ax.plot([], [], "--", color="black", lw=0.9, label="first success (solid: held)")
     ax.plot([], [], "o", mfc="none", mec="black", ls="", label="paper (Table 1)")
     for h in HORIZONS_S:
         ax.axvline(h, color="#999999", lw=0.8, ls=":")

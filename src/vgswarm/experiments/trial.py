@@ -106,8 +106,11 @@ RECORD_SCHEMA = pa.schema(
         ("d0_m", pa.float64()),
         ("duration_s", pa.float64()),
         ("success_time_s", pa.float64()),
+        ("first_success_time_s", pa.float64()),
         ("success_time_max_gap_s", pa.float64()),
         ("pattern_success_time_s", pa.float64()),
+        ("pattern_first_success_time_s", pa.float64()),
+        ("success_hold_s", pa.float64()),
         ("target_success_times_s", pa.list_(pa.float64())),
         ("target_merged_success_times_s", pa.list_(pa.float64())),
         ("success_at_end", pa.bool_()),
@@ -139,9 +142,13 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
 
     Times are from the episode start; ``None`` means "never" (no success, never detected).
     ``success_time_s`` is when every target is entrapped at once, ``target_success_times_s``
-    each target's own first success (the ring criterion, :func:`vgswarm.results.summarize`),
-    ``target_merged_success_times_s`` its first success in a merged pattern (None: never).
-    ``entrapment_error_at_success_m`` is paper eq. 11 at the first success tick,
+    each target's own success (the ring criterion, :func:`vgswarm.results.summarize`),
+    ``target_merged_success_times_s`` its success in a merged pattern (None: never).
+    Success times are held success (``success_time_s``, ``success_time_max_gap_s``,
+    ``pattern_success_time_s`` and the per-target ones: the criterion held ``success_hold_s``
+    from then on, see :func:`vgswarm.results.held_success_times`) unless named ``first_*``
+    (the first tick it held at all). ``time_from_detection_s`` runs from first detection to
+    held success. ``entrapment_error_at_success_m`` is paper eq. 11 at the held success tick,
     ``final_entrapment_error_m`` at the last tick, ``mean_entrapment_error_m`` averaged over
     every tick. ``avg_speed_mps`` is the mean captor speed from first detection to success
     (to the end if never successful), as in :func:`vgswarm.results.summarize`.
@@ -180,8 +187,11 @@ def run_trial(config: TrialConfig, seed: int) -> dict[str, Any]:
         "d0_m": float(spec.d0),
         "duration_s": float(episode.time_s[-1]),
         "success_time_s": success,
+        "first_success_time_s": summary["first_success_time_s"],
         "success_time_max_gap_s": summary["success_time_max_gap_s"],
         "pattern_success_time_s": summary["pattern_success_time_s"],
+        "pattern_first_success_time_s": summary["pattern_first_success_time_s"],
+        "success_hold_s": float(spec.success_hold_s),
         "target_success_times_s": [t["success_time_s"] for t in summary["per_target"]],
         "target_merged_success_times_s": [
             t["merged_success_time_s"] for t in summary["per_target"]
