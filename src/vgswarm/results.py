@@ -286,9 +286,7 @@ def _per_target(ep: Episode, series: dict[str, np.ndarray]) -> list[dict[str, An
                 "success_at_end": bool(ring[-1]),
                 "pattern_success_at_end": bool(pattern[-1]),
                 "merged_s": _round(metrics.first_time(t, merged), 3),
-                "merged_success_time_s": _round(
-                    metrics.first_held_time(t, merged & ring, hold), 3
-                ),
+                "merged_success_time_s": _round(metrics.first_held_time(t, merged & ring, hold), 3),
                 "merged_at_end": bool(merged[-1]),
             }
         )

@@ -44,8 +44,9 @@ def test_one_target_keeps_its_record_and_trial_keys():
     assert spec.all_targets == (spec.target,)
     record = spec.model_dump(mode="json")
     assert "targets" not in record and "start_around" not in record and "target" in record
-    # the key of the default trial, as pinned before targets existed
-    assert trial_key(TrialConfig(), 0) == "c6e26a915f80b5bb"
+    # the key of the default trial, as pinned before targets existed (and changed since by
+    # success_hold_s alone, tests/closed_loop/test_startup.py)
+    assert trial_key(TrialConfig(), 0) == "5147eeb3a2615ce3"
 
 
 def test_a_record_of_several_targets_reads_back_the_same():
@@ -101,8 +102,9 @@ def test_blocks_that_meet_are_refused():
 
 
 def _episode(targets_xy: np.ndarray, captors_xy: np.ndarray, spec: ScenarioSpec) -> Episode:
-    """A still episode of 5 ticks: captors and targets where given, every captor KEEPING."""
-    ticks, n, m = 5, len(captors_xy), len(targets_xy)
+    """A still episode of 21 ticks (1 s, the default success hold): captors and targets where
+    given, every captor KEEPING."""
+    ticks, n, m = 21, len(captors_xy), len(targets_xy)
     pos = np.zeros((ticks, n + m, 3))
     pos[:, :n, :2], pos[:, n:, :2], pos[..., 2] = captors_xy, targets_xy, 2.0
     return Episode(
@@ -131,6 +133,12 @@ def test_each_far_target_is_judged_by_its_own_ring():
     summary = summarize(_episode(targets, both, spec))
     assert summary["targets"] == 2 and summary["success_time_s"] == 0.0
     assert [t["success_time_s"] for t in summary["per_target"]] == [0.0, 0.0]
+    assert [t["first_success_time_s"] for t in summary["per_target"]] == [0.0, 0.0]
+    # held for the whole second of the episode; a hold any longer does not fit in it
+    longer = spec.model_copy(update={"success_hold_s": 1.5})
+    held = summarize(_episode(targets, both, longer))
+    assert held["success_time_s"] is None and held["first_success_time_s"] == 0.0
+    assert [t["success_time_s"] for t in held["per_target"]] == [None, None]
     assert not any(t["merged_at_end"] for t in summary["per_target"])
     # the second target's captors 2 m off its ring: the first is entrapped, the swarm is not
     one = np.vstack(
