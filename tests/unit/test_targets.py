@@ -197,7 +197,9 @@ def test_the_pictures_merge_the_pattern_of_close_targets_only():
     # the merged contour encloses both targets and keeps the safe distance from each
     gap = np.linalg.norm(contours[1, 0][:, None] - close[0][None], axis=-1)
     assert gap.min() >= 3.0 * (1 - 1e-3)
-    assert np.ptp(contours[1, 0][:, 0]) > 2 * 5.5  # it spans both targets' safe discs
+    assert np.ptp(contours[1, 0][:, 0]) >= 2 * 5.5 * (1 - 1e-3)  # it spans both safe discs
+    # and, under the pattern's stretch limit (1 m), reaches no farther from either target
+    assert gap.min(axis=1).max() <= 3.0 + 1.0 + 0.05
 
 
 def test_the_outcome_line_names_each_target():
