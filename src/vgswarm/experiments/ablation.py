@@ -35,8 +35,6 @@ target or pillars), in total and the share of runs with any.
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -50,7 +48,7 @@ from vgswarm.agent import Departures, VgrnParams
 from vgswarm.atomic import ensure_writable_dir, write_files_atomically
 from vgswarm.errors import ConfigError
 from vgswarm.experiments import aggregate as agg
-from vgswarm.experiments.robustness import HORIZON_S, summarize_level
+from vgswarm.experiments.robustness import HORIZON_S, levels_csv, summarize_level
 from vgswarm.experiments.runner import (
     Backend,
     describe_backend,
@@ -239,23 +237,7 @@ def summarize_ablation_level(records: pa.Table) -> dict[str, Any]:
 
 
 def ablation_csv(rows: Sequence[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
-    for row in rows:
-        cells = []
-        for c in CSV_COLUMNS:
-            v = row[c]
-            if v is None:
-                cells.append("")
-            elif c == "level":
-                cells.append(v if isinstance(v, str) else f"{v:g}")
-            elif isinstance(v, float):
-                cells.append(f"{v:.{3 if c.endswith('_m') else 1}f}")
-            else:
-                cells.append(str(v))
-        writer.writerow(cells)
-    return buf.getvalue()
+    return levels_csv(rows, CSV_COLUMNS)
 
 
 def _level_text(level: float | str) -> str:

@@ -193,24 +193,30 @@ def summarize_level(records: pa.Table) -> dict[str, Any]:
     }
 
 
-def robustness_csv(rows: Sequence[dict[str, Any]]) -> str:
+def levels_csv(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    """One CSV line per row of a sweep over levels: empty for None, a level as ``%g`` (or its
+    name), lengths in metres to 3 decimals and other floats to 1."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
+    writer.writerow(columns)
     for row in rows:
         cells = []
-        for c in CSV_COLUMNS:
+        for c in columns:
             v = row[c]
             if v is None:
                 cells.append("")
             elif c == "level":
-                cells.append(f"{v:g}")
+                cells.append(v if isinstance(v, str) else f"{v:g}")
             elif isinstance(v, float):
                 cells.append(f"{v:.{3 if c.endswith('_m') else 1}f}")
             else:
                 cells.append(str(v))
         writer.writerow(cells)
     return buf.getvalue()
+
+
+def robustness_csv(rows: Sequence[dict[str, Any]]) -> str:
+    return levels_csv(rows, CSV_COLUMNS)
 
 
 def duration_note(duration_s: float) -> str | None:
