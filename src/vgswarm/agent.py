@@ -264,7 +264,6 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         ob_safety=mp.obstacle_safety_m,
         safety_gain=mp.safety_gain,
         target_keep_out=mp.target_keep_out_share * mission.safe_distance,
-        safe=mission.safe_distance,
         # the departures from the paper that need a branch of their own (0: the paper's)
         neighbours_outside_m=dp.neighbours_outside_m,
         w_nf=weight(fp.neighbour_radius_m, fp.neighbour_length_m),

@@ -13,7 +13,7 @@ import numpy as np
 
 from vgswarm.agent import BRAKE_SHARE, VgrnParams
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING, FsmParams
-from vgswarm.compiled.controller import MIN_PILLAR_RADIUS_M, RIM_REACH_M
+from vgswarm.compiled.controller import MIN_PILLAR_RADIUS_M
 from vgswarm.grn.field import prepare_sources, sig, source_sum, sum_prepared
 from vgswarm.grn.motion import SamplingParams, sample_points
 from vgswarm.grn.pattern import entrapping_pattern, pattern_field, pattern_params_for
@@ -201,13 +201,6 @@ class LevelReuse:
         return level, enclosed
 
 
-def disc_distance(points, targets, mask, safe: float) -> np.ndarray:
-    """(B, P): the signed distance from body-frame ``points`` (P, 2) to the nearest of the
-    masked ``targets``' safe discs, where it is under ``RIM_REACH_M``; else inf."""
-    gap = norm(targets[:, None, :, :2] - points[None, :, None, :]) - safe
-    return np.where(mask[:, None, :] & (gap < RIM_REACH_M), gap, np.inf).min(axis=2)
-
-
 class ReferenceController:
     """:class:`vgswarm.agent.VgrnController` in NumPy (same state attributes).
 
@@ -322,16 +315,10 @@ class ReferenceController:
         grad = central_gradient(probe, mp.gradient_step_m)
         g = np.maximum(norm(grad), 1e-12)
         c_p = np.where(tracking, level, np.nan)
-        level_offset = (probe[:, 0] - np.nan_to_num(c_p)) / g
-        offset = level_offset
-        if self.params.departures.metre_costs:
-            # the pattern region is the level set's inside joined with the enclosed safe discs
-            own = disc_distance(np.zeros((1, 2)), targets, pattern_mask, self.mission.safe_distance)
-            offset = np.minimum(offset, own[:, 0])
-        offset = np.where(tracking, offset, 0.0)
+        offset = np.where(tracking, (probe[:, 0] - np.nan_to_num(c_p)) / g, 0.0)
         return dict(targets=targets, pattern_mask=pattern_mask, obstacles=obstacles,
                     radius=radius, omask=omask, c_c=probe[:, 0], c_p=c_p, grad=grad, g=g,
-                    offset=offset, level_offset=level_offset)  # fmt: skip
+                    offset=offset)  # fmt: skip
 
     def search_heading(self, searching, turn) -> None:
         """The search heading's random walk around a leg that reverses every ``search_leg_s``."""
@@ -358,12 +345,6 @@ class ReferenceController:
         g = up["g"][:, None]
         rel = (m - up["c_c"][:, None]) / g
         keeping = np.abs(m - np.nan_to_num(up["c_p"])[:, None]) / g
-        # a sample's distance to the contour is the pattern region's: the lesser of the level
-        # set's and the nearest enclosed safe disc's
-        disc = disc_distance(pts, up["targets"], up["pattern_mask"], self.mission.safe_distance)
-        rel = np.minimum(rel, disc - up["level_offset"][:, None])
-        to_level = (m - np.nan_to_num(up["c_p"])[:, None]) / g
-        keeping = np.where(disc < to_level, np.abs(disc), keeping)
         cost = np.where((state == DEPARTING)[:, None], -rel, keeping)
         cost = np.where((state == APPROACHING)[:, None], rel, cost)
         if not self.params.departures.metre_costs:

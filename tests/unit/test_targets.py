@@ -9,7 +9,7 @@ from vgswarm import metrics
 from vgswarm.config import ScenarioSpec
 from vgswarm.errors import ScenarioError
 from vgswarm.experiments.trial import TrialConfig, trial_key
-from vgswarm.interface import Behaviour, Mission, Perception
+from vgswarm.interface import Behaviour
 from vgswarm.results import summarize, true_patterns
 from vgswarm.sim.episode import Episode
 from vgswarm.sim.scenarios import (
@@ -198,11 +198,8 @@ def test_the_pictures_merge_the_pattern_of_close_targets_only():
     gap = np.linalg.norm(contours[1, 0][:, None] - close[0][None], axis=-1)
     assert gap.min() >= 3.0 * (1 - 1e-3)
     assert np.ptp(contours[1, 0][:, 0]) >= 2 * 5.5 * (1 - 1e-3)  # it spans both safe discs
-    # and, under the pattern's stretch limit (1 m), reaches no farther from its nearer target;
-    # measured from the nearer target, not the centre, the limit leaves it room to bulge out
-    # beside the pair (measured from the centre it would pinch the contour onto the rims)
+    # and, under the pattern's stretch limit (1 m), reaches no farther from either target
     assert gap.min(axis=1).max() <= 3.0 + 1.0 + 0.05
-    assert gap.min(axis=1).max() > 3.0 + 0.9
 
 
 def test_the_outcome_line_names_each_target():
@@ -229,36 +226,3 @@ def test_the_controller_encloses_both_targets_only_when_they_are_close():
     )
     assert np.isfinite(level).all()
     np.testing.assert_array_equal(enclosed, [[True, True], [True, False]])
-
-
-def _pair_ahead(gap: float) -> Perception:
-    """One drone on the axis of two targets 5 m apart, ``gap`` from the nearer one."""
-    return Perception(
-        0.0, np.array([[[0.0, gap, 0.0], [0.0, gap + 5.0, 0.0]]]), np.ones((1, 2), bool),
-        np.zeros((1, 0, 3)), np.zeros((1, 0), bool), np.zeros((1, 0, 3)), np.zeros((1, 0)),
-        np.zeros((1, 0), bool), np.zeros((1, 3)), None,
-    )  # fmt: skip
-
-
-@pytest.mark.parametrize("gap", [2.3, 2.6])
-def test_a_captor_inside_a_safe_disc_of_a_merged_pattern_departs(gap):
-    """The stretch limit lowers a merged pattern's level until its level set dips inside the
-    safe discs at the pair's ends; the pattern region joins the discs, so a captor there, which
-    the level set alone would call outside, departs to the rim (compiled and reference alike)."""
-    from reference.controller import ReferenceController
-    from vgswarm.agent import VgrnController, VgrnParams
-    from vgswarm.behavior import DEPARTING
-
-    mission = Mission(control_dt=0.05, max_speed=5.0, min_speed=0.0, safe_distance=3.0,
-                      altitude=2.0, sensing_range=20.0)  # fmt: skip
-    commands = []
-    for controller in (VgrnController(VgrnParams()), ReferenceController(VgrnParams())):
-        controller.reset(1, mission, np.random.default_rng(0))
-        for _ in range(3):  # INIT, SEARCHING, then engaged
-            commands.append(controller.act(_pair_ahead(gap), np.ones(1, bool)))
-    compiled, reference = commands[2], commands[5]
-    assert compiled.extras["c_c"][0] > compiled.extras["c_p"][0]  # outside the level set
-    np.testing.assert_allclose(compiled.extras["pattern_offset_m"], gap - 3.0, atol=1e-9)
-    assert compiled.state[0] == reference.state[0] == DEPARTING
-    assert compiled.velocity[0, 1] < -0.1  # away from the nearer target
-    np.testing.assert_allclose(compiled.velocity, reference.velocity, atol=1e-9)

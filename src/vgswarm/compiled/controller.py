@@ -109,7 +109,6 @@ class Settings(NamedTuple):
     ob_safety: float
     safety_gain: float
     target_keep_out: float  # centre distance from a target the drone can always stop short of
-    safe: float  # the safe distance: the pattern region holds the enclosed targets' safe discs
     lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
     slide_gain: float  # the slide along the contour per unit of spreading pressure
     # departures from the paper with a branch of their own (agent.Departures; 1: ours, 0: the
@@ -701,7 +700,6 @@ class _Scratch(NamedTuple):
     nb_spread: np.ndarray
     nb_hazard: np.ndarray
     nb_field: np.ndarray  # N of eq. 8, where the neighbours are inside M
-    disc_sdf: np.ndarray  # per sample: signed distance to the nearest enclosed safe disc
 
 
 class Upper(NamedTuple):
@@ -863,45 +861,13 @@ def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
         ptr += n_samples
 
 
-# How far outside a safe disc its rim may be the pattern contour's nearer part
-# (:func:`disc_distance`); the stretch limit keeps the contour within a metre of the rims.
-RIM_REACH_M = 1.0
-
-
 @step
-def disc_distance(i, w, wd, cache, x, y, s) -> float:
-    """Signed distance from ``(x, y)`` (body frame) to the nearest enclosed target's safe disc,
-    where it is under ``RIM_REACH_M``; else inf. The pattern region is the inside of the level
-    set joined with these discs: where the stretch limit lowered C_P, the level set dips inside
-    a disc, and the contour (the union's boundary) runs on the rim. Farther out the level
-    set's own distance stands: its linear estimate from the drone's gradient is poor far from
-    the contour, and the rim is the nearer only where the level set dips inside."""
-    out = math.inf
-    for j in range(wd.k1):
-        if w.tm[i, j] and cache.enclosed[i, j]:
-            dx, dy = w.tg[i, j, 0] - x, w.tg[i, j, 1] - y
-            gap = math.sqrt(dx * dx + dy * dy) - s.safe
-            if gap < RIM_REACH_M:
-                out = fmin(out, gap)
-    return out
-
-
-@step
-def disc_distances(i, w, wd, cache, geo, s, out) -> None:
-    """:func:`disc_distance` at every motion sample."""
-    for p in range(out.size):
-        out[p] = disc_distance(i, w, wd, cache, geo.xy[0, p], geo.xy[1, p], s)
-
-
-@step
-def best_direction(i, w, sc, geo, s, state, up, c_p0, level_offset, sx, sy) -> int:
+def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
     """The direction whose cost summed over the circles is lowest (the first on ties, or the
     first NaN, as np.argmin). Costs in metres: APPROACHING (M - C_C) / g, DEPARTING its
     negative, KEEPING |M - C_P| / g (the paper's M itself in every engaged state where
     ``metre_costs`` is off), SEARCHING minus the progress along the search direction; plus
-    spreading, hazard and the forbidden samples. With metre costs, a sample's distance to
-    the contour is the pattern region's (:func:`disc_distance`): the lesser of the level
-    set's and the nearest safe disc's."""
+    spreading, hazard and the forbidden samples."""
     xs, ys = geo.xy[0], geo.xy[1]
     nb_forbid, ob_forbid = w.forbid[i, 0], w.forbid[i, 1]
     best, best_dir, nan_dir = math.inf, 0, -1
@@ -915,18 +881,12 @@ def best_direction(i, w, sc, geo, s, state, up, c_p0, level_offset, sx, sy) -> i
                 m = fused_m_n(sc.t_acc[p], sc.o_acc[p], sc.nb_field[p], s)
                 if s.metre_costs == 0.0:
                     cost = m
+                elif state == APPROACHING:
+                    cost = (m - up.c_c) / up.g
+                elif state == DEPARTING:
+                    cost = -((m - up.c_c) / up.g)
                 else:
-                    disc = sc.disc_sdf[p]
-                    if state == KEEPING:
-                        cost = abs(m - c_p0) / up.g
-                        if disc < (m - c_p0) / up.g:
-                            cost = abs(disc)
-                    else:
-                        cost = (m - up.c_c) / up.g
-                        if disc - level_offset < cost:
-                            cost = disc - level_offset
-                        if state == DEPARTING:
-                            cost = -cost
+                    cost = abs(m - c_p0) / up.g
             forbidden = 0.0
             if nb_forbid[p]:
                 forbidden += s.forbidden
@@ -1128,7 +1088,6 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
         np.empty(wd.k1, np.bool_), np.empty(wd.o, np.int64), np.empty(geo.probe.shape[0]),
         np.empty(geo.probe.shape[0]), np.empty(n_samples), np.empty(n_samples),
         np.empty(n_samples), np.empty(n_samples), np.empty(n_samples), np.empty(n_samples),
-        np.empty(n_samples),
     )  # fmt: skip
     for i in range(lo, hi):
         trk = w.tracking[i]
@@ -1136,10 +1095,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
         up, ptr = upper_layer(i, w, wd, sc, n_t, n_nb, logs, w.row_start[i], s)
         c_p = cache.level[i] if trk else math.nan
         c_p0 = nan_to_num(c_p)
-        level_offset = (up.c_c - c_p0) / up.g
-        offset = level_offset if trk else 0.0
-        if trk and s.metre_costs != 0.0:
-            offset = fmin(offset, disc_distance(i, w, wd, cache, 0.0, 0.0, s))
+        offset = (up.c_c - c_p0) / up.g if trk else 0.0
         extras[0, i], extras[1, i] = up.c_c, c_p
         extras[2, i] = offset if trk else math.nan
         started = active[i]
@@ -1151,9 +1107,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
             continue
         sx, sy = search_direction(i, track)
         sample_fields(i, w, sc, n_t, n_ob, n_nb, state == SEARCHING, logs, ptr, s)
-        if s.metre_costs != 0.0 and state != SEARCHING:
-            disc_distances(i, w, wd, cache, geo, s, sc.disc_sdf)
-        best_dir = best_direction(i, w, sc, geo, s, state, up, c_p0, level_offset, sx, sy)
+        best_dir = best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy)
         vx, vy, vz = eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk)
         if s.safety_on != 0.0:
             vx, vy = safety_filter(i, w, wd, s, vx, vy)
@@ -1561,26 +1515,10 @@ def balance_level(rows, li, s, ps) -> float:
 
 
 @step
-def _reaches_within(rad, cx, cy, src, cap, ps) -> bool:
-    """Every point of the contour ``rad`` lies within ``cap`` of its nearest enclosed target."""
-    for r in range(ps.dirs.shape[0]):
-        near = math.inf
-        for a in range(src.n_t):
-            # offset first: with one target at the centre it is exactly zero
-            px = (cx - src.tx[a]) + rad[r] * ps.dirs[r, 0]
-            py = (cy - src.ty[a]) + rad[r] * ps.dirs[r, 1]
-            near = fmin(near, math.sqrt(px * px + py * py))
-        if not near <= cap:
-            return False
-    return True
-
-
-@step
 def limit_stretch(rows, li, lvl, s, ps) -> float:
-    """A contour (searched again from the rims) with a point farther than ``ps.stretch`` beyond
-    the safe distance from its nearest enclosed target: the largest level between the smallest
-    M on the rims (where the contour is the rims themselves) and ``lvl``, by bisection, whose
-    contour fits; else ``lvl``."""
+    """A contour (searched again from the rims) that reaches farther than ``ps.stretch`` beyond
+    the safe distance: the largest level between the smallest M on the rims (where the contour
+    is the rims themselves) and ``lvl``, by bisection, whose contour fits; else ``lvl``."""
     if not math.isfinite(ps.stretch):
         return lvl
     nr = ps.dirs.shape[0]
@@ -1589,7 +1527,10 @@ def limit_stretch(rows, li, lvl, s, ps) -> float:
     src = _sources(rows, li)
     rad, best, prof = np.empty(nr), np.empty(nr), np.empty((nr, ps.big_j + 1))
     _march(lvl, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
-    if _reaches_within(rad, cx, cy, src, cap, ps):
+    fits = True
+    for r in range(nr):
+        fits = fits and rad[r] <= cap
+    if fits:
         return lvl
     lo = math.inf
     for r in range(nr):
@@ -1600,7 +1541,10 @@ def limit_stretch(rows, li, lvl, s, ps) -> float:
     for _ in range(ps.stretch_steps):
         mid = 0.5 * (lo + hi)
         _march(mid, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
-        if _reaches_within(rad, cx, cy, src, cap, ps):
+        fits = True
+        for r in range(nr):
+            fits = fits and rad[r] <= cap
+        if fits:
             lo = mid
         else:
             hi = mid
