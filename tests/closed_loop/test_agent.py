@@ -142,6 +142,18 @@ def test_a_sluggish_delayed_quadrotor_touches_nothing(seed):
     assert summary["success_time_s"] is not None
 
 
+@pytest.mark.parametrize("seed", [2078861726, 3860999861])
+def test_captors_chasing_a_fast_evader_side_by_side_do_not_touch(seed):
+    """fast_escape: in these seeds two captors chasing the target at speed, each with other
+    neighbours and the target bounding it, touched at 3.7 s when the bounds were met one
+    after another (a later cut gave back speed towards an earlier intruder)."""
+    spec = apply_overrides(builtin_scenario("fast_escape"), {"duration_s": 4.5})
+    summary = summarize(run_episode(spec, seed, make_controller("vgrn"),
+                                    make_sensor("vision", spec)))  # fmt: skip
+    assert sum(summary["collisions_by_kind"].values()) == 0
+    assert summary["min_captor_separation_m"] > 0.7
+
+
 def test_memory_keeps_tracking_then_searches_where_it_was_seen():
     c = controller()
     seen = perception(target=(0.0, 8.0, 0.0))

@@ -100,6 +100,7 @@ CASES = [
     ("parallel_lanes", 3.0, 0),
     ("conical_lanes", 3.0, 0),
     ("swarm10", 1.5, 30),
+    ("fast_escape", 5.0, 0),  # captors chasing at full speed, squeezed beside each other
 ]
 
 

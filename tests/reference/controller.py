@@ -93,16 +93,15 @@ def eq10_velocity(theta, step, dh, k) -> np.ndarray:
 
 def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m, gain,
                   lead_s=0.0, brake2=np.inf, target_keep_out_m=0.0):  # fmt: skip
-    """Remove the horizontal velocity towards every intruder (a neighbour closer than
-    ``neighbour_radius_m``, a pillar whose surface is closer than ``obstacle_margin_m``, a
-    target closer than ``target_keep_out_m``; in that order), then push away by ``gain``
-    times each one's depth inside.
-
-    With a response time ``lead_s``, the velocity towards each is cut to the speed that
-    still stops, braking at ``brake2 / 2`` after ``lead_s``, within the room left to its
-    radius: from the nearer of where it is and where it will be when a command takes effect
-    (the drone's own motion over ``lead_s`` taken away); half of that room for a neighbour,
-    which brakes for the other half."""
+    """Every intruder (a neighbour closer than ``neighbour_radius_m``, a pillar whose surface is
+    closer than ``obstacle_margin_m``, a target closer than ``target_keep_out_m``) bounds the
+    horizontal speed towards it: none once inside, and with a response time ``lead_s`` no more
+    than the speed that still stops, braking at ``brake2 / 2`` after ``lead_s``, within the
+    room left to its radius: from the nearer of where it is and where it will be when a
+    command takes effect (the drone's own motion over ``lead_s`` taken away); half of that
+    room for a neighbour, which brakes for the other half. The command is the velocity
+    nearest to the wanted one that meets all the bounds together; then it is pushed away by
+    ``gain`` times each one's depth inside, and again brought within the bounds."""
     lead = p.own_velocity[:, :2] * lead_s
     lead = np.where(np.isfinite(lead), lead, 0.0)
     out = velocity.copy()
@@ -113,9 +112,8 @@ def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m
              (p.obstacles, p.obstacle_mask, pillar_radius, 1.0),
              (p.targets, p.target_mask, target_radius, 1.0))  # fmt: skip
     for i in range(out.shape[0]):
-        v = out[i].copy()
+        units, bounds, push = [], [], np.zeros(2)
         for positions, mask, radius, share in kinds:
-            push = np.zeros(2)
             for k in np.nonzero(mask[i])[0]:
                 now = positions[i, k, :2]
                 dist = float(np.hypot(*now))
@@ -124,15 +122,40 @@ def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m
                 if lead_s > 0:
                     room = share * (min(dist, float(np.hypot(*(now - lead[i])))) - radius[i, k])
                 unit = now / max(dist, 1e-9)
-                towards = float(v @ unit)
-                allowed = _stoppable(room, lead_s, brake2)
-                if towards > allowed:
-                    v = v - (towards - allowed) * unit
+                units.append(unit)
+                bounds.append(_stoppable(room, lead_s, brake2))
                 if depth > 0:
-                    push += gain * depth * unit
-            v = v - push
+                    push = push + gain * depth * unit
+        units, bounds = np.array(units).reshape(-1, 2), np.array(bounds)
+        v = nearest_within(out[i], units, bounds)
+        if np.any(push != 0.0):
+            v = nearest_within(v - push, units, bounds)
         out[i] = v
     return out
+
+
+def nearest_within(v: np.ndarray, units: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """The point nearest to ``v`` with ``units @ x <= bounds`` (bounds >= 0, so 0 is one): in
+    2-D, ``v`` itself, its projection onto one bound's line or the crossing of two lines,
+    whichever of those meeting every bound is nearest (0 if rounding leaves none)."""
+
+    def meets(x):
+        return bool(np.all(units @ x <= bounds + 1e-9))
+
+    if meets(v):
+        return v
+    finite = np.isfinite(bounds)
+    candidates = [v - (v @ u - b) * u for u, b in zip(units[finite], bounds[finite], strict=True)]
+    idx = np.flatnonzero(finite)
+    for a in range(idx.size):
+        for c in range(a + 1, idx.size):
+            lines = units[[idx[a], idx[c]]]
+            if abs(np.linalg.det(lines)) >= 1e-12:
+                candidates.append(np.linalg.solve(lines, bounds[[idx[a], idx[c]]]))
+    feasible = [x for x in candidates if meets(x)]
+    if not feasible:
+        return np.zeros(2)
+    return min(feasible, key=lambda x: float(np.sum((x - v) ** 2)))
 
 
 def _stoppable(room: float, lead_s: float, brake2: float) -> float:

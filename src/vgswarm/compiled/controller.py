@@ -972,89 +972,112 @@ def stoppable_speed(room, s):
     return a * (math.sqrt(t * t + 2.0 * room / a) - t)
 
 
-@jit
-def _limit_towards(vx, vy, x, y, allowed):
-    """The velocity with its part towards ``(x, y)`` cut to ``allowed``."""
-    m = fmax(math.sqrt(x * x + y * y), 1e-9)
-    ux, uy = x / m, y / m
-    towards = vx * ux + vy * uy
-    if towards > allowed:
-        excess = towards - allowed
-        vx -= excess * ux
-        vy -= excess * uy
-    return vx, vy
+# Slack of the safety filter's bounds (m/s): a velocity this far beyond one still meets it.
+BOUND_SLACK = 1e-9
 
 
 @jit
-def _push_away(vx, vy, now, room, depth, use, gain, s):
-    """One kind of intruder: cut the velocity towards each one to the speed that still stops
-    in its room (:func:`stoppable_speed`; none once inside its safety radius), then push
-    away from all by ``gain`` times their depth inside the radius."""
-    for k in range(use.size):
-        if use[k]:
-            vx, vy = _limit_towards(vx, vy, now[k, 0], now[k, 1], stoppable_speed(room[k], s))
-    px, py = 0.0, 0.0
-    started = False
-    for k in range(use.size):
-        if use[k] and depth[k] > 0:
-            m = fmax(math.sqrt(now[k, 0] * now[k, 0] + now[k, 1] * now[k, 1]), 1e-9)
-            ux, uy = now[k, 0] / m, now[k, 1] / m
-            push = gain * depth[k]
-            if started:
-                px += push * ux
-                py += push * uy
-            else:
-                px, py = push * ux, push * uy
-                started = True
-    if started:
-        vx -= px
-        vy -= py
-    return vx, vy
+def _meets_bounds(vx, vy, ux, uy, bound, m) -> bool:
+    """Whether ``v . u_k <= bound_k`` for the first ``m`` bounds."""
+    for k in range(m):
+        if vx * ux[k] + vy * uy[k] > bound[k] + BOUND_SLACK:
+            return False
+    return True
+
+
+@jit
+def _nearest_within(vx, vy, ux, uy, bound, m):
+    """The velocity nearest to ``(vx, vy)`` whose speed towards every intruder k (unit
+    direction ``u_k``) is at most ``bound_k >= 0``: the projection onto the intersection of
+    the half-planes, which holds 0. In 2-D it is ``v`` itself, its projection onto one bound's
+    line, or the crossing of two lines: the nearest of those that meets every bound. Bounds no
+    slower than ``|v|`` cannot bind (the projection is never faster than ``v``) and are
+    skipped. Nothing found (rounding): stop."""
+    if _meets_bounds(vx, vy, ux, uy, bound, m):
+        return vx, vy
+    speed = math.sqrt(vx * vx + vy * vy)
+    bx, by, bz = np.empty(m), np.empty(m), np.empty(m)
+    n = 0
+    for k in range(m):
+        if bound[k] < speed:
+            bx[n], by[n], bz[n] = ux[k], uy[k], bound[k]
+            n += 1
+    best, ox, oy = math.inf, 0.0, 0.0
+    for k in range(n):
+        excess = vx * bx[k] + vy * by[k] - bz[k]
+        px, py = vx - excess * bx[k], vy - excess * by[k]
+        d2 = (px - vx) * (px - vx) + (py - vy) * (py - vy)
+        if d2 < best and _meets_bounds(px, py, bx, by, bz, n):
+            best, ox, oy = d2, px, py
+    for k in range(n):
+        for q in range(k + 1, n):
+            det = bx[k] * by[q] - by[k] * bx[q]
+            if abs(det) < 1e-12:
+                continue
+            px = (bz[k] * by[q] - by[k] * bz[q]) / det
+            py = (bx[k] * bz[q] - bz[k] * bx[q]) / det
+            d2 = (px - vx) * (px - vx) + (py - vy) * (py - vy)
+            if d2 < best and _meets_bounds(px, py, bx, by, bz, n):
+                best, ox, oy = d2, px, py
+    return ox, oy
 
 
 @step
-def _guard_intruder(k, x, y, radius, share, lx, ly, s, now, room, depth):
-    """Intruder ``k`` at ``(x, y)`` with safety radius ``radius``: its depth inside the
-    radius, and the room the drone has to stop short of it: from the nearer of where it is
-    and where it will be once a command takes effect (the drone's own motion ``(lx, ly)``
-    over ``lead_s`` taken away), ``share`` of it (a neighbour flying the same rule brakes
+def _guard_intruder(m, x, y, radius, share, lx, ly, s, ux, uy, bound, push):
+    """Intruder ``m`` at ``(x, y)`` with safety radius ``radius``: its direction, the fastest
+    the drone may fly towards it (the speed that still stops in the room left,
+    :func:`stoppable_speed`; none once inside the radius) and the push away from it (``gain``
+    times its depth inside the radius). The room is measured from the nearer of where it is
+    and where it will be once a command takes effect (the drone's own motion ``(lx, ly)`` over
+    ``lead_s`` taken away); a neighbour gets ``share`` of it (flying the same rule, it brakes
     for the rest)."""
-    now[k, 0], now[k, 1] = x, y
     dist = math.sqrt(x * x + y * y)
-    depth[k] = radius - dist
-    room[k] = -depth[k]
+    d = fmax(dist, 1e-9)
+    ux[m], uy[m] = x / d, y / d
+    depth = radius - dist
+    room = -depth
     if s.lead_s > 0.0:
         later = math.sqrt((x - lx) * (x - lx) + (y - ly) * (y - ly))
-        room[k] = share * (fmin(dist, later) - radius)
+        room = share * (fmin(dist, later) - radius)
+    bound[m] = stoppable_speed(room, s)
+    push[m] = s.safety_gain * depth if depth > 0 else 0.0
+    return m + 1
 
 
 @step
 def safety_filter(i, w, wd, s, vx, vy):
-    """Never towards a neighbour closer than ``safety_radius``, a pillar whose surface is
-    closer than ``ob_safety`` or a target closer than ``target_keep_out`` (neighbours, then
-    pillars, then targets): covers the terms added after sampling. With a response time
-    (``lead_s``) no faster towards one than the drone can still stop from before it is that
-    close, judged also where it will be when a command takes effect
-    (:func:`_guard_intruder`)."""
-    k_max = max(wd.n, wd.o, wd.k1)
-    depth, room, now = np.empty(k_max), np.empty(k_max), np.empty((k_max, 2))
+    """No velocity towards a neighbour closer than ``safety_radius``, a pillar whose surface is
+    closer than ``ob_safety`` or a target closer than ``target_keep_out``, and no faster
+    towards one than the drone can still stop for it (:func:`_guard_intruder`), all at once:
+    the velocity nearest to the wanted one that meets every bound (:func:`_nearest_within`).
+    Then the push away from those inside their radius, again within every bound."""
+    k_max = wd.n + wd.o + wd.k1
+    ux, uy, bound, push = np.empty(k_max), np.empty(k_max), np.empty(k_max), np.empty(k_max)
     lx, ly = w.lead[i, 0], w.lead[i, 1]
+    m = 0
     for j in range(wd.n):
         if w.nm[i, j]:
-            _guard_intruder(j, w.nb[i, j, 0], w.nb[i, j, 1], s.safety_radius, NEIGHBOUR_SHARE,
-                            lx, ly, s, now, room, depth)  # fmt: skip
-    vx, vy = _push_away(vx, vy, now, room, depth, w.nm[i, : wd.n], s.safety_gain, s)
+            m = _guard_intruder(m, w.nb[i, j, 0], w.nb[i, j, 1], s.safety_radius,
+                                NEIGHBOUR_SHARE, lx, ly, s, ux, uy, bound, push)  # fmt: skip
     for j in range(wd.o):
         if w.om[i, j]:
-            _guard_intruder(j, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j], 1.0,
-                            lx, ly, s, now, room, depth)  # fmt: skip
-    vx, vy = _push_away(vx, vy, now, room, depth, w.om[i, : wd.o], s.safety_gain, s)
-    seen = wd.k1 - 1  # the last column is the remembered target, not one in view
-    for j in range(seen):
+            m = _guard_intruder(m, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j],
+                                1.0, lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    for j in range(wd.k1 - 1):  # the last column is the remembered target, not one in view
         if w.tm[i, j]:
-            _guard_intruder(j, w.tg[i, j, 0], w.tg[i, j, 1], s.target_keep_out, 1.0, lx, ly, s,
-                            now, room, depth)  # fmt: skip
-    return _push_away(vx, vy, now, room, depth, w.tm[i, :seen], s.safety_gain, s)
+            m = _guard_intruder(m, w.tg[i, j, 0], w.tg[i, j, 1], s.target_keep_out, 1.0,
+                                lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    vx, vy = _nearest_within(vx, vy, ux, uy, bound, m)
+    px, py = 0.0, 0.0
+    pushed = False
+    for k in range(m):
+        if push[k] > 0.0:
+            px += push[k] * ux[k]
+            py += push[k] * uy[k]
+            pushed = True
+    if pushed:
+        vx, vy = _nearest_within(vx - px, vy - py, ux, uy, bound, m)
+    return vx, vy
 
 
 @step
