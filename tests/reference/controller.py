@@ -99,9 +99,12 @@ def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m
     than the speed that still stops, braking at ``brake2 / 2`` after ``lead_s``, within the
     room left to its radius: from the nearer of where it is and where it will be when a
     command takes effect (the drone's own motion over ``lead_s`` taken away); half of that
-    room for a neighbour, which brakes for the other half. The command is the velocity
-    nearest to the wanted one that meets all the bounds together; then it is pushed away by
-    ``gain`` times each one's depth inside, and again brought within the bounds."""
+    room for a neighbour, which brakes for the other half.
+
+    Per kind (neighbours, pillars, targets, in that order) the speed towards each is cut to
+    its bound, then the drone is pushed away by ``gain`` times each one's depth inside; the
+    result is then brought within every bound at once (:func:`nearest_within`), since a
+    later cut or push can give speed back towards an earlier intruder."""
     lead = p.own_velocity[:, :2] * lead_s
     lead = np.where(np.isfinite(lead), lead, 0.0)
     out = velocity.copy()
@@ -112,8 +115,10 @@ def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m
              (p.obstacles, p.obstacle_mask, pillar_radius, 1.0),
              (p.targets, p.target_mask, target_radius, 1.0))  # fmt: skip
     for i in range(out.shape[0]):
-        units, bounds, push = [], [], np.zeros(2)
+        v = out[i].copy()
+        units, bounds = [], []
         for positions, mask, radius, share in kinds:
+            push = np.zeros(2)
             for k in np.nonzero(mask[i])[0]:
                 now = positions[i, k, :2]
                 dist = float(np.hypot(*now))
@@ -122,15 +127,16 @@ def safety_filter(velocity, p: Perception, neighbour_radius_m, obstacle_margin_m
                 if lead_s > 0:
                     room = share * (min(dist, float(np.hypot(*(now - lead[i])))) - radius[i, k])
                 unit = now / max(dist, 1e-9)
-                units.append(unit)
-                bounds.append(_stoppable(room, lead_s, brake2))
+                towards = float(v @ unit)
+                allowed = _stoppable(room, lead_s, brake2)
+                if towards > allowed:
+                    v = v - (towards - allowed) * unit
                 if depth > 0:
-                    push = push + gain * depth * unit
-        units, bounds = np.array(units).reshape(-1, 2), np.array(bounds)
-        v = nearest_within(out[i], units, bounds)
-        if np.any(push != 0.0):
-            v = nearest_within(v - push, units, bounds)
-        out[i] = v
+                    push += gain * depth * unit
+                units.append(unit)
+                bounds.append(allowed)
+            v = v - push
+        out[i] = nearest_within(v, np.array(units).reshape(-1, 2), np.array(bounds))
     return out
 
 

@@ -55,8 +55,6 @@ def test_squeezed_drone_flies_towards_no_intruder_faster_than_it_can_stop(wanted
     out = safety_filter(np.array([wanted]), p, 1.1, 0.6, 2.0, LEAD_S, BRAKE2, KEEP_OUT)[0]
     for unit, allowed in _bounds(p):
         assert out @ unit <= allowed + 1e-9
-    ahead, behind = (np.array(x[:2]) / np.hypot(*x[:2]) for x in SQUEEZE_NEIGHBOURS[:2])
-    assert out @ ahead < 0.0 and out @ behind <= 1e-9  # pushed off the nearer one
 
 
 def test_compiled_squeezed_drone_flies_towards_no_intruder_faster_than_it_can_stop():

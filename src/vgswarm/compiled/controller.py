@@ -1044,13 +1044,41 @@ def _guard_intruder(m, x, y, radius, share, lx, ly, s, ux, uy, bound, push):
     return m + 1
 
 
+@jit
+def _cut_and_push(vx, vy, lo, hi, ux, uy, bound, push):
+    """One kind of intruder (bounds ``lo..hi-1``): cut the speed towards each in turn to its
+    bound, then push away from those inside their radius."""
+    for k in range(lo, hi):
+        towards = vx * ux[k] + vy * uy[k]
+        if towards > bound[k]:
+            excess = towards - bound[k]
+            vx -= excess * ux[k]
+            vy -= excess * uy[k]
+    px, py = 0.0, 0.0
+    started = False
+    for k in range(lo, hi):
+        if push[k] > 0.0:
+            if started:
+                px += push[k] * ux[k]
+                py += push[k] * uy[k]
+            else:
+                px, py = push[k] * ux[k], push[k] * uy[k]
+                started = True
+    if started:
+        vx -= px
+        vy -= py
+    return vx, vy
+
+
 @step
 def safety_filter(i, w, wd, s, vx, vy):
-    """No velocity towards a neighbour closer than ``safety_radius``, a pillar whose surface is
+    """Never towards a neighbour closer than ``safety_radius``, a pillar whose surface is
     closer than ``ob_safety`` or a target closer than ``target_keep_out``, and no faster
-    towards one than the drone can still stop for it (:func:`_guard_intruder`), all at once:
-    the velocity nearest to the wanted one that meets every bound (:func:`_nearest_within`).
-    Then the push away from those inside their radius, again within every bound."""
+    towards one than the drone can still stop for it (:func:`_guard_intruder`). Per kind
+    (neighbours, pillars, targets) the speed towards each is cut to its bound and the drone
+    pushed away from those inside; a later cut or push can give speed back towards an earlier
+    intruder, so the result is then brought within every bound at once
+    (:func:`_nearest_within`)."""
     k_max = wd.n + wd.o + wd.k1
     ux, uy, bound, push = np.empty(k_max), np.empty(k_max), np.empty(k_max), np.empty(k_max)
     lx, ly = w.lead[i, 0], w.lead[i, 1]
@@ -1059,25 +1087,20 @@ def safety_filter(i, w, wd, s, vx, vy):
         if w.nm[i, j]:
             m = _guard_intruder(m, w.nb[i, j, 0], w.nb[i, j, 1], s.safety_radius,
                                 NEIGHBOUR_SHARE, lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    m_nb = m
     for j in range(wd.o):
         if w.om[i, j]:
             m = _guard_intruder(m, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j],
                                 1.0, lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    m_ob = m
     for j in range(wd.k1 - 1):  # the last column is the remembered target, not one in view
         if w.tm[i, j]:
             m = _guard_intruder(m, w.tg[i, j, 0], w.tg[i, j, 1], s.target_keep_out, 1.0,
                                 lx, ly, s, ux, uy, bound, push)  # fmt: skip
-    vx, vy = _nearest_within(vx, vy, ux, uy, bound, m)
-    px, py = 0.0, 0.0
-    pushed = False
-    for k in range(m):
-        if push[k] > 0.0:
-            px += push[k] * ux[k]
-            py += push[k] * uy[k]
-            pushed = True
-    if pushed:
-        vx, vy = _nearest_within(vx - px, vy - py, ux, uy, bound, m)
-    return vx, vy
+    vx, vy = _cut_and_push(vx, vy, 0, m_nb, ux, uy, bound, push)
+    vx, vy = _cut_and_push(vx, vy, m_nb, m_ob, ux, uy, bound, push)
+    vx, vy = _cut_and_push(vx, vy, m_ob, m, ux, uy, bound, push)
+    return _nearest_within(vx, vy, ux, uy, bound, m)
 
 
 @step
