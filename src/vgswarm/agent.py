@@ -45,6 +45,7 @@ import scipy.special
 from vgswarm.behavior import FsmParams
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
 from vgswarm.compiled import controller as kernels
+from vgswarm.compiled import vgrn as tick_kernels
 from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.field import k0_offset, sig
 from vgswarm.errors import ConfigError
@@ -54,11 +55,11 @@ from vgswarm.grn.pattern import PatternParams, pattern_params_for
 from vgswarm.interface import Behaviour, Command, Mission, Perception
 
 # Python's calls into the controller's kernels (see KernelCall)
-_PREPARE_ROWS, _PATTERN_LEVELS = (
-    KernelCall(kernels.prepare_rows),
+_TICK, _PREPARE = KernelCall(tick_kernels.tick), KernelCall(tick_kernels.prepare)
+_FINISH_BLOCK, _PATTERN_LEVELS = (
+    KernelCall(tick_kernels.finish_block),
     KernelCall(kernels.pattern_levels),
 )
-_LIST_DISTANCES, _FINISH_ROWS = KernelCall(kernels.list_distances), KernelCall(kernels.finish_rows)
 
 # Below this many rows per thread, handing rows to another thread costs more than it saves.
 _MIN_ROWS_PER_THREAD = 8
@@ -376,26 +377,24 @@ class VgrnController:
         turn = self.rng.normal(0.0, self.params.motion.search_turn_sigma, n)
         raw = self._raw(perception)
         self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
-        s, w, track = self._settings, self._work, self._track
-        n_miss, big_k, width_n, width_o, width_p = _PREPARE_ROWS(
-            raw, s, w, track, self._cache, self._cache_widths
-        )
-        widths = kernels.Widths(big_k + 1, width_n, width_o)
-        self._cache_widths = (widths.k1, width_p)
-        if n_miss:
-            pattern_map = kernels.PatternMap(w.tg, w.tm, w.ob, w.orad, w.w_pat, w.in_pattern)
-            _PATTERN_LEVELS(pattern_map, widths.k1, width_o, w.miss, s, self._search,
-                                   self._cache.level, self._cache.enclosed)  # fmt: skip
+        s, w, track, geo = self._settings, self._work, self._track, self._samples
         out = (np.empty((n, 3)), np.empty((3, n)))
         active = np.ascontiguousarray(active, dtype=bool)
-        # Rows are independent from here on (each writes its own row of every array), so
-        # the threads' blocks give the same bits as one pass over all rows.
         blocks = row_blocks(n, self.threads, _MIN_ROWS_PER_THREAD)
-        self._runner.map(
-            self._finish_rows,
-            [(lo, hi, buf, widths, turn, active, out)
-             for (lo, hi), buf in zip(blocks, self._r2, strict=False)],
-        )  # fmt: skip
+        if len(blocks) == 1:
+            widths, width_p = _TICK(raw, s, w, track, self._cache, self._cache_widths,
+                                    self._search, turn, active, geo, self._r2[0], out)  # fmt: skip
+        else:
+            widths, width_p = _PREPARE(raw, s, w, track, self._cache, self._cache_widths,
+                                       self._search)  # fmt: skip
+            # Rows are independent from here on (each writes its own row of every array), so
+            # the threads' blocks give the same bits as one pass over all rows.
+            self._runner.map(
+                _FINISH_BLOCK,
+                [(lo, hi, w, widths, self._cache, track, turn, active, geo, s, buf, out)
+                 for (lo, hi), buf in zip(blocks, self._r2, strict=False)],
+            )  # fmt: skip
+        self._cache_widths = (widths.k1, width_p)
         velocity, extras = out
         return Command(
             velocity=velocity,
@@ -438,18 +437,6 @@ class VgrnController:
         if k1 > ck1 or ko > cko:
             self._cache = kernels.grown_cache(self._cache, n, max(k1, ck1), max(ko, cko))
         self._shape = (n, kt, kn, ko)
-
-    def _finish_rows(self, lo, stop, buffer, widths, turn, active, out) -> None:
-        """Rows lo..stop-1, a buffer's worth of rows at a time: their squared distances,
-        NumPy's log of them (one SIMD pass), then the rest of the tick."""
-        w, s, geo = self._work, self._settings, self._samples
-        while lo < stop:
-            hi, used = _LIST_DISTANCES(lo, stop, w, widths, active, geo, s, buffer)
-            logs = buffer[:used]
-            np.log(logs, out=logs)
-            _FINISH_ROWS(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
-                                s, logs, out)  # fmt: skip
-            lo = hi
 
     def pattern_levels(
         self,

@@ -1,6 +1,6 @@
 """The V-GRN controller tick in Numba kernels, one per step of the paper's pipeline.
 
-:class:`vgswarm.agent.VgrnController` calls them in this order each tick:
+:mod:`vgswarm.compiled.vgrn` runs them in this order each tick:
 
 1. :func:`prepare_rows`: :func:`sanitise` (finite estimates only, packed to the front of each
    row, neighbours far above or below dropped: they count for motion at their own height
@@ -9,13 +9,13 @@
    shape the pattern, and the rows whose C_P must be searched again: ``pattern_reuse_m``).
 2. :func:`pattern_levels`: C_P, the level search of :func:`vgswarm.grn.pattern.entrapping_pattern`.
 3. Per block of rows (one block a thread): :func:`list_distances` lists the squared distances of
-   every (point, source) pair, NumPy takes their logarithms in one SIMD pass, and
+   every (point, source) pair, one loop takes their logarithms, and
    :func:`finish_rows` runs the upper layer (C_C, grad M), the FSM, the sample costs, the best
    direction, eq. 10, the safety filter and the speed clip.
 
 Parameters and work arrays travel in named tuples (:class:`Settings`, :class:`Work`, ...), built
 by the controller. docs/vgrn.md (section 4) tells why the arithmetic is laid out as it is (the
-SIMD log pass, the per-source loops, the order of the sums); ``tests/reference/controller.py``
+log pass, the per-source loops, the order of the sums); ``tests/reference/controller.py``
 is the same tick in plain NumPy.
 """
 

@@ -108,6 +108,18 @@ class SceneArrays(NamedTuple):
     pillar_gt: np.ndarray
 
 
+class World(NamedTuple):
+    """The bodies and pillars of a :class:`~vgswarm.sim.world.WorldView`, contiguous, one
+    dtype each."""
+
+    position: np.ndarray  # (b, 3)
+    yaw: np.ndarray  # (b,)
+    kind: np.ndarray  # (b,)
+    size: np.ndarray  # (b,)
+    visible: np.ndarray  # (b,)
+    obstacles: np.ndarray  # (k, 4)
+
+
 class Limits(NamedTuple):
     """``reach``: a body farther than ``reach`` times its bounding radius yields no box of
     ``min_box_px`` (:meth:`SyntheticDetector.reach`)."""
@@ -348,6 +360,16 @@ def scene_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, reac
         rows[start[i] : start[i] + k] = near[:k]
         start[i + 1] = start[i] + k
     return _fill_rows(pos, yaw, observers, kind, size, visible, obstacles, ratios, rows, start)
+
+
+@jit
+def world_boxes(world, observers, ratios, reach, lens, rig, shapes, limits, tilt):
+    """:func:`scene_rows` of ``observers`` in ``world``, then :func:`keep_boxes` of all of
+    them, in one call: the kept boxes, the scene's aspects and each observer's height."""
+    s, height = scene_rows(world.position, world.yaw, observers, world.kind, world.size,
+                           world.visible, world.obstacles, ratios, reach)  # fmt: skip
+    kept = keep_boxes(s, 0, observers.shape[0], lens, rig, shapes, limits, tilt)
+    return kept, s.aspect, height
 
 
 @jit

@@ -1077,32 +1077,57 @@ def expire(store, mp):
                 rec[ID] = -1.0
 
 
+@jit
+def begin_frame(store, det, mp, rp, counters):
+    """The checks of a tick's detections ``det`` ``(drone, camera, cls, box, gt)``: the
+    :class:`Frame` and its empty :class:`Features`."""
+    drone, cam, cls, box, gt = det
+    src, kept, first, max_k = validate_boxes(store.shape[0], drone, cam, cls, box, mp, rp,
+                                             counters)  # fmt: skip
+    m = src.shape[0]
+    feat = Features(np.empty((m, NF)), np.empty(m), np.empty(m), np.empty(m, dtype=np.bool_),
+                    np.empty(m, dtype=np.int64))  # fmt: skip
+    return Frame(drone, cam, cls, gt, src, kept, first, max_k), feat
+
+
+@jit
+def end_frame(store, frame, feat, room_all, mp, counters):
+    """The updates of every drone's map (:func:`update_tracks`), then :func:`expire`."""
+    if frame.src.shape[0] > 0:
+        update_tracks(store, frame, feat, room_all, mp, counters)
+    expire(store, mp)
+
+
+@jit
+def step_frame(store, det, odo, mp, rp, counters):
+    """:func:`begin_frame`, :func:`step_block` of every drone and :func:`end_frame` in one
+    call."""
+    frame, feat = begin_frame(store, det, mp, rp, counters)
+    room_all = step_block(0, store.shape[0], store, frame, odo, mp, rp, feat)
+    end_frame(store, frame, feat, room_all, mp, counters)
+
+
 # Python's calls into this tick's kernels (see KernelCall)
-_VALIDATE_BOXES, _STEP_BLOCK = KernelCall(validate_boxes), KernelCall(step_block)
-_UPDATE_TRACKS, _EXPIRE = KernelCall(update_tracks), KernelCall(expire)
+_STEP_FRAME, _STEP_BLOCK = KernelCall(step_frame), KernelCall(step_block)
+_BEGIN_FRAME, _END_FRAME = KernelCall(begin_frame), KernelCall(end_frame)
 
 
 def step(store, det, odometry: Odometry, mp: MapParams, rp: RangerParams,
          runner: BlockRunner, counters: np.ndarray) -> None:  # fmt: skip
     """One tick of every drone's map in ``store``: detections ``det`` (a DetectionTable), the
     drones' own motion ``odometry``; ``counters`` holds the next track id and receives the
-    rejections."""
-    n = store.shape[0]
-    i64 = np.int64
-    drone, cam = np.ascontiguousarray(det.drone, i64), np.ascontiguousarray(det.camera, i64)
-    cls, gt = np.ascontiguousarray(det.cls, i64), np.ascontiguousarray(det.gt, i64)
-    box = np.ascontiguousarray(det.box, dtype=float).reshape(-1, 4)
-    src, box, first, max_k = _VALIDATE_BOXES(n, drone, cam, cls, box, mp, rp, counters)
-    frame = Frame(drone, cam, cls, gt, src, box, first, max_k)
-    m = src.shape[0]
-    feat = Features(np.empty((m, NF)), np.empty(m), np.empty(m), np.empty(m, dtype=bool),
-                    np.empty(m, dtype=i64))  # fmt: skip
-    blocks = row_blocks(n, runner.threads, _MIN_ROWS_PER_THREAD)
+    rejections. One kernel call, or three where threads share the drones' blocks."""
+    i64, c = np.int64, np.ascontiguousarray
+    columns = (c(det.drone, i64), c(det.camera, i64), c(det.cls, i64),
+               c(det.box, dtype=float).reshape(-1, 4), c(det.gt, i64))  # fmt: skip
+    blocks = row_blocks(store.shape[0], runner.threads, _MIN_ROWS_PER_THREAD)
+    if len(blocks) == 1:
+        _STEP_FRAME(store, columns, odometry, mp, rp, counters)
+        return
+    frame, feat = _BEGIN_FRAME(store, columns, mp, rp, counters)
     room = all(runner.map(_STEP_BLOCK, [(lo, hi, store, frame, odometry, mp, rp, feat)
                                        for lo, hi in blocks]))  # fmt: skip
-    if m > 0:
-        _UPDATE_TRACKS(store, frame, feat, room, mp, counters)
-    _EXPIRE(store, mp)
+    _END_FRAME(store, frame, feat, room, mp, counters)
 
 
 @jit
@@ -1178,3 +1203,26 @@ def nearest(store, confirm: int, maxima: dict[int, int]) -> dict[int, tuple[np.n
 def _layout(key: tuple[tuple[int, int], ...]) -> tuple[np.ndarray, np.ndarray, int]:
     return (np.array([c for c, _ in key], dtype=np.int64),
             np.array([k for _, k in key], dtype=np.int64), sum(k for _, k in key))  # fmt: skip
+
+
+@jit
+def _mask_within(mask, pos, range_m):
+    for i in range(pos.shape[0]):
+        for j in range(pos.shape[1]):
+            x, y, z = pos[i, j, 0], pos[i, j, 1], pos[i, j, 2]
+            mask[i, j] = mask[i, j] and math.sqrt(x * x + y * y + z * z) < range_m
+
+
+@jit
+def within_range(targets, target_mask, neighbours, neighbour_mask, obstacles, radius,
+                 obstacle_mask, range_m):  # fmt: skip
+    """The masks of the estimates nearer than ``range_m``: targets and neighbours ``(n, k, 3)``
+    by their distance, pillars by the horizontal distance to their surface (new arrays)."""
+    t_mask, n_mask, o_mask = target_mask.copy(), neighbour_mask.copy(), obstacle_mask.copy()
+    _mask_within(t_mask, targets, range_m)
+    _mask_within(n_mask, neighbours, range_m)
+    for i in range(obstacles.shape[0]):
+        for j in range(obstacles.shape[1]):
+            x, y = obstacles[i, j, 0], obstacles[i, j, 1]
+            o_mask[i, j] = o_mask[i, j] and math.sqrt(x * x + y * y) - radius[i, j] < range_m
+    return t_mask, n_mask, o_mask

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from vgswarm.compiled import jit
-from vgswarm.compiled.quadrotor import Airframe, fly, level_quaternion
+from vgswarm.compiled.quadrotor import Airframe, fly, level_quaternion, roll_pitch_all
 
 # Event kinds, in the order CollisionMonitor names them.
 EVENT_KINDS = ("captor-captor", "captor-target", "target-target", "captor-obstacle",
@@ -347,4 +347,16 @@ def advance(bodies, attitude, commands, dynamics, dt, contacts, touching, check,
     for i in range(bodies.position.shape[0]):
         if not dynamics.quadrotor[i]:  # points stay level; nothing above reads their attitude
             level_quaternion(bodies.yaw[i], attitude.quaternion[i])
+    return touching, events, count
+
+
+@jit
+def tick(bodies, attitude, commands, dynamics, dt, contacts, touching, reach, events, tilt):
+    """A control tick's physics in one call: :func:`advance`, contacts watched at every step
+    unless :func:`apart_for` (every body moving at most ``reach``) rules them out, then each
+    body's roll and pitch into ``tilt`` ``(b, 2)``. Returns what :func:`advance` does."""
+    check = not apart_for(contacts, touching, bodies.position, reach)
+    touching, events, count = advance(bodies, attitude, commands, dynamics, dt, contacts,
+                                      touching, check, events)  # fmt: skip
+    roll_pitch_all(attitude.quaternion, tilt)
     return touching, events, count

@@ -11,9 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vgswarm.geometry import norm
+from vgswarm.compiled.calls import KernelCall
+from vgswarm.compiled.localmap import within_range
 from vgswarm.interface import Perception
 from vgswarm.sim.world import WorldView
+
+_WITHIN_RANGE = KernelCall(within_range)
 
 
 @dataclass
@@ -49,17 +52,22 @@ class RangeGatedSensor:
                                                            dt))  # fmt: skip
 
     def _gate(self, p: Perception) -> Perception:
-        r = self.range_m
-        # built field by field: dataclasses.replace costs more than the three masks
+        c, f64, flag = np.ascontiguousarray, np.float64, np.bool_
+        target_mask, neighbour_mask, obstacle_mask = _WITHIN_RANGE(
+            c(p.targets, f64), c(p.target_mask, flag), c(p.neighbours, f64),
+            c(p.neighbour_mask, flag), c(p.obstacles, f64), c(p.obstacle_radius, f64),
+            c(p.obstacle_mask, flag), float(self.range_m),
+        )  # fmt: skip
+        # built field by field: dataclasses.replace costs more
         return Perception(
             p.time_s,
             p.targets,
-            p.target_mask & (norm(p.targets, axis=-1) < r),
+            target_mask,
             p.neighbours,
-            p.neighbour_mask & (norm(p.neighbours, axis=-1) < r),
+            neighbour_mask,
             p.obstacles,
             p.obstacle_radius,
-            p.obstacle_mask & (norm(p.obstacles[..., :2], axis=-1) - p.obstacle_radius < r),
+            obstacle_mask,
             p.own_velocity,
             p.own_yaw_rate,
         )

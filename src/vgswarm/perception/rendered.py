@@ -36,6 +36,13 @@ class _RenderedDetections:
     def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
         return self.owner._detect_current()
 
+    def detect_world(
+        self, world: WorldView, rng: np.random.Generator | None, altitude: np.ndarray | None
+    ) -> tuple[DetectionTable, np.ndarray]:
+        """The detections and the captors' altitudes (their true heights where None)."""
+        height = world.position[: world.n_captors, 2] if altitude is None else altitude
+        return self.owner._detect_current(), np.ascontiguousarray(height, dtype=np.float64)
+
 
 class RenderedSensor:
     """Sensor protocol (``reset`` / ``sense``) on rendered images and the ONNX detector."""

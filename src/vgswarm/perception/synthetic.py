@@ -292,19 +292,33 @@ def scene_from_world(
     are padded (masked) to the longest: the detector finds the same detections in it, at a
     cost that grows with what each observer may see instead of with the swarm."""
     shapes = shapes or BodyShapes()
-    c, f64 = np.ascontiguousarray, np.float64
     obs = np.arange(world.n_captors) if observers is None else np.asarray(observers)
+    obs = np.ascontiguousarray(obs, np.int64).reshape(-1)
+    w = _world_arrays(world)
     arrays, height = _scene_rows_call()(
-        c(world.position, f64).reshape(-1, 3), c(world.yaw, f64), c(obs, np.int64).reshape(-1),
-        c(world.kind, np.int64), c(world.size, f64), c(world.visible, np.bool_),
-        c(world.obstacles, f64).reshape(-1, 4), _height_ratios(shapes), float(reach),
+        w.position, w.yaw, obs, w.kind, w.size, w.visible, w.obstacles, _height_ratios(shapes),
+        float(reach),
     )  # fmt: skip
-    tilt = None
+    altitude = height if altitude is None else np.ascontiguousarray(altitude, dtype=np.float64)
+    return Scene(*arrays, altitude=altitude, tilt=_observer_tilt(world, obs))
+
+
+def _world_arrays(world: WorldView):
+    from vgswarm.compiled import detector as kernels
+
+    c, f64 = np.ascontiguousarray, np.float64
+    return kernels.World(
+        c(world.position, f64).reshape(-1, 3), c(world.yaw, f64), c(world.kind, np.int64),
+        c(world.size, f64), c(world.visible, np.bool_), c(world.obstacles, f64).reshape(-1, 4),
+    )  # fmt: skip
+
+
+def _observer_tilt(world: WorldView, obs: np.ndarray) -> np.ndarray | None:
+    """The observers' level-from-body rotations (None: every camera level)."""
     roll_pitch = None if world.tilt is None else np.asarray(world.tilt, dtype=float)[obs]
-    if roll_pitch is not None and np.any(roll_pitch != 0.0):
-        tilt = np.ascontiguousarray(tilt_rotation(roll_pitch[:, 0], roll_pitch[:, 1]))
-    altitude = height if altitude is None else c(altitude, dtype=f64)
-    return Scene(*arrays, altitude=altitude, tilt=tilt)
+    if roll_pitch is None or not np.any(roll_pitch != 0.0):
+        return None
+    return np.ascontiguousarray(tilt_rotation(roll_pitch[:, 0], roll_pitch[:, 1]))
 
 
 @functools.cache
@@ -407,6 +421,7 @@ class SyntheticDetector:
         self._kernels = kernels
         self._runner = BlockRunner(self.threads, "detector")
         self._keep_boxes = KernelCall(kernels.keep_boxes)
+        self._world_boxes = KernelCall(kernels.world_boxes)
         self._apply_noise = KernelCall(kernels.apply_noise)
         self.rig = rig or CameraRig()
         self.config = config or DetectorConfig()
@@ -493,11 +508,8 @@ class SyntheticDetector:
 
     def detect(self, scene: Scene, rng: np.random.Generator | None = None) -> DetectionTable:
         """Detections of every observer's four cameras; ``rng`` may be None only without noise."""
-        noise = self.config.noise
-        exact = noise.is_exact
-        if rng is None and not exact:
-            raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
-        kernels, limits, noise_args = self._kernels, *self._limits()
+        self._check_rng(rng)
+        kernels, (limits, _) = self._kernels, self._limits()
         arrays = _scene_arrays(scene, kernels)
         n = scene.n_observers
         blocks = row_blocks(n, self.threads, kernels.MIN_OBSERVERS_PER_THREAD)
@@ -508,6 +520,39 @@ class SyntheticDetector:
         jobs = [(arrays, lo, hi, lens, rig, self._shapes, limits, tilt) for lo, hi in blocks]
         parts = self._runner.map(self._keep_boxes, jobs)
         kept = parts[0] if len(parts) == 1 else tuple(map(np.concatenate, zip(*parts, strict=True)))
+        return self._noisy(kept, arrays.aspect, n, rng)
+
+    def detect_world(
+        self, world: WorldView, rng: np.random.Generator | None, altitude: np.ndarray | None
+    ) -> tuple[DetectionTable, np.ndarray]:
+        """``detect(scene_from_world(world, None, shapes, reach, altitude), rng)`` and that
+        scene's altitudes, the scene and its boxes in one kernel call where the captors are one
+        block of observers."""
+        n = world.n_captors
+        if len(row_blocks(n, self.threads, self._kernels.MIN_OBSERVERS_PER_THREAD)) > 1:
+            scene = scene_from_world(world, None, self.config.shapes, self.reach, altitude)
+            return self.detect(scene, rng), scene.altitude
+        self._check_rng(rng)
+        limits, _ = self._limits()
+        observers = _captor_indices(n)
+        tilt = _observer_tilt(world, observers)
+        lens, rig = self._camera
+        kept, aspect, height = self._world_boxes(
+            _world_arrays(world), observers, _height_ratios(self.config.shapes), limits.reach,
+            lens, rig, self._shapes, limits, _NO_TILT if tilt is None else tilt,
+        )  # fmt: skip
+        altitude = height if altitude is None else np.ascontiguousarray(altitude, dtype=np.float64)
+        return self._noisy(kept, aspect, n, rng), altitude
+
+    def _check_rng(self, rng: np.random.Generator | None) -> None:
+        if rng is None and not self.config.noise.is_exact:
+            raise ValueError("a noisy detector needs an np.random.Generator; pass rng=...")
+
+    def _noisy(self, kept, aspect, n: int, rng: np.random.Generator | None) -> DetectionTable:
+        """The table of the ``kept`` boxes (:func:`~vgswarm.compiled.detector.keep_boxes`)
+        after the noise, false positives added: the detector's draws, in a fixed order."""
+        noise = self.config.noise
+        exact = noise.is_exact
         k = kept[0].shape[0]
         cnn, u_class, tracks = self._cnn_args, _NO_DRAWS, self._no_tracks
         if exact or not k:
@@ -521,8 +566,8 @@ class SyntheticDetector:
             # a tick without a kept box still ends every object's run of outputs
             tracks = self._next_tracks(n, kept[4])
         table = DetectionTable(*self._apply_noise(
-            kept, arrays.aspect, arrays.rel_pos.shape[1], noise_args, self._image_size, u_draw,
-            eps, cnn, u_class, tracks,
+            kept, aspect, aspect.shape[1], self._limits()[1], self._image_size, u_draw, eps,
+            cnn, u_class, tracks,
         ))  # fmt: skip
         if not exact and noise.false_positive_rate > 0:
             table = add_false_positives(table, n, self.rig, noise, rng)
@@ -577,6 +622,11 @@ def add_false_positives(
 
 _NO_TILT = np.zeros((0, 3, 3))
 _NO_DRAWS = np.zeros(0)
+
+
+@functools.lru_cache(maxsize=16)
+def _captor_indices(n: int) -> np.ndarray:
+    return np.arange(n, dtype=np.int64)
 
 
 def confusion_cdf(confusion) -> np.ndarray:

@@ -28,7 +28,6 @@ from vgswarm.perception.synthetic import (
     DetectorNoise,
     Scene,
     SyntheticDetector,
-    scene_from_world,
 )
 from vgswarm.sim.world import WorldView
 
@@ -134,9 +133,9 @@ class VisionSensor:
                 f"VisionSensor was reset for {self.n_captors} captors but the world has "
                 f"{world.n_captors}; call reset(n_captors, rng) first"
             )
-        scene = scene_from_world(world, None, self.config.detector.shapes, self.detector.reach,
-                                 altitude)  # fmt: skip
-        return self.sense_scene(scene, own_velocity_body, yaw_rate, dt, world.time_s, attitude)
+        det, altitude = self.detector.detect_world(world, self._rng, altitude)
+        return self._update(det, own_velocity_body, yaw_rate, dt, world.time_s, altitude,
+                            attitude)  # fmt: skip
 
     def sense_scene(
         self,
@@ -153,11 +152,16 @@ class VisionSensor:
             raise RuntimeError("call VisionSensor.reset(n_captors, rng) before sensing")
         if scene.n_observers != self.n_captors:
             raise ValueError(f"scene has {scene.n_observers} observers, expected {self.n_captors}")
+        det = self.detector.detect(scene, self._rng)
+        return self._update(det, own_velocity_body, yaw_rate, dt, time_s, scene.altitude,
+                            attitude)  # fmt: skip
+
+    def _update(self, det, own_velocity_body, yaw_rate, dt, time_s, altitude, attitude):
+        """The maps after the detections ``det``, and what they report."""
         v = np.asarray(own_velocity_body, dtype=float).reshape(self.n_captors, 3)
         w = np.asarray(yaw_rate, dtype=float).reshape(self.n_captors)
-        det = self.detector.detect(scene, self._rng)
         self.last_detections = det
-        self.map.step(det, v, w, dt, scene.altitude, attitude)
+        self.map.step(det, v, w, dt, altitude, attitude)
         return self._perception(time_s, v, w)
 
     def coast(

@@ -32,8 +32,7 @@ from vgswarm.compiled.vehicles import (
     Commands,
     Contacts,
     Dynamics,
-    advance,
-    apart_for,
+    tick,
 )
 from vgswarm.config import ScenarioSpec
 from vgswarm.geometry import body_to_world, clip_norm, world_to_body, wrap_angle
@@ -61,8 +60,7 @@ from vgswarm.sim.wind import WindField
 from vgswarm.sim.world import BodyKind, WorldView
 
 # Python's calls into the tick's kernels (see KernelCall)
-_ADVANCE, _APART_FOR = KernelCall(advance), KernelCall(apart_for)
-_ROLL_PITCH_ALL = KernelCall(roll_pitch_all)
+_PHYSICS_TICK, _ROLL_PITCH_ALL = KernelCall(tick), KernelCall(roll_pitch_all)
 
 __all__ = ["SwarmStepper"]
 
@@ -334,7 +332,6 @@ class SwarmStepper:
             )
         first_event = len(self.monitor.events)
         self._advance(k, self._reach)
-        self._tilt_now = None
         self.tick += 1
         self._perception = None
         if not self.done:
@@ -364,18 +361,20 @@ class SwarmStepper:
 
     def _advance(self, k: int, reach: np.ndarray) -> None:
         """The physics steps of tick ``k`` in one kernel call, contacts watched at each of
-        them unless no body can touch another or a pillar within the tick."""
-        s, m, contacts = self.state, self.monitor, self._contacts
-        check = not _APART_FOR(contacts, m.touching, s.position, reach)
+        them unless no body can touch another or a pillar within the tick, and the bodies'
+        roll and pitch after them."""
+        s, m = self.state, self.monitor
         setpoints, yaw_setpoints = self._setpoints_of_tick(k)
         # New arrays each tick: views taken of the old state stay as they were.
         s.position, s.velocity = s.position.copy(), s.velocity.copy()
         s.yaw, s.yaw_rate = s.yaw.copy(), s.yaw_rate.copy()
         commands = Commands(setpoints, yaw_setpoints, self._body_frame,
                             self.wind.next(setpoints.shape[0]))  # fmt: skip
-        m.touching, self._event_rows, count = _ADVANCE(
+        self._tilt_now = np.empty((self.n + self.n_targets, 2))
+        m.touching, self._event_rows, count = _PHYSICS_TICK(
             Bodies(s.position, s.velocity, s.yaw, s.yaw_rate), self.attitude, commands,
-            self.dynamics, self._physics_dt, contacts, m.touching, check, self._event_rows,
+            self.dynamics, self._physics_dt, self._contacts, m.touching, reach,
+            self._event_rows, self._tilt_now,
         )  # fmt: skip
         if not count:
             return
