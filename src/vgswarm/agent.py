@@ -80,6 +80,8 @@ class MotionParams:
     settle_deadband_m: float = 0.05
     settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
     settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
+    # keeping: the sampled direction never climbs the spreading pressure along the contour
+    keep_descend: bool = True
     brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d ...
     brake_margin_m: float = 0.5  # ... where d stops this short of the pattern
     spread_length_m: float = 4.0
@@ -259,6 +261,7 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         settle_deadband=mp.settle_deadband_m,
         settle_gain=mp.settle_gain if dp.contour_terms else 0.0,
         slide_gain=mp.keep_gain if dp.contour_terms else 0.0,
+        keep_descend=mp.keep_descend,
         approach_spread=mp.approach_spread_m,
         safety_radius=mp.safety_radius_m,
         ob_safety=mp.obstacle_safety_m,

@@ -80,9 +80,14 @@ def next_state(previous, tracking, offset_m, started, failed, params: FsmParams)
 
 
 # ------------------------------------------------------------------ lower layer
-def best_direction(cost: np.ndarray, params: SamplingParams) -> np.ndarray:
-    """Index of the direction whose cost summed over the circles is lowest (first on ties)."""
+def best_direction(cost: np.ndarray, params: SamplingParams, climb=None) -> np.ndarray:
+    """Index of the direction whose cost summed over the circles is lowest (first on ties);
+    with ``climb (B, 2)``, directions with a positive part along it do not compete."""
     summed = cost.reshape(cost.shape[0], params.n_directions, params.n_circles).sum(axis=2)
+    if climb is not None:
+        theta = params.angles
+        up = climb[:, 0:1] * np.sin(theta)[None] + climb[:, 1:2] * np.cos(theta)[None] > 0.0
+        summed = np.where(up, np.inf, summed)
     return np.argmin(summed, axis=1)
 
 
@@ -248,7 +253,10 @@ class ReferenceController:
         )
         searching = self.state == SEARCHING
         self.search_heading(searching & started, turn)
-        theta = self.params.sampling.angles[best_direction(self.costs(p, up), self.params.sampling)]
+        climb = self.keep_climb(p, up)
+        theta = self.params.sampling.angles[
+            best_direction(self.costs(p, up), self.params.sampling, climb)
+        ]
         velocity = self.velocity(p, up, theta, tracking)
         return Command(
             velocity=np.where(started[:, None], velocity, 0.0),
@@ -375,9 +383,28 @@ class ReferenceController:
         )
         return cost + self.w_spread * sum_prepared(pts, nb) + self.w_hazard * hazard + forbidden
 
+    def spread_along(self, p: Perception, up: dict):
+        """The contour's normal and tangent at the drone and the spreading pressure along
+        the tangent (``w_spread`` times the spreading concentration's derivative)."""
+        fp, mp = self.params.field, self.params.motion
+        normal = up["grad"] / up["g"][:, None]
+        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+        spread = prepare_sources(p.neighbours, p.neighbour_mask, mp.spread_length_m,
+                                 fp.neighbour_radius_m)  # fmt: skip
+        spread_grad = central_gradient(sum_prepared(self.probe, spread), mp.gradient_step_m)
+        along = self.w_spread * np.sum(spread_grad * tangent, axis=1)
+        return normal, tangent, along
+
+    def keep_climb(self, p: Perception, up: dict) -> np.ndarray:
+        """Keeping drones (``motion.keep_descend``): the pressure along the contour as a
+        vector; a direction with a positive part along it climbs the pressure. Else 0."""
+        _, tangent, along = self.spread_along(p, up)
+        on = (self.state == KEEPING) & self.params.motion.keep_descend
+        return np.where(on[:, None], along[:, None] * tangent, 0.0)
+
     def velocity(self, p: Perception, up: dict, theta, tracking) -> np.ndarray:
         """Eq. 10 with the dynamic step, the keeping, settling and sliding terms, made safe."""
-        fp, mp, m = self.params.field, self.params.motion, self.mission
+        mp, m = self.params.motion, self.mission
         state, offset = self.state, up["offset"]
         distance = np.abs(offset)
         decel = min(mp.brake_decel, BRAKE_SHARE * m.max_accel)
@@ -391,12 +418,7 @@ class ReferenceController:
             mp.speed_gain * distance, np.maximum(braking, 0.5 * mp.speed_gain * distance)
         )
         step = np.clip(step, m.min_speed, m.max_speed)
-        normal = up["grad"] / up["g"][:, None]
-        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
-        spread = prepare_sources(p.neighbours, p.neighbour_mask, mp.spread_length_m,
-                                 fp.neighbour_radius_m)  # fmt: skip
-        spread_grad = central_gradient(sum_prepared(self.probe, spread), mp.gradient_step_m)
-        along = self.w_spread * np.sum(spread_grad * tangent, axis=1)
+        normal, tangent, along = self.spread_along(p, up)
         keep_step = np.clip(mp.keep_gain * np.abs(along), 0.0, mp.keep_max_speed)
         keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
         step = np.where(state == KEEPING, keep_step, step)

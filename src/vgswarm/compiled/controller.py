@@ -111,6 +111,7 @@ class Settings(NamedTuple):
     target_keep_out: float  # centre distance from a target the drone can always stop short of
     lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
     slide_gain: float  # the slide along the contour per unit of spreading pressure
+    keep_descend: float  # keeping: no direction that climbs the spreading pressure (1: on)
     # departures from the paper with a branch of their own (agent.Departures; 1: ours, 0: the
     # paper's): neighbours outside M (else eq. 8's sig(N^2), weight w_nf and K0 table offset
     # off_nf, inside M), costs in metres per state (else M itself), the safety filter
@@ -862,16 +863,35 @@ def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
 
 
 @step
+def keep_climb(state, up, s):
+    """Keeping (with ``keep_descend``): the spreading pressure along the contour as a vector,
+    ``along * t`` (t the contour's tangent); directions with a positive part along it climb
+    the pressure. Otherwise zero: every direction competes."""
+    if state != KEEPING or s.keep_descend == 0.0:
+        return 0.0, 0.0
+    nx, ny = up.gx / up.g, up.gy / up.g
+    tx, ty = -ny, nx
+    along = s.w_spread * (up.sgx * tx + up.sgy * ty)
+    return along * tx, along * ty
+
+
+@step
 def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
     """The direction whose cost summed over the circles is lowest (the first on ties, or the
     first NaN, as np.argmin). Costs in metres: APPROACHING (M - C_C) / g, DEPARTING its
     negative, KEEPING |M - C_P| / g (the paper's M itself in every engaged state where
     ``metre_costs`` is off), SEARCHING minus the progress along the search direction; plus
-    spreading, hazard and the forbidden samples."""
+    spreading, hazard and the forbidden samples. Keeping (with ``keep_descend``), only the
+    directions that do not climb the spreading pressure along the contour compete: the step
+    comes from that pressure, so a direction against it would push the drone away from where
+    its neighbours leave it at rest."""
     xs, ys = geo.xy[0], geo.xy[1]
     nb_forbid, ob_forbid = w.forbid[i, 0], w.forbid[i, 1]
+    climb_x, climb_y = keep_climb(state, up, s)
     best, best_dir, nan_dir = math.inf, 0, -1
     for d in range(xs.size // geo.n_circles):
+        if climb_x * geo.sin_dir[d] + climb_y * geo.cos_dir[d] > 0.0:
+            continue
         total = 0.0
         for c in range(geo.n_circles):
             p = d * geo.n_circles + c
