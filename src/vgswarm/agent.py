@@ -82,6 +82,9 @@ class MotionParams:
     settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
     # keeping: the sampled direction never climbs the spreading pressure along the contour
     keep_descend: bool = True
+    # the pattern's contour runs on the safe circle where M there is above C_P: the offset, the
+    # FSM and the sample costs use M capped at C_P + slope (d - safe distance) (rim_slope)
+    keep_rims: bool = True
     brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d ...
     brake_margin_m: float = 0.5  # ... where d stops this short of the pattern
     spread_length_m: float = 4.0
@@ -201,6 +204,19 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
     return params
 
 
+def rim_slope(fp: FieldParams, safe_distance: float) -> float:
+    """The slope of M at the safe distance from a lone target in the open (per metre):
+    ``d/dr sig(1 - T^2)``, the slope of the cap that keeps the pattern's rims
+    (``motion.keep_rims``). M is concave there, so in the open the cap never acts."""
+    a, length = fp.target_radius_m, fp.target_length_m
+    r = max(safe_distance, a)
+    k0_a = float(scipy.special.k0(a / length))
+    t = float(scipy.special.k0(r / length)) / k0_a
+    dt = -float(scipy.special.k1(r / length)) / (length * k0_a)
+    s = sig(1.0 - t * t, fp.theta, fp.k)
+    return float(fp.k * s * (1.0 - s) * (-2.0 * t * dt))
+
+
 def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
     """The kernels' constants for this mission."""
     fp, mp, fsm, dp = params.field, params.motion, params.fsm, params.departures
@@ -262,6 +278,8 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         settle_gain=mp.settle_gain if dp.contour_terms else 0.0,
         slide_gain=mp.keep_gain if dp.contour_terms else 0.0,
         keep_descend=mp.keep_descend,
+        rim_slope=rim_slope(fp, mission.safe_distance) if mp.keep_rims else 0.0,
+        safe_distance=mission.safe_distance,
         approach_spread=mp.approach_spread_m,
         safety_radius=mp.safety_radius_m,
         ob_safety=mp.obstacle_safety_m,

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from vgswarm.agent import BRAKE_SHARE, VgrnParams
+from vgswarm.agent import BRAKE_SHARE, VgrnParams, rim_slope
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING, FsmParams
 from vgswarm.compiled.controller import MIN_PILLAR_RADIUS_M
 from vgswarm.grn.field import prepare_sources, sig, source_sum, sum_prepared
@@ -305,6 +305,20 @@ class ReferenceController:
         lift = sig(n_sum * n_sum, fp.theta, fp.k) - sig(0.0, fp.theta, fp.k)
         return np.where(n_sum != 0.0, lift, 0.0)
 
+    def rim_cap(self, m, points, targets, pattern_mask, c_p, tracking) -> np.ndarray:
+        """M ``(B, P)`` at ``points (P, 2)`` with the pattern's rims (``motion.keep_rims``):
+        no more than ``C_P + slope (d - safe distance)``, d the distance to the nearest
+        enclosed target, for drones that track one."""
+        if not self.params.motion.keep_rims:
+            return m
+        diff = points[None, :, None, :] - targets[:, None, :, :2]
+        r2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
+        d = np.sqrt(np.where(pattern_mask[:, None, :], r2, np.inf).min(axis=2))
+        slope = rim_slope(self.params.field, self.mission.safe_distance)
+        with np.errstate(invalid="ignore"):
+            cap = np.minimum(m, c_p[:, None] + slope * (d - self.mission.safe_distance))
+        return np.where(tracking[:, None], cap, m)
+
     def upper_layer(self, p: Perception, tracking, seen) -> dict:
         """C_P of the pattern field (targets seen, else the remembered one; pillars near the
         target), C_C = M(0) and grad M on the same field, and the offset to the contour."""
@@ -320,13 +334,14 @@ class ReferenceController:
         pattern_mask = tmask & enclosed
         probe = pattern_field(self.probe, targets, pattern_mask, obstacles, radius, omask, fp)
         probe = probe + self.neighbour_term(self.probe, p)
+        c_p = np.where(tracking, level, np.nan)
+        probe = self.rim_cap(probe, self.probe, targets, pattern_mask, c_p, tracking)
         grad = central_gradient(probe, mp.gradient_step_m)
         g = np.maximum(norm(grad), 1e-12)
-        c_p = np.where(tracking, level, np.nan)
         offset = np.where(tracking, (probe[:, 0] - np.nan_to_num(c_p)) / g, 0.0)
         return dict(targets=targets, pattern_mask=pattern_mask, obstacles=obstacles,
                     radius=radius, omask=omask, c_c=probe[:, 0], c_p=c_p, grad=grad, g=g,
-                    offset=offset)  # fmt: skip
+                    offset=offset, tracking=tracking)  # fmt: skip
 
     def search_heading(self, searching, turn) -> None:
         """The search heading's random walk around a leg that reverses every ``search_leg_s``."""
@@ -350,6 +365,7 @@ class ReferenceController:
         obs, rad, omask = compact(near, up["obstacles"], up["radius"])
         m = pattern_field(pts, up["targets"], up["pattern_mask"], obs, rad, omask, fp)
         m = m + self.neighbour_term(pts, p)
+        m = self.rim_cap(m, pts, up["targets"], up["pattern_mask"], up["c_p"], up["tracking"])
         g = up["g"][:, None]
         rel = (m - up["c_c"][:, None]) / g
         keeping = np.abs(m - np.nan_to_num(up["c_p"])[:, None]) / g

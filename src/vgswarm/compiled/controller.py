@@ -112,6 +112,10 @@ class Settings(NamedTuple):
     lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
     slide_gain: float  # the slide along the contour per unit of spreading pressure
     keep_descend: float  # keeping: no direction that climbs the spreading pressure (1: on)
+    # the pattern's rims: M capped by C_P + rim_slope (d - safe_distance), d the distance to
+    # the nearest enclosed target (0: off)
+    rim_slope: float
+    safe_distance: float
     # departures from the paper with a branch of their own (agent.Departures; 1: ours, 0: the
     # paper's): neighbours outside M (else eq. 8's sig(N^2), weight w_nf and K0 table offset
     # off_nf, inside M), costs in metres per state (else M itself), the safety filter
@@ -737,10 +741,36 @@ def fused_m_n(t_sum, o_sum, n_sum, s) -> float:
 
 
 @step
-def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
+def rim_cap(i, w, wd, sc, px, py, m, c_cap, s) -> float:
+    """M at ``(px, py)`` with the pattern's rims: no more than ``c_cap + rim_slope (d -
+    safe_distance)``, d the distance to the nearest enclosed target. Its ``c_cap`` level set
+    is then the pattern's contour: the first crossing of C_P beyond the safe circle, or the
+    safe circle itself where M there is already above C_P (a pillar near the target, the
+    walls of a lane beside it); inside a safe disc it is always below C_P. ``c_cap`` NaN
+    (no target tracked, or the rims off): M itself."""
+    if not c_cap == c_cap:
+        return m
+    d2 = math.inf
+    n_t = 0
+    for j in range(wd.k1):
+        if w.tm[i, j]:
+            if sc.encl[n_t]:
+                dx = px - w.tg[i, j, 0]
+                dy = py - w.tg[i, j, 1]
+                r2 = dx * dx
+                r2 += dy * dy
+                d2 = fmin(d2, r2)
+            n_t += 1
+    if d2 == math.inf:
+        return m
+    return fmin(m, c_cap + s.rim_slope * (math.sqrt(d2) - s.safe_distance))
+
+
+@step
+def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s, geo, c_cap):
     """C_C and grad M (central differences at the probe) on the pattern field (with the
-    neighbours' N where they are inside M), and the gradient of the spreading concentration
-    there; returns them and the next log read."""
+    neighbours' N where they are inside M, capped at the pattern's rims), and the gradient
+    of the spreading concentration there; returns them and the next log read."""
     for q in range(sc.probe_m.size):
         t_sum = 0.0
         for j in range(n_t):
@@ -759,7 +789,8 @@ def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
             if s.neighbours_outside_m == 0.0:
                 n_sum += k0_of_log_r2(logs[ptr], s.off_nf) * s.w_nf
             ptr += 1
-        sc.probe_m[q] = fused_m_n(t_sum, o_sum, n_sum, s)
+        m_q = fused_m_n(t_sum, o_sum, n_sum, s)
+        sc.probe_m[q] = rim_cap(i, w, wd, sc, geo.probe[q, 0], geo.probe[q, 1], m_q, c_cap, s)
         sc.probe_s[q] = spread
     m, sp = sc.probe_m, sc.probe_s
     gx = (m[1] - m[2]) / s.h2
@@ -876,7 +907,7 @@ def keep_climb(state, up, s):
 
 
 @step
-def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
+def best_direction(i, w, wd, sc, geo, s, state, up, c_p0, c_cap, sx, sy) -> int:
     """The direction whose cost summed over the circles is lowest (the first on ties, or the
     first NaN, as np.argmin). Costs in metres: APPROACHING (M - C_C) / g, DEPARTING its
     negative, KEEPING |M - C_P| / g (the paper's M itself in every engaged state where
@@ -899,6 +930,7 @@ def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
                 cost = -(xs[p] * sx + ys[p] * sy)
             else:
                 m = fused_m_n(sc.t_acc[p], sc.o_acc[p], sc.nb_field[p], s)
+                m = rim_cap(i, w, wd, sc, xs[p], ys[p], m, c_cap, s)
                 if s.metre_costs == 0.0:
                     cost = m
                 elif state == APPROACHING:
@@ -1112,9 +1144,10 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
     for i in range(lo, hi):
         trk = w.tracking[i]
         n_t, n_ob, n_nb = _row_sources(i, w, wd, cache, sc)
-        up, ptr = upper_layer(i, w, wd, sc, n_t, n_nb, logs, w.row_start[i], s)
         c_p = cache.level[i] if trk else math.nan
         c_p0 = nan_to_num(c_p)
+        c_cap = c_p if s.rim_slope > 0.0 else math.nan
+        up, ptr = upper_layer(i, w, wd, sc, n_t, n_nb, logs, w.row_start[i], s, geo, c_cap)
         offset = (up.c_c - c_p0) / up.g if trk else 0.0
         extras[0, i], extras[1, i] = up.c_c, c_p
         extras[2, i] = offset if trk else math.nan
@@ -1127,7 +1160,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
             continue
         sx, sy = search_direction(i, track)
         sample_fields(i, w, sc, n_t, n_ob, n_nb, state == SEARCHING, logs, ptr, s)
-        best_dir = best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy)
+        best_dir = best_direction(i, w, wd, sc, geo, s, state, up, c_p0, c_cap, sx, sy)
         vx, vy, vz = eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk)
         if s.safety_on != 0.0:
             vx, vy = safety_filter(i, w, wd, s, vx, vy)
