@@ -77,9 +77,11 @@ class MotionParams:
     keep_deadband_mps: float = 0.05
     pattern_reuse_m: float = 0.02  # reuse C_P while the target-relative scene moved less
     approach_spread_m: float = 3.0  # approaching drones this close to the pattern spread too
-    settle_deadband_m: float = 0.05
+    # the offset's tick-to-tick ranging noise (about 0.1 m) stays inside the deadband, and the
+    # gain turns what passes it into less than the 0.3 m/s a stopped captor may move
+    settle_deadband_m: float = 0.1
     settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
-    settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
+    settle_gain: float = 1.0  # 1/s: normal correction towards the contour while keeping
     # keeping: the sampled direction never climbs the spreading pressure along the contour
     keep_descend: bool = True
     # the pattern's contour runs on the safe circle where M there is above C_P: the offset, the

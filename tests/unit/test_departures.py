@@ -166,7 +166,7 @@ def test_compiled_contour_terms_switch():
 def test_paper_variants_drop_the_stretch_limit_and_only_it_may_be_infinite():
     from vgswarm.agent import override_params
 
-    assert make_controller("vgrn").params.pattern.max_stretch_m == 1.0
+    assert make_controller("vgrn").params.pattern.max_stretch_m == 0.7
     for name in ("vgrn_paper", "vgrn_paper_safety"):
         assert make_controller(name).params.pattern.max_stretch_m == np.inf
     unlimited = override_params(VgrnParams(), {"pattern.max_stretch_m": "inf"})

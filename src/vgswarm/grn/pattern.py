@@ -112,8 +112,10 @@ class PatternParams:
     # no contour point farther than this beyond the safe distance: where keeping the safe
     # distance everywhere would stretch the pattern farther (a narrow lane, a pillar near the
     # target), the level is lowered until it fits, by bisection in stretch_steps halvings; the
-    # contour then stays on the safe circle where M already exceeds the level there (inf: off)
-    max_stretch_m: float = 1.0
+    # contour then stays on the safe circle where M already exceeds the level there (inf: off).
+    # 0.7 m leaves room, within the 1 m ring tolerance of the paper criterion, for the keepers'
+    # 0.1 m settling bias and their ranging error (docs/vgrn.md)
+    max_stretch_m: float = 0.7
     stretch_steps: int = 8
 
     def __post_init__(self) -> None:
