@@ -85,7 +85,8 @@ class MotionParams:
     # keeping: the sampled direction never climbs the spreading pressure along the contour
     keep_descend: bool = True
     # the pattern's contour runs on the safe circle where M there is above C_P: the offset, the
-    # FSM and the sample costs use M capped at C_P + slope (d - safe distance) (rim_slope)
+    # FSM and the sample costs use M capped at C_P + slope (d - safe distance) (rim_slope); off
+    # where the neighbours are inside M (departures.neighbours_outside_m off)
     keep_rims: bool = True
     brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d ...
     brake_margin_m: float = 0.5  # ... where d stops this short of the pattern
@@ -280,7 +281,12 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         settle_gain=mp.settle_gain if dp.contour_terms else 0.0,
         slide_gain=mp.keep_gain if dp.contour_terms else 0.0,
         keep_descend=mp.keep_descend,
-        rim_slope=rim_slope(fp, mission.safe_distance) if mp.keep_rims else 0.0,
+        # on the pattern field: with the neighbours inside M it would flatten their bumps too
+        rim_slope=(
+            rim_slope(fp, mission.safe_distance)
+            if mp.keep_rims and dp.neighbours_outside_m
+            else 0.0
+        ),
         safe_distance=mission.safe_distance,
         approach_spread=mp.approach_spread_m,
         safety_radius=mp.safety_radius_m,

@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 
 from vgswarm import cli
 from vgswarm.cli import app
+from vgswarm.grn.pattern import PatternParams
 from vgswarm.results import load_trajectory
 
 runner = CliRunner()
@@ -158,7 +159,9 @@ def test_figures_command_draws_the_gallery(tmp_path):
     assert res.exit_code == 0, res.output
     assert (tmp_path / "vgrn_fields.png").read_bytes()[:4] == b"\x89PNG"
     lanes = next(line for line in res.stdout.splitlines() if line.startswith("parallel lanes"))
-    assert float(lanes.rsplit("=", 1)[1]) >= 1.3
+    # the lane ellipse reaches the stretch limit ahead and behind (1.3 with a 1 m limit)
+    stretch = PatternParams().max_stretch_m
+    assert float(lanes.rsplit("=", 1)[1]) >= round((3.0 + stretch - 0.1) / 3.0, 2)
 
 
 def test_default_perception_is_vision_and_vgrn(tmp_path):

@@ -309,7 +309,7 @@ class ReferenceController:
         """M ``(B, P)`` at ``points (P, 2)`` with the pattern's rims (``motion.keep_rims``):
         no more than ``C_P + slope (d - safe distance)``, d the distance to the nearest
         enclosed target, for drones that track one."""
-        if not self.params.motion.keep_rims:
+        if not (self.params.motion.keep_rims and self.params.departures.neighbours_outside_m):
             return m
         diff = points[None, :, None, :] - targets[:, None, :, :2]
         r2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]

@@ -36,15 +36,21 @@ def min_distance(points, others):
     return float(np.min(np.linalg.norm(points[:, None] - others[None], axis=-1)))
 
 
-def assert_first_crossing(p: Pattern, targets, obstacles, radius):
-    """M equals the level on the contour and stays below it on the rays before the contour."""
+def assert_first_crossing(p: Pattern, targets, obstacles, radius, rims=False):
+    """M equals the level on the contour and stays below it on the rays before the contour.
+    With ``rims`` (a pattern under the stretch limit), rays whose contour point is on the safe
+    circle hold M at or above the level there instead, as the stretch limit defines them (the
+    level set crosses them inside the safe circle); the others are first crossings."""
     m_on = pattern_field(p.contour, targets, p.enclosed, obstacles, radius, None, FP)
-    assert np.max(np.abs(m_on - p.level)) < 1e-4
+    on_rim = (p.radii <= SAFE + 1e-6) if rims else np.zeros(p.radii.shape, bool)
+    assert np.max(np.abs(m_on[~on_rim] - p.level)) < 1e-4
+    assert np.all(m_on[on_rim] >= p.level - 1e-9)
     dirs = np.stack([np.cos(p.ray_angles), np.sin(p.ray_angles)], axis=-1)
     r = np.linspace(0.0, 1.0 - 1e-4, 400)[None, :] * p.radii[:, None]
     pts = p.centre + r[..., None] * dirs[:, None, :]
     m_in = pattern_field(pts.reshape(-1, 2), targets, p.enclosed, obstacles, radius, None, FP)
-    assert np.all(m_in < p.level)
+    assert np.all(m_in.reshape(r.shape)[~on_rim] < p.level)
+    assert on_rim.sum() <= p.radii.size // 8  # a few rays facing the pillar, not the contour
 
 
 def test_open_field_gives_a_circle_at_the_safe_distance():
@@ -86,7 +92,7 @@ def test_stretch_limit_keeps_the_lane_ellipse_within_a_metre_of_the_safe_distanc
     assert np.all(p.radii <= SAFE + PP.max_stretch_m)
     assert p.radii.max() > SAFE + PP.max_stretch_m - 0.1  # as long as the limit lets it be
     along, across = np.ptp(p.contour[:, 1]), np.ptp(p.contour[:, 0])
-    assert along / across >= 1.3
+    assert along / across >= (SAFE + PP.max_stretch_m - 0.1) / SAFE  # 1.3 with a 1 m limit
     m_on = pattern_field(p.contour, ORIGIN, p.enclosed, pillars, 0.3, None, FP)
     crossing = p.radii > SAFE + 1e-6
     assert crossing.sum() >= PP.n_rays // 2
@@ -112,7 +118,7 @@ def test_obstacle_near_the_target_bends_the_contour_but_keeps_the_safe_distance(
     assert min_distance(p.contour, obstacle) > 0.5
     toward, away = p.radii[0], p.radii[PP.n_rays // 2]
     assert away > toward
-    assert_first_crossing(p, ORIGIN, obstacle, 0.5)
+    assert_first_crossing(p, ORIGIN, obstacle, 0.5, rims=True)
 
 
 def test_two_close_targets_share_one_pattern():

@@ -174,7 +174,10 @@ def test_road_pattern_goes_circle_ellipse_droplet():
     assert circle.feasible and ellipse.feasible and droplet.feasible
     assert np.all(np.abs(circle.radii - spec.safe_distance_m) < 0.05 * spec.safe_distance_m)
     along, across = np.ptp(ellipse.contour[:, 1]), np.ptp(ellipse.contour[:, 0])
-    assert along / across >= 1.3
+    # it reaches the stretch limit ahead and behind (1.3 with a 1 m limit)
+    assert (
+        along / across >= (spec.safe_distance_m + params.max_stretch_m - 0.1) / spec.safe_distance_m
+    )
     c = droplet.contour
     wide, narrow = np.abs(c[c[:, 1] > 16.0, 0]).mean(), np.abs(c[c[:, 1] < 16.0, 0]).mean()
     assert wide > 1.05 * narrow
