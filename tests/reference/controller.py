@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from vgswarm.agent import BRAKE_SHARE, VgrnParams
+from vgswarm.agent import BRAKE_SHARE, VgrnParams, rim_slope
 from vgswarm.behavior import APPROACHING, DEPARTING, FAILED, INIT, KEEPING, SEARCHING, FsmParams
 from vgswarm.compiled.controller import MIN_PILLAR_RADIUS_M
 from vgswarm.grn.field import prepare_sources, sig, source_sum, sum_prepared
@@ -80,9 +80,14 @@ def next_state(previous, tracking, offset_m, started, failed, params: FsmParams)
 
 
 # ------------------------------------------------------------------ lower layer
-def best_direction(cost: np.ndarray, params: SamplingParams) -> np.ndarray:
-    """Index of the direction whose cost summed over the circles is lowest (first on ties)."""
+def best_direction(cost: np.ndarray, params: SamplingParams, climb=None) -> np.ndarray:
+    """Index of the direction whose cost summed over the circles is lowest (first on ties);
+    with ``climb (B, 2)``, directions with a positive part along it do not compete."""
     summed = cost.reshape(cost.shape[0], params.n_directions, params.n_circles).sum(axis=2)
+    if climb is not None:
+        theta = params.angles
+        up = climb[:, 0:1] * np.sin(theta)[None] + climb[:, 1:2] * np.cos(theta)[None] > 0.0
+        summed = np.where(up, np.inf, summed)
     return np.argmin(summed, axis=1)
 
 
@@ -277,7 +282,10 @@ class ReferenceController:
         )
         searching = self.state == SEARCHING
         self.search_heading(searching & started, turn)
-        theta = self.params.sampling.angles[best_direction(self.costs(p, up), self.params.sampling)]
+        climb = self.keep_climb(p, up)
+        theta = self.params.sampling.angles[
+            best_direction(self.costs(p, up), self.params.sampling, climb)
+        ]
         velocity = self.velocity(p, up, theta, tracking)
         return Command(
             velocity=np.where(started[:, None], velocity, 0.0),
@@ -326,6 +334,20 @@ class ReferenceController:
         lift = sig(n_sum * n_sum, fp.theta, fp.k) - sig(0.0, fp.theta, fp.k)
         return np.where(n_sum != 0.0, lift, 0.0)
 
+    def rim_cap(self, m, points, targets, pattern_mask, c_p, tracking) -> np.ndarray:
+        """M ``(B, P)`` at ``points (P, 2)`` with the pattern's rims (``motion.keep_rims``):
+        no more than ``C_P + slope (d - safe distance)``, d the distance to the nearest
+        enclosed target, for drones that track one."""
+        if not (self.params.motion.keep_rims and self.params.departures.neighbours_outside_m):
+            return m
+        diff = points[None, :, None, :] - targets[:, None, :, :2]
+        r2 = diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]
+        d = np.sqrt(np.where(pattern_mask[:, None, :], r2, np.inf).min(axis=2))
+        slope = rim_slope(self.params.field, self.mission.safe_distance)
+        with np.errstate(invalid="ignore"):
+            cap = np.minimum(m, c_p[:, None] + slope * (d - self.mission.safe_distance))
+        return np.where(tracking[:, None], cap, m)
+
     def upper_layer(self, p: Perception, tracking, seen) -> dict:
         """C_P of the pattern field (targets seen, else the remembered one; pillars near the
         target), C_C = M(0) and grad M on the same field, and the offset to the contour."""
@@ -341,13 +363,14 @@ class ReferenceController:
         pattern_mask = tmask & enclosed
         probe = pattern_field(self.probe, targets, pattern_mask, obstacles, radius, omask, fp)
         probe = probe + self.neighbour_term(self.probe, p)
+        c_p = np.where(tracking, level, np.nan)
+        probe = self.rim_cap(probe, self.probe, targets, pattern_mask, c_p, tracking)
         grad = central_gradient(probe, mp.gradient_step_m)
         g = np.maximum(norm(grad), 1e-12)
-        c_p = np.where(tracking, level, np.nan)
         offset = np.where(tracking, (probe[:, 0] - np.nan_to_num(c_p)) / g, 0.0)
         return dict(targets=targets, pattern_mask=pattern_mask, obstacles=obstacles,
                     radius=radius, omask=omask, c_c=probe[:, 0], c_p=c_p, grad=grad, g=g,
-                    offset=offset)  # fmt: skip
+                    offset=offset, tracking=tracking)  # fmt: skip
 
     def search_heading(self, searching, turn) -> None:
         """The search heading's random walk around a leg that reverses every ``search_leg_s``."""
@@ -371,6 +394,7 @@ class ReferenceController:
         obs, rad, omask = compact(near, up["obstacles"], up["radius"])
         m = pattern_field(pts, up["targets"], up["pattern_mask"], obs, rad, omask, fp)
         m = m + self.neighbour_term(pts, p)
+        m = self.rim_cap(m, pts, up["targets"], up["pattern_mask"], up["c_p"], up["tracking"])
         g = up["g"][:, None]
         rel = (m - up["c_c"][:, None]) / g
         keeping = np.abs(m - np.nan_to_num(up["c_p"])[:, None]) / g
@@ -404,9 +428,28 @@ class ReferenceController:
         )
         return cost + self.w_spread * sum_prepared(pts, nb) + self.w_hazard * hazard + forbidden
 
+    def spread_along(self, p: Perception, up: dict):
+        """The contour's normal and tangent at the drone and the spreading pressure along
+        the tangent (``w_spread`` times the spreading concentration's derivative)."""
+        fp, mp = self.params.field, self.params.motion
+        normal = up["grad"] / up["g"][:, None]
+        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
+        spread = prepare_sources(p.neighbours, p.neighbour_mask, mp.spread_length_m,
+                                 fp.neighbour_radius_m)  # fmt: skip
+        spread_grad = central_gradient(sum_prepared(self.probe, spread), mp.gradient_step_m)
+        along = self.w_spread * np.sum(spread_grad * tangent, axis=1)
+        return normal, tangent, along
+
+    def keep_climb(self, p: Perception, up: dict) -> np.ndarray:
+        """Keeping drones (``motion.keep_descend``): the pressure along the contour as a
+        vector; a direction with a positive part along it climbs the pressure. Else 0."""
+        _, tangent, along = self.spread_along(p, up)
+        on = (self.state == KEEPING) & self.params.motion.keep_descend
+        return np.where(on[:, None], along[:, None] * tangent, 0.0)
+
     def velocity(self, p: Perception, up: dict, theta, tracking) -> np.ndarray:
         """Eq. 10 with the dynamic step, the keeping, settling and sliding terms, made safe."""
-        fp, mp, m = self.params.field, self.params.motion, self.mission
+        mp, m = self.params.motion, self.mission
         state, offset = self.state, up["offset"]
         distance = np.abs(offset)
         decel = min(mp.brake_decel, BRAKE_SHARE * m.max_accel)
@@ -420,12 +463,7 @@ class ReferenceController:
             mp.speed_gain * distance, np.maximum(braking, 0.5 * mp.speed_gain * distance)
         )
         step = np.clip(step, m.min_speed, m.max_speed)
-        normal = up["grad"] / up["g"][:, None]
-        tangent = np.column_stack([-normal[:, 1], normal[:, 0]])
-        spread = prepare_sources(p.neighbours, p.neighbour_mask, mp.spread_length_m,
-                                 fp.neighbour_radius_m)  # fmt: skip
-        spread_grad = central_gradient(sum_prepared(self.probe, spread), mp.gradient_step_m)
-        along = self.w_spread * np.sum(spread_grad * tangent, axis=1)
+        normal, tangent, along = self.spread_along(p, up)
         keep_step = np.clip(mp.keep_gain * np.abs(along), 0.0, mp.keep_max_speed)
         keep_step = np.where(keep_step > mp.keep_deadband_mps, keep_step, 0.0)
         step = np.where(state == KEEPING, keep_step, step)
