@@ -9,7 +9,8 @@ from vgswarm import metrics
 from vgswarm.config import ScenarioSpec
 from vgswarm.errors import ScenarioError
 from vgswarm.experiments.trial import TrialConfig, trial_key
-from vgswarm.interface import Behaviour
+from vgswarm.grn.pattern import PatternParams
+from vgswarm.interface import Behaviour, Mission, Perception
 from vgswarm.results import summarize, true_patterns
 from vgswarm.sim.episode import Episode
 from vgswarm.sim.scenarios import (
@@ -198,8 +199,12 @@ def test_the_pictures_merge_the_pattern_of_close_targets_only():
     gap = np.linalg.norm(contours[1, 0][:, None] - close[0][None], axis=-1)
     assert gap.min() >= 3.0 * (1 - 1e-3)
     assert np.ptp(contours[1, 0][:, 0]) >= 2 * 5.5 * (1 - 1e-3)  # it spans both safe discs
-    # and, under the pattern's stretch limit (1 m), reaches no farther from either target
-    assert gap.min(axis=1).max() <= 3.0 + 1.0 + 0.05
+    # and, under the pattern's stretch limit, reaches no farther from its nearer target;
+    # measured from the nearer target, not the centre, the limit leaves it room to bulge out
+    # beside the pair (measured from the centre it would pinch the contour onto the rims)
+    stretch = PatternParams().max_stretch_m
+    assert gap.min(axis=1).max() <= 3.0 + stretch + 0.05
+    assert gap.min(axis=1).max() > 3.0 + stretch - 0.1
 
 
 def test_the_outcome_line_names_each_target():
@@ -226,3 +231,40 @@ def test_the_controller_encloses_both_targets_only_when_they_are_close():
     )
     assert np.isfinite(level).all()
     np.testing.assert_array_equal(enclosed, [[True, True], [True, False]])
+
+
+def _pair_ahead(gap: float) -> Perception:
+    """One drone on the axis of two targets 5 m apart, ``gap`` from the nearer one."""
+    return Perception(
+        0.0, np.array([[[0.0, gap, 0.0], [0.0, gap + 5.0, 0.0]]]), np.ones((1, 2), bool),
+        np.zeros((1, 0, 3)), np.zeros((1, 0), bool), np.zeros((1, 0, 3)), np.zeros((1, 0)),
+        np.zeros((1, 0), bool), np.zeros((1, 3)), None,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("gap", [2.3, 2.6])
+def test_a_captor_inside_a_safe_disc_of_a_merged_pattern_departs(gap):
+    """The stretch limit lowers a merged pair's level until its level set dips inside the
+    safe discs at the pair's ends; on the rims the pattern is the safe circle, so a captor
+    there, which the level set of M alone puts outside, departs (compiled and reference)."""
+    from reference.controller import ReferenceController
+    from vgswarm.agent import VgrnController, VgrnParams
+    from vgswarm.behavior import DEPARTING
+    from vgswarm.grn.pattern import entrapping_pattern
+
+    pair = _pair_ahead(gap)
+    free = entrapping_pattern(pair.targets[..., :2], pair.target_mask, np.zeros((1, 0, 2)),
+                              np.zeros((1, 0)), np.zeros((1, 0), bool))  # fmt: skip
+    assert free.level[0] < free.min_level[0]  # lowered by the stretch limit
+    mission = Mission(control_dt=0.05, max_speed=5.0, min_speed=0.0, safe_distance=3.0,
+                      altitude=2.0, sensing_range=20.0)  # fmt: skip
+    commands = []
+    for controller in (VgrnController(VgrnParams()), ReferenceController(VgrnParams())):
+        controller.reset(1, mission, np.random.default_rng(0))
+        for _ in range(3):  # INIT, SEARCHING, then engaged
+            commands.append(controller.act(pair, np.ones(1, bool)))
+    compiled, reference = commands[2], commands[5]
+    assert compiled.extras["pattern_offset_m"][0] < -0.2
+    assert compiled.state[0] == reference.state[0] == DEPARTING
+    assert compiled.velocity[0, 1] < -0.1  # away from the nearer target
+    np.testing.assert_allclose(compiled.velocity, reference.velocity, atol=1e-9)

@@ -1614,10 +1614,26 @@ def balance_level(rows, li, s, ps) -> float:
 
 
 @step
+def _reaches_within(rad, cx, cy, src, cap, ps) -> bool:
+    """Every point of the contour ``rad`` lies within ``cap`` of its nearest enclosed target."""
+    for r in range(ps.dirs.shape[0]):
+        near = math.inf
+        for a in range(src.n_t):
+            # offset first: with one target at the centre it is exactly zero
+            px = (cx - src.tx[a]) + rad[r] * ps.dirs[r, 0]
+            py = (cy - src.ty[a]) + rad[r] * ps.dirs[r, 1]
+            near = fmin(near, math.sqrt(px * px + py * py))
+        if not near <= cap:
+            return False
+    return True
+
+
+@step
 def limit_stretch(rows, li, lvl, s, ps) -> float:
-    """A contour (searched again from the rims) that reaches farther than ``ps.stretch`` beyond
-    the safe distance: the largest level between the smallest M on the rims (where the contour
-    is the rims themselves) and ``lvl``, by bisection, whose contour fits; else ``lvl``."""
+    """A contour (searched again from the rims) with a point farther than ``ps.stretch`` beyond
+    the safe distance from its nearest enclosed target: the largest level between the smallest
+    M on the rims (where the contour is the rims themselves) and ``lvl``, by bisection, whose
+    contour fits; else ``lvl``."""
     if not math.isfinite(ps.stretch):
         return lvl
     nr = ps.dirs.shape[0]
@@ -1626,10 +1642,7 @@ def limit_stretch(rows, li, lvl, s, ps) -> float:
     src = _sources(rows, li)
     rad, best, prof = np.empty(nr), np.empty(nr), np.empty((nr, ps.big_j + 1))
     _march(lvl, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
-    fits = True
-    for r in range(nr):
-        fits = fits and rad[r] <= cap
-    if fits:
+    if _reaches_within(rad, cx, cy, src, cap, ps):
         return lvl
     lo = math.inf
     for r in range(nr):
@@ -1640,10 +1653,7 @@ def limit_stretch(rows, li, lvl, s, ps) -> float:
     for _ in range(ps.stretch_steps):
         mid = 0.5 * (lo + hi)
         _march(mid, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
-        fits = True
-        for r in range(nr):
-            fits = fits and rad[r] <= cap
-        if fits:
+        if _reaches_within(rad, cx, cy, src, cap, ps):
             lo = mid
         else:
             hi = mid

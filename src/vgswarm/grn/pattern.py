@@ -38,13 +38,17 @@ Decisions where the paper is silent (docs/vgrn.md tells why):
   contour stays closed; the first balanced one is kept, else the minimal level with
   ``balanced=False``.
 * **Stretch limit.** No contour point may lie more than ``max_stretch_m`` beyond the safe
-  distance. Where the contour of the level found so far does (a lane ahead and behind the
-  target, a pillar just outside the safe circle), the level is lowered by bisection, in
-  ``stretch_steps`` halvings from the smallest M on the rims up to that level, to the highest
-  level whose contour, searched from the rims outward, fits. A ray whose rim M already exceeds
-  the level keeps its contour point on the rim, so the safe distance still holds on the contour;
-  the level set itself lies a little inside the rim there. Without it, four captors spread along
-  a lane contour 11-13 m long sit two at each end and none beside the target (docs/vgrn.md).
+  distance from its nearest enclosed target (for one target: from the centre; measured from
+  a merged group's centre, it would pinch the group's contour onto the rims). Where the
+  contour of the level found so far does (a lane ahead and behind the target, a pillar just
+  outside the safe circle), the level is lowered by bisection, in ``stretch_steps`` halvings
+  from the smallest M on the rims up to that level, to the highest level whose contour,
+  searched from the rims outward, fits. A ray whose rim M already exceeds the level keeps its
+  contour point on the rim, so the safe distance still holds on the contour; the level set
+  itself lies inside the rim there, and the controller keeps the rim (M capped on the rims,
+  docs/vgrn.md). Without the limit, four captors spread
+  along a lane contour 11-13 m long sit two at each end and none beside the target
+  (docs/vgrn.md).
 * **Several targets.** Targets are grouped by single linkage: two are in one group when they are
   within ``merge_factor * safe_distance_m`` of each other. A group gives one merged contour around
   its mean. The pattern is built around the group holding the visible target nearest to the
@@ -408,18 +412,25 @@ def _rim_max(maps: _Maps, drones, live, targets, use, pp: PatternParams, into, o
     return peak
 
 
-def _limit_stretch(maps, drones, live, centre, dirs, pp, lvl, rad, r_lo):
-    """Rows whose contour (searched again from the rims) reaches farther than
-    ``max_stretch_m`` beyond the safe distance: the largest level between the smallest M on
-    the rims (where the contour is the rims themselves) and the one found, by bisection, whose
-    contour fits; returns the levels and radii."""
+def _reach(centre, dirs, rad, targets, use):
+    """Per contour point (rows, rays): its distance to the nearest enclosed target."""
+    # offset first: with one target at the centre it is exactly zero
+    off = (centre[:, None] - targets)[:, None] + (rad[..., None] * dirs)[:, :, None]
+    return np.where(use[:, None], norm(off, axis=-1), np.inf).min(axis=2)
+
+
+def _limit_stretch(maps, drones, live, centre, dirs, pp, lvl, rad, r_lo, targets, use):
+    """Rows whose contour (searched again from the rims) has a point farther than
+    ``max_stretch_m`` beyond the safe distance from its nearest enclosed target: the largest
+    level between the smallest M on the rims (where the contour is the rims themselves) and
+    the one found, by bisection, whose contour fits; returns the levels and radii."""
     if not np.isfinite(pp.max_stretch_m):
         return lvl, rad
     cap = pp.safe_distance_m + pp.max_stretch_m
     nr = dirs.shape[0]
     rays = _Rays(maps, drones, centre, dirs, pp)
     now = rays.march(lvl, r_lo)[0].reshape(-1, nr)
-    over = np.flatnonzero(~(now <= cap).all(axis=1))
+    over = np.flatnonzero(~(_reach(centre, dirs, now, targets, use) <= cap).all(axis=1))
     if not over.size:
         return lvl, rad
     lvl, rad = lvl.copy(), rad.copy()
@@ -430,7 +441,7 @@ def _limit_stretch(maps, drones, live, centre, dirs, pp, lvl, rad, r_lo):
     for _ in range(pp.stretch_steps):
         mid = 0.5 * (lo + hi)
         trial = sub.march(mid, r_lo[over])[0].reshape(over.size, nr)
-        fits = (trial <= cap).all(axis=1)
+        fits = (_reach(centre[over], dirs, trial, targets[over], use[over]) <= cap).all(axis=1)
         lo, hi = np.where(fits, mid, lo), np.where(fits, hi, mid)
         best = np.where(fits[:, None], trial, best)
     shrink = lo < lvl[over]
@@ -599,7 +610,7 @@ def entrapping_pattern(
             keep = ok & ~good
             try_rows, cur_lvl, cur_rad = try_rows[keep], cur_lvl[keep], new_rad[keep]
 
-        lvl, rad = _limit_stretch(maps, drones, live, c, dirs, pp, lvl, rad, r_lo)
+        lvl, rad = _limit_stretch(maps, drones, live, c, dirs, pp, lvl, rad, r_lo, tg, use)
 
         pts = c[:, None] + rad[..., None] * dirs
         imb = _imbalance(pts, c, rad)
