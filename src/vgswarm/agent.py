@@ -45,6 +45,7 @@ import scipy.special
 from vgswarm.behavior import FsmParams
 from vgswarm.compiled import BlockRunner, check_threads, row_blocks
 from vgswarm.compiled import controller as kernels
+from vgswarm.compiled import vgrn as tick_kernels
 from vgswarm.compiled.calls import KernelCall
 from vgswarm.compiled.field import k0_offset, sig
 from vgswarm.errors import ConfigError
@@ -54,11 +55,11 @@ from vgswarm.grn.pattern import PatternParams, pattern_params_for
 from vgswarm.interface import Behaviour, Command, Mission, Perception
 
 # Python's calls into the controller's kernels (see KernelCall)
-_PREPARE_ROWS, _PATTERN_LEVELS = (
-    KernelCall(kernels.prepare_rows),
+_TICK, _PREPARE = KernelCall(tick_kernels.tick), KernelCall(tick_kernels.prepare)
+_FINISH_BLOCK, _PATTERN_LEVELS = (
+    KernelCall(tick_kernels.finish_block),
     KernelCall(kernels.pattern_levels),
 )
-_LIST_DISTANCES, _FINISH_ROWS = KernelCall(kernels.list_distances), KernelCall(kernels.finish_rows)
 
 # Below this many rows per thread, handing rows to another thread costs more than it saves.
 _MIN_ROWS_PER_THREAD = 8
@@ -77,9 +78,17 @@ class MotionParams:
     keep_deadband_mps: float = 0.05
     pattern_reuse_m: float = 0.02  # reuse C_P while the target-relative scene moved less
     approach_spread_m: float = 3.0  # approaching drones this close to the pattern spread too
-    settle_deadband_m: float = 0.05
+    # the offset's tick-to-tick ranging noise (about 0.1 m) stays inside the deadband, and the
+    # gain turns what passes it into less than the 0.3 m/s a stopped captor may move
+    settle_deadband_m: float = 0.1
     settle_bias_m: float = 0.1  # settle just outside the contour: never inside the safe disc
-    settle_gain: float = 1.5  # 1/s: normal correction towards the contour while keeping
+    settle_gain: float = 1.0  # 1/s: normal correction towards the contour while keeping
+    # keeping: the sampled direction never climbs the spreading pressure along the contour
+    keep_descend: bool = True
+    # the pattern's contour runs on the safe circle where M there is above C_P: the offset, the
+    # FSM and the sample costs use M capped at C_P + slope (d - safe distance) (rim_slope); off
+    # where the neighbours are inside M (departures.neighbours_outside_m off)
+    keep_rims: bool = True
     brake_decel: float = 3.0  # m/s^2: approach no faster than sqrt(2 a d) at distance d ...
     brake_margin_m: float = 0.5  # ... where d stops this short of the pattern
     spread_length_m: float = 4.0
@@ -199,6 +208,19 @@ def override_params(params: VgrnParams, overrides: dict[str, Any]) -> VgrnParams
     return params
 
 
+def rim_slope(fp: FieldParams, safe_distance: float) -> float:
+    """The slope of M at the safe distance from a lone target in the open (per metre):
+    ``d/dr sig(1 - T^2)``, the slope of the cap that keeps the pattern's rims
+    (``motion.keep_rims``). M is concave there, so in the open the cap never acts."""
+    a, length = fp.target_radius_m, fp.target_length_m
+    r = max(safe_distance, a)
+    k0_a = float(scipy.special.k0(a / length))
+    t = float(scipy.special.k0(r / length)) / k0_a
+    dt = -float(scipy.special.k1(r / length)) / (length * k0_a)
+    s = sig(1.0 - t * t, fp.theta, fp.k)
+    return float(fp.k * s * (1.0 - s) * (-2.0 * t * dt))
+
+
 def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
     """The kernels' constants for this mission."""
     fp, mp, fsm, dp = params.field, params.motion, params.fsm, params.departures
@@ -259,6 +281,14 @@ def kernel_settings(params: VgrnParams, mission: Mission) -> kernels.Settings:
         settle_deadband=mp.settle_deadband_m,
         settle_gain=mp.settle_gain if dp.contour_terms else 0.0,
         slide_gain=mp.keep_gain if dp.contour_terms else 0.0,
+        keep_descend=mp.keep_descend,
+        # on the pattern field: with the neighbours inside M it would flatten their bumps too
+        rim_slope=(
+            rim_slope(fp, mission.safe_distance)
+            if mp.keep_rims and dp.neighbours_outside_m
+            else 0.0
+        ),
+        safe_distance=mission.safe_distance,
         approach_spread=mp.approach_spread_m,
         safety_radius=mp.safety_radius_m,
         ob_safety=mp.obstacle_safety_m,
@@ -376,26 +406,24 @@ class VgrnController:
         turn = self.rng.normal(0.0, self.params.motion.search_turn_sigma, n)
         raw = self._raw(perception)
         self._buffers(n, *(a.shape[1] for a in (raw.targets, raw.neighbours, raw.obstacles)))
-        s, w, track = self._settings, self._work, self._track
-        n_miss, big_k, width_n, width_o, width_p = _PREPARE_ROWS(
-            raw, s, w, track, self._cache, self._cache_widths
-        )
-        widths = kernels.Widths(big_k + 1, width_n, width_o)
-        self._cache_widths = (widths.k1, width_p)
-        if n_miss:
-            pattern_map = kernels.PatternMap(w.tg, w.tm, w.ob, w.orad, w.w_pat, w.in_pattern)
-            _PATTERN_LEVELS(pattern_map, widths.k1, width_o, w.miss, s, self._search,
-                                   self._cache.level, self._cache.enclosed)  # fmt: skip
+        s, w, track, geo = self._settings, self._work, self._track, self._samples
         out = (np.empty((n, 3)), np.empty((3, n)))
         active = np.ascontiguousarray(active, dtype=bool)
-        # Rows are independent from here on (each writes its own row of every array), so
-        # the threads' blocks give the same bits as one pass over all rows.
         blocks = row_blocks(n, self.threads, _MIN_ROWS_PER_THREAD)
-        self._runner.map(
-            self._finish_rows,
-            [(lo, hi, buf, widths, turn, active, out)
-             for (lo, hi), buf in zip(blocks, self._r2, strict=False)],
-        )  # fmt: skip
+        if len(blocks) == 1:
+            widths, width_p = _TICK(raw, s, w, track, self._cache, self._cache_widths,
+                                    self._search, turn, active, geo, self._r2[0], out)  # fmt: skip
+        else:
+            widths, width_p = _PREPARE(raw, s, w, track, self._cache, self._cache_widths,
+                                       self._search)  # fmt: skip
+            # Rows are independent from here on (each writes its own row of every array), so
+            # the threads' blocks give the same bits as one pass over all rows.
+            self._runner.map(
+                _FINISH_BLOCK,
+                [(lo, hi, w, widths, self._cache, track, turn, active, geo, s, buf, out)
+                 for (lo, hi), buf in zip(blocks, self._r2, strict=False)],
+            )  # fmt: skip
+        self._cache_widths = (widths.k1, width_p)
         velocity, extras = out
         return Command(
             velocity=velocity,
@@ -438,18 +466,6 @@ class VgrnController:
         if k1 > ck1 or ko > cko:
             self._cache = kernels.grown_cache(self._cache, n, max(k1, ck1), max(ko, cko))
         self._shape = (n, kt, kn, ko)
-
-    def _finish_rows(self, lo, stop, buffer, widths, turn, active, out) -> None:
-        """Rows lo..stop-1, a buffer's worth of rows at a time: their squared distances,
-        NumPy's log of them (one SIMD pass), then the rest of the tick."""
-        w, s, geo = self._work, self._settings, self._samples
-        while lo < stop:
-            hi, used = _LIST_DISTANCES(lo, stop, w, widths, active, geo, s, buffer)
-            logs = buffer[:used]
-            np.log(logs, out=logs)
-            _FINISH_ROWS(lo, hi, w, widths, self._cache, self._track, turn, active, geo,
-                                s, logs, out)  # fmt: skip
-            lo = hi
 
     def pattern_levels(
         self,

@@ -1,6 +1,6 @@
 """The V-GRN controller tick in Numba kernels, one per step of the paper's pipeline.
 
-:class:`vgswarm.agent.VgrnController` calls them in this order each tick:
+:mod:`vgswarm.compiled.vgrn` runs them in this order each tick:
 
 1. :func:`prepare_rows`: :func:`sanitise` (finite estimates only, packed to the front of each
    row, neighbours far above or below dropped: they count for motion at their own height
@@ -9,13 +9,13 @@
    shape the pattern, and the rows whose C_P must be searched again: ``pattern_reuse_m``).
 2. :func:`pattern_levels`: C_P, the level search of :func:`vgswarm.grn.pattern.entrapping_pattern`.
 3. Per block of rows (one block a thread): :func:`list_distances` lists the squared distances of
-   every (point, source) pair, NumPy takes their logarithms in one SIMD pass, and
+   every (point, source) pair, one loop takes their logarithms, and
    :func:`finish_rows` runs the upper layer (C_C, grad M), the FSM, the sample costs, the best
    direction, eq. 10, the safety filter and the speed clip.
 
 Parameters and work arrays travel in named tuples (:class:`Settings`, :class:`Work`, ...), built
 by the controller. docs/vgrn.md (section 4) tells why the arithmetic is laid out as it is (the
-SIMD log pass, the per-source loops, the order of the sums); ``tests/reference/controller.py``
+log pass, the per-source loops, the order of the sums); ``tests/reference/controller.py``
 is the same tick in plain NumPy.
 """
 
@@ -111,6 +111,11 @@ class Settings(NamedTuple):
     target_keep_out: float  # centre distance from a target the drone can always stop short of
     lead_s: float  # sensing to the command's effect: the safety filter looks this far ahead
     slide_gain: float  # the slide along the contour per unit of spreading pressure
+    keep_descend: float  # keeping: no direction that climbs the spreading pressure (1: on)
+    # the pattern's rims: M capped by C_P + rim_slope (d - safe_distance), d the distance to
+    # the nearest enclosed target (0: off)
+    rim_slope: float
+    safe_distance: float
     # departures from the paper with a branch of their own (agent.Departures; 1: ours, 0: the
     # paper's): neighbours outside M (else eq. 8's sig(N^2), weight w_nf and K0 table offset
     # off_nf, inside M), costs in metres per state (else M itself), the safety filter
@@ -736,10 +741,36 @@ def fused_m_n(t_sum, o_sum, n_sum, s) -> float:
 
 
 @step
-def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
+def rim_cap(i, w, wd, sc, px, py, m, c_cap, s) -> float:
+    """M at ``(px, py)`` with the pattern's rims: no more than ``c_cap + rim_slope (d -
+    safe_distance)``, d the distance to the nearest enclosed target. Its ``c_cap`` level set
+    is then the pattern's contour: the first crossing of C_P beyond the safe circle, or the
+    safe circle itself where M there is already above C_P (a pillar near the target, the
+    walls of a lane beside it); inside a safe disc it is always below C_P. ``c_cap`` NaN
+    (no target tracked, or the rims off): M itself."""
+    if not c_cap == c_cap:
+        return m
+    d2 = math.inf
+    n_t = 0
+    for j in range(wd.k1):
+        if w.tm[i, j]:
+            if sc.encl[n_t]:
+                dx = px - w.tg[i, j, 0]
+                dy = py - w.tg[i, j, 1]
+                r2 = dx * dx
+                r2 += dy * dy
+                d2 = fmin(d2, r2)
+            n_t += 1
+    if d2 == math.inf:
+        return m
+    return fmin(m, c_cap + s.rim_slope * (math.sqrt(d2) - s.safe_distance))
+
+
+@step
+def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s, geo, c_cap):
     """C_C and grad M (central differences at the probe) on the pattern field (with the
-    neighbours' N where they are inside M), and the gradient of the spreading concentration
-    there; returns them and the next log read."""
+    neighbours' N where they are inside M, capped at the pattern's rims), and the gradient
+    of the spreading concentration there; returns them and the next log read."""
     for q in range(sc.probe_m.size):
         t_sum = 0.0
         for j in range(n_t):
@@ -758,7 +789,8 @@ def upper_layer(i, w, wd, sc, n_t, n_nb, logs, ptr, s):
             if s.neighbours_outside_m == 0.0:
                 n_sum += k0_of_log_r2(logs[ptr], s.off_nf) * s.w_nf
             ptr += 1
-        sc.probe_m[q] = fused_m_n(t_sum, o_sum, n_sum, s)
+        m_q = fused_m_n(t_sum, o_sum, n_sum, s)
+        sc.probe_m[q] = rim_cap(i, w, wd, sc, geo.probe[q, 0], geo.probe[q, 1], m_q, c_cap, s)
         sc.probe_s[q] = spread
     m, sp = sc.probe_m, sc.probe_s
     gx = (m[1] - m[2]) / s.h2
@@ -862,16 +894,35 @@ def sample_fields(i, w, sc, n_t, n_ob, n_nb, searching, logs, ptr, s) -> None:
 
 
 @step
-def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
+def keep_climb(state, up, s):
+    """Keeping (with ``keep_descend``): the spreading pressure along the contour as a vector,
+    ``along * t`` (t the contour's tangent); directions with a positive part along it climb
+    the pressure. Otherwise zero: every direction competes."""
+    if state != KEEPING or s.keep_descend == 0.0:
+        return 0.0, 0.0
+    nx, ny = up.gx / up.g, up.gy / up.g
+    tx, ty = -ny, nx
+    along = s.w_spread * (up.sgx * tx + up.sgy * ty)
+    return along * tx, along * ty
+
+
+@step
+def best_direction(i, w, wd, sc, geo, s, state, up, c_p0, c_cap, sx, sy) -> int:
     """The direction whose cost summed over the circles is lowest (the first on ties, or the
     first NaN, as np.argmin). Costs in metres: APPROACHING (M - C_C) / g, DEPARTING its
     negative, KEEPING |M - C_P| / g (the paper's M itself in every engaged state where
     ``metre_costs`` is off), SEARCHING minus the progress along the search direction; plus
-    spreading, hazard and the forbidden samples."""
+    spreading, hazard and the forbidden samples. Keeping (with ``keep_descend``), only the
+    directions that do not climb the spreading pressure along the contour compete: the step
+    comes from that pressure, so a direction against it would push the drone away from where
+    its neighbours leave it at rest."""
     xs, ys = geo.xy[0], geo.xy[1]
     nb_forbid, ob_forbid = w.forbid[i, 0], w.forbid[i, 1]
+    climb_x, climb_y = keep_climb(state, up, s)
     best, best_dir, nan_dir = math.inf, 0, -1
     for d in range(xs.size // geo.n_circles):
+        if climb_x * geo.sin_dir[d] + climb_y * geo.cos_dir[d] > 0.0:
+            continue
         total = 0.0
         for c in range(geo.n_circles):
             p = d * geo.n_circles + c
@@ -879,6 +930,7 @@ def best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy) -> int:
                 cost = -(xs[p] * sx + ys[p] * sy)
             else:
                 m = fused_m_n(sc.t_acc[p], sc.o_acc[p], sc.nb_field[p], s)
+                m = rim_cap(i, w, wd, sc, xs[p], ys[p], m, c_cap, s)
                 if s.metre_costs == 0.0:
                     cost = m
                 elif state == APPROACHING:
@@ -972,39 +1024,97 @@ def stoppable_speed(room, s):
     return a * (math.sqrt(t * t + 2.0 * room / a) - t)
 
 
-@jit
-def _limit_towards(vx, vy, x, y, allowed):
-    """The velocity with its part towards ``(x, y)`` cut to ``allowed``."""
-    m = fmax(math.sqrt(x * x + y * y), 1e-9)
-    ux, uy = x / m, y / m
-    towards = vx * ux + vy * uy
-    if towards > allowed:
-        excess = towards - allowed
-        vx -= excess * ux
-        vy -= excess * uy
-    return vx, vy
+# Slack of the safety filter's bounds (m/s): a velocity this far beyond one still meets it.
+BOUND_SLACK = 1e-9
 
 
 @jit
-def _push_away(vx, vy, now, room, depth, use, gain, s):
-    """One kind of intruder: cut the velocity towards each one to the speed that still stops
-    in its room (:func:`stoppable_speed`; none once inside its safety radius), then push
-    away from all by ``gain`` times their depth inside the radius."""
-    for k in range(use.size):
-        if use[k]:
-            vx, vy = _limit_towards(vx, vy, now[k, 0], now[k, 1], stoppable_speed(room[k], s))
+def _meets_bounds(vx, vy, ux, uy, bound, m) -> bool:
+    """Whether ``v . u_k <= bound_k`` for the first ``m`` bounds."""
+    for k in range(m):
+        if vx * ux[k] + vy * uy[k] > bound[k] + BOUND_SLACK:
+            return False
+    return True
+
+
+@jit
+def _nearest_within(vx, vy, ux, uy, bound, m):
+    """The velocity nearest to ``(vx, vy)`` whose speed towards every intruder k (unit
+    direction ``u_k``) is at most ``bound_k >= 0``: the projection onto the intersection of
+    the half-planes, which holds 0. In 2-D it is ``v`` itself, its projection onto one bound's
+    line, or the crossing of two lines: the nearest of those that meets every bound. Bounds no
+    slower than ``|v|`` cannot bind (the projection is never faster than ``v``) and are
+    skipped. Nothing found (rounding): stop."""
+    if _meets_bounds(vx, vy, ux, uy, bound, m):
+        return vx, vy
+    speed = math.sqrt(vx * vx + vy * vy)
+    bx, by, bz = np.empty(m), np.empty(m), np.empty(m)
+    n = 0
+    for k in range(m):
+        if bound[k] < speed:
+            bx[n], by[n], bz[n] = ux[k], uy[k], bound[k]
+            n += 1
+    best, ox, oy = math.inf, 0.0, 0.0
+    for k in range(n):
+        excess = vx * bx[k] + vy * by[k] - bz[k]
+        px, py = vx - excess * bx[k], vy - excess * by[k]
+        d2 = (px - vx) * (px - vx) + (py - vy) * (py - vy)
+        if d2 < best and _meets_bounds(px, py, bx, by, bz, n):
+            best, ox, oy = d2, px, py
+    for k in range(n):
+        for q in range(k + 1, n):
+            det = bx[k] * by[q] - by[k] * bx[q]
+            if abs(det) < 1e-12:
+                continue
+            px = (bz[k] * by[q] - by[k] * bz[q]) / det
+            py = (bx[k] * bz[q] - bz[k] * bx[q]) / det
+            d2 = (px - vx) * (px - vx) + (py - vy) * (py - vy)
+            if d2 < best and _meets_bounds(px, py, bx, by, bz, n):
+                best, ox, oy = d2, px, py
+    return ox, oy
+
+
+@step
+def _guard_intruder(m, x, y, radius, share, lx, ly, s, ux, uy, bound, push):
+    """Intruder ``m`` at ``(x, y)`` with safety radius ``radius``: its direction, the fastest
+    the drone may fly towards it (the speed that still stops in the room left,
+    :func:`stoppable_speed`; none once inside the radius) and the push away from it (``gain``
+    times its depth inside the radius). The room is measured from the nearer of where it is
+    and where it will be once a command takes effect (the drone's own motion ``(lx, ly)`` over
+    ``lead_s`` taken away); a neighbour gets ``share`` of it (flying the same rule, it brakes
+    for the rest)."""
+    dist = math.sqrt(x * x + y * y)
+    d = fmax(dist, 1e-9)
+    ux[m], uy[m] = x / d, y / d
+    depth = radius - dist
+    room = -depth
+    if s.lead_s > 0.0:
+        later = math.sqrt((x - lx) * (x - lx) + (y - ly) * (y - ly))
+        room = share * (fmin(dist, later) - radius)
+    bound[m] = stoppable_speed(room, s)
+    push[m] = s.safety_gain * depth if depth > 0 else 0.0
+    return m + 1
+
+
+@jit
+def _cut_and_push(vx, vy, lo, hi, ux, uy, bound, push):
+    """One kind of intruder (bounds ``lo..hi-1``): cut the speed towards each in turn to its
+    bound, then push away from those inside their radius."""
+    for k in range(lo, hi):
+        towards = vx * ux[k] + vy * uy[k]
+        if towards > bound[k]:
+            excess = towards - bound[k]
+            vx -= excess * ux[k]
+            vy -= excess * uy[k]
     px, py = 0.0, 0.0
     started = False
-    for k in range(use.size):
-        if use[k] and depth[k] > 0:
-            m = fmax(math.sqrt(now[k, 0] * now[k, 0] + now[k, 1] * now[k, 1]), 1e-9)
-            ux, uy = now[k, 0] / m, now[k, 1] / m
-            push = gain * depth[k]
+    for k in range(lo, hi):
+        if push[k] > 0.0:
             if started:
-                px += push * ux
-                py += push * uy
+                px += push[k] * ux[k]
+                py += push[k] * uy[k]
             else:
-                px, py = push * ux, push * uy
+                px, py = push[k] * ux[k], push[k] * uy[k]
                 started = True
     if started:
         vx -= px
@@ -1013,48 +1123,36 @@ def _push_away(vx, vy, now, room, depth, use, gain, s):
 
 
 @step
-def _guard_intruder(k, x, y, radius, share, lx, ly, s, now, room, depth):
-    """Intruder ``k`` at ``(x, y)`` with safety radius ``radius``: its depth inside the
-    radius, and the room the drone has to stop short of it: from the nearer of where it is
-    and where it will be once a command takes effect (the drone's own motion ``(lx, ly)``
-    over ``lead_s`` taken away), ``share`` of it (a neighbour flying the same rule brakes
-    for the rest)."""
-    now[k, 0], now[k, 1] = x, y
-    dist = math.sqrt(x * x + y * y)
-    depth[k] = radius - dist
-    room[k] = -depth[k]
-    if s.lead_s > 0.0:
-        later = math.sqrt((x - lx) * (x - lx) + (y - ly) * (y - ly))
-        room[k] = share * (fmin(dist, later) - radius)
-
-
-@step
 def safety_filter(i, w, wd, s, vx, vy):
     """Never towards a neighbour closer than ``safety_radius``, a pillar whose surface is
-    closer than ``ob_safety`` or a target closer than ``target_keep_out`` (neighbours, then
-    pillars, then targets): covers the terms added after sampling. With a response time
-    (``lead_s``) no faster towards one than the drone can still stop from before it is that
-    close, judged also where it will be when a command takes effect
-    (:func:`_guard_intruder`)."""
-    k_max = max(wd.n, wd.o, wd.k1)
-    depth, room, now = np.empty(k_max), np.empty(k_max), np.empty((k_max, 2))
+    closer than ``ob_safety`` or a target closer than ``target_keep_out``, and no faster
+    towards one than the drone can still stop for it (:func:`_guard_intruder`). Per kind
+    (neighbours, pillars, targets) the speed towards each is cut to its bound and the drone
+    pushed away from those inside; a later cut or push can give speed back towards an earlier
+    intruder, so the result is then brought within every bound at once
+    (:func:`_nearest_within`)."""
+    k_max = wd.n + wd.o + wd.k1
+    ux, uy, bound, push = np.empty(k_max), np.empty(k_max), np.empty(k_max), np.empty(k_max)
     lx, ly = w.lead[i, 0], w.lead[i, 1]
+    m = 0
     for j in range(wd.n):
         if w.nm[i, j]:
-            _guard_intruder(j, w.nb[i, j, 0], w.nb[i, j, 1], s.safety_radius, NEIGHBOUR_SHARE,
-                            lx, ly, s, now, room, depth)  # fmt: skip
-    vx, vy = _push_away(vx, vy, now, room, depth, w.nm[i, : wd.n], s.safety_gain, s)
+            m = _guard_intruder(m, w.nb[i, j, 0], w.nb[i, j, 1], s.safety_radius,
+                                NEIGHBOUR_SHARE, lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    m_nb = m
     for j in range(wd.o):
         if w.om[i, j]:
-            _guard_intruder(j, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j], 1.0,
-                            lx, ly, s, now, room, depth)  # fmt: skip
-    vx, vy = _push_away(vx, vy, now, room, depth, w.om[i, : wd.o], s.safety_gain, s)
-    seen = wd.k1 - 1  # the last column is the remembered target, not one in view
-    for j in range(seen):
+            m = _guard_intruder(m, w.ob[i, j, 0], w.ob[i, j, 1], s.ob_safety + w.orad[i, j],
+                                1.0, lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    m_ob = m
+    for j in range(wd.k1 - 1):  # the last column is the remembered target, not one in view
         if w.tm[i, j]:
-            _guard_intruder(j, w.tg[i, j, 0], w.tg[i, j, 1], s.target_keep_out, 1.0, lx, ly, s,
-                            now, room, depth)  # fmt: skip
-    return _push_away(vx, vy, now, room, depth, w.tm[i, :seen], s.safety_gain, s)
+            m = _guard_intruder(m, w.tg[i, j, 0], w.tg[i, j, 1], s.target_keep_out, 1.0,
+                                lx, ly, s, ux, uy, bound, push)  # fmt: skip
+    vx, vy = _cut_and_push(vx, vy, 0, m_nb, ux, uy, bound, push)
+    vx, vy = _cut_and_push(vx, vy, m_nb, m_ob, ux, uy, bound, push)
+    vx, vy = _cut_and_push(vx, vy, m_ob, m, ux, uy, bound, push)
+    return _nearest_within(vx, vy, ux, uy, bound, m)
 
 
 @step
@@ -1092,9 +1190,10 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
     for i in range(lo, hi):
         trk = w.tracking[i]
         n_t, n_ob, n_nb = _row_sources(i, w, wd, cache, sc)
-        up, ptr = upper_layer(i, w, wd, sc, n_t, n_nb, logs, w.row_start[i], s)
         c_p = cache.level[i] if trk else math.nan
         c_p0 = nan_to_num(c_p)
+        c_cap = c_p if s.rim_slope > 0.0 else math.nan
+        up, ptr = upper_layer(i, w, wd, sc, n_t, n_nb, logs, w.row_start[i], s, geo, c_cap)
         offset = (up.c_c - c_p0) / up.g if trk else 0.0
         extras[0, i], extras[1, i] = up.c_c, c_p
         extras[2, i] = offset if trk else math.nan
@@ -1107,7 +1206,7 @@ def finish_rows(lo, hi, w, wd, cache, track, turn, active, geo, s, logs, out) ->
             continue
         sx, sy = search_direction(i, track)
         sample_fields(i, w, sc, n_t, n_ob, n_nb, state == SEARCHING, logs, ptr, s)
-        best_dir = best_direction(i, w, sc, geo, s, state, up, c_p0, sx, sy)
+        best_dir = best_direction(i, w, wd, sc, geo, s, state, up, c_p0, c_cap, sx, sy)
         vx, vy, vz = eq10_velocity(i, track, geo, s, state, up, offset, best_dir, trk)
         if s.safety_on != 0.0:
             vx, vy = safety_filter(i, w, wd, s, vx, vy)
@@ -1515,10 +1614,26 @@ def balance_level(rows, li, s, ps) -> float:
 
 
 @step
+def _reaches_within(rad, cx, cy, src, cap, ps) -> bool:
+    """Every point of the contour ``rad`` lies within ``cap`` of its nearest enclosed target."""
+    for r in range(ps.dirs.shape[0]):
+        near = math.inf
+        for a in range(src.n_t):
+            # offset first: with one target at the centre it is exactly zero
+            px = (cx - src.tx[a]) + rad[r] * ps.dirs[r, 0]
+            py = (cy - src.ty[a]) + rad[r] * ps.dirs[r, 1]
+            near = fmin(near, math.sqrt(px * px + py * py))
+        if not near <= cap:
+            return False
+    return True
+
+
+@step
 def limit_stretch(rows, li, lvl, s, ps) -> float:
-    """A contour (searched again from the rims) that reaches farther than ``ps.stretch`` beyond
-    the safe distance: the largest level between the smallest M on the rims (where the contour
-    is the rims themselves) and ``lvl``, by bisection, whose contour fits; else ``lvl``."""
+    """A contour (searched again from the rims) with a point farther than ``ps.stretch`` beyond
+    the safe distance from its nearest enclosed target: the largest level between the smallest
+    M on the rims (where the contour is the rims themselves) and ``lvl``, by bisection, whose
+    contour fits; else ``lvl``."""
     if not math.isfinite(ps.stretch):
         return lvl
     nr = ps.dirs.shape[0]
@@ -1527,10 +1642,7 @@ def limit_stretch(rows, li, lvl, s, ps) -> float:
     src = _sources(rows, li)
     rad, best, prof = np.empty(nr), np.empty(nr), np.empty((nr, ps.big_j + 1))
     _march(lvl, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
-    fits = True
-    for r in range(nr):
-        fits = fits and rad[r] <= cap
-    if fits:
+    if _reaches_within(rad, cx, cy, src, cap, ps):
         return lvl
     lo = math.inf
     for r in range(nr):
@@ -1541,10 +1653,7 @@ def limit_stretch(rows, li, lvl, s, ps) -> float:
     for _ in range(ps.stretch_steps):
         mid = 0.5 * (lo + hi)
         _march(mid, rows.r_lo[li], cx, cy, src, s, ps, rad, best, prof)
-        fits = True
-        for r in range(nr):
-            fits = fits and rad[r] <= cap
-        if fits:
+        if _reaches_within(rad, cx, cy, src, cap, ps):
             lo = mid
         else:
             hi = mid
