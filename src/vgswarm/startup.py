@@ -19,11 +19,10 @@ FIRST_COMPILE_ESTIMATE = "about a minute"
 # The kernels a tick calls from Python, the last ones a first run compiles: while one is not
 # cached (no run yet, or a first run interrupted while compiling), a run would stop to compile
 # it where it is first needed (the level search: when a target is first seen, tens of seconds).
+# On one thread these are the entry points (each compiles the kernels it calls first).
 TICK_KERNELS = (
-    "vehicles.advance", "detector.scene_rows", "detector.keep_boxes", "detector.apply_noise",
-    "localmap.validate_boxes", "localmap.step_block", "localmap.update_tracks",
-    "localmap.nearest_kernel", "controller.prepare_rows", "controller.pattern_levels",
-    "controller.list_distances", "controller.finish_rows",
+    "vehicles.tick", "detector.world_boxes", "detector.apply_noise", "localmap.step_frame",
+    "localmap.nearest_kernel", "gate.within_range", "vgrn.tick",
 )  # fmt: skip
 
 
