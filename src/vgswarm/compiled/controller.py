@@ -1078,11 +1078,11 @@ def _nearest_within(vx, vy, ux, uy, bound, m):
 def _guard_intruder(m, x, y, radius, share, lx, ly, s, ux, uy, bound, push):
     """Intruder ``m`` at ``(x, y)`` with safety radius ``radius``: its direction, the fastest
     the drone may fly towards it (the speed that still stops in the room left,
-    :func:`stoppable_speed`; none once inside the radius) and the push away from it (``gain``
-    times its depth inside the radius). The room is measured from the nearer of where it is
-    and where it will be once a command takes effect (the drone's own motion ``(lx, ly)`` over
-    ``lead_s`` taken away); a neighbour gets ``share`` of it (flying the same rule, it brakes
-    for the rest)."""
+    :func:`stoppable_speed`; none once inside the radius) and the push away from it
+    (``safety_gain`` times its depth inside the radius). The room is measured from the nearer
+    of where it is and where it will be once a command takes effect (the drone's own motion
+    ``(lx, ly)`` over ``lead_s`` taken away); a neighbour gets ``share`` of it (flying the same
+    rule, it brakes for the rest)."""
     dist = math.sqrt(x * x + y * y)
     d = fmax(dist, 1e-9)
     ux[m], uy[m] = x / d, y / d

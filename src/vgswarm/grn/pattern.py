@@ -46,9 +46,8 @@ Decisions where the paper is silent (docs/vgrn.md tells why):
   searched from the rims outward, fits. A ray whose rim M already exceeds the level keeps its
   contour point on the rim, so the safe distance still holds on the contour; the level set
   itself lies inside the rim there, and the controller keeps the rim (M capped on the rims,
-  docs/vgrn.md). Without the limit, four captors spread
-  along a lane contour 11-13 m long sit two at each end and none beside the target
-  (docs/vgrn.md).
+  docs/vgrn.md). Without the limit, four captors spread along a lane contour 11-13 m long sit
+  two at each end and none beside the target (docs/vgrn.md).
 * **Several targets.** Targets are grouped by single linkage: two are in one group when they are
   within ``merge_factor * safe_distance_m`` of each other. A group gives one merged contour around
   its mean. The pattern is built around the group holding the visible target nearest to the

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vgswarm.compiled.calls import KernelCall
-from vgswarm.compiled.localmap import within_range
+from vgswarm.compiled.gate import within_range
 from vgswarm.interface import Perception
 from vgswarm.sim.world import WorldView
 
